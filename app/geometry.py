@@ -35,3 +35,16 @@ def tissue_block(n: int = 21, width: float = 0.5, depth: float = 0.22) -> tuple[
     r2 = gx.ravel() ** 2 + gy.ravel() ** 2
     profile = np.exp(-r2 / (width / 6) ** 2)
     return vertices.astype(np.float32), np.concatenate(faces).astype(np.uint32), profile.astype(np.float32)
+
+
+def tool_mesh(shaft_radius: float = 0.009, shaft_height: float = 0.5, tip_radius: float = 0.016) -> tuple[np.ndarray, np.ndarray]:
+    """A tool as one triangle mesh, tip at the origin: a sphere of tip_radius centred tip_radius above it and a
+    shaft of shaft_height rising from the sphere's centre. Returns (vertices (V, 3) float32, faces (F, 3) uint32)."""
+    import trimesh  # a dependency of viser
+
+    tip = trimesh.creation.icosphere(subdivisions=2, radius=tip_radius)
+    tip.apply_translation((0.0, 0.0, tip_radius))
+    shaft = trimesh.creation.cylinder(radius=shaft_radius, height=shaft_height, sections=16)
+    shaft.apply_translation((0.0, 0.0, tip_radius + shaft_height / 2))
+    tool = trimesh.util.concatenate([tip, shaft])
+    return np.asarray(tool.vertices, dtype=np.float32), np.asarray(tool.faces, dtype=np.uint32)

@@ -107,30 +107,20 @@ class Demo:
         p = snap.params
         recent, _ = ring.read(max(snap.epoch_start, snap.ring_count - max(p.n_fwd, p.n_back) - 1), snap.ring_count)
         recent = finite_rows(recent)
-        if snap.epoch_start != self._epoch:
-            self._epoch, self._score_pos = snap.epoch_start, snap.epoch_start
-            self.scores.reset()
-        new, start = ring.read(max(self._score_pos, snap.epoch_start), snap.ring_count)
-        self._score_pos = start + new.shape[0]
         active = tuple(s for s, _ in snap.ghosts)
         gring = self.runner.ghost_ring
-        gnew, gstart = gring.read(start, start + new.shape[0])
-        if gstart != start or gnew.shape[0] != new.shape[0]:
-            gnew = None
-        for s in set(active) - set(self._ghosts_seen):  # (re-)added: scored from now on
-            self.scores.ghosts[s].reset()
-        self._ghosts_seen = active
-        self.scores.update(new, gnew, p, active)
         self._ghost_xs = {s: x for s, x in self._ghost_xs.items() if s in active}
-        if gnew is not None:
+        if active and snap.ring_count > snap.epoch_start:  # the ghost tools: their newest finite position
+            last = gring.read(snap.ring_count - 1, snap.ring_count)[0]
             for s in active:
-                col = gnew[:, GHOST_SLOT[s] + GHOST_INDEX["x_s"]]
-                ok = np.nonzero(np.isfinite(col))[0]
-                if ok.size:
-                    self._ghost_xs[s] = float(col[ok[-1]])
+                x = last[-1, GHOST_SLOT[s] + GHOST_INDEX["x_s"]] if last.shape[0] else np.nan
+                if np.isfinite(x):
+                    self._ghost_xs[s] = float(x)
         row = recent[-1] if recent.shape[0] else None
         dragging = time.monotonic() - self.ui.drag_time < 0.5
         text_due = self._frame % TEXT_EVERY == 0 or p is not self.ui.shown  # indicators follow a change at once
+        if text_due:
+            self._score(snap, active)
         with self.server.atomic():
             self.ui.sync(p)
             self.ui.compare.sync(snap)
@@ -158,6 +148,22 @@ class Demo:
         self._notified = snap.diverged
         self._frame += 1
         self.last_frame_wall = time.perf_counter()
+
+    def _score(self, snap, active: tuple[str, ...]) -> None:
+        """Feed the scores every ring row since the last call (at the text rate: a call costs about the same
+        for 30 rows or 300, so scoring 5x a second instead of 30x is the cheap way)."""
+        if snap.epoch_start != self._epoch:
+            self._epoch, self._score_pos = snap.epoch_start, snap.epoch_start
+            self.scores.reset()
+        new, start = self.runner.ring.read(max(self._score_pos, snap.epoch_start), snap.ring_count)
+        self._score_pos = start + new.shape[0]
+        gnew, gstart = self.runner.ghost_ring.read(start, start + new.shape[0])
+        if gstart != start or gnew.shape[0] != new.shape[0]:
+            gnew = None
+        for s in set(active) - set(self._ghosts_seen):  # (re-)added: scored from now on
+            self.scores.ghosts[s].reset()
+        self._ghosts_seen = active
+        self.scores.update(new, gnew, snap.params, active)
 
     def start(self) -> None:
         self.runner.start()

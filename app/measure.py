@@ -2,15 +2,21 @@
 
     python -m app.measure tab [--duration S]     pacing stats with one headless Chromium tab connected
     python -m app.measure latency [--presses N]  k_p key press -> server -> frame -> updated text in the page
+    python -m app.measure ghosts [--duration S] [--repeats R]
+                                                 CPU of the headless demo: one lane against all seven ghosts on
 
-Uses Debian's Chromium through Playwright, as the browser tests do.
+``tab`` and ``latency`` use Debian's Chromium through Playwright, as the browser tests do.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import statistics
+import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -79,12 +85,39 @@ def latency(presses: int) -> list[dict]:
     return out
 
 
+def ghosts(duration_s: float, repeats: int) -> dict:
+    """CPU (% of one core, sim + UI process) of ``wvc-demo --headless``, the main lane alone and with every
+    structure as a ghost, runs alternated ``repeats`` times each; medians and the relative increase."""
+    runs: dict[str, list[dict]] = {"one lane": [], "all ghosts": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            for label, extra in (("one lane", []), ("all ghosts", ["--ghosts", "all"])):
+                out = os.path.join(tmp, f"{i}-{len(extra)}.json")
+                cmd = [sys.executable, "-m", "app.main", "--headless", "--duration", str(duration_s), "--port", "0",
+                       "--stats-json", out, *extra]  # fmt: skip
+                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                with open(out) as fh:
+                    runs[label].append(json.load(fh))
+    keys = ("cpu_percent", "sim_cpu_percent", "ui_cpu_percent", "lateness_p99_ms", "overruns")
+    med = {label: {k: statistics.median(r[k] for r in rs) for k in keys} for label, rs in runs.items()}
+    one, all_ = med["one lane"]["cpu_percent"], med["all ghosts"]["cpu_percent"]
+    return {"duration_s": duration_s, "repeats": repeats, "median": med,
+            "cpu_runs": {label: [round(r["cpu_percent"], 2) for r in rs] for label, rs in runs.items()},
+            "increase_percent": 100.0 * (all_ - one) / one}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m app.measure", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
     sub.add_parser("tab").add_argument("--duration", type=float, default=30.0)
     sub.add_parser("latency").add_argument("--presses", type=int, default=6)
+    g = sub.add_parser("ghosts")
+    g.add_argument("--duration", type=float, default=30.0)
+    g.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
+    if args.what == "ghosts":
+        print(json.dumps(ghosts(args.duration, args.repeats), indent=1))
+        return 0
     if CHROMIUM is None:
         print("app.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
         return 2

@@ -11,7 +11,7 @@ import viser
 
 from wvc_sim.signals import INDEX
 
-from .geometry import GAIN, tissue_block
+from .geometry import GAIN, tissue_block, tool_mesh
 
 Y_MASTER, Y_SLAVE = -0.55, 0.55
 Z_HANDLE = 0.12  # master handle height at x_m = 0
@@ -100,33 +100,50 @@ class Scene:
                                      shaft_radius=0.008, head_radius=0.02, head_length=0.04)  # fmt: skip
         self._label_key: tuple | None = None
         self._peak = [1e-6, 1e-6]
-        self.ghost_tools: dict[str, tuple] = {}
+        self.ghost_labels: dict[str, viser.LabelHandle] = {}
         self._ghost_shown: dict[str, bool] = {}
 
     def add_ghosts(self, structures, colors: dict[str, str], names: dict[str, str]) -> None:
         """One translucent tool per structure over the same tissue, hidden until that ghost runs; they stand in
-        a row across the tissue (GHOST_DY apart) so they do not hide each other or the main tool."""
+        a row across the tissue (GHOST_DY apart) so they do not hide each other or the main tool. All of them
+        are instances of one batched mesh: a frame moves every ghost with one message."""
         sc = self.server.scene
+        self._ghost_order = tuple(structures)
+        self._ghost_base = np.array([(0.0, Y_SLAVE + GHOST_DY[i % len(GHOST_DY)], 0.0) for i in range(len(structures))],
+                                    dtype=np.float32)  # fmt: skip
+        vertices, faces = tool_mesh()
+        n = len(structures)
+        self.ghost_mesh = sc.add_batched_meshes_simple(
+            "/slave/ghosts", vertices, faces,
+            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32), (n, 1)),
+            batched_positions=self._ghost_base.copy(),
+            batched_scales=np.zeros(n, dtype=np.float32),  # scale 0: not running, not shown
+            batched_colors=np.array([[int(colors[s][j : j + 2], 16) for j in (1, 3, 5)] for s in structures], np.uint8),
+            opacity=0.4, cast_shadow=False, receive_shadow=False,
+        )  # fmt: skip
         for i, s in enumerate(structures):
-            rgb = tuple(int(colors[s][j : j + 2], 16) for j in (1, 3, 5))
-            dy = GHOST_DY[i % len(GHOST_DY)]
-            frame = sc.add_frame(f"/slave/ghosts/{s}", show_axes=False, position=(0.0, Y_SLAVE + dy, 0.0), visible=False)
-            sc.add_cylinder(f"/slave/ghosts/{s}/shaft", radius=0.009, height=0.5, color=rgb, opacity=0.35,
-                            position=(0, 0, 0.27))  # fmt: skip
-            sc.add_icosphere(f"/slave/ghosts/{s}/tip", radius=0.016, color=rgb, opacity=0.45, position=(0, 0, 0.016))
-            sc.add_label(f"/slave/ghosts/{s}/label", names[s], position=(0, 0, 0.56), anchor="bottom-center")
-            self.ghost_tools[s] = (frame, dy)
+            label = sc.add_label(f"/slave/ghost_labels/{s}", names[s], position=tuple(self._ghost_base[i] + (0, 0, 0.6)),
+                                 anchor="bottom-center", visible=False)  # fmt: skip
+            self.ghost_labels[s] = label
             self._ghost_shown[s] = False
 
     def update_ghosts(self, x_s: dict[str, float]) -> None:
         """x_s: the newest finite slave position of each running ghost (a frozen one keeps its last)."""
-        for s, (frame, dy) in self.ghost_tools.items():
-            on = s in x_s
-            if on:
-                frame.position = (0.0, Y_SLAVE + dy, -GAIN * x_s[s])
-            if on != self._ghost_shown[s]:
-                frame.visible = on
-                self._ghost_shown[s] = on
+        if not self.ghost_labels:
+            return
+        shown = tuple(s in x_s for s in self._ghost_order)
+        if any(shown):
+            pos = self._ghost_base.copy()
+            for i, s in enumerate(self._ghost_order):
+                if shown[i]:
+                    pos[i, 2] = -GAIN * x_s[s]
+            self.ghost_mesh.batched_positions = pos
+        if shown != tuple(self._ghost_shown[s] for s in self._ghost_order):
+            self.ghost_mesh.batched_scales = np.array(shown, dtype=np.float32)
+            for s, on in zip(self._ghost_order, shown):
+                if on != self._ghost_shown[s]:
+                    self.ghost_labels[s].visible = on
+                    self._ghost_shown[s] = on
 
     def hand_z(self, hand_x: float) -> float:
         return Z_HANDLE - GAIN * hand_x

@@ -16,6 +16,7 @@ The child ignores SIGINT (the parent decides when to stop) and stops by itself w
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import multiprocessing as mp
 import os
@@ -155,6 +156,8 @@ class ProcessRunner(CommandSender):
             while True:
                 kind, snap, log, stats = self._conn.recv()
                 self.log.extend(log)
+                if snap.params == self.snapshot.params:  # unpickled anew: keep the object, so `is` means unchanged
+                    snap = dataclasses.replace(snap, params=self.snapshot.params)
                 self.snapshot = snap
                 self._running.set()
                 if stats is not None:

@@ -18,6 +18,7 @@ own, bate2011 at b = 600) and the same commands. A ghost added mid-run starts as
 to its structure (plant state kept, channel restarted: what a structure switch does to the main lane); a ghost
 added at step 0 is exactly ``run(ghost_params(p, s))``. Each step writes ``GHOST_SIGNALS`` of every structure's
 slot into ``ghost_ring`` (row r belongs to main ring row r; NaN where a structure is not a ghost or has diverged).
+Ghosts step in chunks of ``GHOST_CHUNK`` steps, and both rings are published together then (``Runner._publish``).
 A diverged ghost freezes; the main lane goes on. Reset resets (and revives) the ghosts too.
 
 Clock and sleep are injected, so tests drive the loop with a fake clock.
@@ -25,8 +26,8 @@ Clock and sleep are injected, so tests drive the loop with a fake clock.
 
 from __future__ import annotations
 
+import array
 import collections
-import copy
 import math
 import sys
 import threading
@@ -37,7 +38,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .params import STRUCTURES, ParamError, Params, check_value
-from .signals import INDEX, NAMES
+from .signals import NAMES
 from .simulate import Lane
 
 # --- commands -----------------------------------------------------------------------------------------
@@ -121,7 +122,8 @@ GHOST_K = len(GHOST_SIGNALS)
 GHOST_WIDTH = GHOST_K * len(STRUCTURES)  # one slot of GHOST_K columns per structure, in STRUCTURES order
 GHOST_SLOT = {s: i * GHOST_K for i, s in enumerate(STRUCTURES)}
 GHOST_INDEX = {name: i for i, name in enumerate(GHOST_SIGNALS)}
-_GHOST_COLS = tuple(INDEX[n] for n in GHOST_SIGNALS)
+GHOST_CHUNK = 10
+"""With ghosts on, the runner steps them (and publishes both rings) every this many steps: 10 ms at 1x."""
 _NAN = float("nan")
 
 
@@ -144,11 +146,7 @@ class Ghosts:
         for s in STRUCTURES:
             if s in structures:
                 g = self.lanes.get(s)
-                if g is None:  # a copy of the main lane switched to s (shares only the read-only f_ext)
-                    g = copy.copy(main)
-                    g.diverged = None
-                    g.set_params(ghost_params(main.p, s), restart_channel=True)
-                lanes[s] = g
+                lanes[s] = g if g is not None else main.fork(ghost_params(main.p, s), GHOST_SIGNALS)
         self.lanes = lanes
         self._slots = [(GHOST_SLOT[s], g) for s, g in lanes.items()]
 
@@ -165,16 +163,15 @@ class Ghosts:
                     g.set_params(ghost_params(main.p, s))
                 g.reset()
 
-    def advance(self, n: int) -> list[list[float]]:
-        """Step every live ghost n steps; n rows of GHOST_WIDTH (NaN outside the live ghosts' slots)."""
-        out = [[_NAN] * GHOST_WIDTH for _ in range(n)]
-        cols, k = _GHOST_COLS, GHOST_K
+    def advance(self, n: int, ring: SignalRing) -> None:
+        """Step every live ghost n steps and write the n rows into ``ring`` (NaN outside live ghosts' slots,
+        and in a ghost's slot from the step it diverged)."""
+        parts = []
         for o, g in self._slots:
-            rows: list = []
-            g.advance(n, rows)
-            for i, row in enumerate(rows):
-                out[i][o : o + k] = [row[c] for c in cols]
-        return out
+            buf = array.array("d")
+            g.advance(n, buf)
+            parts.append((o, np.frombuffer(buf).reshape(-1, GHOST_K)))
+        ring.write_slots(n, parts)
 
     def state(self) -> tuple[tuple[str, str | None], ...]:
         return tuple((s, g.diverged) for s, g in self.lanes.items())
@@ -199,20 +196,21 @@ def replay_session(initial: Params, log: list[tuple[int, Command]], steps: int) 
     """``replay`` with the ghosts: (main rows (n, len(NAMES)), ghost rows (n, GHOST_WIDTH), NaN where no ghost)."""
     lane = Lane(initial)
     ghosts = Ghosts()
-    rows: list = []
-    grows: list = []
+    rows = array.array("d")
+    gring = SignalRing(max(steps, 1), GHOST_WIDTH)
+    n = 0
     for at, cmd in list(log) + [(steps, None)]:
         end = min(at, steps)
-        while len(rows) < end:
-            done = lane.advance(end - len(rows), rows)
+        while n < end:
+            done = lane.advance(end - n, rows)
             if not done:
                 break
-            grows.extend(ghosts.advance(done) if ghosts.lanes else [[_NAN] * GHOST_WIDTH] * done)
+            ghosts.advance(done, gring) if ghosts.lanes else gring.fill(done)
+            n += done
         if cmd is not None:
             apply_to_lane(lane, cmd)
             ghosts.apply(lane, cmd)
-    n = len(rows)
-    return (np.array(rows, dtype=float).reshape(n, len(NAMES)), np.array(grows, dtype=float).reshape(n, GHOST_WIDTH))
+    return np.frombuffer(rows).reshape(n, len(NAMES)).copy(), gring.buf[:n]
 
 
 # --- outputs ------------------------------------------------------------------------------------------
@@ -247,6 +245,19 @@ class SignalRing:
             self.buf[i:] = rows[:cut]
             self.buf[: n - cut] = rows[cut:]
         self._counter[0] += n  # publish after the data is in place
+
+    def write_slots(self, n: int, parts: list[tuple[int, np.ndarray]]) -> None:
+        """Write n rows, NaN but for ``parts``: (first column, rows (m <= n, width)) each, from the first row."""
+        i = self.count % self.capacity
+
+        def at(m: int):
+            return slice(i, i + m) if i + m <= self.capacity else (i + np.arange(m)) % self.capacity
+
+        self.buf[at(n)] = _NAN
+        for o, rows in parts:
+            if rows.shape[0]:
+                self.buf[at(rows.shape[0]), o : o + rows.shape[1]] = rows
+        self._counter[0] += n
 
     def fill(self, n: int, value: float = _NAN) -> None:
         """Write n rows of one value (cheaper than building them)."""
@@ -352,6 +363,8 @@ class Runner(CommandSender):
         self._hist = [0] * _N_BINS
         self._late_max = 0.0
         self._epoch_start = 0
+        self._pending = array.array("d")  # main rows stepped but not yet in the ring (see _publish)
+        self._unpublished = 0
         self._t_start = self._cpu_start = self._t_end = self._cpu_end = None
         self.snapshot = self._make_snapshot()
 
@@ -400,8 +413,8 @@ class Runner(CommandSender):
 
     def run(self) -> None:
         """The loop (blocking). ``start`` runs it in a thread; tests call it directly with a fake clock."""
-        clock, sleep, lane, ring, hist = self._clock, self._sleep, self.lane, self.ring, self._hist
-        ghosts, gring = self.ghosts, self.ghost_ring
+        clock, sleep, lane, hist = self._clock, self._sleep, self.lane, self._hist
+        ghosts, pending = self.ghosts, self._pending
         self._t_start, self._cpu_start = clock(), self._cpu()
         self._anchor(self._t_start)
         since_snap = 0
@@ -429,14 +442,10 @@ class Runner(CommandSender):
                 n = min(due, self.max_catchup)
                 if self.max_steps is not None:
                     n = min(n, self.max_steps - self.steps)
-                rows: list = []
-                done = lane.advance(n, rows)
-                if done:  # ghost rows first: a reader that sees main row r also finds ghost row r
-                    if ghosts.lanes:
-                        gring.write(ghosts.advance(done))
-                    else:
-                        gring.fill(done)
-                ring.write(rows)
+                done = lane.advance(n, pending)
+                self._unpublished += done
+                if not ghosts.lanes or self._unpublished >= GHOST_CHUNK or lane.diverged:
+                    self._publish()
                 for i in range(done):
                     lat = late - i * period
                     if lat < 0.0:
@@ -455,15 +464,32 @@ class Runner(CommandSender):
                     self.snapshot = self._make_snapshot()
                     since_snap = 0
         finally:
+            self._publish()
             self._t_end, self._cpu_end = clock(), self._cpu()
             self.snapshot = self._make_snapshot()
             self.finished.set()
+
+    def _publish(self) -> None:
+        """Step the ghosts up to the main lane and write both rings: ghost rows first, so a reader that sees
+        main row r also finds ghost row r. With ghosts on, this runs every GHOST_CHUNK steps (and before any
+        command, at divergence and at the end): ghosts step in chunks, not one call per ghost per wake."""
+        m = self._unpublished
+        if not m:
+            return
+        if self.ghosts.lanes:
+            self.ghosts.advance(m, self.ghost_ring)
+        else:
+            self.ghost_ring.fill(m)
+        self.ring.write(np.frombuffer(self._pending).reshape(m, len(NAMES)))
+        del self._pending[:]
+        self._unpublished = 0
 
     def _anchor(self, now: float) -> None:
         self._anchor_t, self._anchor_n = now, self.steps
         self._period = self.dt / self._rate
 
     def _drain(self) -> None:
+        self._publish()  # commands apply at a step boundary the ghosts and rings have reached
         while self._queue:
             cmd = self._queue.popleft()
             if isinstance(cmd, Resume) and self.lane.diverged:

@@ -8,21 +8,25 @@ same wave energy limiter), which at zero jitter and loss gives bit-for-bit the c
 
 from __future__ import annotations
 
+import array
+import copy
 import csv
+import operator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from . import channel, metrics, ops, pipeline
+from . import channel, fused, metrics, ops, pipeline
 from .params import ParamError, Params
 from .signals import INDEX, NAMES
 from .structures import REGISTRY
 
 _FS = INDEX["f_s"]
 _FMD = INDEX["f_md"]
-_BLOWUP = 1e12  # |f_md| past this counts as non-finite: the run has blown up
+_BLOWUP = fused.BLOWUP
+_WAVES = ("u_m", "v_m", "u_s", "v_s")
 
 
 def load_trace(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -64,19 +68,40 @@ def divergence_reason(fs: float, fmd: float, limit: float) -> str | None:
     return None
 
 
-def _scalar_tick(p: Params):
-    c = pipeline.coefficients(p)
-    return pipeline.make_tick(c, ops.SCALAR, *REGISTRY[p.structure].laws(c, ops.SCALAR))
-
-
 class Lane:
-    """One simulated set-up stepped in plain Python floats; the offline run and the 1 kHz runner both use it."""
+    """One simulated set-up stepped in plain Python floats; the offline run and the 1 kHz runner both use it.
 
-    def __init__(self, p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None, f_ext: list | None = None):
-        self.p = p
-        self.tick = _scalar_tick(p)
+    Its rows hold ``signals`` (default: all of SIGNALS; they must include f_s and f_md). Over the constant
+    channel it steps with the fused kernel (``wvc_sim.fused``), over the network channel with the tick itself."""
+
+    def __init__(self, p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None, f_ext: list | None = None,
+                 signals: Sequence[str] = NAMES):  # fmt: skip
+        self._set_signals(signals)
+        self._build(p)
         self.f_ext = f_ext if f_ext is not None else trace_samples(p, p.steps, trace)
         self.reset()
+
+    def _set_signals(self, signals: Sequence[str]) -> None:
+        self.signals = tuple(signals)
+        self._pick = None if self.signals == NAMES else operator.itemgetter(*(INDEX[s] for s in self.signals))
+        self._i_fs, self._i_fmd = self.signals.index("f_s"), self.signals.index("f_md")
+
+    def fork(self, p: Params, signals: Sequence[str] | None = None) -> Lane:
+        """A new lane from this one's plant state and step, switched to p with its channel restarted (what a
+        structure switch does to a lane); rows of ``signals`` (default: this lane's)."""
+        g = copy.copy(self)  # shares only the read-only f_ext; rings and network are made anew below
+        g._set_signals(self.signals if signals is None else signals)
+        g.diverged = None
+        g.set_params(p, restart_channel=True)
+        return g
+
+    def _build(self, p: Params) -> None:
+        """The step function of p (waves only if a row holds them) and its fused loop."""
+        self.p = p
+        c = pipeline.coefficients(p)
+        waves = any(s in self.signals for s in _WAVES)
+        self.tick = pipeline.make_tick(c, ops.SCALAR, *REGISTRY[p.structure].laws(c, ops.SCALAR), waves=waves)
+        self._fused = fused.build(self.tick, p.dt, p.force_limit, self.signals)
 
     def reset(self) -> None:
         p = self.p
@@ -102,8 +127,7 @@ class Lane:
         limiter change live: packets in flight keep their arrival ticks, and a switch between the constant
         FIFO and the network channel carries them over (``channel.Net``)."""
         old = self.p
-        self.p = p
-        self.tick = _scalar_tick(p)
+        self._build(p)
         if restart_channel or (old.n_fwd, old.n_back, old.structure) != (p.n_fwd, p.n_back, p.structure):
             self.reset_channel()
             x = list(self.x)
@@ -119,49 +143,24 @@ class Lane:
             self.net.to_rings(self.k, self.k0, self.rings)
             self.net = None
 
-    def advance(self, n: int, rows: list | None = None) -> int:
-        """Run up to n steps, appending each step's row of SIGNALS to ``rows``; stops at divergence.
+    def advance(self, n: int, rows: list | array.array | None = None) -> int:
+        """Run up to n steps, adding each step's row (of ``signals``) to ``rows``; stops at divergence.
 
-        Returns the number of steps run."""
+        ``rows``: a list (gets one tuple per step) or an ``array.array('d')`` (gets the values, row after row:
+        no tuple outlives its step, and ``np.frombuffer`` reads the lot without a copy). Returns the steps run."""
         if self.diverged:
             return 0
+        sink = None if rows is None else rows.extend if isinstance(rows, array.array) else rows.append
         if self.net is not None:
-            return self._advance_net(n, rows)
-        tick = self.tick
-        f1, f2, b1, b2, hm, hs = self.rings
-        nf, nb, nr = len(f1), len(b1), len(hm)
-        k, x, dt, f_ext, limit = self.k, self.x, self.p.dt, self.f_ext, self.p.force_limit
-        n_ext = len(f_ext) if f_ext is not None else 0
-        j = k - self.k0
-        i_f, i_b, i_r = j % nf, j % nb, j % nr
-        append = rows.append if rows is not None else None
-        row = self.last_row
-        done = 0
-        while done < n:
-            fe = f_ext[k] if k < n_ext else (f_ext[-1] if n_ext else 0.0)
-            x, tx, row = tick(x, (f1[i_f], f2[i_f], b1[i_b], b2[i_b], hm[i_r], hs[i_r]), k * dt, fe)
-            f1[i_f], f2[i_f], b1[i_b], b2[i_b], hm[i_r], hs[i_r] = tx
-            if append is not None:
-                append(row)
-            k += 1
-            done += 1
-            i_f += 1
-            i_b += 1
-            i_r += 1
-            if i_f == nf:
-                i_f = 0
-            if i_b == nb:
-                i_b = 0
-            if i_r == nr:
-                i_r = 0
-            fs, fmd = row[_FS], row[_FMD]
-            if not (-limit <= fs <= limit and -_BLOWUP < fmd < _BLOWUP):
-                self.diverged = divergence_reason(fs, fmd, limit) or "diverged"
-                break
-        self.k, self.x, self.last_row = k, x, row
+            return self._advance_net(n, sink)
+        done, self.k, self.x, row, bad = self._fused(n, self.k, self.x, self.rings, self.k0, self.f_ext, sink)
+        if done:
+            self.last_row = row
+        if bad:
+            self.diverged = divergence_reason(row[self._i_fs], row[self._i_fmd], self.p.force_limit) or "diverged"
         return done
 
-    def _advance_net(self, n: int, rows: list | None) -> int:
+    def _advance_net(self, n: int, append) -> int:
         """``advance`` over the network channel (``channel`` module doc): per-packet delay and loss, newest
         packet kept, hold when nothing new, and the wave energy limiter on the primary waves."""
         tick = self.tick
@@ -179,8 +178,8 @@ class Lane:
         o, limit_wave = ops.SCALAR, channel.limit_wave  # the limiter: channel.limit_wave, one source for both paths
         n_ext = len(f_ext) if f_ext is not None else 0
         i_r = (k - self.k0) % nr
-        append = rows.append if rows is not None else None
-        row = self.last_row
+        pick = self._pick
+        row = None
         done = 0
         while done < n:
             fe = f_ext[k] if k < n_ext else (f_ext[-1] if n_ext else 0.0)
@@ -214,7 +213,7 @@ class Lane:
             if a >= 0:
                 barr[a % cap] = k
             if append is not None:
-                append(row)
+                append(row if pick is None else pick(row))
             k += 1
             done += 1
             i_r += 1
@@ -226,7 +225,9 @@ class Lane:
                 break
         F.last, F.v1, F.v2, F.vS, F.rel, F.sent = flast, fv1, fv2, fvS, frel, fsent
         B.last, B.v1, B.v2, B.vS, B.rel, B.sent = blast, bv1, bv2, bvS, brel, bsent
-        self.k, self.x, self.last_row = k, x, row
+        self.k, self.x = k, x
+        if row is not None:
+            self.last_row = row if pick is None else pick(row)
         return done
 
 
@@ -253,9 +254,9 @@ class Trace:
 def run(p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None) -> Trace:
     """Simulate one lane for ``p.duration_s`` (or until it diverges) keeping every signal."""
     lane = Lane(p, trace)
-    rows: list = []
+    rows = array.array("d")
     lane.advance(p.steps, rows)
-    data = np.array(rows, dtype=float).reshape(len(rows), len(NAMES))
+    data = np.frombuffer(rows).reshape(-1, len(NAMES))
     return Trace(p, data, lane.diverged, metrics.from_trace(p, data, lane.diverged))
 
 
