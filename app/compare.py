@@ -28,85 +28,112 @@ _MAIN_COLS = np.array([INDEX[n] for n in GHOST_SIGNALS])
 _XMD, _XSD, _FS, _FMD, _ECH = (GHOST_INDEX[n] for n in ("xm_dot", "xsd_dot", "f_s", "f_md", "E_ch"))
 
 
-class LaneScore:
+class LaneScores:
     """Shifted RMSE (the definitions of ``wvc_sim.metrics``: RMSE_v = rms(xsd_dot(i) - k_p xm_dot(i-N)),
-    RMSE_f = rms(f_md(i) - f_s(i-N))), peak |f_s| and min E_ch of one lane over GHOST_SIGNALS rows, chunk by chunk.
+    RMSE_f = rms(f_md(i) - f_s(i-N))), peak |f_s| and min E_ch of L lanes at once, over rows (n, L, GHOST_K) of
+    GHOST_SIGNALS, chunk by chunk (one set of numpy operations for every lane).
 
-    Rows holding NaN (no ghost there, or a frozen one) break the run: a shifted pair counts only if both rows
-    are finite and no NaN lies between them."""
+    Rows holding NaN (no ghost there, or a frozen one) break a lane's run: a shifted pair counts only if both
+    rows are finite and no NaN lies between them."""
 
-    def __init__(self) -> None:
+    def __init__(self, lanes: int) -> None:
+        self.lanes = lanes
+        self._tail = np.zeros((0, lanes, GHOST_K))
         self.reset()
 
-    def reset(self) -> None:
-        self._tail = np.zeros((0, GHOST_K))
-        self._sv = self._sf = 0.0
-        self._nv = self._nf = 0
-        self.peak = 0.0
-        self.e_min: float | None = None
-        self.rows = 0
+    def reset(self, lane: int | None = None) -> None:
+        """Forget everything, or one lane's history."""
+        if lane is None:
+            L = self.lanes
+            self._tail = np.zeros((0, L, GHOST_K))
+            self.sv, self.sf, self.peak = np.zeros(L), np.zeros(L), np.zeros(L)
+            self.nv, self.nf, self.rows = (np.zeros(L, dtype=np.int64) for _ in range(3))
+            self.e_min = np.full(L, np.inf)
+            return
+        self._tail[:, lane] = np.nan
+        self.sv[lane] = self.sf[lane] = self.peak[lane] = 0.0
+        self.nv[lane] = self.nf[lane] = self.rows[lane] = 0
+        self.e_min[lane] = np.inf
 
     def update(self, rows: np.ndarray, p) -> None:
-        if rows.shape[0] == 0:
+        new = rows.shape[0]
+        if new == 0:
             return
         nf, nb = p.n_fwd, p.n_back
         hist = np.concatenate([self._tail, rows])
-        ok = np.isfinite(hist).all(axis=1)
-        run = np.cumsum(~ok)  # equal run ids: no NaN row between
-        new = rows.shape[0]
-        for n, col_now, col_back, gain, is_v in ((nf, _XSD, _XMD, p.k_p, True), (nb, _FMD, _FS, 1.0, False)):
-            first = max(hist.shape[0] - new, n)
-            if first >= hist.shape[0]:
-                continue
-            now, back = hist[first:], hist[first - n : hist.shape[0] - n]
-            pair = ok[first:] & ok[first - n : hist.shape[0] - n] & (run[first:] == run[first - n : hist.shape[0] - n])
-            e = now[pair, col_now] - gain * back[pair, col_back]
-            if is_v:
-                self._sv += float(e @ e)
-                self._nv += e.size
-            else:
-                self._sf += float(e @ e)
-                self._nf += e.size
-        good = rows[np.isfinite(rows).all(axis=1)]
-        if good.shape[0]:
-            self.peak = max(self.peak, float(np.abs(good[:, _FS]).max()))
-            m = float(good[:, _ECH].min())
-            self.e_min = m if self.e_min is None else min(self.e_min, m)
-            self.rows += good.shape[0]
+        m = hist.shape[0]
+        ok = np.isfinite(hist).all(axis=2)
+        run = np.cumsum(~ok, axis=0)  # equal run ids: no NaN row between
+        with np.errstate(invalid="ignore"):
+            for n, col_now, col_back, gain, is_v in ((nf, _XSD, _XMD, p.k_p, True), (nb, _FMD, _FS, 1.0, False)):
+                first = max(m - new, n)
+                if first >= m:
+                    continue
+                a, b = slice(first, m), slice(first - n, m - n)
+                pair = ok[a] & ok[b] & (run[a] == run[b])
+                e = np.where(pair, hist[a, :, col_now] - gain * hist[b, :, col_back], 0.0)
+                if is_v:
+                    self.sv += (e * e).sum(axis=0)
+                    self.nv += pair.sum(axis=0)
+                else:
+                    self.sf += (e * e).sum(axis=0)
+                    self.nf += pair.sum(axis=0)
+            good = ok[m - new :]
+            self.peak = np.maximum(self.peak, np.where(good, np.abs(rows[:, :, _FS]), 0.0).max(axis=0))
+            self.e_min = np.minimum(self.e_min, np.where(good, rows[:, :, _ECH], np.inf).min(axis=0))
+        self.rows += good.sum(axis=0)
         self._tail = hist[-max(nf, nb, 1) :]
+
+
+class LaneScore:
+    """One lane of a ``LaneScores``: its shifted RMSE of velocity and force, peak force, energy generated."""
+
+    def __init__(self, scores: LaneScores, lane: int) -> None:
+        self._s, self._i = scores, lane
+
+    def reset(self) -> None:
+        self._s.reset(self._i)
+
+    @property
+    def rows(self) -> int:
+        return int(self._s.rows[self._i])
+
+    @property
+    def peak(self) -> float:
+        return float(self._s.peak[self._i])
 
     @property
     def velocity(self) -> float | None:
-        return (self._sv / self._nv) ** 0.5 if self._nv else None
+        s, i = self._s, self._i
+        return float(s.sv[i] / s.nv[i]) ** 0.5 if s.nv[i] else None
 
     @property
     def force(self) -> float | None:
-        return (self._sf / self._nf) ** 0.5 if self._nf else None
+        s, i = self._s, self._i
+        return float(s.sf[i] / s.nf[i]) ** 0.5 if s.nf[i] else None
 
     @property
     def generated(self) -> float | None:
-        return None if self.e_min is None else max(0.0, -self.e_min)
+        e = self._s.e_min[self._i]
+        return None if not np.isfinite(e) else max(0.0, -float(e))
 
 
 class Scores:
     """The main lane and every structure's ghost slot, fed from the rings by the publisher."""
 
     def __init__(self) -> None:
-        self.main = LaneScore()
-        self.ghosts = {s: LaneScore() for s in STRUCTURES}
+        self._main, self._ghosts = LaneScores(1), LaneScores(len(STRUCTURES))
+        self.main = LaneScore(self._main, 0)
+        self.ghosts = {s: LaneScore(self._ghosts, GHOST_SLOT[s] // GHOST_K) for s in STRUCTURES}
 
     def reset(self) -> None:
-        self.main.reset()
-        for g in self.ghosts.values():
-            g.reset()
+        self._main.reset()
+        self._ghosts.reset()
 
     def update(self, rows: np.ndarray, ghost_rows: np.ndarray | None, p, active) -> None:
-        self.main.update(rows[:, _MAIN_COLS], p)
-        if ghost_rows is None:
-            return
-        for s in active:
-            o = GHOST_SLOT[s]
-            self.ghosts[s].update(ghost_rows[:, o : o + GHOST_K], p)
+        self._main.update(rows[:, None, _MAIN_COLS], p)
+        if ghost_rows is not None and active:
+            self._ghosts.update(ghost_rows.reshape(ghost_rows.shape[0], len(STRUCTURES), GHOST_K), p)
 
 
 def _f(v: float | None, fmt: str = ".3g") -> str:

@@ -26,7 +26,7 @@ from wvc_sim.recording import RecordingError
 from wvc_sim.structures import LABELS
 
 from .compare import COLORS, SHORT, Scores
-from .plots import MAX_POINTS
+from .plots import GHOST_PLOTTED, MAX_POINTS, PlotWindow
 from .scene import Scene
 from .ui import Ui
 
@@ -67,6 +67,7 @@ class Demo:
         self.scene = Scene(self.server)
         self.ui = Ui(self.server, self.runner, self.scene, recordings_dir)
         self.scores = Scores()
+        self.window = PlotWindow()
         self.scene.add_ghosts(STRUCTURES, COLORS, SHORT)
         self._ghost_xs: dict[str, float] = {}
         self._ghosts_seen: tuple[str, ...] = ()
@@ -131,11 +132,10 @@ class Demo:
                 n = round(WINDOW_S / p.dt)
                 step = -(-n // MAX_POINTS)
                 a, b = max(snap.epoch_start, snap.ring_count - n), snap.ring_count
-                window, _ = ring.read(a, b, step)
+                window, gwin = self.window.update(ring, gring, a, b, step)
                 ok = np.isfinite(window).all(axis=1)
-                gwin = gring.read(a, b, step)[0] if active else None
-                gwin = gwin[ok] if gwin is not None and gwin.shape[0] == ok.size else None
-                self.ui.plots.update(window[ok], p, gwin, active, COLORS, SHORT)
+                series = {g: {sig: gwin[ok, GHOST_SLOT[g] + GHOST_INDEX[sig]] for sig in GHOST_PLOTTED} for g in active}
+                self.ui.plots.update(window[ok], p, series, COLORS, SHORT)
             if text_due:
                 self.ui.compare.refresh(self.scores, snap)
                 self.ui.refresh(snap, row)

@@ -2,8 +2,8 @@
 
     python -m app.measure tab [--duration S]     pacing stats with one headless Chromium tab connected
     python -m app.measure latency [--presses N]  k_p key press -> server -> frame -> updated text in the page
-    python -m app.measure ghosts [--duration S] [--repeats R]
-                                                 CPU of the headless demo: one lane against all seven ghosts on
+    python -m app.measure ghosts [--phase S] [--pairs N]
+                                                 CPU of the live demo: one lane against all seven ghosts on
 
 ``tab`` and ``latency`` use Debian's Chromium through Playwright, as the browser tests do.
 """
@@ -12,15 +12,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 
 from .browser import CHROMIUM, browser_page, by_id
+from wvc_sim.params import STRUCTURES
+
 from .main import DEFAULT, Demo
 
 
@@ -85,25 +84,50 @@ def latency(presses: int) -> list[dict]:
     return out
 
 
-def ghosts(duration_s: float, repeats: int) -> dict:
-    """CPU (% of one core, sim + UI process) of ``wvc-demo --headless``, the main lane alone and with every
-    structure as a ghost, runs alternated ``repeats`` times each; medians and the relative increase."""
-    runs: dict[str, list[dict]] = {"one lane": [], "all ghosts": []}
-    with tempfile.TemporaryDirectory() as tmp:
-        for i in range(repeats):
-            for label, extra in (("one lane", []), ("all ghosts", ["--ghosts", "all"])):
-                out = os.path.join(tmp, f"{i}-{len(extra)}.json")
-                cmd = [sys.executable, "-m", "app.main", "--headless", "--duration", str(duration_s), "--port", "0",
-                       "--stats-json", out, *extra]  # fmt: skip
-                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                with open(out) as fh:
-                    runs[label].append(json.load(fh))
-    keys = ("cpu_percent", "sim_cpu_percent", "ui_cpu_percent", "lateness_p99_ms", "overruns")
-    med = {label: {k: statistics.median(r[k] for r in rs) for k in keys} for label, rs in runs.items()}
-    one, all_ = med["one lane"]["cpu_percent"], med["all ghosts"]["cpu_percent"]
-    return {"duration_s": duration_s, "repeats": repeats, "median": med,
-            "cpu_runs": {label: [round(r["cpu_percent"], 2) for r in rs] for label, rs in runs.items()},
-            "increase_percent": 100.0 * (all_ - one) / one}  # fmt: skip
+def ghosts(phase_s: float, pairs: int) -> dict:
+    """CPU (% of one core, sim process + UI process) of the live demo with no client, alternating phases of
+    the main lane alone and with all seven structures as ghosts, ``pairs`` times, in the same two processes
+    (a run-to-run spread of about +-2 points on this VM would otherwise swamp the difference). Each phase is
+    measured after 1 s of settling; a ghost re-added in a later phase starts anew (direct never diverges)."""
+    import psutil
+
+    demo = Demo(port=0)
+    demo.start()
+    stop = threading.Event()
+    th = threading.Thread(target=demo.publish, args=(stop.is_set,), daemon=True)
+    th.start()
+    procs = [psutil.Process(), psutil.Process(demo.runner._proc.pid)]
+
+    def cpu() -> list[float]:
+        return [sum(p.cpu_times()[:2]) for p in procs]
+
+    phases: dict[str, list[list[float]]] = {"one lane": [], "all ghosts": []}
+    try:
+        for _ in range(pairs):
+            for label, chosen in (("one lane", ()), ("all ghosts", STRUCTURES)):
+                demo.runner.set_ghosts(chosen)
+                time.sleep(1.0)
+                c0, t0 = cpu(), time.perf_counter()
+                time.sleep(phase_s)
+                c1, t1 = cpu(), time.perf_counter()
+                phases[label].append([100.0 * (b - a) / (t1 - t0) for a, b in zip(c0, c1)])
+        stats = demo.runner.stats()
+    finally:
+        stop.set()
+        th.join(5)
+        demo.close()
+    total = {k: [sum(v) for v in vs] for k, vs in phases.items()}
+    inc = [100.0 * (g - o) / o for o, g in zip(total["one lane"], total["all ghosts"])]
+    return {
+        "phase_s": phase_s, "pairs": pairs,
+        "cpu_percent": {k: [round(x, 2) for x in v] for k, v in total.items()},
+        "ui_cpu_percent": {k: [round(x[0], 2) for x in v] for k, v in phases.items()},
+        "sim_cpu_percent": {k: [round(x[1], 2) for x in v] for k, v in phases.items()},
+        "increase_percent_per_pair": [round(x, 1) for x in inc],
+        "increase_percent_median": statistics.median(inc),
+        "increase_percent_of_means": 100.0 * (statistics.mean(total["all ghosts"]) / statistics.mean(total["one lane"]) - 1),
+        "lateness_p99_ms": stats["lateness_p99_ms"], "overruns": stats["overruns"],
+    }  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,11 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("tab").add_argument("--duration", type=float, default=30.0)
     sub.add_parser("latency").add_argument("--presses", type=int, default=6)
     g = sub.add_parser("ghosts")
-    g.add_argument("--duration", type=float, default=30.0)
-    g.add_argument("--repeats", type=int, default=3)
+    g.add_argument("--phase", type=float, default=10.0, help="seconds measured per phase")
+    g.add_argument("--pairs", type=int, default=6, help="phases of each kind, alternated")
     args = ap.parse_args(argv)
     if args.what == "ghosts":
-        print(json.dumps(ghosts(args.duration, args.repeats), indent=1))
+        print(json.dumps(ghosts(args.phase, args.pairs), indent=1))
         return 0
     if CHROMIUM is None:
         print("app.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)

@@ -10,7 +10,6 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT
 from wvc_sim.signals import INDEX
 
 MAX_POINTS = 1000
@@ -51,6 +50,7 @@ PLOTS = (
 
 GHOST_SERIES = {1: ("xsd_dot", "ẋsd/k_p"), 2: ("f_s", "f_s")}
 """Plot index -> (ghost signal, label): one extra series per ghost lane (the velocity plot divides by k_p)."""
+GHOST_PLOTTED = tuple(sig for sig, _ in GHOST_SERIES.values())
 
 
 def _filled(y: np.ndarray) -> np.ndarray:
@@ -67,6 +67,43 @@ def _filled(y: np.ndarray) -> np.ndarray:
     first = int(np.argmax(ok))
     out[:first] = y[first]
     return out
+
+
+class PlotWindow:
+    """What the plots show: the last n ring rows, every ``step``-th by step index plus the newest, kept here
+    from each update's new rows (a short contiguous read of both rings) instead of gathering ~MAX_POINTS rows
+    spread over megabytes of ring at every plot frame (cache misses, most of it)."""
+
+    def __init__(self) -> None:
+        self.step, self.fed = 0, 0
+        self.idx = np.zeros(0, dtype=np.int64)
+        self.rows = self.grows = None
+
+    def update(self, ring, gring, first: int, end: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows [first, end) of ``ring`` (main) and ``gring`` (ghosts), decimated: (rows, ghost rows)."""
+        if step != self.step or self.rows is None:
+            self.step, self.fed = step, first
+            self.idx, self.rows, self.grows, self.newest = np.zeros(0, dtype=np.int64), None, None, (-1, None, None)
+        new, a = ring.read(max(self.fed, first), end)
+        gnew, ga = gring.read(a, a + new.shape[0])
+        if ga != a or gnew.shape[0] != new.shape[0]:  # lapped between the reads: no ghost values for these
+            gnew = np.full((new.shape[0], gring.buf.shape[1]), np.nan)
+        idx = np.arange(a, a + new.shape[0])
+        take = idx % step == 0
+        if self.rows is None:
+            self.rows, self.grows = new[:0], gnew[:0]
+        keep = self.idx >= first
+        self.idx = np.concatenate([self.idx[keep], idx[take]])
+        self.rows = np.concatenate([self.rows[keep], new[take]])
+        self.grows = np.concatenate([self.grows[keep], gnew[take]])
+        self.fed = max(self.fed, a + new.shape[0])
+        if new.shape[0]:
+            self.newest = (a + new.shape[0] - 1, new[-1:], gnew[-1:])
+        rows, grows = self.rows, self.grows
+        i, row, grow = self.newest
+        if i >= first and i % step:  # the newest row always shows
+            rows, grows = np.concatenate([rows, row]), np.concatenate([grows, grow])
+        return rows, grows
 
 
 class Plots:
@@ -88,16 +125,16 @@ class Plots:
         self.readout = gui.add_markdown("")
         self._ghosts: tuple[str, ...] = ()
 
-    def update(self, rows: np.ndarray, p, ghost_rows: np.ndarray | None = None, ghosts: tuple[str, ...] = (),
+    def update(self, rows: np.ndarray, p, ghost_series: dict[str, dict[str, np.ndarray]] | None = None,
                colors: dict[str, str] | None = None, names: dict[str, str] | None = None) -> None:  # fmt: skip
-        """rows: the window to show, decimated to <= MAX_POINTS (finite, oldest first); ghost_rows: the ghost
-        ring's rows of the same steps, for the ghost lanes ``ghosts``."""
+        """rows: the window to show, decimated to <= MAX_POINTS (finite, oldest first); ghost_series: per ghost
+        lane, its GHOST_PLOTTED signals at the same steps."""
         if rows.shape[0] == 0:
             return
         r = rows
         t = r[:, _C["t"]]
-        if ghost_rows is None or ghost_rows.shape[0] != r.shape[0]:
-            ghosts = ()
+        ghost_series = {g: v for g, v in (ghost_series or {}).items() if v[GHOST_PLOTTED[0]].shape[0] == r.shape[0]}
+        ghosts = tuple(ghost_series)
         relabel = ghosts != self._ghosts
         for i, (h, (_, series, cols)) in enumerate(zip(self.handles, PLOTS)):
             ys = [np.asarray(c, dtype=np.float64) for c in cols(r, p)]
@@ -106,7 +143,7 @@ class Plots:
                 sig, label = extra
                 gain = 1.0 / p.k_p if sig == "xsd_dot" else 1.0
                 for g in ghosts:
-                    ys.append(_filled(gain * ghost_rows[:, GHOST_SLOT[g] + GHOST_INDEX[sig]]))
+                    ys.append(_filled(gain * ghost_series[g][sig]))
                 if relabel:
                     h.series = (uplot.Series(label="t [s]"), *series, *(
                         _series(f"{label} {(names or {}).get(g, g)}", (colors or {}).get(g, _GREY), (4.0, 3.0))

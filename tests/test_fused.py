@@ -21,7 +21,7 @@ SETUPS = {
 }
 
 
-def reference(p: Params, steps: int):
+def reference(p: Params, steps: int, f_ext: list | None = None):
     """The tick stepped the plain way over the six FIFO rings: rows and the divergence reason."""
     from wvc_sim.structures import REGISTRY
 
@@ -32,7 +32,8 @@ def reference(p: Params, steps: int):
     x, rows = pipeline.initial_state(p), []
     for k in range(steps):
         idx = (k % nf, k % nf, k % nb, k % nb, k % (nf + nb), k % (nf + nb))
-        x, tx, row = tick(x, tuple(r[i] for r, i in zip(rings, idx)), k * p.dt, 0.0)
+        fe = 0.0 if f_ext is None else f_ext[min(k, len(f_ext) - 1)]
+        x, tx, row = tick(x, tuple(r[i] for r, i in zip(rings, idx)), k * p.dt, fe)
         for r, i, v in zip(rings, idx, tx):
             r[i] = v
         rows.append(row)
@@ -57,6 +58,18 @@ def test_fused_lane_is_the_tick_bit_for_bit(structure, setup):
     cols = [INDEX[s] for s in GHOST_SIGNALS]
     assert np.array_equal(np.array(grows), np.array(ref, dtype=float)[:, cols], equal_nan=True)
     assert ghost.x == lane.x and ghost.last_row == tuple(lane.last_row[c] for c in cols)
+
+
+@pytest.mark.parametrize("structure", ["wvc", "ye2010_trajectory"])
+def test_fused_lane_with_a_tabulated_force(structure):
+    """A lane with an operator trace reads it (held at its last value past the end); one without reads 0."""
+    p = Params(structure=structure, duration_s=2.0, amplitude=0.0)
+    f_ext = list(np.sin(np.arange(1500) * 0.01) * 2.0)
+    ref, _ = reference(p, p.steps, f_ext)
+    lane, rows = Lane(p, f_ext=f_ext), []
+    lane.advance(p.steps, rows)
+    assert np.array_equal(np.array(rows), np.array(ref, dtype=float))
+    assert np.any(np.array(rows)[:, INDEX["f_h"]] != 0.0)
 
 
 def test_fused_lane_stops_at_the_diverging_step():

@@ -205,12 +205,13 @@ def _factory({consts}):
         _done = 0
         _bad = False
         _row = None
+        {f_ext} = 0.0
         while _done < _n:
             {t} = _k * _dt
-            {f_ext} = _f_ext[_k] if _k < _n_ext else (_f_ext[-1] if _n_ext else 0.0)
-            {rx}, = _f1[_i_f], _f2[_i_f], _b1[_i_b], _b2[_i_b], _hm[_i_r], _hs[_i_r]
+            {f_ext_line}
+            {rx_line}
             # --- tick ---
-            _f1[_i_f], _f2[_i_f], _b1[_i_b], _b2[_i_b], _hm[_i_r], _hs[_i_r] = {tx}
+            {tx_line}
             if _append is not None:
                 _append(_row)
             _k += 1
@@ -234,7 +235,7 @@ def _factory({consts}):
 
 
 
-def _generate(tick: Callable, signals: tuple[str, ...], params: list[str]) -> Callable:
+def _generate(tick: Callable, signals: tuple[str, ...], f_ext: bool, params: list[str]) -> Callable:
     """Compile the fused loop of ``tick``: ``_factory(*params, _dt, _limit, _BLOWUP) -> advance``."""
     fdef = parse_function(tick)
     x_arg, rx_arg, t_arg, f_arg = (a.arg for a in fdef.args.args)
@@ -271,10 +272,24 @@ def _generate(tick: Callable, signals: tuple[str, ...], params: list[str]) -> Ca
     if {fs, fmd} & after_row:
         raise TypeError("tick: f_s and f_md must not change after the row is built (the divergence check reads them)")
     stmts = _prune(stmts, {*state, *tx, "_row", fs, fmd})
+    # Channel slots: skip the write of a packet that is the received one unchanged (a history the law keeps) or
+    # always 0.0 (a slot the structure does not use: its ring stays all zeros from the channel's restart), and
+    # the read of a packet nobody uses.
+    assigned = set().union(*(_writes(s) for s in stmts))
+    reads = set().union(*(_reads(s) for s in stmts))
+    zero = {s.targets[0].id for s in stmts if isinstance(s, ast.Assign) and isinstance(s.targets[0], ast.Name)
+            and isinstance(s.value, ast.Constant) and s.value.value == 0.0}  # fmt: skip
+    zero = {n for n in zero if sum(n in _writes(s) for s in stmts) == 1}
+    write = [i for i in range(6) if not ((tx[i] == rx[i] and rx[i] not in assigned) or tx[i] in zero)]
+    read = [i for i in range(6) if rx[i] in reads or (i in write and tx[i] == rx[i])]
+    slot = ("_f1[_i_f]", "_f2[_i_f]", "_b1[_i_b]", "_b2[_i_b]", "_hm[_i_r]", "_hs[_i_r]")
     src = _LOOP.format(
         consts=", ".join([*params, "_dt", "_limit", "_BLOWUP"]),
         defaults=", ".join(f"{n}={n}" for n in [*params, "_dt", "_limit", "_BLOWUP"]),
-        state=", ".join(state), t=t_arg, f_ext=f_arg, rx=", ".join(rx), tx=", ".join(tx),
+        state=", ".join(state), t=t_arg, f_ext=f_arg,
+        f_ext_line=f"{f_arg} = _f_ext[_k] if _k < _n_ext else (_f_ext[-1] if _n_ext else 0.0)" if f_ext else "pass",
+        rx_line="; ".join(f"{rx[i]} = {slot[i]}" for i in read) or "pass",
+        tx_line="; ".join(f"{slot[i]} = {tx[i]}" for i in write) or "pass",
         fs=fs, fmd=fmd,
     )  # fmt: skip
     marker = " " * 12 + "# --- tick ---"
@@ -287,13 +302,14 @@ def _generate(tick: Callable, signals: tuple[str, ...], params: list[str]) -> Ca
     return factory
 
 
-def build(tick: Callable, dt: float, limit: float, signals: Sequence[str] = NAMES) -> Callable:
+def build(tick: Callable, dt: float, limit: float, signals: Sequence[str] = NAMES, f_ext: bool = False) -> Callable:
     """The fused loop of ``tick`` (``pipeline.make_tick`` over ``ops.SCALAR``), its rows holding ``signals``.
 
     Returns ``advance(n, k, x, rings, k0, f_ext, append) -> (done, k, x, last_row, diverged)``: up to n steps
     from step k with state x over the six FIFO rings (index origin k0), calling ``append(row)`` per step if
     given, and stopping after a step whose |f_s| passes ``limit`` or f_md is not finite (``diverged`` True).
-    Compiled once per tick, laws and switch settings; the numbers are bound per call of ``build``."""
+    The operator's tabulated force ``f_ext`` (a list) is read only if ``f_ext`` is set here (else it is 0).
+    Compiled once per tick, laws, switch settings and f_ext; the numbers are bound per call of ``build``."""
     tree = _tree(tick)
     flags, bound = [], {}
     for fn, prefix in tree:
@@ -303,8 +319,8 @@ def build(tick: Callable, dt: float, limit: float, signals: Sequence[str] = NAME
             elif not any(value is f for f, _ in tree):
                 bound[prefix + name] = value
     signals = tuple(signals)
-    key = (tuple(fn.__code__ for fn, _ in tree), tuple(flags), signals)
+    key = (tuple(fn.__code__ for fn, _ in tree), tuple(flags), signals, f_ext)
     factory = _CACHE.get(key)
     if factory is None:
-        factory = _CACHE[key] = _generate(tick, signals, sorted(bound))
+        factory = _CACHE[key] = _generate(tick, signals, f_ext, sorted(bound))
     return factory(**bound, _dt=dt, _limit=limit, _BLOWUP=BLOWUP)

@@ -52,9 +52,23 @@ def _raise_priority() -> str:
         return "default"
 
 
+def _pin() -> int | None:
+    """With two or more CPUs, keep the sim on the last one (others stay free for the UI and the browser):
+    no migrations between cores, so its caches stay warm and its step time steady. Returns the CPU or None."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) < 2:
+            return None
+        os.sched_setaffinity(0, {cpus[-1]})
+        return cpus[-1]
+    except (OSError, AttributeError):
+        return None
+
+
 def _child(conn, params: Params, shm_name: str, capacity: int, kwargs: dict) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _raise_priority()
+    _pin()
     gc.freeze()  # everything imported so far is permanent: a full collection never walks it mid-session
     shm = shared_memory.SharedMemory(name=shm_name)
     ring, ghost_ring = _shared_rings(shm, capacity)

@@ -122,8 +122,9 @@ GHOST_K = len(GHOST_SIGNALS)
 GHOST_WIDTH = GHOST_K * len(STRUCTURES)  # one slot of GHOST_K columns per structure, in STRUCTURES order
 GHOST_SLOT = {s: i * GHOST_K for i, s in enumerate(STRUCTURES)}
 GHOST_INDEX = {name: i for i, name in enumerate(GHOST_SIGNALS)}
-GHOST_CHUNK = 10
-"""With ghosts on, the runner steps them (and publishes both rings) every this many steps: 10 ms at 1x."""
+GHOST_CHUNK = 20
+"""With ghosts on, the runner steps them (and publishes both rings) every this many steps: 20 ms at 1x
+(a frame is 33 ms); a call per ghost per 1 ms wake would cost more than the ghosts' physics."""
 _NAN = float("nan")
 
 
@@ -271,7 +272,7 @@ class SignalRing:
 
     def read(self, start: int, end: int | None = None, step: int = 1) -> tuple[np.ndarray, int]:
         """Copy of rows [start, end) (end defaults to the current count), clipped to what is still held;
-        with ``step`` > 1 every step-th row, the newest always included (a decimated window costs little).
+        with ``step`` > 1 every step-th row, the newest always included.
 
         Returns (rows, index of the first returned row)."""
         end = self.count if end is None else min(end, self.count)

@@ -77,8 +77,8 @@ class Lane:
     def __init__(self, p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None, f_ext: list | None = None,
                  signals: Sequence[str] = NAMES):  # fmt: skip
         self._set_signals(signals)
-        self._build(p)
         self.f_ext = f_ext if f_ext is not None else trace_samples(p, p.steps, trace)
+        self._build(p)
         self.reset()
 
     def _set_signals(self, signals: Sequence[str]) -> None:
@@ -101,7 +101,7 @@ class Lane:
         c = pipeline.coefficients(p)
         waves = any(s in self.signals for s in _WAVES)
         self.tick = pipeline.make_tick(c, ops.SCALAR, *REGISTRY[p.structure].laws(c, ops.SCALAR), waves=waves)
-        self._fused = fused.build(self.tick, p.dt, p.force_limit, self.signals)
+        self._fused = fused.build(self.tick, p.dt, p.force_limit, self.signals, self.f_ext is not None)
 
     def reset(self) -> None:
         p = self.p

@@ -1,0 +1,56 @@
+"""The live comparison table's scores (app.compare): chunk by chunk over the rings, they equal wvc_sim.metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.compare import Scores
+from wvc_sim import Params, run
+from wvc_sim.realtime import GHOST_SIGNALS, GHOST_SLOT, GHOST_WIDTH, ghost_params
+from wvc_sim.signals import INDEX
+
+
+def ghost_block(runs: dict, n: int) -> np.ndarray:
+    """Ghost-ring rows for these structures' runs (NaN elsewhere, and after a run stopped)."""
+    g = np.full((n, GHOST_WIDTH), np.nan)
+    for s, tr in runs.items():
+        m = min(n, tr.steps)
+        g[:m, GHOST_SLOT[s] : GHOST_SLOT[s] + len(GHOST_SIGNALS)] = tr.data[:m, [INDEX[c] for c in GHOST_SIGNALS]]
+    return g
+
+
+def test_scores_chunk_by_chunk_equal_the_run_metrics():
+    p = Params(structure="wvc", k_p=0.5, k_f=2.0, duration_s=30.0)
+    main = run(p)
+    ghosts = {s: run(ghost_params(p, s)) for s in ("wvt", "tdpa", "direct")}
+    n = p.steps
+    g = ghost_block(ghosts, n)
+    sc = Scores()
+    for a in range(0, n, 977):  # uneven chunks, some shorter than the delay
+        sc.update(main.data[a : a + 977], g[a : a + 977], p, tuple(ghosts))
+    for lane, tr in [(sc.main, main), *((sc.ghosts[s], tr) for s, tr in ghosts.items())]:
+        m = tr.metrics
+        assert lane.velocity == pytest.approx(m["rmse_velocity"], rel=1e-9)
+        assert lane.force == pytest.approx(m["rmse_force"], rel=1e-9)
+        assert lane.peak == pytest.approx(np.abs(tr["f_s"]).max(), rel=1e-12)
+        assert lane.generated == pytest.approx(max(0.0, -tr["E_ch"].min()), abs=1e-12)
+        assert lane.rows == tr.steps
+    assert ghosts["direct"].diverged and sc.ghosts["direct"].rows < n  # frozen: its NaN rows do not count
+    assert sc.ghosts["wvc"].velocity is None and sc.ghosts["wvc"].generated is None  # never a ghost here
+
+
+def test_resetting_one_ghost_keeps_the_others():
+    p = Params(structure="wvc", duration_s=4.0)
+    ghosts = {s: run(ghost_params(p, s)) for s in ("wvt", "bate2011")}
+    main, g = run(p), ghost_block(ghosts, p.steps)
+    sc = Scores()
+    half = p.steps // 2
+    sc.update(main.data[:half], g[:half], p, tuple(ghosts))
+    wvt = sc.ghosts["wvt"].velocity
+    sc.ghosts["bate2011"].reset()
+    assert sc.ghosts["bate2011"].rows == 0 and sc.ghosts["bate2011"].velocity is None
+    assert sc.ghosts["wvt"].velocity == wvt
+    sc.update(main.data[half:], g[half:], p, tuple(ghosts))
+    assert sc.ghosts["bate2011"].rows == p.steps - half
+    assert sc.ghosts["wvt"].velocity == pytest.approx(ghosts["wvt"].metrics["rmse_velocity"], rel=1e-9)
