@@ -15,6 +15,7 @@ import time
 import numpy as np
 import viser
 
+from wvc_sim.metrics import shift_steps
 from wvc_sim.params import STRUCTURES, ParamError
 from wvc_sim.realtime import GHOST_INDEX, GHOST_K, GHOST_SIGNALS, GHOST_SLOT, PAPER_B
 from wvc_sim.signals import INDEX
@@ -59,7 +60,7 @@ class LaneScores:
         new = rows.shape[0]
         if new == 0:
             return
-        nf, nb = p.n_fwd, p.n_back
+        nf, nb = shift_steps(p)
         hist = np.concatenate([self._tail, rows])
         m = hist.shape[0]
         ok = np.isfinite(hist).all(axis=2)

@@ -161,6 +161,7 @@ class Ui:
         handle.on_update(on_update)
 
     def _submit(self, client, handle, changes: dict[str, Any]) -> bool:
+        before = self.runner.snapshot.params  # read first: the sim may apply the change before the next line
         try:
             self.runner.set_params(**changes)
         except ParamError as e:
@@ -168,8 +169,8 @@ class Ui:
             return False
         if "amplitude" in changes and changes["amplitude"] > 0:
             self._sine_amp = changes["amplitude"]
-        p = self.runner.snapshot.params
-        restart = [k for k in ("structure", "delay_s") if k in changes and changes[k] != getattr(p, k)]
+        p = before.replace(**changes)
+        restart = [k for k in ("structure", "delay_s") if k in changes and changes[k] != getattr(before, k)]
         if restart and client is not None:
             client.add_notification(
                 "Channel restarted",
@@ -179,7 +180,7 @@ class Ui:
                 color="blue",
             )
         if client is not None:
-            for note in condition_notes(p.replace(**changes)):
+            for note in condition_notes(p):
                 if note.startswith("warning") and ("k_p" in changes or "k_f" in changes):
                     client.add_notification("Passivity condition fails", note, auto_close_seconds=6.0, color="yellow")
         return True

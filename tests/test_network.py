@@ -87,6 +87,25 @@ def test_shipped_zigbee_trace_has_rtt_135ms_below_1ms_variation():
     assert set(np.unique(arr)) <= {67, 68}
 
 
+def test_metrics_shift_by_the_delay_traces_mean_delay_not_delay_s():
+    """With a recorded trace the nominal delay_s is not the delay: the shifted RMSE uses the trace's mean."""
+    from wvc_sim.metrics import shift_steps
+
+    p = Params(structure="wvc", delay_trace="zigbee_rtt135.csv", duration_s=8.0)  # delay_s stays 0.2 s
+    nf, nb = shift_steps(p)
+    assert nf in (67, 68) and nb in (67, 68) and p.n_fwd == 200
+    tr = run(p)
+    v, vsd = tr["xm_dot"], tr["xsd_dot"]
+    want = np.sqrt(np.mean((vsd[nf:] - p.k_p * v[:-nf]) ** 2))
+    assert tr.metrics["rmse_velocity"] == pytest.approx(want, rel=1e-12)
+    wrong = np.sqrt(np.mean((vsd[200:] - p.k_p * v[:-200]) ** 2))
+    assert want < 0.5 * wrong  # the nominal shift would misread the tracking
+    batch = run_batch([p, p.replace(reg_beta=0.5)])
+    assert batch.metrics["rmse_velocity"][0] == pytest.approx(want, rel=1e-9)
+    with pytest.raises(ParamError, match="delay shift"):
+        run_batch([p, p.replace(delay_trace="")])
+
+
 def test_reordering_keeps_newest_and_holds():
     """Direct structure forwards x'_m_dot: with loss and heavy jitter the slave's x_sd_dot is always a value the
     master sent, never older than one already used, held between arrivals."""

@@ -2,6 +2,7 @@
 
 RMSE_v = rms(xsd_dot(i) - k_p xm_dot(i-N)),  RMSE_x = rms(x_sd(i) - k_p x_m(i-N)),  RMSE_f = rms(f_md(i) - f_s(i-N))
 over i >= N (the paper prints (i-1), a typo for the one-trip shift; N forward for motion, backward for force).
+With a recorded delay trace, N is the trace's mean delay each way (``shift_steps``), not the nominal delay_s.
 Achieved scales (Table 4): per-sample ratios xsd_dot(i)/xm_dot(i-N) and f'_md(i)/f_s(i-N), averaged with
 weights den^2 so that zero crossings of the denominator do not dominate (the paper does not say how it
 treats them): mean = sum(num den)/sum(den^2), std^2 = sum((num - mean den)^2)/sum(den^2), computed about the
@@ -18,6 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .channel import trace_steps
 from .params import Params
 from .signals import INDEX
 
@@ -70,9 +72,18 @@ def _py(v):
     return v if isinstance(v, int) or math.isfinite(v) else None
 
 
+def shift_steps(p: Params) -> tuple[int, int]:
+    """The one-trip shifts N (forward, backward) of the shifted RMSE and the achieved scales: the nominal
+    delays, or with a delay trace its mean delays rounded to steps (jitter and loss keep the nominal)."""
+    if not p.delay_trace:
+        return p.n_fwd, p.n_back
+    tf, tb = trace_steps(p.delay_trace, p.dt)
+    return max(1, round(sum(tf) / len(tf))), max(1, round(sum(tb) / len(tb)))
+
+
 def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
     """Figures of one lane from its full trace (rows up to and including a divergence)."""
-    nf, nb, n = p.n_fwd, p.n_back, data.shape[0]
+    (nf, nb), n = shift_steps(p), data.shape[0]
     v, x, xsdd, xsd, fs, fmd, fpmd = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD))
     dv = v[: max(n - nf, 0)]
     df = fs[: max(n - nb, 0)]
@@ -99,8 +110,7 @@ class Accumulator:
     """The same sums as ``from_trace``, kept running over lanes; a lane's sums freeze when it diverges."""
 
     def __init__(self, ps: Sequence[Params], lanes: int):
-        p0 = ps[0]
-        self.nf, self.nb = p0.n_fwd, p0.n_back
+        self.nf, self.nb = shift_steps(ps[0])  # shared by the lanes (simulate._check_lockstep)
         self.k_p = np.array([p.k_p for p in ps])
         self.k_f = np.array([p.k_f for p in ps])
         self.hv = np.zeros((self.nf, lanes))

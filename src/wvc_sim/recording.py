@@ -861,7 +861,7 @@ def session_figures(initial: Params, log: Sequence[tuple[int, Command]], steps: 
     The session is cut into epochs at each Reset (where the lane's t restarts at 0); each epoch is scored by
     ``metrics.from_trace`` with the parameters in effect at its end, and the RMSEs are pooled over epochs
     (weighted by their sample counts). Rows a diverged re-run never reached (NaN) are left out."""
-    from .metrics import from_trace
+    from .metrics import from_trace, shift_steps
 
     good = ~np.isnan(data).any(axis=1)
     n = data.shape[0] if good.all() else int(np.argmin(good))
@@ -874,7 +874,8 @@ def session_figures(initial: Params, log: Sequence[tuple[int, Command]], steps: 
     for a, b in bounds:
         p = params_after(initial, log, int(steps[b - 1]))
         m = from_trace(p, data[a:b], None)
-        nv, nf = max(b - a - p.n_fwd, 0), max(b - a - p.n_back, 0)
+        nf_, nb_ = shift_steps(p)
+        nv, nf = max(b - a - nf_, 0), max(b - a - nb_, 0)
         for key, w in (("rmse_velocity", nv), ("rmse_position", nv), ("rmse_force", nf)):
             if w and m[key] is not None:
                 sq[key][0] += w * m[key] ** 2

@@ -284,6 +284,9 @@ def _check_lockstep(ps: Sequence[Params]) -> None:
         for key, label in _LOCKSTEP.items():
             if getattr(p, key) != getattr(first, key):
                 raise ParamError(f"batch lanes must share the {label}: {getattr(p, key)!r} != {getattr(first, key)!r}")
+    shifts = {metrics.shift_steps(p) for p in ps}
+    if len(shifts) > 1:
+        raise ParamError(f"batch lanes must share the metrics' delay shift (delay_trace mean delay): {sorted(shifts)}")
 
 
 def run_batch(
