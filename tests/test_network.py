@@ -100,10 +100,11 @@ def test_metrics_shift_by_the_delay_traces_mean_delay_not_delay_s():
     assert tr.metrics["rmse_velocity"] == pytest.approx(want, rel=1e-12)
     wrong = np.sqrt(np.mean((vsd[200:] - p.k_p * v[:-200]) ** 2))
     assert want < 0.5 * wrong  # the nominal shift would misread the tracking
-    batch = run_batch([p, p.replace(reg_beta=0.5)])
+    q = p.replace(delay_trace="")  # the constant 200 ms channel beside it: each lane its own shift
+    batch = run_batch([p, q, p.replace(reg_beta=0.5)])
     assert batch.metrics["rmse_velocity"][0] == pytest.approx(want, rel=1e-9)
-    with pytest.raises(ParamError, match="delay shift"):
-        run_batch([p, p.replace(delay_trace="")])
+    assert batch.metrics["rmse_velocity"][1] == pytest.approx(run(q).metrics["rmse_velocity"], rel=1e-9)
+    assert batch.metrics["achieved_k_p_mean"][1] == pytest.approx(run(q).metrics["achieved_k_p_mean"], rel=1e-9)
 
 
 def test_reordering_keeps_newest_and_holds():

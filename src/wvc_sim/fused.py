@@ -195,7 +195,7 @@ def _names(node: ast.expr, what: str) -> list[str]:
 
 _LOOP = """
 def _factory({consts}):
-    def _advance(_n, _k, _st, _rings, _k0, _f_ext, _append, {defaults}):
+    def _advance(_n, _k, _st, _rings, _k0, _f_ext, _append, _pack, {defaults}):
         {state}, = _st
         _f1, _f2, _b1, _b2, _hm, _hs = _rings
         _nf, _nb, _nr = len(_f1), len(_b1), len(_hm)
@@ -213,7 +213,7 @@ def _factory({consts}):
             # --- tick ---
             {tx_line}
             if _append is not None:
-                _append(_row)
+                _append(_row if _pack is None else _pack(*_row))
             _k += 1
             _done += 1
             _i_f += 1
@@ -305,9 +305,10 @@ def _generate(tick: Callable, signals: tuple[str, ...], f_ext: bool, params: lis
 def build(tick: Callable, dt: float, limit: float, signals: Sequence[str] = NAMES, f_ext: bool = False) -> Callable:
     """The fused loop of ``tick`` (``pipeline.make_tick`` over ``ops.SCALAR``), its rows holding ``signals``.
 
-    Returns ``advance(n, k, x, rings, k0, f_ext, append) -> (done, k, x, last_row, diverged)``: up to n steps
-    from step k with state x over the six FIFO rings (index origin k0), calling ``append(row)`` per step if
-    given, and stopping after a step whose |f_s| passes ``limit`` or f_md is not finite (``diverged`` True).
+    Returns ``advance(n, k, x, rings, k0, f_ext, append, pack) -> (done, k, x, last_row, diverged)``: up to n
+    steps from step k with state x over the six FIFO rings (index origin k0), calling ``append(row)`` per step
+    if given (``append(pack(*row))`` if ``pack`` is given too, e.g. a ``struct`` packer), and stopping after a
+    step whose |f_s| passes ``limit`` or f_md is not finite (``diverged`` True).
     The operator's tabulated force ``f_ext`` (a list) is read only if ``f_ext`` is set here (else it is 0).
     Compiled once per tick, laws, switch settings and f_ext; the numbers are bound per call of ``build``."""
     tree = _tree(tick)

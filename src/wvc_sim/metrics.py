@@ -107,43 +107,55 @@ def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
 
 
 class Accumulator:
-    """The same sums as ``from_trace``, kept running over lanes; a lane's sums freeze when it diverges."""
+    """The same sums as ``from_trace``, kept running over lanes; a lane's sums freeze when it diverges.
+
+    Lanes may have different shifts (a delay trace in some lanes only): then each reads its own history slot."""
 
     def __init__(self, ps: Sequence[Params], lanes: int):
-        self.nf, self.nb = shift_steps(ps[0])  # shared by the lanes (simulate._check_lockstep)
+        nfs, nbs = np.array([shift_steps(p) for p in ps]).T
+        self.uniform = bool((nfs == nfs[0]).all() and (nbs == nbs[0]).all())
+        self.nf, self.nb = (int(nfs[0]), int(nbs[0])) if self.uniform else (nfs, nbs)
+        self.hn_v, self.hn_f = int(nfs.max()), int(nbs.max())  # history lengths
+        self.lanes = np.arange(lanes)
         self.k_p = np.array([p.k_p for p in ps])
         self.k_f = np.array([p.k_f for p in ps])
-        self.hv = np.zeros((self.nf, lanes))
-        self.hx = np.zeros((self.nf, lanes))
-        self.hf = np.zeros((self.nb, lanes))
+        self.hv = np.zeros((self.hn_v, lanes))
+        self.hx = np.zeros((self.hn_v, lanes))
+        self.hf = np.zeros((self.hn_f, lanes))
         self.s = {k: np.zeros(lanes) for k in SUMS}
         self.s["min_ech"][:] = np.inf
         self.frozen: dict[str, np.ndarray] = {k: np.zeros(lanes) for k in SUMS}
         self.dead = np.zeros(lanes, dtype=bool)
 
+    def _back(self, h: np.ndarray, k: int, n):
+        """h at step k - n of each lane (its history ring holds the last len(h) steps)."""
+        return h[(k - n) % h.shape[0]] if self.uniform else h[(k - n) % h.shape[0], self.lanes]
+
     def update(self, k: int, row) -> None:
         s, kp = self.s, self.k_p
         v, x, xsdd, fs, fpmd = row[_V], row[_X], row[_XSDD], row[_FS], row[_FPMD]
-        iv, i_f = k % self.nf, k % self.nb
-        if k >= self.nf:
-            dv, dx = self.hv[iv], self.hx[iv]
-            ev = xsdd - kp * dv
-            ex = row[_XSD] - kp * dx
+        ready_v, ready_f = k >= self.nf, k >= self.nb  # bools, or per lane
+        if np.any(ready_v):
+            dv, dx = self._back(self.hv, k, self.nf), self._back(self.hx, k, self.nf)
+            w = 1.0 if self.uniform else ready_v
+            ev = (xsdd - kp * dv) * w
+            ex = (row[_XSD] - kp * dx) * w
             s["s_ev"] += ev * ev
             s["s_ex"] += ex * ex
-            s["s_vnd"] += xsdd * dv
-            s["s_vdd"] += dv * dv
-            s["n_v"] += 1.0
-        if k >= self.nb:
-            df = self.hf[i_f]
-            ef = row[_FMD] - df
+            s["s_vnd"] += xsdd * dv * w
+            s["s_vdd"] += dv * dv * w
+            s["n_v"] += w
+        if np.any(ready_f):
+            df = self._back(self.hf, k, self.nb)
+            w = 1.0 if self.uniform else ready_f
+            ef = (row[_FMD] - df) * w
             s["s_ef"] += ef * ef
-            s["s_fnd"] += fpmd * df
-            s["s_fdd"] += df * df
-            s["n_f"] += 1.0
-        self.hv[iv] = v
-        self.hx[iv] = x
-        self.hf[i_f] = fs
+            s["s_fnd"] += fpmd * df * w
+            s["s_fdd"] += df * df * w
+            s["n_f"] += w
+        self.hv[k % self.hn_v] = v
+        self.hx[k % self.hn_v] = x
+        self.hf[k % self.hn_f] = fs
         np.maximum(s["peak_fs"], np.abs(fs), out=s["peak_fs"])
         np.minimum(s["min_ech"], row[INDEX["E_ch"]], out=s["min_ech"])
         s["steps"] += 1.0

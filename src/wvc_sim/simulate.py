@@ -12,6 +12,7 @@ import array
 import copy
 import csv
 import operator
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -85,6 +86,7 @@ class Lane:
         self.signals = tuple(signals)
         self._pick = None if self.signals == NAMES else operator.itemgetter(*(INDEX[s] for s in self.signals))
         self._i_fs, self._i_fmd = self.signals.index("f_s"), self.signals.index("f_md")
+        self._pack = struct.Struct(f"={len(self.signals)}d").pack
 
     def fork(self, p: Params, signals: Sequence[str] | None = None) -> Lane:
         """A new lane from this one's plant state and step, switched to p with its channel restarted (what a
@@ -150,10 +152,16 @@ class Lane:
         no tuple outlives its step, and ``np.frombuffer`` reads the lot without a copy). Returns the steps run."""
         if self.diverged:
             return 0
-        sink = None if rows is None else rows.extend if isinstance(rows, array.array) else rows.append
+        packed = isinstance(rows, array.array)
         if self.net is not None:
-            return self._advance_net(n, sink)
-        done, self.k, self.x, row, bad = self._fused(n, self.k, self.x, self.rings, self.k0, self.f_ext, sink)
+            return self._advance_net(n, None if rows is None else rows.extend if packed else rows.append)
+        chunks: list[bytes] = []
+        sink = None if rows is None else chunks.append if packed else rows.append
+        done, self.k, self.x, row, bad = self._fused(
+            n, self.k, self.x, self.rings, self.k0, self.f_ext, sink, self._pack if packed else None
+        )
+        if chunks:  # each row packed as doubles (struct is ~3x faster per row than array.extend)
+            rows.frombytes(b"".join(chunks))
         if done:
             self.last_row = row
         if bad:
@@ -284,9 +292,7 @@ def _check_lockstep(ps: Sequence[Params]) -> None:
         for key, label in _LOCKSTEP.items():
             if getattr(p, key) != getattr(first, key):
                 raise ParamError(f"batch lanes must share the {label}: {getattr(p, key)!r} != {getattr(first, key)!r}")
-    shifts = {metrics.shift_steps(p) for p in ps}
-    if len(shifts) > 1:
-        raise ParamError(f"batch lanes must share the metrics' delay shift (delay_trace mean delay): {sorted(shifts)}")
+
 
 
 def run_batch(
