@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import time
@@ -113,10 +114,11 @@ class Demo:
         self._ghost_xs = {s: x for s, x in self._ghost_xs.items() if s in active}
         if active and snap.ring_count > snap.epoch_start:  # the ghost tools: their newest finite position
             last = gring.read(snap.ring_count - 1, snap.ring_count)[0]
+            values = last[-1].tolist() if last.shape[0] else []
             for s in active:
-                x = last[-1, GHOST_SLOT[s] + GHOST_INDEX["x_s"]] if last.shape[0] else np.nan
-                if np.isfinite(x):
-                    self._ghost_xs[s] = float(x)
+                x = values[GHOST_SLOT[s] + GHOST_INDEX["x_s"]] if values else math.nan
+                if math.isfinite(x):
+                    self._ghost_xs[s] = x
         row = recent[-1] if recent.shape[0] else None
         dragging = time.monotonic() - self.ui.drag_time < 0.5
         text_due = self._frame % TEXT_EVERY == 0 or p is not self.ui.shown  # indicators follow a change at once
@@ -134,8 +136,10 @@ class Demo:
                 a, b = max(snap.epoch_start, snap.ring_count - n), snap.ring_count
                 window, gwin = self.window.update(ring, gring, a, b, step)
                 ok = np.isfinite(window).all(axis=1)
-                series = {g: {sig: gwin[ok, GHOST_SLOT[g] + GHOST_INDEX[sig]] for sig in GHOST_PLOTTED} for g in active}
-                self.ui.plots.update(window[ok], p, series, COLORS, SHORT)
+                if not ok.all():
+                    window, gwin = window[ok], gwin[ok]
+                series = {g: {sig: gwin[:, GHOST_SLOT[g] + GHOST_INDEX[sig]] for sig in GHOST_PLOTTED} for g in active}
+                self.ui.plots.update(window, p, series, COLORS, SHORT)
             if text_due:
                 self.ui.compare.refresh(self.scores, snap)
                 self.ui.refresh(snap, row)
