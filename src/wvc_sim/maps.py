@@ -12,7 +12,7 @@ per delay value, and a 100-lane batch costs ~70 us of Python per step (about 70 
 10 s). So lanes that differ *only* in their delays run here in one batch, ``run_mixed_delays``: the same
 ``pipeline.make_tick`` and structure laws as ``run_batch``, with one ring per channel of the longest delay
 and each lane reading its own packet ``k - N_lane`` back (gathered per step), and the shifted-RMSE sums kept
-with per-lane shifts. Lanes are still grouped by (structure, dt, step count, ideal_slave), one batch per
+with per-lane shifts (``metrics.Accumulator``). Lanes are still grouped by (structure, dt, step count, ideal_slave), one batch per
 group. Only constant-delay channels mix; lanes with a network channel (jitter, loss, a delay trace:
 ``Params.network``) or a trace_file run through ``run_batch``, one batch per delay value. ``tests/test_maps.py`` checks that every lane equals ``run_batch`` of its own delay group.
 """
@@ -130,59 +130,6 @@ def cell_params(base: Params, x: Axis, y: Axis, duration_s: float | None = None)
 # ------------------------------------------------------------------------------------- batch over delays
 
 
-class _ShiftedSums(metrics.Accumulator):
-    """``metrics.Accumulator`` with a shift (forward N for motion, backward N for force) per lane.
-
-    Its history rings are flat and step-major like the channel's; ``update`` gets the flat read indices of
-    step k - N_lane (the channel's, as the ring lengths are the same)."""
-
-    def __init__(self, ps: Sequence[Params], lanes: int):
-        super().__init__(ps, lanes)
-        self.nf_l = np.array([p.n_fwd for p in ps])
-        self.nb_l = np.array([p.n_back for p in ps])
-        self.nf, self.nb = int(self.nf_l.max()), int(self.nb_l.max())  # ring lengths
-        self.L = lanes
-        self.hv = np.zeros(self.nf * lanes)
-        self.hx = np.zeros(self.nf * lanes)
-        self.hf = np.zeros(self.nb * lanes)
-
-    def update(self, k: int, row, iv=None, i_f=None) -> None:
-        s, kp, L = self.s, self.k_p, self.L
-        v, x, xsdd, fs, fpmd = row[metrics._V], row[metrics._X], row[metrics._XSDD], row[metrics._FS], row[metrics._FPMD]
-        dv, dx, df = self.hv.take(iv, mode="clip"), self.hx.take(iv, mode="clip"), self.hf.take(i_f, mode="clip")
-        ev = xsdd - kp * dv
-        ex = row[metrics._XSD] - kp * dx
-        ef = row[metrics._FMD] - df
-        if k < self.nf:  # lanes whose first delayed sample has not arrived yet do not count
-            on_v = (k >= self.nf_l).astype(float)
-            ev, ex, dv = ev * on_v, ex * on_v, dv * on_v
-        else:
-            on_v = 1.0
-        if k < self.nb:
-            on_f = (k >= self.nb_l).astype(float)
-            ef, df = ef * on_f, df * on_f
-        else:
-            on_f = 1.0
-        s["s_ev"] += ev * ev
-        s["s_ex"] += ex * ex
-        s["s_vnd"] += xsdd * dv
-        s["s_vdd"] += dv * dv
-        s["n_v"] += on_v
-        s["s_ef"] += ef * ef
-        s["s_fnd"] += fpmd * df
-        s["s_fdd"] += df * df
-        s["n_f"] += on_f
-        j = (k % self.nf) * L
-        self.hv[j : j + L] = v
-        self.hx[j : j + L] = x
-        j = (k % self.nb) * L
-        self.hf[j : j + L] = fs
-        np.maximum(s["peak_fs"], np.abs(fs), out=s["peak_fs"])
-        np.minimum(s["min_ech"], row[INDEX["E_ch"]], out=s["min_ech"])
-        s["steps"] += 1.0
-        s["E_m"], s["E_s"], s["E_ch"] = row[INDEX["E_m"]], row[INDEX["E_s"]], row[INDEX["E_ch"]]
-
-
 def _check_group(ps: Sequence[Params]) -> None:
     first = ps[0]
     for p in ps[1:]:
@@ -229,7 +176,7 @@ def _run_mixed_group(ps: list[Params]) -> tuple[dict, np.ndarray]:
     steps, dt = p0.steps, p0.dt
     init = np.array([pipeline.initial_state(p) for p in ps], dtype=float).T
     x = tuple(init[i].copy() for i in range(len(pipeline.STATE)))
-    acc = _ShiftedSums(ps, L)
+    acc = metrics.Accumulator(ps, L)  # per-lane shifts
     limit = np.array([p.force_limit for p in ps])
     alive = np.ones(L, dtype=bool)
     diverged_step = np.full(L, -1)
@@ -241,7 +188,7 @@ def _run_mixed_group(ps: list[Params]) -> tuple[dict, np.ndarray]:
             for r, m, v in zip(rings, sizes, tx):
                 j = (k % m) * L
                 r[j : j + L] = v
-            acc.update(k, row, rf.idx, rb.idx)
+            acc.update(k, row)
             for rd in uniq:
                 rd.advance()
             bad = ~((np.abs(row[_FS]) <= limit) & (np.abs(row[_FMD]) < _BLOWUP)) & alive

@@ -116,6 +116,7 @@ class Accumulator:
         self.uniform = bool((nfs == nfs[0]).all() and (nbs == nbs[0]).all())
         self.nf, self.nb = (int(nfs[0]), int(nbs[0])) if self.uniform else (nfs, nbs)
         self.hn_v, self.hn_f = int(nfs.max()), int(nbs.max())  # history lengths
+        self.hn_max = max(self.hn_v, self.hn_f)
         self.lanes = np.arange(lanes)
         self.k_p = np.array([p.k_p for p in ps])
         self.k_f = np.array([p.k_f for p in ps])
@@ -128,8 +129,16 @@ class Accumulator:
         self.dead = np.zeros(lanes, dtype=bool)
 
     def _back(self, h: np.ndarray, k: int, n):
-        """h at step k - n of each lane (its history ring holds the last len(h) steps)."""
-        return h[(k - n) % h.shape[0]] if self.uniform else h[(k - n) % h.shape[0], self.lanes]
+        """h at step k - n of each lane (its history ring holds the last len(h) steps); mixed shifts gather
+        from the flat ring at (k - n_l mod len) L + l."""
+        H = h.shape[0]
+        if self.uniform:
+            return h[(k - n) % H]
+        return h.reshape(-1).take(((k - n) % H) * h.shape[1] + self.lanes)
+
+    def _ready(self, k: int, n):
+        """Weight of step k's shifted sample: 1 once every lane has one, else 1.0/0.0 per lane."""
+        return 1.0 if self.uniform or k >= self.hn_max else (k >= n).astype(float)
 
     def update(self, k: int, row) -> None:
         s, kp = self.s, self.k_p
@@ -137,7 +146,7 @@ class Accumulator:
         ready_v, ready_f = k >= self.nf, k >= self.nb  # bools, or per lane
         if np.any(ready_v):
             dv, dx = self._back(self.hv, k, self.nf), self._back(self.hx, k, self.nf)
-            w = 1.0 if self.uniform else ready_v
+            w = self._ready(k, self.nf)
             ev = (xsdd - kp * dv) * w
             ex = (row[_XSD] - kp * dx) * w
             s["s_ev"] += ev * ev
@@ -147,7 +156,7 @@ class Accumulator:
             s["n_v"] += w
         if np.any(ready_f):
             df = self._back(self.hf, k, self.nb)
-            w = 1.0 if self.uniform else ready_f
+            w = self._ready(k, self.nb)
             ef = (row[_FMD] - df) * w
             s["s_ef"] += ef * ef
             s["s_fnd"] += fpmd * df * w
