@@ -173,3 +173,13 @@ def test_recording_carries_the_ghosts_and_replays_them(tmp_path):
     for s, (a, b) in ghosts.items():
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-9, err_msg=s)
     assert any(type(c).__name__ == "SetGhosts" for _, c in back.commands)
+    # ``wvc-sim replay --out`` writes the re-run's ghosts too: read back, they are the recorded ones.
+    from wvc_sim.cli import main as cli_main
+
+    out = tmp_path / "again.rrd"
+    assert cli_main(["replay", str(rec.path), "--json", "--out", str(out)]) == 0
+    copy = read_recording(out)
+    assert set(copy.ghosts) == set(back.ghosts)
+    for s, (st, va) in back.ghosts.items():
+        np.testing.assert_array_equal(copy.ghosts[s][0], st, err_msg=s)
+        np.testing.assert_allclose(copy.ghosts[s][1], va, rtol=0, atol=1e-9, err_msg=s)

@@ -125,7 +125,7 @@ def cmd_replay(args) -> int:
     except (OSError, ValueError) as e:  # missing file, not an .rrd, not one of ours
         print(f"wvc-sim: error: cannot read {args.file!r}: {e}", file=sys.stderr)
         return 2
-    orig, new, p_new = recmod.replay_recording(rec, over or None)
+    orig, new, p_new, ghost_rows = recmod.replay_recording(rec, over or None, ghost_rows=True)
     before = recmod.session_figures(rec.initial_params, rec.commands, rec.steps, orig)
     out: dict[str, Any] = {
         "file": str(rec.path), "rows": int(rec.steps.size), "first_step": rec.first_step, "end_step": rec.end_step,
@@ -141,7 +141,7 @@ def cmd_replay(args) -> int:
         out["replayed"] = recmod.session_figures(p_new, recmod.override_log(rec.commands, over), rec.steps, new)
     if args.out:
         path = recmod.write_recording(args.out, p_new, recmod.replay_log(rec, over or None)[1], new, int(rec.steps[0]) if rec.steps.size else 0,
-                                      info={"replay_of": str(rec.path), "overrides": over})  # fmt: skip
+                                      info={"replay_of": str(rec.path), "overrides": over}, ghosts=ghost_rows)  # fmt: skip
         out["out"] = str(path)
     if args.json:
         print(json.dumps(out, allow_nan=False, default=_finite))

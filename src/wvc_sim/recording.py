@@ -787,20 +787,27 @@ def replay_log(rec: Recording, overrides: dict[str, Any] | None = None) -> tuple
 
 
 def replay_recording(
-    path: str | os.PathLike | Recording, overrides: dict[str, Any] | None = None, *, ghosts: bool = False
-):
+    path: str | os.PathLike | Recording, overrides: dict[str, Any] | None = None, *, ghosts: bool = False,
+    ghost_rows: bool = False,
+):  # fmt: skip
     """Re-simulate a recording from its initial parameters and command log.
 
     Returns (original_signals, replayed_signals, params): both (n, 20) over the recorded steps (rows the
     re-run did not reach, because it diverged, are NaN), and the initial parameters of the re-run. With
     ``overrides=None`` the two agree to rounding (exactly, in practice). With ``ghosts=True`` a fourth item:
-    {structure: (recorded, replayed)} for each recorded ghost, both (n, GHOST_K) over its recorded steps."""
+    {structure: (recorded, replayed)} for each recorded ghost, both (n, GHOST_K) over its recorded steps.
+    With ``ghost_rows=True`` (instead) a fourth item: the re-run's ghost-ring rows (n, GHOST_WIDTH) over the
+    recorded steps (NaN where no ghost ran), as ``write_recording`` takes them."""
     rec = path if isinstance(path, Recording) else read_recording(path)
     p, log = replay_log(rec, overrides)
     full, gfull = replay_session(p, log, rec.end_step)
     replayed = np.full_like(rec.signals, np.nan)
     ok = rec.steps < full.shape[0]
     replayed[ok] = full[rec.steps[ok]]
+    if ghost_rows:
+        grows = np.full((rec.steps.size, gfull.shape[1]), np.nan)
+        grows[ok] = gfull[rec.steps[ok]]
+        return rec.signals, replayed, p, grows
     if not ghosts:
         return rec.signals, replayed, p
     out = {}
@@ -822,8 +829,10 @@ def write_recording(
     overwrite: bool = False,
     info: dict[str, Any] | None = None,
     batch: int = 1000,
+    ghosts: np.ndarray | None = None,
 ) -> Path:
-    """Write rows for steps first_step.. (no gaps) and a command log as a recording with the same layout."""
+    """Write rows for steps first_step.. (no gaps) and a command log as a recording with the same layout;
+    ``ghosts``: the ghost-ring rows of the same steps (``replay_recording(..., ghost_rows=True)``), if any."""
     path = _prepare(Path(path), overwrite)
     w = _Writer(path, initial, initial.dt, first_step, info=info)
     try:
@@ -833,7 +842,8 @@ def write_recording(
         n = signals.shape[0] if good.all() else int(np.argmin(good))  # a diverged re-run ends at its last row
         for s in range(0, n, batch):
             q = params_after(initial, log, first_step + s)
-            w.rows(first_step + s, signals[s : min(s + batch, n)], surface=q.surface, unilateral=q.contact == "unilateral")
+            w.rows(first_step + s, signals[s : min(s + batch, n)], surface=q.surface, unilateral=q.contact == "unilateral",
+                   ghosts=None if ghosts is None else ghosts[s : min(s + batch, n)])  # fmt: skip
     finally:
         w.close()
     return path
