@@ -22,7 +22,7 @@ import viser
 
 from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
 from wvc_sim.process_runner import ProcessRunner
-from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, Runner, set_ghosts_command
+from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, Runner, read_with_ghosts, set_ghosts_command
 from wvc_sim.recording import RecordingError
 from wvc_sim.structures import LABELS
 
@@ -159,11 +159,9 @@ class Demo:
         if snap.epoch_start != self._epoch:
             self._epoch, self._score_pos = snap.epoch_start, snap.epoch_start
             self.scores.reset()
-        new, start = self.runner.ring.read(max(self._score_pos, snap.epoch_start), snap.ring_count)
+        r = self.runner
+        new, gnew, start = read_with_ghosts(r.ring, r.ghost_ring, max(self._score_pos, snap.epoch_start), snap.ring_count)
         self._score_pos = start + new.shape[0]
-        gnew, gstart = self.runner.ghost_ring.read(start, start + new.shape[0])
-        if gstart != start or gnew.shape[0] != new.shape[0]:
-            gnew = None
         for s in set(active) - set(self._ghosts_seen):  # (re-)added: scored from now on
             self.scores.ghosts[s].reset()
         self._ghosts_seen = active

@@ -17,9 +17,9 @@ import sys
 import threading
 import time
 
-from .browser import CHROMIUM, browser_page, by_id
 from wvc_sim.params import STRUCTURES
 
+from .browser import CHROMIUM, browser_page, by_id
 from .main import DEFAULT, Demo
 
 

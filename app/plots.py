@@ -10,6 +10,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from wvc_sim.realtime import read_with_ghosts
 from wvc_sim.signals import INDEX
 
 MAX_POINTS = 1000
@@ -84,9 +85,8 @@ class PlotWindow:
         if step != self.step or self.rows is None:
             self.step, self.fed = step, first
             self.idx, self.rows, self.grows, self.newest = np.zeros(0, dtype=np.int64), None, None, (-1, None, None)
-        new, a = ring.read(max(self.fed, first), end)
-        gnew, ga = gring.read(a, a + new.shape[0])
-        if ga != a or gnew.shape[0] != new.shape[0]:  # lapped between the reads: no ghost values for these
+        new, gnew, a = read_with_ghosts(ring, gring, max(self.fed, first), end)
+        if gnew is None:  # lapped between the reads: no ghost values for these
             gnew = np.full((new.shape[0], gring.buf.shape[1]), np.nan)
         idx = np.arange(a, a + new.shape[0])
         take = idx % step == 0

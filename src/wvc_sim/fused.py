@@ -35,6 +35,16 @@ _CONDITIONAL = {ops.SCALAR.maximum: ">", ops.SCALAR.minimum: "<", ops.SCALAR.whe
 _CACHE: dict[tuple, Callable] = {}
 
 
+def _kind(value) -> str | None:
+    """'>', '<' or 'where' for the ops.SCALAR max, min and where (rewritten as conditionals), else None."""
+    return next((k for f, k in _CONDITIONAL.items() if f is value), None)
+
+
+def _is_law(value) -> bool:
+    """A Python function to inline (a structure law), not one of the conditionals."""
+    return inspect.isfunction(value) and _kind(value) is None
+
+
 def _free(fn: Callable) -> dict:
     return dict(zip(fn.__code__.co_freevars, (c.cell_contents for c in fn.__closure__ or ())))
 
@@ -43,7 +53,7 @@ def _tree(fn: Callable, prefix: str = "") -> list[tuple[Callable, str]]:
     """fn and the Python functions it calls through its free variables (the laws), with their name prefixes."""
     out = [(fn, prefix)]
     for name, value in _free(fn).items():
-        if inspect.isfunction(value) and all(value is not f for f in _CONDITIONAL):
+        if _is_law(value):
             out += _tree(value, f"{prefix}_{name}_")
     return out
 
@@ -95,7 +105,7 @@ class _Rewrite(ast.NodeTransformer):
         if not isinstance(func, ast.Name) or func.id not in self.free or node.keywords:
             raise TypeError(f"{self.fn.__qualname__}: call {ast.unparse(node)!r} cannot be inlined")
         value = self.free[func.id]
-        kind = next((k for f, k in _CONDITIONAL.items() if f is value), None)
+        kind = _kind(value)
         args = [self.visit(a) for a in node.args]
         if kind == "where":  # where(c, a, b) -> a if c else b
             return ast.IfExp(args[0], args[1], args[2])
@@ -108,7 +118,7 @@ class _Rewrite(ast.NodeTransformer):
     def visit_Assign(self, node: ast.Assign):
         call = node.value
         law = self.free.get(call.func.id) if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) else None
-        if inspect.isfunction(law) and all(law is not f for f in _CONDITIONAL):
+        if _is_law(law):
             return self._inline(call.func.id, node)
         return self.generic_visit(node)
 

@@ -12,8 +12,8 @@ per delay value, and a 100-lane batch costs ~70 us of Python per step (about 70 
 10 s). So lanes that differ *only* in their delays run here in one batch, ``run_mixed_delays``: the same
 ``pipeline.make_tick`` and structure laws as ``run_batch``, with one ring per channel of the longest delay
 and each lane reading its own packet ``k - N_lane`` back (gathered per step), and the shifted-RMSE sums kept
-with per-lane shifts (``metrics.Accumulator``). Lanes are still grouped by (structure, dt, step count, ideal_slave), one batch per
-group. Only constant-delay channels mix; lanes with a network channel (jitter, loss, a delay trace:
+with per-lane shifts (``metrics.Accumulator``). Lanes are still grouped by (structure, dt, step count,
+ideal_slave), one batch per group. Only constant-delay channels mix; lanes with a network channel (jitter, loss, a delay trace:
 ``Params.network``) or a trace_file run through ``run_batch``, one batch per delay value. ``tests/test_maps.py`` checks that every lane equals ``run_batch`` of its own delay group.
 """
 

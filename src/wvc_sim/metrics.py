@@ -116,7 +116,7 @@ class Accumulator:
         self.uniform = bool((nfs == nfs[0]).all() and (nbs == nbs[0]).all())
         self.nf, self.nb = (int(nfs[0]), int(nbs[0])) if self.uniform else (nfs, nbs)
         self.hn_v, self.hn_f = int(nfs.max()), int(nbs.max())  # history lengths
-        self.hn_max = max(self.hn_v, self.hn_f)
+        self.first_v, self.first_f = int(nfs.min()), int(nbs.min())  # the first step any lane has a sample
         self.lanes = np.arange(lanes)
         self.k_p = np.array([p.k_p for p in ps])
         self.k_f = np.array([p.k_f for p in ps])
@@ -136,17 +136,16 @@ class Accumulator:
             return h[(k - n) % H]
         return h.reshape(-1).take(((k - n) % H) * h.shape[1] + self.lanes)
 
-    def _ready(self, k: int, n):
-        """Weight of step k's shifted sample: 1 once every lane has one, else 1.0/0.0 per lane."""
-        return 1.0 if self.uniform or k >= self.hn_max else (k >= n).astype(float)
+    def _ready(self, k: int, n, last: int):
+        """Weight of step k's shifted sample: 1 once every lane has one (k >= last), else 1.0/0.0 per lane."""
+        return 1.0 if self.uniform or k >= last else (k >= n).astype(float)
 
     def update(self, k: int, row) -> None:
         s, kp = self.s, self.k_p
         v, x, xsdd, fs, fpmd = row[_V], row[_X], row[_XSDD], row[_FS], row[_FPMD]
-        ready_v, ready_f = k >= self.nf, k >= self.nb  # bools, or per lane
-        if np.any(ready_v):
+        if k >= self.first_v:
             dv, dx = self._back(self.hv, k, self.nf), self._back(self.hx, k, self.nf)
-            w = self._ready(k, self.nf)
+            w = self._ready(k, self.nf, self.hn_v)
             ev = (xsdd - kp * dv) * w
             ex = (row[_XSD] - kp * dx) * w
             s["s_ev"] += ev * ev
@@ -154,9 +153,9 @@ class Accumulator:
             s["s_vnd"] += xsdd * dv * w
             s["s_vdd"] += dv * dv * w
             s["n_v"] += w
-        if np.any(ready_f):
+        if k >= self.first_f:
             df = self._back(self.hf, k, self.nb)
-            w = self._ready(k, self.nb)
+            w = self._ready(k, self.nb, self.hn_f)
             ef = (row[_FMD] - df) * w
             s["s_ef"] += ef * ef
             s["s_fnd"] += fpmd * df * w

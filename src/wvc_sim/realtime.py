@@ -166,7 +166,7 @@ class Ghosts:
 
     def advance(self, n: int, ring: SignalRing) -> None:
         """Step every live ghost n steps and write the n rows into ``ring`` (NaN outside live ghosts' slots,
-        and in a ghost's slot from the step it diverged)."""
+        and in a ghost's slot from the step it diverged; all NaN with no ghosts)."""
         parts = []
         for o, g in self._slots:
             buf = array.array("d")
@@ -206,7 +206,7 @@ def replay_session(initial: Params, log: list[tuple[int, Command]], steps: int) 
             done = lane.advance(end - n, rows)
             if not done:
                 break
-            ghosts.advance(done, gring) if ghosts.lanes else gring.fill(done)
+            ghosts.advance(done, gring)
             n += done
         if cmd is not None:
             apply_to_lane(lane, cmd)
@@ -284,6 +284,14 @@ class SignalRing:
         if not keep.all():
             out, rows = out[keep], rows[keep]
         return out, int(rows[0]) if rows.size else end
+
+
+def read_with_ghosts(ring: SignalRing, gring: SignalRing, start: int, end: int | None = None):
+    """Rows [start, end) of the main ring and the ghost ring's rows of the same steps: (rows, ghost rows, index
+    of the first row); ghost rows None if the ghost ring lapped between the two reads."""
+    rows, first = ring.read(start, end)
+    g, gfirst = gring.read(first, first + rows.shape[0])
+    return rows, (g if gfirst == first and g.shape[0] == rows.shape[0] else None), first
 
 
 @dataclass(frozen=True)
@@ -477,10 +485,7 @@ class Runner(CommandSender):
         m = self._unpublished
         if not m:
             return
-        if self.ghosts.lanes:
-            self.ghosts.advance(m, self.ghost_ring)
-        else:
-            self.ghost_ring.fill(m)
+        self.ghosts.advance(m, self.ghost_ring)
         self.ring.write(np.frombuffer(self._pending).reshape(m, len(NAMES)))
         del self._pending[:]
         self._unpublished = 0

@@ -55,6 +55,7 @@ from .realtime import (
     SetGhosts,
     SetParams,
     SetRate,
+    read_with_ghosts,
     replay_session,
 )
 from .signals import INDEX, NAMES
@@ -563,17 +564,16 @@ class Recorder:
             at, cmd = log[self._log_cursor]
             w.command(at, cmd)
             self._log_cursor += 1
-        rows, first = r.ring.read(self.cursor)
+        gring = getattr(r, "ghost_ring", None)
+        if gring is None:
+            (rows, first), ghosts = r.ring.read(self.cursor), None
+        else:  # ghosts None if lapped between the two reads: rows go, ghosts skip
+            rows, ghosts, first = read_with_ghosts(r.ring, gring, self.cursor)
         if first > self.cursor:  # the ring lapped us
             self.gaps.append((self.cursor, first - self.cursor))
             w.note(self.cursor, f"gap: {first - self.cursor} rows lost (steps {self.cursor}..{first - 1})")
         if rows.shape[0]:
             p = r.snapshot.params
-            gring = getattr(r, "ghost_ring", None)
-            ghosts = None
-            if gring is not None:
-                g, gfirst = gring.read(first, first + rows.shape[0])
-                ghosts = g if gfirst == first else None  # lapped between the two reads: rows go, ghosts skip
             w.rows(first, rows, surface=p.surface, unilateral=p.contact == "unilateral", ghosts=ghosts)
             self.cursor = first + rows.shape[0]
             self.rows_written += rows.shape[0]

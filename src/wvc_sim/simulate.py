@@ -153,22 +153,24 @@ class Lane:
         if self.diverged:
             return 0
         packed = isinstance(rows, array.array)
-        if self.net is not None:
-            return self._advance_net(n, None if rows is None else rows.extend if packed else rows.append)
-        chunks: list[bytes] = []
+        chunks: list[bytes] = []  # an array sink gets each row packed as doubles (~3x cheaper than array.extend)
         sink = None if rows is None else chunks.append if packed else rows.append
-        done, self.k, self.x, row, bad = self._fused(
-            n, self.k, self.x, self.rings, self.k0, self.f_ext, sink, self._pack if packed else None
-        )
-        if chunks:  # each row packed as doubles (struct is ~3x faster per row than array.extend)
+        pack = self._pack if packed else None
+        done = self._advance_net(n, sink, pack) if self.net is not None else self._advance_fifo(n, sink, pack)
+        if chunks:
             rows.frombytes(b"".join(chunks))
+        return done
+
+    def _advance_fifo(self, n: int, append, pack) -> int:
+        """``advance`` over the constant-delay channel: the fused loop (``wvc_sim.fused``)."""
+        done, self.k, self.x, row, bad = self._fused(n, self.k, self.x, self.rings, self.k0, self.f_ext, append, pack)
         if done:
             self.last_row = row
         if bad:
             self.diverged = divergence_reason(row[self._i_fs], row[self._i_fmd], self.p.force_limit) or "diverged"
         return done
 
-    def _advance_net(self, n: int, append) -> int:
+    def _advance_net(self, n: int, append, pack) -> int:
         """``advance`` over the network channel (``channel`` module doc): per-packet delay and loss, newest
         packet kept, hold when nothing new, and the wave energy limiter on the primary waves."""
         tick = self.tick
@@ -221,7 +223,8 @@ class Lane:
             if a >= 0:
                 barr[a % cap] = k
             if append is not None:
-                append(row if pick is None else pick(row))
+                out = row if pick is None else pick(row)
+                append(out if pack is None else pack(*out))
             k += 1
             done += 1
             i_r += 1
@@ -292,7 +295,6 @@ def _check_lockstep(ps: Sequence[Params]) -> None:
         for key, label in _LOCKSTEP.items():
             if getattr(p, key) != getattr(first, key):
                 raise ParamError(f"batch lanes must share the {label}: {getattr(p, key)!r} != {getattr(first, key)!r}")
-
 
 
 def run_batch(
