@@ -16,7 +16,8 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import viser
@@ -95,53 +96,99 @@ def impedance_summary(res: dict) -> str:
     name = LABELS[p.structure]
     ideal_loop = p.structure == "direct" and p.ideal_slave
     if p.structure == "direct":
-        why = ("Eq. 41 is exact for this ideal case (direct, ideal slave) while T < T* = "
-               f"{t_star * 1e3:.0f} ms; what is left is half a step of discretisation lag" if p.ideal_slave else
-               "the PD slave's dynamics enter the felt impedance (Eq. 41 assumes an ideal slave); the exact "
-               "linear theory includes them")  # fmt: skip
+        why = (
+            "Eq. 41 is exact for this ideal case (direct, ideal slave) while T < T* = "
+            f"{t_star * 1e3:.0f} ms; what is left is half a step of discretisation lag"
+            if p.ideal_slave
+            else "the PD slave's dynamics enter the felt impedance (Eq. 41 assumes an ideal slave); the exact "
+            "linear theory includes them"
+        )
     elif p.structure == "wvt":
-        why = ("WVT's bias terms (ρ = 1) turn the channel into a transmission line b(1 − G e^(−2sT))/(1 + G e^(−2sT)), "
-               "not Eq. 41, and the exact linear theory follows it")  # fmt: skip
+        why = (
+            "WVT's bias terms (ρ = 1) turn the channel into a transmission line b(1 − G e^(−2sT))/(1 + G e^(−2sT)), "
+            "not Eq. 41, and the exact linear theory follows it"
+        )
     elif p.structure == "wvc":
         rm, rs = rho(p)
-        why = (f"WVC's bias terms are attenuated by ρ = (1 − k)/(1 + k) = {rm:.2g} (master), {rs:.2g} (slave) at "
-               "t = 0, so Eq. 41 holds only as k → 1; the reservoirs drift during the sweep, which the constant-gain "
-               "linear theory does not see")  # fmt: skip
+        why = (
+            f"WVC's bias terms are attenuated by ρ = (1 − k)/(1 + k) = {rm:.2g} (master), {rs:.2g} (slave) at "
+            "t = 0, so Eq. 41 holds only as k → 1; the reservoirs drift during the sweep, which the constant-gain "
+            "linear theory does not see"
+        )
     else:
         why = f"{name} has no closed-form linear theory here; only Eq. 41 is drawn"
     head = f"**{name}**, T = {T * 1e3:.0f} ms, k_p k_f = {p.k_p * p.k_f:.3g}, " + (
-        "ideal slave" if p.ideal_slave else "PD slave")  # fmt: skip
+        "ideal slave" if p.ideal_slave else "PD slave"
+    )
     if not ok.any():
-        cause = (f"the ideal loop is unstable for T > T* = {t_star * 1e3:.0f} ms, so Eq. 41 cannot be measured at "
-                 "this delay (lower T below T*)" if ideal_loop and T >= t_star else
-                 "the closed loop is unstable with these settings")  # fmt: skip
+        cause = (
+            f"the ideal loop is unstable for T > T* = {t_star * 1e3:.0f} ms, so Eq. 41 cannot be measured at "
+            "this delay (lower T below T*)"
+            if ideal_loop and t_star <= T
+            else "the closed loop is unstable with these settings"
+        )
         return f"{head}: every frequency **diverged**; {cause}."
     lines = [head]
     eq = agreement(zm[ok], zt[ok])
-    lines.append(f"Measurement and Eq. 41 {_parting(zm, zt, w)} (worst {eq['max_abs_mag_err']:.0%} in |Z|, "
-                 f"{eq['max_abs_phase_deg']:.0f}° in phase): {why}.")  # fmt: skip
+    lines.append(
+        f"Measurement and Eq. 41 {_parting(zm, zt, w)} (worst {eq['max_abs_mag_err']:.0%} in |Z|, "
+        f"{eq['max_abs_phase_deg']:.0f}° in phase): {why}."
+    )
     if np.isfinite(zl).all():
         li = agreement(zm[ok], zl[ok])
-        lines.append(f"Exact linear theory vs measurement: worst {li['max_abs_mag_err']:.1%} in |Z|, "
-                     f"{li['max_abs_phase_deg']:.1f}° in phase.")  # fmt: skip
-    if ideal_loop and T >= t_star:
-        lines.append(f"⚠️ But T = {T * 1e3:.0f} ms ≥ T* = {t_star * 1e3:.0f} ms: this ideal loop is unstable, so the "
-                     "'measured' values are a growing oscillation, not an impedance; lower T below T*.")  # fmt: skip
+        lines.append(
+            f"Exact linear theory vs measurement: worst {li['max_abs_mag_err']:.1%} in |Z|, "
+            f"{li['max_abs_phase_deg']:.1f}° in phase."
+        )
+    if ideal_loop and t_star <= T:
+        lines.append(
+            f"⚠️ But T = {T * 1e3:.0f} ms ≥ T* = {t_star * 1e3:.0f} ms: this ideal loop is unstable, so the "
+            "'measured' values are a growing oscillation, not an impedance; lower T below T*."
+        )
     if (~ok).any():
-        lines.append(f"Diverged at ω = {', '.join(f'{x:.3g}' for x in w[~ok])} rad/s (not drawn): the closed loop "
-                     "is unstable with these settings.")  # fmt: skip
+        lines.append(
+            f"Diverged at ω = {', '.join(f'{x:.3g}' for x in w[~ok])} rad/s (not drawn): the closed loop "
+            "is unstable with these settings."
+        )
     return "  \n".join(lines)
 
 
 # -------------------------------------------------------------------------------------------------- maps
 
-MAP_KEYS = ("delay_s", "E0", "b", "reg_beta", "reg_alpha", "k_p", "k_f", "slave_kp", "slave_kd", "omega",
-            "amplitude", "jitter_s", "loss", "Bm", "kb_beta1")  # fmt: skip
+MAP_KEYS = (
+    "delay_s",
+    "E0",
+    "b",
+    "reg_beta",
+    "reg_alpha",
+    "k_p",
+    "k_f",
+    "slave_kp",
+    "slave_kd",
+    "omega",
+    "amplitude",
+    "jitter_s",
+    "loss",
+    "Bm",
+    "kb_beta1",
+)
 DEFAULT_RANGE = {
-    "delay_s": (0.0, 0.3), "E0": (0.0, 20.0), "b": (5.0, 200.0), "reg_beta": (0.0, 1.0), "reg_alpha": (0.1, 1.0),
-    "k_p": (0.2, 2.0), "k_f": (0.2, 4.0), "slave_kp": (0.0, 8000.0), "slave_kd": (0.0, 800.0), "omega": (0.5, 10.0),
-    "amplitude": (0.2, 5.0), "jitter_s": (0.0, 0.02), "loss": (0.0, 0.5), "Bm": (0.0, 60.0), "kb_beta1": (10.0, 500.0),
-}  # fmt: skip
+    "delay_s": (0.0, 0.3),
+    "E0": (0.0, 20.0),
+    "b": (5.0, 200.0),
+    "reg_beta": (0.0, 1.0),
+    "reg_alpha": (0.1, 1.0),
+    "k_p": (0.2, 2.0),
+    "k_f": (0.2, 4.0),
+    "slave_kp": (0.0, 8000.0),
+    "slave_kd": (0.0, 800.0),
+    "omega": (0.5, 10.0),
+    "amplitude": (0.2, 5.0),
+    "jitter_s": (0.0, 0.02),
+    "loss": (0.0, 0.5),
+    "Bm": (0.0, 60.0),
+    "kb_beta1": (10.0, 500.0),
+}
 MAP_DEFAULT = {"x": "delay_s", "y": "b", "n": 12, "duration_s": 5.0, "metric": "rmse_force"}
 METRICS = (*MAP_METRICS, "rmse_position", "channel_energy_min")
 MAX_N, MAX_DURATION, MAX_CELL_SECONDS = 40, 60.0, 12_000.0
@@ -157,16 +204,20 @@ def check_map(base: Params, x: tuple, y: tuple, duration_s: Any):
     ax, ay = make_axis(x, name="x"), make_axis(y, name="y")
     for a, name in ((ax, "x"), (ay, "y")):
         if a.n > MAX_N:
-            raise ParamError(f"{name} axis {a.key}: N={a.n} refused here: allowed [1, {MAX_N}] in the live demo "
-                             "(use `wvc-sim map` for bigger maps)")  # fmt: skip
+            raise ParamError(
+                f"{name} axis {a.key}: N={a.n} refused here: allowed [1, {MAX_N}] in the live demo "
+                "(use `wvc-sim map` for bigger maps)"
+            )
     if isinstance(duration_s, bool) or not isinstance(duration_s, (int, float)):
         raise ParamError(f"duration_s={duration_s!r} refused: allowed (0, {MAX_DURATION:g}] s")
     check_value("duration_s", duration_s)
     if duration_s > MAX_DURATION:
         raise ParamError(f"duration_s={duration_s:g} refused here: allowed (0, {MAX_DURATION:g}] s in the live demo")
     if ax.n * ay.n * duration_s > MAX_CELL_SECONDS:
-        raise ParamError(f"{ax.n} × {ay.n} cells × {duration_s:g} s = {ax.n * ay.n * duration_s:g} cell-seconds "
-                         f"refused: allowed at most {MAX_CELL_SECONDS:g} (a few seconds of compute)")  # fmt: skip
+        raise ParamError(
+            f"{ax.n} × {ay.n} cells × {duration_s:g} s = {ax.n * ay.n * duration_s:g} cell-seconds "
+            f"refused: allowed at most {MAX_CELL_SECONDS:g} (a few seconds of compute)"
+        )
     cell_params(base, ax, ay, duration_s)  # every cell validated now (cross-field checks too)
     return ax, ay
 
@@ -204,8 +255,11 @@ def map_rgba(m: dict, metric: str, size: tuple[float, float] = (5.6, 4.3), dpi: 
     for key, setter in ((m["x_key"], ax.set_xlabel), (m["y_key"], ax.set_ylabel)):
         setter(f"{key} [{_unit(key)}]" if _unit(key) else key)
     n_div = int(div.sum())
-    ax.set_title(f"{LABELS.get(m['structure'], m['structure'])}: {metric}, {m['duration_s']:g} s runs\n"
-                 f"{n_div}/{div.size} diverged" + (" (grey ×)" if n_div else ""), fontsize=9)  # fmt: skip
+    ax.set_title(
+        f"{LABELS.get(m['structure'], m['structure'])}: {metric}, {m['duration_s']:g} s runs\n"
+        f"{n_div}/{div.size} diverged" + (" (grey ×)" if n_div else ""),
+        fontsize=9,
+    )
     fig.tight_layout()
     canvas.draw()
     return np.asarray(canvas.buffer_rgba()).copy()
@@ -214,9 +268,11 @@ def map_rgba(m: dict, metric: str, size: tuple[float, float] = (5.6, 4.3), dpi: 
 def map_summary(m: dict, metric: str, wall_s: float) -> str:
     z = np.where(m["diverged"], np.nan, m[metric])
     ny, nx = z.shape
-    head = (f"**{nx} × {ny} map** of {m['y_key']} vs {m['x_key']} ({LABELS.get(m['structure'], m['structure'])}, "
-            f"{m['duration_s']:g} s runs) computed in {wall_s:.2f} s; "
-            f"{int(m['diverged'].sum())}/{m['diverged'].size} diverged (grey ×).")  # fmt: skip
+    head = (
+        f"**{nx} × {ny} map** of {m['y_key']} vs {m['x_key']} ({LABELS.get(m['structure'], m['structure'])}, "
+        f"{m['duration_s']:g} s runs) computed in {wall_s:.2f} s; "
+        f"{int(m['diverged'].sum())}/{m['diverged'].size} diverged (grey ×)."
+    )
     if not np.isfinite(z).any():
         return head
     unit = UNITS.get(metric, "")
@@ -225,8 +281,10 @@ def map_summary(m: dict, metric: str, wall_s: float) -> str:
     def at(i):
         return f"{m['x_key']} = {m['x'][i[1]]:.3g}, {m['y_key']} = {m['y'][i[0]]:.3g}"
 
-    return (head + f"  \n{metric}: lowest {z[lo]:.3g} {unit} at {at(lo)}; highest {z[hi]:.3g} {unit} at {at(hi)}"
-            " (stable cells).")  # fmt: skip
+    return (
+        head + f"  \n{metric}: lowest {z[lo]:.3g} {unit} at {at(lo)}; highest {z[hi]:.3g} {unit} at {at(hi)}"
+        " (stable cells)."
+    )
 
 
 # ------------------------------------------------------------------------------------------------- panel
@@ -264,16 +322,30 @@ class AnalysisPanel:
             self.sweep_text = gui.add_markdown("")
             log = uplot.Scale(time=False, distr=3, log=10, auto=True)
             two = (np.array([1.0, 10.0]),) * 4
-            series = (uplot.Series(label="ω [rad/s]"),
-                      uplot.Series(label="measured", stroke="#d62728", width=2.0),
-                      uplot.Series(label="Eq. 41", stroke="#1f77b4", width=1.5, dash=(6.0, 3.0)),
-                      uplot.Series(label="exact linear", stroke="#2ca02c", width=1.5, dash=(2.0, 2.0)))  # fmt: skip
-            self.mag_plot = gui.add_uplot(data=two, series=series, title="|Z_felt| [N s/m] vs ω (log-log)",
-                                          scales={"x": log, "y": log}, legend=uplot.Legend(show=True), aspect=1.6,
-                                          visible=False)  # fmt: skip
-            self.phase_plot = gui.add_uplot(data=two, series=series, title="phase of Z_felt [deg] vs ω (log ω)",
-                                            scales={"x": log, "y": uplot.Scale(auto=True)},
-                                            legend=uplot.Legend(show=True), aspect=1.6, visible=False)  # fmt: skip
+            series = (
+                uplot.Series(label="ω [rad/s]"),
+                uplot.Series(label="measured", stroke="#d62728", width=2.0),
+                uplot.Series(label="Eq. 41", stroke="#1f77b4", width=1.5, dash=(6.0, 3.0)),
+                uplot.Series(label="exact linear", stroke="#2ca02c", width=1.5, dash=(2.0, 2.0)),
+            )
+            self.mag_plot = gui.add_uplot(
+                data=two,
+                series=series,
+                title="|Z_felt| [N s/m] vs ω (log-log)",
+                scales={"x": log, "y": log},
+                legend=uplot.Legend(show=True),
+                aspect=1.6,
+                visible=False,
+            )
+            self.phase_plot = gui.add_uplot(
+                data=two,
+                series=series,
+                title="phase of Z_felt [deg] vs ω (log ω)",
+                scales={"x": log, "y": uplot.Scale(auto=True)},
+                legend=uplot.Legend(show=True),
+                aspect=1.6,
+                visible=False,
+            )
         with gui.add_folder("Stability / transparency map"):
             gui.add_markdown(MAP_HELP)
             d = MAP_DEFAULT
@@ -317,8 +389,9 @@ class AnalysisPanel:
 
     def _on_sweep(self, event) -> None:
         try:
-            omegas, settle = check_sweep(self.omega_lo.value, self.omega_hi.value, self.n_omega.value,
-                                         self.settle.value)  # fmt: skip
+            omegas, settle = check_sweep(
+                self.omega_lo.value, self.omega_hi.value, self.n_omega.value, self.settle.value
+            )
             base, note = sweep_params(self.runner.snapshot.params)
         except ParamError as e:
             self._refuse(event.client, "Sweep refused", str(e))
@@ -352,14 +425,22 @@ class AnalysisPanel:
     def _run(self, client, what: str, compute: Callable[[], Any], show: Callable[[Any, float], str]) -> bool:
         """Start ``compute`` in a worker thread unless one is running; ``show`` puts the result in the widgets."""
         if not self._busy.acquire(blocking=False):
-            self._refuse(client, "Busy", f"the {self._running} is still computing; one analysis at a time "
-                         "(the cores are shared with the 1 kHz simulation)")  # fmt: skip
+            self._refuse(
+                client,
+                "Busy",
+                f"the {self._running} is still computing; one analysis at a time "
+                "(the cores are shared with the 1 kHz simulation)",
+            )
             return False
         self._running = what
         note = None
         if client is not None:
-            note = client.add_notification(f"Computing {what}…", "in a worker thread; the live sim keeps running",
-                                           loading=True, with_close_button=False)  # fmt: skip
+            note = client.add_notification(
+                f"Computing {what}…",
+                "in a worker thread; the live sim keeps running",
+                loading=True,
+                with_close_button=False,
+            )
 
         def work() -> None:
             t0 = time.perf_counter()
@@ -367,7 +448,7 @@ class AnalysisPanel:
                 result = compute()
                 text = show(result, time.perf_counter() - t0)
                 title, color = f"Done: {what}", "green"
-            except Exception as e:  # noqa: BLE001 - a refused or failed computation is reported, not raised
+            except Exception as e:
                 text, title, color = f"{type(e).__name__}: {e}", f"Failed: {what}", "red"
             finally:
                 self._running = ""
@@ -394,8 +475,10 @@ class AnalysisPanel:
         self.phase_plot.data = (w.astype(np.float64), *phases)
         self.mag_plot.visible = self.phase_plot.visible = True
         self.last_sweep, self.sweep_wall_s = res, wall_s
-        text = (f"Swept {w.size} frequencies ({w[0]:.3g}–{w[-1]:.3g} rad/s, {res['duration_s']:.1f} s runs) in "
-                f"{wall_s:.2f} s{'; ' + note if note else '.'}\n\n" + impedance_summary(res))  # fmt: skip
+        text = (
+            f"Swept {w.size} frequencies ({w[0]:.3g}–{w[-1]:.3g} rad/s, {res['duration_s']:.1f} s runs) in "
+            f"{wall_s:.2f} s{'; ' + note if note else '.'}\n\n" + impedance_summary(res)
+        )
         self.sweep_text.content = text
         return text.split("\n\n", 1)[0]
 

@@ -21,10 +21,24 @@ from wvc_sim.realtime import GHOST_INDEX, GHOST_K, GHOST_SIGNALS, GHOST_SLOT, PA
 from wvc_sim.signals import INDEX
 from wvc_sim.structures import LABELS
 
-SHORT = {"direct": "direct", "wvt": "WVT", "wvc": "WVC", "bate2011": "Bate'11", "ye2009_force": "Ye'09 f",
-         "ye2010_trajectory": "Ye'10 x", "tdpa": "TDPA"}  # fmt: skip
-COLORS = {"direct": "#8c564b", "wvt": "#9467bd", "wvc": "#17becf", "bate2011": "#bcbd22", "ye2009_force": "#e377c2",
-          "ye2010_trajectory": "#ff7f0e", "tdpa": "#2ca02c"}  # fmt: skip
+SHORT = {
+    "direct": "direct",
+    "wvt": "WVT",
+    "wvc": "WVC",
+    "bate2011": "Bate'11",
+    "ye2009_force": "Ye'09 f",
+    "ye2010_trajectory": "Ye'10 x",
+    "tdpa": "TDPA",
+}
+COLORS = {
+    "direct": "#8c564b",
+    "wvt": "#9467bd",
+    "wvc": "#17becf",
+    "bate2011": "#bcbd22",
+    "ye2009_force": "#e377c2",
+    "ye2010_trajectory": "#ff7f0e",
+    "tdpa": "#2ca02c",
+}
 _MAIN_COLS = np.array([INDEX[n] for n in GHOST_SIGNALS])
 _XMD, _XSD, _FS, _FMD, _ECH = (GHOST_INDEX[n] for n in ("xm_dot", "xsd_dot", "f_s", "f_md", "E_ch"))
 
@@ -150,7 +164,9 @@ def table(scores: Scores, snap) -> str:
     ]
 
     def row(name: str, b: float, sc: LaneScore, state: str) -> None:
-        lines.append(f"| {name} | {b:g} | {_f(sc.velocity)} | {_f(sc.force)} | {_f(sc.peak)} | {_f(sc.generated)} | {state} |")
+        lines.append(
+            f"| {name} | {b:g} | {_f(sc.velocity)} | {_f(sc.force)} | {_f(sc.peak)} | {_f(sc.generated)} | {state} |"
+        )
 
     main_state = "⛔ diverged" if snap.diverged else ("paused" if snap.paused else "running")
     row(f"**main: {SHORT[p.structure]}**", p.b, scores.main, main_state)

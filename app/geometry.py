@@ -37,7 +37,9 @@ def tissue_block(n: int = 21, width: float = 0.5, depth: float = 0.22) -> tuple[
     return vertices.astype(np.float32), np.concatenate(faces).astype(np.uint32), profile.astype(np.float32)
 
 
-def tool_mesh(shaft_radius: float = 0.009, shaft_height: float = 0.5, tip_radius: float = 0.016) -> tuple[np.ndarray, np.ndarray]:
+def tool_mesh(
+    shaft_radius: float = 0.009, shaft_height: float = 0.5, tip_radius: float = 0.016
+) -> tuple[np.ndarray, np.ndarray]:
     """A tool as one triangle mesh, tip at the origin: a sphere of tip_radius centred tip_radius above it and a
     shaft of shaft_height rising from the sphere's centre. Returns (vertices (V, 3) float32, faces (F, 3) uint32)."""
     import trimesh  # a dependency of viser

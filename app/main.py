@@ -15,7 +15,7 @@ import math
 import signal
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import viser
@@ -59,8 +59,16 @@ def divergence_message(snap, row) -> str:
 class Demo:
     """One live session: runner + viser server + scene + panel + plots, and the publisher loop."""
 
-    def __init__(self, params: Params = DEFAULT, host: str = "127.0.0.1", port: int = 8080, rate: float = 1.0,
-                 max_steps: int | None = None, recordings_dir: str = "recordings", in_process: bool = False):  # fmt: skip
+    def __init__(
+        self,
+        params: Params = DEFAULT,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        rate: float = 1.0,
+        max_steps: int | None = None,
+        recordings_dir: str = "recordings",
+        in_process: bool = False,
+    ):
         runner_type = Runner if in_process else ProcessRunner
         self.runner = runner_type(params, rate=rate, max_steps=max_steps)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
@@ -86,8 +94,12 @@ class Demo:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         snap = self.runner.snapshot
         if snap.diverged:
-            client.add_notification("Unstable: the simulation paused itself", divergence_message(snap, snap.row),
-                                    color="red", with_close_button=True)  # fmt: skip
+            client.add_notification(
+                "Unstable: the simulation paused itself",
+                divergence_message(snap, snap.row),
+                color="red",
+                with_close_button=True,
+            )
 
     def publish(self, until: Callable[[], bool]) -> None:
         """Frames at FRAME_HZ on absolute deadlines until ``until()`` is true."""
@@ -160,7 +172,9 @@ class Demo:
             self._epoch, self._score_pos = snap.epoch_start, snap.epoch_start
             self.scores.reset()
         r = self.runner
-        new, gnew, start = read_with_ghosts(r.ring, r.ghost_ring, max(self._score_pos, snap.epoch_start), snap.ring_count)
+        new, gnew, start = read_with_ghosts(
+            r.ring, r.ghost_ring, max(self._score_pos, snap.epoch_start), snap.ring_count
+        )
         self._score_pos = start + new.shape[0]
         for s in set(active) - set(self._ghosts_seen):  # (re-)added: scored from now on
             self.scores.ghosts[s].reset()
@@ -192,9 +206,15 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter")
     ap.add_argument("--in-process", action="store_true", help="run the 1 kHz sim as a thread of this process")
     ap.add_argument("--record", metavar="FILE.rrd", help="record the session (rerun) from the start to the stop")
-    ap.add_argument("--ghosts", default="", metavar="S1,S2|all",
-                    help="start with these ghost lanes (structures side by side; 'all' = every structure)")
-    ap.add_argument("--recordings-dir", default="recordings", help="folder of the UI's recordings (default ./recordings)")
+    ap.add_argument(
+        "--ghosts",
+        default="",
+        metavar="S1,S2|all",
+        help="start with these ghost lanes (structures side by side; 'all' = every structure)",
+    )
+    ap.add_argument(
+        "--recordings-dir", default="recordings", help="folder of the UI's recordings (default ./recordings)"
+    )
     args = ap.parse_args(argv)
     if args.headless and args.duration is None:
         ap.error("--headless needs --duration")

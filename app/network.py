@@ -10,7 +10,8 @@ trace) are refused here with the allowed range instead of reaching the sim.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import viser
@@ -70,7 +71,9 @@ def network_status(p: Params, row) -> str:
         rate = f" at {p.jitter_rate_hz:g} moves/s" if p.jitter_model == "walk" else ""
         parts.append(f"{p.jitter_model} jitter {size}{p.jitter_s * 1e3:g} ms{rate}")
     if p.loss > 0:
-        parts.append(f"loss {p.loss * 100:g} %" + (f" in bursts of {p.loss_burst:g}" if p.loss_burst else " (independent)"))
+        parts.append(
+            f"loss {p.loss * 100:g} %" + (f" in bursts of {p.loss_burst:g}" if p.loss_burst else " (independent)")
+        )
     if p.delay_trace:
         parts.append(f"delay trace `{p.delay_trace}`")
     lines = [
@@ -90,8 +93,10 @@ def network_status(p: Params, row) -> str:
         lines.append(f"wave energy limit **on**: {name}'s channel generates no energy")
     if row is not None:
         e_ch = row[19]
-        lines.append(f"E_ch since the last Reset = {e_ch:.3g} J"
-                     + (" ≥ 0" if e_ch >= 0 else f" **< 0: {-e_ch:.3g} J generated**"))  # fmt: skip
+        lines.append(
+            f"E_ch since the last Reset = {e_ch:.3g} J"
+            + (" ≥ 0" if e_ch >= 0 else f" **< 0: {-e_ch:.3g} J generated**")
+        )
     return "  \n".join(lines)
 
 
@@ -105,13 +110,18 @@ class NetworkPanel:
         self.status = gui.add_markdown("")
         with gui.add_folder("Delay jitter"):
             self.jitter_model = gui.add_dropdown("jitter model", JITTER_MODELS, initial_value=p0.jitter_model)
-            self.jitter_ms = gui.add_number("jitter size [ms]", p0.jitter_s * 1e3, step=0.1,
-                                            hint="uniform: half-width; gaussian: std dev; walk: half-band")  # fmt: skip
+            self.jitter_ms = gui.add_number(
+                "jitter size [ms]",
+                p0.jitter_s * 1e3,
+                step=0.1,
+                hint="uniform: half-width; gaussian: std dev; walk: half-band",
+            )
             self.jitter_rate = gui.add_number("walk rate [moves/s]", p0.jitter_rate_hz, step=0.1)
         with gui.add_folder("Packet loss"):
             self.loss = gui.add_number("loss fraction", p0.loss, step=0.01, hint="0 .. 0.9, each direction")
-            self.loss_burst = gui.add_number("mean burst [packets]", p0.loss_burst, step=0.1,
-                                             hint="0: independent; else >= max(1, loss/(1-loss))")  # fmt: skip
+            self.loss_burst = gui.add_number(
+                "mean burst [packets]", p0.loss_burst, step=0.1, hint="0: independent; else >= max(1, loss/(1-loss))"
+            )
         with gui.add_folder("Trace, seed, remedy"):
             self.trace = gui.add_checkbox("Zigbee delay trace (RTT ≈ 135 ms)", bool(p0.delay_trace))
             self.limit = gui.add_checkbox("wave energy limit (passivity remedy)", p0.wave_energy_limit)
@@ -130,8 +140,14 @@ class NetworkPanel:
 
     # --- callbacks (viser's worker threads) ---------------------------------------------------------------
 
-    def _bind(self, handle, field: str, to_sim: Callable, from_sim: Callable,
-              changes: Callable[[Any], dict[str, Any]] | None = None) -> None:  # fmt: skip
+    def _bind(
+        self,
+        handle,
+        field: str,
+        to_sim: Callable,
+        from_sim: Callable,
+        changes: Callable[[Any], dict[str, Any]] | None = None,
+    ) -> None:
         """Like ``Ui._bind``, plus a check of the change against the whole current parameter set."""
         ui = self.ui
         ui._bound.append((handle, field, from_sim))

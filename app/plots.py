@@ -125,8 +125,14 @@ class Plots:
         self.readout = gui.add_markdown("")
         self._ghosts: tuple[str, ...] = ()
 
-    def update(self, rows: np.ndarray, p, ghost_series: dict[str, dict[str, np.ndarray]] | None = None,
-               colors: dict[str, str] | None = None, names: dict[str, str] | None = None) -> None:  # fmt: skip
+    def update(
+        self,
+        rows: np.ndarray,
+        p,
+        ghost_series: dict[str, dict[str, np.ndarray]] | None = None,
+        colors: dict[str, str] | None = None,
+        names: dict[str, str] | None = None,
+    ) -> None:
         """rows: the window to show, decimated to <= MAX_POINTS (finite, oldest first); ghost_series: per ghost
         lane, its GHOST_PLOTTED signals at the same steps."""
         if rows.shape[0] == 0:
@@ -145,9 +151,14 @@ class Plots:
                 for g in ghosts:
                     ys.append(_filled(gain * ghost_series[g][sig]))
                 if relabel:
-                    h.series = (uplot.Series(label="t [s]"), *series, *(
-                        _series(f"{label} {(names or {}).get(g, g)}", (colors or {}).get(g, _GREY), (4.0, 3.0))
-                        for g in ghosts))  # fmt: skip
+                    h.series = (
+                        uplot.Series(label="t [s]"),
+                        *series,
+                        *(
+                            _series(f"{label} {(names or {}).get(g, g)}", (colors or {}).get(g, _GREY), (4.0, 3.0))
+                            for g in ghosts
+                        ),
+                    )
             h.data = (t, *ys)
         self._ghosts = ghosts
 

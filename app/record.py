@@ -41,8 +41,11 @@ class RecordPanel:
             raise RecordingError(f"already recording to {self.recorder.path}")
         if path is None:
             self.folder.mkdir(parents=True, exist_ok=True)
-        rec = Recorder(self.runner, path, name=name or None, folder=self.folder) if path else Recorder(
-            self.runner, name=name or None, folder=self.folder)  # fmt: skip
+        rec = (
+            Recorder(self.runner, path, name=name or None, folder=self.folder)
+            if path
+            else Recorder(self.runner, name=name or None, folder=self.folder)
+        )
         self.recorder = rec.start()
         return rec
 
@@ -58,8 +61,12 @@ class RecordPanel:
             if self.recorder is not None and self.recorder.recording:
                 rec = self.stop()
                 if client is not None and rec is not None:
-                    client.add_notification("Recording saved", f"{rec.path} ({_mb(rec.bytes_written())}); view it "
-                                            f"with `rerun {rec.path}`", auto_close_seconds=8.0, color="green")  # fmt: skip
+                    client.add_notification(
+                        "Recording saved",
+                        f"{rec.path} ({_mb(rec.bytes_written())}); view it with `rerun {rec.path}`",
+                        auto_close_seconds=8.0,
+                        color="green",
+                    )
             else:
                 rec = self.start(self.name.value.strip())
                 if client is not None:

@@ -90,14 +90,28 @@ class Scene:
         self._back_pts = np.stack([np.zeros(N_DOTS), ys[::-1], np.full(N_DOTS, Z_BACK)], 1).astype(np.float32)
         grey = np.full((N_DOTS, 3), 200, np.uint8)
         self.fwd = sc.add_point_cloud("/channel/forward", self._fwd_pts, grey, point_size=0.016, point_shape="circle")
-        self.back = sc.add_point_cloud("/channel/backward", self._back_pts, grey, point_size=0.016, point_shape="circle")
+        self.back = sc.add_point_cloud(
+            "/channel/backward", self._back_pts, grey, point_size=0.016, point_shape="circle"
+        )
         self.fwd_label = sc.add_label("/channel/fwd_label", "", position=(0, 0, Z_FWD + 0.09), anchor="bottom-center")
         self.back_label = sc.add_label("/channel/back_label", "", position=(0, 0, Z_BACK - 0.09), anchor="top-center")
         # Force arrows: f_s on the tool tip, f'_md on the master handle (up = pushing back at the operator).
-        self.arrow_s = sc.add_arrows("/forces/f_s", _arrow(np.zeros(3), 0.0), colors=(220, 40, 60),
-                                     shaft_radius=0.008, head_radius=0.02, head_length=0.04)  # fmt: skip
-        self.arrow_m = sc.add_arrows("/forces/fp_md", _arrow(np.zeros(3), 0.0), colors=(230, 150, 20),
-                                     shaft_radius=0.008, head_radius=0.02, head_length=0.04)  # fmt: skip
+        self.arrow_s = sc.add_arrows(
+            "/forces/f_s",
+            _arrow(np.zeros(3), 0.0),
+            colors=(220, 40, 60),
+            shaft_radius=0.008,
+            head_radius=0.02,
+            head_length=0.04,
+        )
+        self.arrow_m = sc.add_arrows(
+            "/forces/fp_md",
+            _arrow(np.zeros(3), 0.0),
+            colors=(230, 150, 20),
+            shaft_radius=0.008,
+            head_radius=0.02,
+            head_length=0.04,
+        )
         self._label_key: tuple | None = None
         self._peak = [1e-6, 1e-6]
         self.ghost_labels: dict[str, viser.LabelHandle] = {}
@@ -109,21 +123,31 @@ class Scene:
         are instances of one batched mesh: a frame moves every ghost with one message."""
         sc = self.server.scene
         self._ghost_order = tuple(structures)
-        self._ghost_base = np.array([(0.0, Y_SLAVE + GHOST_DY[i % len(GHOST_DY)], 0.0) for i in range(len(structures))],
-                                    dtype=np.float32)  # fmt: skip
+        self._ghost_base = np.array(
+            [(0.0, Y_SLAVE + GHOST_DY[i % len(GHOST_DY)], 0.0) for i in range(len(structures))], dtype=np.float32
+        )
         vertices, faces = tool_mesh()
         n = len(structures)
         self.ghost_mesh = sc.add_batched_meshes_simple(
-            "/slave/ghosts", vertices, faces,
+            "/slave/ghosts",
+            vertices,
+            faces,
             batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32), (n, 1)),
             batched_positions=self._ghost_base.copy(),
             batched_scales=np.zeros(n, dtype=np.float32),  # scale 0: not running, not shown
             batched_colors=np.array([[int(colors[s][j : j + 2], 16) for j in (1, 3, 5)] for s in structures], np.uint8),
-            opacity=0.4, cast_shadow=False, receive_shadow=False,
-        )  # fmt: skip
+            opacity=0.4,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
         for i, s in enumerate(structures):
-            label = sc.add_label(f"/slave/ghost_labels/{s}", names[s], position=tuple(self._ghost_base[i] + (0, 0, 0.6)),
-                                 anchor="bottom-center", visible=False)  # fmt: skip
+            label = sc.add_label(
+                f"/slave/ghost_labels/{s}",
+                names[s],
+                position=tuple(self._ghost_base[i] + (0, 0, 0.6)),
+                anchor="bottom-center",
+                visible=False,
+            )
             self.ghost_labels[s] = label
             self._ghost_shown[s] = False
 
@@ -179,10 +203,12 @@ class Scene:
     def _update_channel(self, p, history: np.ndarray) -> None:
         """Dot i of a lane shows the value sent frac_i * delay ago: forward k_p*xm_dot, backward f_s."""
         n = history.shape[0]
-        for i, (cloud, base, z0, col, gain, n_delay) in enumerate((
-            (self.fwd, self._fwd_pts, Z_FWD, _I["xm_dot"], p.k_p, p.n_fwd),
-            (self.back, self._back_pts, Z_BACK, _I["f_s"], 1.0, p.n_back),
-        )):  # fmt: skip
+        for i, (cloud, base, z0, col, gain, n_delay) in enumerate(
+            (
+                (self.fwd, self._fwd_pts, Z_FWD, _I["xm_dot"], p.k_p, p.n_fwd),
+                (self.back, self._back_pts, Z_BACK, _I["f_s"], 1.0, p.n_back),
+            )
+        ):
             lag = np.minimum((self._frac * n_delay).astype(int), n - 1)
             values = gain * history[n - 1 - lag, col]
             self._peak[i] = scale = max(float(np.abs(values).max()), self._peak[i] * PEAK_DECAY, 1e-6)

@@ -8,7 +8,8 @@ so tabs stay in step and a refused entry snaps back to the value the simulation 
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import viser
 
@@ -18,10 +19,9 @@ from wvc_sim.params import (
     ParamError,
     Params,
     condition_notes,
-    make_params,
     parse_value,
-    preset_names,
 )
+from wvc_sim.presets import make_params, preset_names
 from wvc_sim.realtime import Pause, Reset, Resume, Runner
 from wvc_sim.structures import LABELS
 
@@ -123,13 +123,23 @@ class Ui:
 
         ms = (lambda v: _num(v) / 1e3, lambda v: v * 1e3)
         for handle, field, conv in (
-            (self.k_p, "k_p", None), (self.k_f, "k_f", None), (self.reg_alpha, "reg_alpha", None),
-            (self.reg_beta, "reg_beta", None), (self.E_m0, "E_m0", None), (self.E_s0, "E_s0", None),
-            (self.b, "b", None), (self.delay, "delay_s", ms), (self.amplitude, "amplitude", None),
-            (self.omega, "omega", None), (self.hand_x, "hand_x", ms), (self.f_bias, "f_bias", None),
-            (self.slave_kp, "slave_kp", None), (self.slave_kd, "slave_kd", None),
-            (self.surface, "surface", ms), (self.force_limit, "force_limit", None),
-        ):  # fmt: skip
+            (self.k_p, "k_p", None),
+            (self.k_f, "k_f", None),
+            (self.reg_alpha, "reg_alpha", None),
+            (self.reg_beta, "reg_beta", None),
+            (self.E_m0, "E_m0", None),
+            (self.E_s0, "E_s0", None),
+            (self.b, "b", None),
+            (self.delay, "delay_s", ms),
+            (self.amplitude, "amplitude", None),
+            (self.omega, "omega", None),
+            (self.hand_x, "hand_x", ms),
+            (self.f_bias, "f_bias", None),
+            (self.slave_kp, "slave_kp", None),
+            (self.slave_kd, "slave_kd", None),
+            (self.surface, "surface", ms),
+            (self.force_limit, "force_limit", None),
+        ):
             to_sim, from_sim = conv or (_num, lambda v: v)
             self._bind(handle, field, to_sim, from_sim)
         self._bind(self.structure, "structure", lambda v: _BY_LABEL.get(v, v), lambda v: LABELS[v])
@@ -188,9 +198,11 @@ class Ui:
     def _refuse(self, client, message: str, handle, field: str) -> None:
         if client is not None:
             client.add_notification(
-                "Value refused", message + " — the simulation keeps the previous value.", color="red",
+                "Value refused",
+                message + " — the simulation keeps the previous value.",
+                color="red",
                 auto_close_seconds=8.0,
-            )  # fmt: skip
+            )
         if handle is not None:
             self._write(handle, field, self.runner.snapshot.params)
 

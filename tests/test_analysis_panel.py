@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.analysis import (
+from wvc_demo.analysis import (
     METRICS,
     check_map,
     check_sweep,
@@ -16,7 +16,7 @@ from app.analysis import (
     phase_deg,
     sweep_params,
 )
-from app.network import TRACE, network_status, trace_mean_delay
+from wvc_demo.network import TRACE, network_status, trace_mean_delay
 from wvc_sim import Params
 from wvc_sim.impedance import felt_impedance, theory_eq41, tissue_impedance
 from wvc_sim.maps import compute_map
@@ -85,9 +85,15 @@ def test_map_cells_are_checked_across_fields():
 def test_sweep_inputs():
     w, settle = check_sweep(1.0, 60.0, 12, 2.0)
     assert w.size == 12 and w[0] == 1.0 and abs(w[-1] - 60.0) < 1e-9 and settle == 2.0
-    for args, needle in (((0.0, 60, 12, 2), "ω range"), ((10, 5, 12, 2), "ω range"), ((1, 600, 12, 2), "500"),
-                         ((1, 60, 1, 2), "[2, 40]"), ((1, 60, 2.5, 2), "[2, 40]"), ((1, 60, 12, 0.1), "settle"),
-                         ((1, float("nan"), 12, 2), "finite")):  # fmt: skip
+    for args, needle in (
+        ((0.0, 60, 12, 2), "ω range"),
+        ((10, 5, 12, 2), "ω range"),
+        ((1, 600, 12, 2), "500"),
+        ((1, 60, 1, 2), "[2, 40]"),
+        ((1, 60, 2.5, 2), "[2, 40]"),
+        ((1, 60, 12, 0.1), "settle"),
+        ((1, float("nan"), 12, 2), "finite"),
+    ):
         with pytest.raises(ParamError) as e:
             check_sweep(*args)
         assert needle in str(e.value)
@@ -101,11 +107,16 @@ def test_felt_impedance_statement_and_phase_branch():
     res = felt_impedance(ideal, w, settle_s=1.0, min_periods=2)
     text = impedance_summary(res)
     assert "agree within 10% and 10° over the whole sweep" in text and "T < T* = 132 ms" in text
-    pm, pt, pl = phase_deg(res)
+    pm, pt, _pl = phase_deg(res)
     assert np.all(np.abs(pm - pt) < 10.0) and np.all(np.abs(np.diff(pt)) < 180.0)  # unwrapped, measured on its branch
     w2 = np.geomspace(1.0, 60.0, 6)  # sparse: 2T w jumps by more than 180 deg between points
-    far = {"omega": w2, "params": Params(), "Z_theory": theory_eq41(Params(), w2),
-           "Z_measured": theory_eq41(Params(), w2) * np.exp(-0.1j), "Z_linear": theory_eq41(Params(), w2)}  # fmt: skip
+    far = {
+        "omega": w2,
+        "params": Params(),
+        "Z_theory": theory_eq41(Params(), w2),
+        "Z_measured": theory_eq41(Params(), w2) * np.exp(-0.1j),
+        "Z_linear": theory_eq41(Params(), w2),
+    }
     pm, pt, _ = phase_deg(far)
     assert abs(pt[-1] - (np.degrees(np.angle(tissue_impedance(Params(), [60.0])[0])) - np.degrees(60.0 * 0.4))) < 1e-9
     assert np.allclose(pm - pt, -np.degrees(0.1))
@@ -115,8 +126,9 @@ def test_felt_impedance_statement_and_phase_branch():
 
 
 def test_unstable_ideal_loop_is_called_so():
-    res = felt_impedance(Params(structure="direct", ideal_slave=True), np.geomspace(1.0, 10.0, 4),
-                         settle_s=1.0, min_periods=2)  # fmt: skip
+    res = felt_impedance(
+        Params(structure="direct", ideal_slave=True), np.geomspace(1.0, 10.0, 4), settle_s=1.0, min_periods=2
+    )
     text = impedance_summary(res)
     assert "T* = 132 ms" in text and ("unstable" in text)
 

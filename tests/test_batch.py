@@ -10,9 +10,21 @@ import pytest
 from wvc_sim import ParamError, Params, run, run_batch
 from wvc_sim.metrics import SUMS
 
-KEYS = ("rmse_velocity", "rmse_position", "rmse_force", "peak_contact_force", "E_m_final", "E_s_final",
-        "channel_energy_final", "channel_energy_min", "energy_generated", "achieved_k_p_mean", "achieved_k_p_std",
-        "achieved_k_f_mean", "achieved_k_f_std")  # fmt: skip
+KEYS = (
+    "rmse_velocity",
+    "rmse_position",
+    "rmse_force",
+    "peak_contact_force",
+    "E_m_final",
+    "E_s_final",
+    "channel_energy_final",
+    "channel_energy_min",
+    "energy_generated",
+    "achieved_k_p_mean",
+    "achieved_k_p_std",
+    "achieved_k_f_mean",
+    "achieved_k_f_std",
+)
 assert "s_ev" in SUMS
 
 

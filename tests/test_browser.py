@@ -77,7 +77,8 @@ def test_input_to_visible_change_latency(page, demo, capsys):
         t0 = page.evaluate("performance.now()")
         page.keyboard.press(key)
         page.wait_for_function(
-            f"() => document.body.textContent.includes('k_p = {target}')", polling=10  # no layout, unlike innerText
+            f"() => document.body.textContent.includes('k_p = {target}')",
+            polling=10,  # no layout, unlike innerText
         )
         times.append(page.evaluate("performance.now()") - t0)
     with capsys.disabled():
@@ -109,8 +110,11 @@ def test_direct_feedback_goes_unstable_pauses_and_reset_recovers(page, demo):
 def test_record_button_starts_and_stops_a_readable_recording(page, demo):
     from wvc_sim.recording import read_recording
 
-    name = page.get_by_text("recording name", exact=True).locator(
-        "xpath=ancestor::*[.//input[contains(@class, 'TextInput')]][1]").locator("input")  # text inputs carry no uuid
+    name = (
+        page.get_by_text("recording name", exact=True)
+        .locator("xpath=ancestor::*[.//input[contains(@class, 'TextInput')]][1]")
+        .locator("input")
+    )  # text inputs carry no uuid
     name.fill("lesson-1")
     name.press("Enter")
     assert wait_for(lambda: demo.ui.record.name.value == "lesson-1", 5.0)
@@ -142,7 +146,9 @@ def test_ghost_checkboxes_add_side_by_side_lanes(page, demo):
     by_id(page, boxes["wvt"]).click()
     by_id(page, boxes["tdpa"]).click()
     assert wait_for(lambda: tuple(s for s, _ in demo.runner.snapshot.ghosts) == ("wvt", "tdpa"), 10.0)
-    assert wait_for(lambda: any(isinstance(c, SetGhosts) and c.structures == ("wvt", "tdpa") for _, c in demo.runner.log))
+    assert wait_for(
+        lambda: any(isinstance(c, SetGhosts) and c.structures == ("wvt", "tdpa") for _, c in demo.runner.log)
+    )
     page.get_by_text("WVT (ghost)").first.wait_for(timeout=5000)
     page.get_by_text("TDPA (ghost)").first.wait_for(timeout=5000)
     n0 = demo.scores.ghosts["wvt"].rows

@@ -42,8 +42,9 @@ def test_network_controls_change_the_running_simulation(page, demo):
     by_id(page, net.jitter_model).click()
     page.get_by_role("option", name="uniform", exact=True).click()
     enter(page, net.jitter_ms, "5")
-    assert wait_for(lambda: (demo.runner.snapshot.params.jitter_model, demo.runner.snapshot.params.jitter_s)
-                    == ("uniform", 0.005))  # fmt: skip
+    assert wait_for(
+        lambda: (demo.runner.snapshot.params.jitter_model, demo.runner.snapshot.params.jitter_s) == ("uniform", 0.005)
+    )
     by_id(page, net.limit).click()
     assert wait_for(lambda: demo.runner.snapshot.params.wave_energy_limit is False)
     page.get_by_text("wave energy limit off").first.wait_for(timeout=5000)
@@ -56,7 +57,9 @@ def test_network_controls_change_the_running_simulation(page, demo):
     if SHOTS:
         page.screenshot(path=os.path.join(SHOTS, "network_tab.png"))
     by_id(page, net.trace).click()
-    assert wait_for(lambda: demo.runner.snapshot.params.delay_trace == "" and demo.runner.snapshot.params.delay_s == 0.2)
+    assert wait_for(
+        lambda: demo.runner.snapshot.params.delay_trace == "" and demo.runner.snapshot.params.delay_s == 0.2
+    )
     assert advancing(demo)
 
 
@@ -100,7 +103,7 @@ def test_analysis_tab_computes_a_map_and_a_felt_impedance_sweep(page, demo, caps
     page.get_by_text("Busy").first.wait_for(timeout=5000)
     assert wait_for(lambda: an.last_sweep is not None and not an.busy, 30.0)
     t_sweep = time.perf_counter() - t0
-    w, mag_m, mag_t, mag_l = an.mag_plot.data
+    w, mag_m, mag_t, _mag_l = an.mag_plot.data
     assert w.size == 12 and an.mag_plot.visible and an.phase_plot.visible
     assert (mag_m > 0).all() and (mag_t > 0).all()
     page.get_by_text("Swept 12 frequencies").first.wait_for(timeout=5000)
@@ -110,8 +113,10 @@ def test_analysis_tab_computes_a_map_and_a_felt_impedance_sweep(page, demo, caps
         page.locator(".uplot").last.screenshot(path=os.path.join(SHOTS, "analysis_phase.png"))
         img.screenshot(path=os.path.join(SHOTS, "analysis_map.png"))
     with capsys.disabled():
-        print(f"\n[analysis] map click -> shown {t_map:.2f} s (compute {an.map_wall_s:.2f} s); "
-              f"sweep click -> shown {t_sweep:.2f} s (compute {an.sweep_wall_s:.2f} s)")  # fmt: skip
+        print(
+            f"\n[analysis] map click -> shown {t_map:.2f} s (compute {an.map_wall_s:.2f} s); "
+            f"sweep click -> shown {t_sweep:.2f} s (compute {an.sweep_wall_s:.2f} s)"
+        )
     assert advancing(demo)
 
 

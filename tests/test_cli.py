@@ -7,16 +7,29 @@ import json
 import pytest
 
 from wvc_sim.cli import main
-from wvc_sim.params import Params, make_params, preset_names
+from wvc_sim.params import Params
+from wvc_sim.presets import make_params, preset_names
 
-JSON_KEYS = {"structure", "steps", "diverged", "rmse_velocity", "rmse_position", "rmse_force", "peak_contact_force",
-             "E_m_final", "E_s_final", "channel_energy_min", "achieved_k_p_mean", "achieved_k_f_mean"}  # fmt: skip
+JSON_KEYS = {
+    "structure",
+    "steps",
+    "diverged",
+    "rmse_velocity",
+    "rmse_position",
+    "rmse_force",
+    "peak_contact_force",
+    "E_m_final",
+    "E_s_final",
+    "channel_energy_min",
+    "achieved_k_p_mean",
+    "achieved_k_f_mean",
+}
 
 
 def test_run_json_has_the_contract_keys(capsys):
     assert main(["run", "--set", "duration_s=2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert JSON_KEYS <= set(out)
+    assert set(out) >= JSON_KEYS
     assert out["structure"] == "wvc" and out["steps"] == 2000 and out["diverged"] is False
 
 
@@ -72,12 +85,48 @@ def test_rounding_and_condition_notes(capsys):
 
 
 def test_unknown_preset_and_command_exit_2(capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["run", "--preset", "nope"])
-    assert e.value.code == 2
+    assert main(["run", "--preset", "nope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown preset 'nope'" in err[0] and "paper_fig14_wvc" in err[0]
     with pytest.raises(SystemExit) as e:
         main(["fly"])
     assert e.value.code == 2
+
+
+def test_preset_from_a_path(tmp_path, capsys):
+    f = tmp_path / "mine.toml"
+    f.write_text('title = "mine"\n[params]\nstructure = "wvt"\nduration_s = 0.5\nb = 20\n')
+    assert main(["run", "--preset", str(f), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["structure"] == "wvt" and out["steps"] == 500
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [
+        (b"[params]\nstructure = wvt\n", "TOML syntax error"),
+        (b'[params]\nb = "forty"\n', "b='forty' refused"),
+        (b"[params]\nk_p = -1\n", "k_p=-1.0 refused"),
+        (b"[params]\nbogus = 1\n", "unknown key 'bogus'"),
+        (b"params = 3\n", "'params' must be a table"),
+        (b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe", "not a text file"),
+    ],
+)
+def test_malformed_preset_refused_in_one_line(tmp_path, capsys, content, problem):
+    f = tmp_path / "bad.toml"
+    f.write_bytes(content)
+    assert main(["run", "--preset", str(f), "--json"]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    err = cap.err.strip().splitlines()
+    assert len(err) == 1, err
+    assert str(f) in err[0] and problem in err[0], err[0]
+    assert "Traceback" not in cap.err
+
+
+def test_missing_preset_file_refused(tmp_path, capsys):
+    assert main(["run", "--preset", str(tmp_path / "none.toml")]) == 2
+    assert "no such file" in capsys.readouterr().err
 
 
 def test_compare_lists_every_structure_and_the_missing_one(capsys):
@@ -92,7 +141,9 @@ def test_compare_lists_every_structure_and_the_missing_one(capsys):
 
 def test_every_preset_loads():
     names = preset_names()
-    assert {"paper_fig12_direct", "paper_fig14_wvc", "paper_fig20_scaled_0p5_2", "paper_fig21_scaled_0p05_20"} <= set(names)
+    assert {"paper_fig12_direct", "paper_fig14_wvc", "paper_fig20_scaled_0p5_2", "paper_fig21_scaled_0p05_20"} <= set(
+        names
+    )
     for n in names:
         assert isinstance(make_params(n), Params)
 

@@ -1,11 +1,11 @@
-"""The live comparison table's scores (app.compare): chunk by chunk over the rings, they equal wvc_sim.metrics."""
+"""The live comparison table's scores (wvc_demo.compare): chunk by chunk over the rings, they equal wvc_sim.metrics."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from app.compare import Scores
+from wvc_demo.compare import Scores
 from wvc_sim import Params, run
 from wvc_sim.realtime import GHOST_SIGNALS, GHOST_SLOT, GHOST_WIDTH, ghost_params
 from wvc_sim.signals import INDEX

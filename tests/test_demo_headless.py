@@ -14,18 +14,34 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT), os.environ.get("PYTHONPATH", "")])}
-KEYS = {"steps", "sim_time_s", "wall_time_s", "lateness_p50_ms", "lateness_p99_ms", "lateness_max_ms", "overruns",
-        "cpu_percent", "sim_cpu_percent", "ui_cpu_percent"}  # fmt: skip
+KEYS = {
+    "steps",
+    "sim_time_s",
+    "wall_time_s",
+    "lateness_p50_ms",
+    "lateness_p99_ms",
+    "lateness_max_ms",
+    "overruns",
+    "cpu_percent",
+    "sim_cpu_percent",
+    "ui_cpu_percent",
+}
 
 
 def demo(*args: str) -> list[str]:
-    return [sys.executable, "-m", "app.main", "--port", "0", *args]
+    return [sys.executable, "-m", "wvc_demo.main", "--port", "0", *args]
 
 
 def test_headless_run_writes_stats(tmp_path):
     out = tmp_path / "stats.json"
-    proc = subprocess.run(demo("--headless", "--duration", "2", "--stats-json", str(out)), env=ENV, cwd=ROOT,
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    proc = subprocess.run(
+        demo("--headless", "--duration", "2", "--stats-json", str(out)),
+        env=ENV,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr
     stats = json.loads(out.read_text())
     assert set(stats) == KEYS
@@ -35,15 +51,22 @@ def test_headless_run_writes_stats(tmp_path):
 
 
 def test_bad_override_is_refused():
-    proc = subprocess.run(demo("--headless", "--duration", "1", "--set", "k_p=0"), env=ENV, cwd=ROOT,
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    proc = subprocess.run(
+        demo("--headless", "--duration", "1", "--set", "k_p=0"),
+        env=ENV,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2 and "k_p" in proc.stderr and "(0, 1000]" in proc.stderr
 
 
 def test_sigterm_stops_cleanly(tmp_path):
     out = tmp_path / "stats.json"
-    proc = subprocess.Popen(demo("--stats-json", str(out)), env=ENV, cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        demo("--stats-json", str(out)), env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         deadline = time.monotonic() + 30
         for line in proc.stdout:
@@ -62,8 +85,14 @@ def test_record_flag_writes_a_complete_replayable_file(tmp_path):
     from wvc_sim.recording import read_recording, replay_recording
 
     f = tmp_path / "s.rrd"
-    proc = subprocess.run(demo("--headless", "--duration", "3", "--rate", "4", "--record", str(f)), env=ENV, cwd=ROOT,
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    proc = subprocess.run(
+        demo("--headless", "--duration", "3", "--rate", "4", "--record", str(f)),
+        env=ENV,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr
     rec = read_recording(f)
     assert rec.has_footer and rec.has_blueprint
@@ -75,6 +104,12 @@ def test_record_flag_writes_a_complete_replayable_file(tmp_path):
 def test_record_flag_refuses_an_unwritable_place(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    proc = subprocess.run(demo("--headless", "--duration", "1", "--record", str(blocker / "x.rrd")), env=ENV,
-                          cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    proc = subprocess.run(
+        demo("--headless", "--duration", "1", "--record", str(blocker / "x.rrd")),
+        env=ENV,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2 and "--record refused" in proc.stderr and str(blocker) in proc.stderr

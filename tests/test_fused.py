@@ -15,8 +15,16 @@ from wvc_sim.simulate import Lane, divergence_reason
 
 SETUPS = {
     "paper": dict(k_p=0.5, k_f=2.0),
-    "hand+unilateral": dict(hand_k=300.0, hand_b=5.0, hand_x=0.02, hand_tau=0.05, contact="unilateral", surface=0.004,
-                            f_bias=0.5, delay_back_s=0.15),  # fmt: skip
+    "hand+unilateral": dict(
+        hand_k=300.0,
+        hand_b=5.0,
+        hand_x=0.02,
+        hand_tau=0.05,
+        contact="unilateral",
+        surface=0.004,
+        f_bias=0.5,
+        delay_back_s=0.15,
+    ),
     "ideal slave": dict(ideal_slave=True, delay_s=0.05, amplitude=0.5),
 }
 

@@ -93,7 +93,10 @@ def test_ghost_add_remove_are_logged_commands_and_replay_exactly():
     np.testing.assert_array_equal(main, replay(r.initial_params, r.log, r.steps))
     at = {c.structures: s for s, c in r.log if isinstance(c, SetGhosts)}
     wvt = slot(g, "wvt")
-    assert np.isnan(wvt[: at[("wvt", "tdpa")]]).all() and np.isfinite(wvt[at[("wvt", "tdpa")] : at[("direct", "tdpa")]]).all()
+    assert (
+        np.isnan(wvt[: at[("wvt", "tdpa")]]).all()
+        and np.isfinite(wvt[at[("wvt", "tdpa")] : at[("direct", "tdpa")]]).all()
+    )
     assert np.isnan(wvt[at[("direct", "tdpa")] :]).all()
     # A ghost added mid-run starts from the main lane's plant state (a structure switch of a copy).
     k = at[("direct", "tdpa")]
@@ -142,7 +145,11 @@ def test_process_runner_shares_the_ghost_ring():
         np.testing.assert_array_equal(main, m2)
         np.testing.assert_array_equal(g, g2)
         at = next(k for k, c in r.log if isinstance(c, SetGhosts))  # the first wake or so
-        assert at < 100 and np.isfinite(slot(g, "bate2011")[at:]).all() and [s for s, _ in r.snapshot.ghosts] == ["wvt", "bate2011"]
+        assert (
+            at < 100
+            and np.isfinite(slot(g, "bate2011")[at:]).all()
+            and [s for s, _ in r.snapshot.ghosts] == ["wvt", "bate2011"]
+        )
         assert "sim_cpu_percent" in r.stats()
     finally:
         r.close()

@@ -72,12 +72,17 @@ def test_wvt_departs_from_eq41_and_follows_the_line_theory():
 
 def test_wvc_paper_gains_and_pd_slave_follow_the_linear_theory():
     """WVC (beta = 0.2, E(0) = 10 J: k = 0.865) sits between; a real PD slave adds its dynamics."""
-    for p in (IDEAL.replace(structure="wvc"), IDEAL.replace(structure="wvc", ideal_slave=False),
-              IDEAL.replace(ideal_slave=False)):  # fmt: skip
+    for p in (
+        IDEAL.replace(structure="wvc"),
+        IDEAL.replace(structure="wvc", ideal_slave=False),
+        IDEAL.replace(ideal_slave=False),
+    ):
         r = felt_impedance(p, OMEGAS[::2])
         lin = agreement(r["Z_measured"], r["Z_linear"])
         assert lin["max_abs_mag_err"] < 0.03 and lin["max_abs_phase_deg"] < 2.0, (p.structure, p.ideal_slave, lin)
-    off = agreement(*(lambda r: (r["Z_measured"], r["Z_theory"]))(felt_impedance(IDEAL.replace(structure="wvc"), OMEGAS[::2])))
+    off = agreement(
+        *(lambda r: (r["Z_measured"], r["Z_theory"]))(felt_impedance(IDEAL.replace(structure="wvc"), OMEGAS[::2]))
+    )
     assert off["max_abs_mag_err"] > 0.1
 
 

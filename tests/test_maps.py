@@ -15,8 +15,11 @@ from wvc_sim.params import ParamError
 
 @pytest.mark.parametrize("structure", ["wvc", "direct", "wvt", "ye2009_force", "tdpa"])
 def test_mixed_delay_batch_equals_run_batch_per_delay(structure):
-    ps = [Params(structure=structure, delay_s=d, E_m0=e, E_s0=e, reg_beta=1.0, duration_s=2.0)
-          for e in (1.0, 20.0) for d in (0.2, 0.005, 0.05)]  # fmt: skip
+    ps = [
+        Params(structure=structure, delay_s=d, E_m0=e, E_s0=e, reg_beta=1.0, duration_s=2.0)
+        for e in (1.0, 20.0)
+        for d in (0.2, 0.005, 0.05)
+    ]
     ps.append(Params(structure=structure, delay_s=0.05, delay_back_s=0.12, duration_s=2.0))
     mixed = run_mixed_delays(ps, workers=2)
     for i, p in enumerate(ps):
@@ -34,8 +37,9 @@ def test_mixed_delay_batch_refuses_lanes_that_cannot_share():
 
 def test_direct_feedback_stable_at_short_delay_diverged_at_long():
     """Direct force feedback, stiff PD slave: stable at short delays, unstable past ~0.15 s (Fig. 12 at 0.2 s)."""
-    m = compute_map(Params(structure="direct", force_limit=20.0), ("delay_s", 0.01, 0.25, 9), ("k_f", 1.0, 1.2, 2),
-                    duration_s=30.0)  # fmt: skip
+    m = compute_map(
+        Params(structure="direct", force_limit=20.0), ("delay_s", 0.01, 0.25, 9), ("k_f", 1.0, 1.2, 2), duration_s=30.0
+    )
     div = m["diverged"]  # x = 0.01, 0.04, ..., 0.25 s; measured boundary: 0.16-0.19 s (k_f = 1), 0.07-0.10 s (1.2)
     assert div.shape == (2, 9)
     assert not div[:, :3].any()  # T <= 0.07 s: stable
@@ -52,15 +56,21 @@ def test_direct_feedback_stable_at_short_delay_diverged_at_long():
 
 
 def test_map_shapes_alias_and_log_axis():
-    m = compute_map(Params(structure="wvc"), ("E0", 1.0, 100.0, 3), ("reg_beta", 0.1, 1.0, 2), duration_s=1.0,
-                    log_x=True)  # fmt: skip
+    m = compute_map(
+        Params(structure="wvc"), ("E0", 1.0, 100.0, 3), ("reg_beta", 0.1, 1.0, 2), duration_s=1.0, log_x=True
+    )
     assert m["x_key"] == "E0" and np.allclose(m["x"], [1.0, 10.0, 100.0])
     for key in MAP_METRICS + ("diverged",):
         assert m[key].shape == (2, 3), key
     assert m["runs"] == 6 and m["lane_steps"] == 6000
     # E0 sets both reservoirs: E_m_final starts from it
-    m2 = compute_map(Params(structure="wvt"), ("E0", 5.0, 7.0, 2), ("b", 10.0, 20.0, 2), duration_s=0.05,
-                     metric_keys=("E_m_final", "E_s_final"))  # fmt: skip
+    m2 = compute_map(
+        Params(structure="wvt"),
+        ("E0", 5.0, 7.0, 2),
+        ("b", 10.0, 20.0, 2),
+        duration_s=0.05,
+        metric_keys=("E_m_final", "E_s_final"),
+    )
     assert np.allclose(m2["E_m_final"][:, 0], 5.0, atol=0.5) and np.allclose(m2["E_s_final"][:, 1], 7.0, atol=0.5)
 
 
@@ -91,8 +101,22 @@ def test_keys_are_the_numeric_fields_and_e0():
 
 
 def test_cli_map_writes_csv_and_png(tmp_path, capsys):
-    rc = main(["map", "--x", "delay_s:0.01:0.05:3", "--y", "E0:1:10:2", "--duration", "0.5", "--out", str(tmp_path),
-               "--set", "structure=wvc", "--json"])  # fmt: skip
+    rc = main(
+        [
+            "map",
+            "--x",
+            "delay_s:0.01:0.05:3",
+            "--y",
+            "E0:1:10:2",
+            "--duration",
+            "0.5",
+            "--out",
+            str(tmp_path),
+            "--set",
+            "structure=wvc",
+            "--json",
+        ]
+    )
     assert rc == 0
     csv_path = tmp_path / "map_wvc_delay_s_E0.csv"
     png_path = tmp_path / "map_wvc_delay_s_E0.png"

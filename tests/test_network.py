@@ -12,13 +12,31 @@ from wvc_sim.channel import BACKWARD, FORWARD, BatchLink, Link, load_delay_trace
 from wvc_sim.simulate import Lane
 
 # A setting where WVT over a lossy, drifting channel generates energy without the remedy (found by a search).
-GENERATES = dict(structure="wvt", duration_s=3.0, delay_s=0.01, omega=10.0, amplitude=5.0, b=600.0,
-                 jitter_model="walk", jitter_s=0.005, jitter_rate_hz=1000.0, loss=0.3, loss_burst=50.0, seed=2)  # fmt: skip
+GENERATES = dict(
+    structure="wvt",
+    duration_s=3.0,
+    delay_s=0.01,
+    omega=10.0,
+    amplitude=5.0,
+    b=600.0,
+    jitter_model="walk",
+    jitter_s=0.005,
+    jitter_rate_hz=1000.0,
+    loss=0.3,
+    loss_burst=50.0,
+    seed=2,
+)
 
 
 @pytest.mark.parametrize("structure", ["wvc", "wvt", "direct", "tdpa", "bate2011", "ye2009_force", "ye2010_trajectory"])
-@pytest.mark.parametrize("net", [dict(jitter_model="uniform"), dict(jitter_model="walk", jitter_rate_hz=500.0),
-                                 dict(jitter_model="gaussian", wave_energy_limit=False)])  # fmt: skip
+@pytest.mark.parametrize(
+    "net",
+    [
+        dict(jitter_model="uniform"),
+        dict(jitter_model="walk", jitter_rate_hz=500.0),
+        dict(jitter_model="gaussian", wave_energy_limit=False),
+    ],
+)
 def test_zero_jitter_zero_loss_is_the_constant_channel_bitwise(structure, net):
     p = Params(structure=structure, duration_s=8.0, delay_back_s=0.15)
     q = p.replace(**net)
@@ -41,9 +59,17 @@ def _packet_fate(p: Params, direction: int, n: int) -> np.ndarray:
     return np.array([link.draw(k) for k in range(n)])
 
 
-@pytest.mark.parametrize("net", [dict(jitter_model="uniform", jitter_s=0.02), dict(jitter_model="gaussian", jitter_s=0.01),
-                                 dict(jitter_model="walk", jitter_s=0.01, jitter_rate_hz=300.0), dict(loss=0.2),
-                                 dict(loss=0.25, loss_burst=8.0), dict(delay_trace="zigbee_rtt135.csv", delay_s=0.0675)])  # fmt: skip
+@pytest.mark.parametrize(
+    "net",
+    [
+        dict(jitter_model="uniform", jitter_s=0.02),
+        dict(jitter_model="gaussian", jitter_s=0.01),
+        dict(jitter_model="walk", jitter_s=0.01, jitter_rate_hz=300.0),
+        dict(loss=0.2),
+        dict(loss=0.25, loss_burst=8.0),
+        dict(delay_trace="zigbee_rtt135.csv", delay_s=0.0675),
+    ],
+)
 def test_delay_and_loss_models(net):
     p = Params(**net, seed=11)
     n = 40_000
@@ -110,8 +136,17 @@ def test_metrics_shift_by_the_delay_traces_mean_delay_not_delay_s():
 def test_reordering_keeps_newest_and_holds():
     """Direct structure forwards x'_m_dot: with loss and heavy jitter the slave's x_sd_dot is always a value the
     master sent, never older than one already used, held between arrivals."""
-    p = Params(structure="direct", duration_s=2.0, delay_s=0.05, jitter_model="uniform", jitter_s=0.04, loss=0.3,
-               seed=5, slave_kp=400.0, slave_kd=40.0)  # fmt: skip
+    p = Params(
+        structure="direct",
+        duration_s=2.0,
+        delay_s=0.05,
+        jitter_model="uniform",
+        jitter_s=0.04,
+        loss=0.3,
+        seed=5,
+        slave_kp=400.0,
+        slave_kd=40.0,
+    )
     tr = run(p)
     sent, got = tr["xm_dot"] * p.k_p, tr["xsd_dot"]  # x'_m_dot sent (== k_p xm_dot to rounding), received
     arr = _packet_fate(p, FORWARD, p.steps)
@@ -135,9 +170,20 @@ def test_reordering_keeps_newest_and_holds():
     seed=st.integers(0, 2**32 - 1),
 )
 def test_wave_channel_energy_stays_nonnegative_with_the_limiter(model, jitter, rate, loss, burst, omega, b, seed):
-    p = Params(structure="wvt", duration_s=1.5, delay_s=0.02, jitter_model=model, jitter_s=jitter,
-               jitter_rate_hz=rate, loss=loss, loss_burst=burst if burst >= max(1.0, loss / (1 - loss)) else 0.0,
-               omega=omega, amplitude=5.0, b=b, seed=seed)  # fmt: skip
+    p = Params(
+        structure="wvt",
+        duration_s=1.5,
+        delay_s=0.02,
+        jitter_model=model,
+        jitter_s=jitter,
+        jitter_rate_hz=rate,
+        loss=loss,
+        loss_burst=burst if burst >= max(1.0, loss / (1 - loss)) else 0.0,
+        omega=omega,
+        amplitude=5.0,
+        b=b,
+        seed=seed,
+    )
     tr = run(p)
     assert np.nanmin(tr["E_ch"]) >= -1e-9
 
@@ -154,10 +200,13 @@ def test_without_the_limiter_the_wave_channel_generates_energy():
 @pytest.mark.parametrize("structure", ["wvt", "wvc", "tdpa", "direct", "ye2009_force"])
 def test_lossy_jittery_batch_lanes_equal_single_runs(structure):
     base = dict(structure=structure, duration_s=3.0, delay_s=0.03, omega=5.0, amplitude=3.0)
-    variants = [dict(), dict(jitter_model="uniform", jitter_s=0.01, loss=0.1, seed=1),
-                dict(jitter_model="walk", jitter_s=0.01, jitter_rate_hz=400.0, loss=0.3, loss_burst=20.0, seed=2),
-                dict(jitter_model="gaussian", jitter_s=0.005, seed=3, wave_energy_limit=False),
-                dict(delay_trace="zigbee_rtt135.csv", loss=0.05, seed=4)]  # fmt: skip
+    variants = [
+        dict(),
+        dict(jitter_model="uniform", jitter_s=0.01, loss=0.1, seed=1),
+        dict(jitter_model="walk", jitter_s=0.01, jitter_rate_hz=400.0, loss=0.3, loss_burst=20.0, seed=2),
+        dict(jitter_model="gaussian", jitter_s=0.005, seed=3, wave_energy_limit=False),
+        dict(delay_trace="zigbee_rtt135.csv", loss=0.05, seed=4),
+    ]
     ps = [Params(**base, **v) for v in variants]
     res = run_batch(ps, keep=("f_s", "E_ch", "xsd_dot"), decimate=1)
     for i, p in enumerate(ps):
@@ -171,8 +220,13 @@ def test_lossy_jittery_batch_lanes_equal_single_runs(structure):
 def test_live_changes_need_no_restart_and_replay_exactly():
     """Switching jitter/loss on and off mid-run keeps the plant and the packets in flight; same commands, same run."""
     p = Params(structure="wvt", duration_s=3.0, delay_s=0.05, omega=5.0)
-    plan = [(500, dict(jitter_model="uniform", jitter_s=0.02, seed=7)), (1000, dict(loss=0.2, loss_burst=5.0)),
-            (1500, dict(jitter_s=0.2)), (2000, dict(jitter_model="none", loss=0.0)), (2500, dict(jitter_model="walk", jitter_s=0.01))]  # fmt: skip
+    plan = [
+        (500, dict(jitter_model="uniform", jitter_s=0.02, seed=7)),
+        (1000, dict(loss=0.2, loss_burst=5.0)),
+        (1500, dict(jitter_s=0.2)),
+        (2000, dict(jitter_model="none", loss=0.0)),
+        (2500, dict(jitter_model="walk", jitter_s=0.01)),
+    ]
 
     def session():
         lane, rows, q = Lane(p), [], p

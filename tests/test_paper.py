@@ -94,7 +94,7 @@ def test_reproduce_is_fast_enough(out):
 def test_runs_agree_with_presets_when_present():
     """paper.RUNS builds Params itself; where the core's preset exists it must describe the same set-up."""
     from wvc_sim.paper import RUNS, params_for
-    from wvc_sim.params import make_params, preset_names
+    from wvc_sim.presets import make_params, preset_names
 
     names = set(preset_names())
     checked = 0

@@ -1,10 +1,10 @@
-"""app.plots.PlotWindow: the plots' decimated window, fed incrementally, equals a direct read of the rings."""
+"""wvc_demo.plots.PlotWindow: the plots' decimated window, fed incrementally, equals a direct read of the rings."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from app.plots import PlotWindow
+from wvc_demo.plots import PlotWindow
 from wvc_sim.realtime import SignalRing
 
 

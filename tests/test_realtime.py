@@ -52,7 +52,7 @@ def make(steps, p=P, **kw):
 
 
 def test_absolute_deadlines_exact_rate():
-    r, fake, wakes = make(1000)
+    r, _fake, wakes = make(1000)
     r.run()
     assert r.steps == 1000 and r.ring.count == 1000
     assert all(done == 1 for _, done in wakes)
@@ -90,7 +90,7 @@ def test_commands_apply_at_step_boundaries_and_replay_exactly():
         0.6005: lambda r: r.submit(Reset()),
         0.7005: lambda r: r.set_params(hand_k=200.0, hand_b=5.0, amplitude=0.0, hand_x=0.02),
     }
-    r, fake, _ = make(1000, hooks=hooks)
+    r, _fake, _ = make(1000, hooks=hooks)
     r.run()
     steps = [s for s, _ in r.log]
     assert steps == [251, 401, 601, 701]
@@ -106,7 +106,7 @@ def test_commands_apply_at_step_boundaries_and_replay_exactly():
 
 def test_pause_holds_and_resume_does_not_burst():
     hooks = {0.3: lambda r: r.submit(Pause()), 0.8: lambda r: r.submit(Resume())}
-    r, fake, wakes = make(600, hooks=hooks)
+    r, _fake, wakes = make(600, hooks=hooks)
     r.run()
     assert r.steps == 600 and r.overruns == 0
     assert max(done for _, done in wakes) == 1
@@ -135,7 +135,7 @@ def test_divergence_pauses_and_only_reset_recovers():
         state["still"] = r.steps
         r.submit(Reset())
 
-    r, fake, _ = make(None, p, hooks={30.0: after, 31.0: reset, 32.0: lambda r: setattr(r, "_stop", True)})
+    r, _fake, _ = make(None, p, hooks={30.0: after, 31.0: reset, 32.0: lambda r: setattr(r, "_stop", True)})
     r.run()
     assert state["diverged"] and "limit" in state["diverged"]
     assert state["still"] == state["steps"]  # paused itself, Resume did nothing

@@ -16,15 +16,15 @@ import numpy as np
 import pytest
 
 pytest.importorskip("rerun")
-from rerun.chunk import RrdReader  # noqa: E402
+from rerun.chunk import RrdReader
 
-from wvc_sim import Params  # noqa: E402
-from wvc_sim import recording as recmod  # noqa: E402
-from wvc_sim.cli import main as cli_main  # noqa: E402
-from wvc_sim.params import ParamError  # noqa: E402
-from wvc_sim.realtime import Pause, Reset, Resume, Runner, SetParams, SetRate  # noqa: E402
-from wvc_sim.recording import Recorder, RecordingError, read_recording, replay_recording  # noqa: E402
-from wvc_sim.signals import NAMES  # noqa: E402
+from wvc_sim import Params
+from wvc_sim import recording as recmod
+from wvc_sim.cli import main as cli_main
+from wvc_sim.params import ParamError
+from wvc_sim.realtime import Pause, Reset, Resume, Runner, SetParams, SetRate
+from wvc_sim.recording import Recorder, RecordingError, read_recording, replay_recording
+from wvc_sim.signals import NAMES
 
 STEPS = 10_000
 
@@ -94,8 +94,14 @@ def test_every_row_every_signal_exact_timeline(session):
     assert np.array_equal(got.signals[:, exact], ring[:, exact])
     assert np.max(np.abs(got.signals - ring)) <= 1e-9  # u_m, v_m through k_p xm_dot: to rounding
     # the scene is decimated to >= 30 Hz of sim time
-    tool = np.sort(np.concatenate([c.to_record_batch().column("sim_time").to_numpy().astype(np.int64) // 1_000_000
-                                   for c in _chunks(path, "/scene/slave/tool")]))  # fmt: skip
+    tool = np.sort(
+        np.concatenate(
+            [
+                c.to_record_batch().column("sim_time").to_numpy().astype(np.int64) // 1_000_000
+                for c in _chunks(path, "/scene/slave/tool")
+            ]
+        )
+    )
     assert np.diff(tool).max() * r.dt <= 1 / 30
 
 
@@ -241,8 +247,14 @@ def test_lapped_ring_is_a_counted_gap(tmp_path, monkeypatch):
 
 
 def test_commands_roundtrip():
-    cmds = [SetParams((("amplitude", 0.1 + 0.2), ("structure", "wvt"), ("ideal_slave", True)), True), Pause(), Resume(),
-            SetRate(0.3), Reset(), Reset(Params(k_p=2.0, k_f=2.0, delay_s=0.1 + 0.2))]  # fmt: skip
+    cmds = [
+        SetParams((("amplitude", 0.1 + 0.2), ("structure", "wvt"), ("ideal_slave", True)), True),
+        Pause(),
+        Resume(),
+        SetRate(0.3),
+        Reset(),
+        Reset(Params(k_p=2.0, k_f=2.0, delay_s=0.1 + 0.2)),
+    ]
     for c in cmds:
         assert recmod.decode_command(json.loads(json.dumps(recmod.encode_command(c)))) == c
 
@@ -275,7 +287,9 @@ def _spawn(tmp_path, tag):
     script.write_text(SCRIPT)
     path = tmp_path / f"{tag}.rrd"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    p = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    p = subprocess.Popen(
+        [sys.executable, str(script), str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
     return p, path
 
 

@@ -35,7 +35,8 @@ def test_wvc_with_zero_gains_is_wvt():
 @settings(max_examples=6, deadline=None)
 @given(beta=st.floats(0.05, 2.0), E0=st.floats(0.5, 30.0), kp=st.sampled_from([1.0, 0.5, 0.05]))
 def test_rho_bias_law_on_logged_signals(beta, E0, kp):
-    """spec §3.3: x_sd_dot = x'_m_dot(t-T) + rho_s (f_md(t-T) - f_s)/b, f_md = f_s(t-T) + rho_m b (x'_m_dot - x_sd_dot(t-T))."""
+    """Methods §3.3: x_sd_dot = x'_m_dot(t-T) + rho_s (f_md(t-T) - f_s)/b,
+    f_md = f_s(t-T) + rho_m b (x'_m_dot - x_sd_dot(t-T))."""
     p = Params(structure="wvc", reg_beta=beta, E_m0=E0, E_s0=E0, k_p=kp, k_f=1 / kp, duration_s=8.0)
     tr = run(p)
     N, b = p.n_fwd, p.b
@@ -50,19 +51,36 @@ def test_rho_bias_law_on_logged_signals(beta, E0, kp):
 
 @settings(max_examples=12, deadline=None)
 @given(
-    amplitude=st.floats(0.0, 5.0), omega=st.floats(0.1, 30.0), f_bias=st.floats(-2.0, 2.0),
-    delay_ms=st.integers(1, 400), back_ms=st.integers(1, 400), b=st.floats(1.0, 600.0),
-    hand_k=st.sampled_from([0.0, 300.0]), hand_x=st.floats(-0.05, 0.05),
+    amplitude=st.floats(0.0, 5.0),
+    omega=st.floats(0.1, 30.0),
+    f_bias=st.floats(-2.0, 2.0),
+    delay_ms=st.integers(1, 400),
+    back_ms=st.integers(1, 400),
+    b=st.floats(1.0, 600.0),
+    hand_k=st.sampled_from([0.0, 300.0]),
+    hand_x=st.floats(-0.05, 0.05),
     contact=st.sampled_from(["bonded", "unilateral"]),
-)  # fmt: skip
+)
 def test_wvt_channel_energy_never_negative(amplitude, omega, f_bias, delay_ms, back_ms, b, hand_k, hand_x, contact):
     """Eq. 11: E_ch = 1/2 of the wave energy in flight >= 0, for any operator input and any constant delays.
 
     The channel stays passive even where the loop does not: sampled at 1 kHz a stiff contact is a negative
     resistance -K dt/2 (Colgate), so WVT with b of a few N s/m against the 513 N/m tissue can diverge."""
-    p = Params(structure="wvt", amplitude=amplitude, omega=omega, f_bias=f_bias, delay_s=delay_ms / 1e3,
-               delay_back_s=back_ms / 1e3, b=b, hand_k=hand_k, hand_b=hand_k / 20, hand_x=hand_x,
-               contact=contact, surface=0.002, duration_s=3.0)  # fmt: skip
+    p = Params(
+        structure="wvt",
+        amplitude=amplitude,
+        omega=omega,
+        f_bias=f_bias,
+        delay_s=delay_ms / 1e3,
+        delay_back_s=back_ms / 1e3,
+        b=b,
+        hand_k=hand_k,
+        hand_b=hand_k / 20,
+        hand_x=hand_x,
+        contact=contact,
+        surface=0.002,
+        duration_s=3.0,
+    )
     tr = run(p)
     assert tr["E_ch"].min() >= -1e-12 * (1 + tr["E_ch"].max())
 

@@ -39,8 +39,18 @@ def test_wvt_master_returns_wave_pair_of_its_port(X, vs_d, b):
 
 
 @settings(max_examples=200)
-@given(X=real, d=real, e=real, fs=real, a=real, cm=real, E_m=st.floats(-5, 50), E_s=st.floats(-5, 50), b=imp,
-       beta=st.floats(0, 2))  # fmt: skip
+@given(
+    X=real,
+    d=real,
+    e=real,
+    fs=real,
+    a=real,
+    cm=real,
+    E_m=st.floats(-5, 50),
+    E_s=st.floats(-5, 50),
+    b=imp,
+    beta=st.floats(0, 2),
+)
 def test_wvc_closed_form_solves_the_compensated_waves(X, d, e, fs, a, cm, E_m, E_s, b, beta):
     """v_m = v_s(t-T) + k_m (u_m - u_s(t-T)) and u_s = u_m(t-T) + k_s (v_m(t-T) - v_s) hold (Eqs. 21-22, 25-26)."""
     c, (master, slave) = _laws(wvc, structure="wvc", b=b, reg_beta=beta)

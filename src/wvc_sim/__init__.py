@@ -2,8 +2,20 @@
 
 from __future__ import annotations
 
-from .params import FIELDS, STRUCTURES, ParamError, Params, make_params
+from .params import FIELDS, STRUCTURES, ParamError, Params
+from .presets import make_params
 from .simulate import BatchResult, Lane, Trace, run, run_batch
 
-__all__ = ["FIELDS", "STRUCTURES", "ParamError", "Params", "make_params", "Lane", "Trace", "BatchResult", "run", "run_batch"]
+__all__ = [
+    "FIELDS",
+    "STRUCTURES",
+    "BatchResult",
+    "Lane",
+    "ParamError",
+    "Params",
+    "Trace",
+    "make_params",
+    "run",
+    "run_batch",
+]
 __version__ = "0.1.0"

@@ -65,10 +65,12 @@ from __future__ import annotations
 import csv
 import math
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
-from .params import ParamError, Params, resolve_asset
+from . import resources
+from .params import ParamError, Params
 
 M64 = (1 << 64) - 1
 _GOLDEN = 0x9E3779B97F4A7C15
@@ -125,27 +127,37 @@ def hash64_np(keys: np.ndarray, k: int) -> np.ndarray:
 # --- delay traces ------------------------------------------------------------------------------------------
 
 
+def _trace_text(path: str) -> str:
+    """The text of a delay trace: a file path as given, else a shipped trace by name (``wvc_sim.resources``)."""
+    file = Path(path)
+    if file.is_file():
+        return file.read_text()
+    shipped = resources.find("delay_traces", path)
+    if shipped is None:
+        names = ", ".join(resources.names("delay_traces"))
+        raise ParamError(f"delay_trace={path!r} refused: no such file, and no shipped trace of that name ({names})")
+    return shipped.read_text()
+
+
 @lru_cache(maxsize=16)
 def load_delay_trace(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A recorded delay trace: CSV rows ``t_s, fwd_s, back_s`` (one-way delays of the packet sent at t) or
     ``t_s, rtt_s`` (split equally), '#' comments and a header row allowed, strictly increasing t."""
     rows = []
-    file = resolve_asset(path, "delay_traces")
-    with open(file, newline="") as fh:
-        for rec in csv.reader(fh):
-            if not rec or rec[0].strip().startswith("#"):
-                continue
-            try:
-                vals = [float(v) for v in rec[:3]]
-            except ValueError:
-                if rows:
-                    raise ParamError(f"delay_trace {path}: bad row {rec!r}; expected t,fwd,back numbers") from None
-                continue  # header
-            if len(vals) == 2:
-                vals = [vals[0], vals[1] / 2.0, vals[1] / 2.0]
-            if len(vals) != 3:
-                raise ParamError(f"delay_trace {path}: bad row {rec!r}; expected t,fwd,back or t,rtt")
-            rows.append(vals)
+    for rec in csv.reader(_trace_text(path).splitlines()):
+        if not rec or rec[0].strip().startswith("#"):
+            continue
+        try:
+            vals = [float(v) for v in rec[:3]]
+        except ValueError:
+            if rows:
+                raise ParamError(f"delay_trace {path}: bad row {rec!r}; expected t,fwd,back numbers") from None
+            continue  # header
+        if len(vals) == 2:
+            vals = [vals[0], vals[1] / 2.0, vals[1] / 2.0]
+        if len(vals) != 3:
+            raise ParamError(f"delay_trace {path}: bad row {rec!r}; expected t,fwd,back or t,rtt")
+        rows.append(vals)
     if len(rows) < 2:
         raise ParamError(f"delay_trace {path}: needs at least two rows")
     t, f, b = np.asarray(rows).T
@@ -162,7 +174,7 @@ def trace_steps(path: str, dt: float) -> tuple[tuple[int, ...], tuple[int, ...]]
     at k dt and rounded to whole steps."""
     t, f, b = load_delay_trace(path)
     span = t[-1] - t[0] + (t[-1] - t[0]) / (len(t) - 1)
-    n = max(1, int(round(span / dt)))
+    n = max(1, round(span / dt))
     tk = t[0] + np.arange(n) * dt
     out = []
     for d in (f, b):
@@ -199,8 +211,26 @@ def max_delay_steps(p: Params) -> int:
 class Link:
     """One direction of the channel, one lane, plain Python: ``draw(k)`` -> arrival tick of packet k, or -1."""
 
-    __slots__ = ("direction", "cap", "base", "tab", "period", "J", "model", "q", "off", "off_max", "loss",
-                 "burst", "p_enter", "r_leave", "bad", "key", "key_g", "draw")  # fmt: skip
+    __slots__ = (
+        "J",
+        "bad",
+        "base",
+        "burst",
+        "cap",
+        "direction",
+        "draw",
+        "key",
+        "key_g",
+        "loss",
+        "model",
+        "off",
+        "off_max",
+        "p_enter",
+        "period",
+        "q",
+        "r_leave",
+        "tab",
+    )
 
     def __init__(self, p: Params, direction: int, cap: int):
         self.direction = direction
@@ -218,7 +248,7 @@ class Link:
         self.J = _jitter_steps(p)
         self.model = p.jitter_model
         self.q = min(1.0, p.jitter_rate_hz * p.dt) * 0.5
-        self.off_max = int(math.floor(self.J)) if self.model == "walk" else 0
+        self.off_max = math.floor(self.J) if self.model == "walk" else 0
         self.off = max(-self.off_max, min(self.off_max, self.off))
         self.loss = p.loss
         self.burst = p.loss_burst > 0.0 and p.loss > 0.0
@@ -341,7 +371,9 @@ class BatchLink:
             if self.walk.any():
                 off = self.off - (uh < self.q) + (uh >= 1.0 - self.q)
                 m = self.off_max
-                off = np.where(off > m, np.maximum(-m, 2 * m - off), np.where(off < -m, np.minimum(m, -2 * m - off), off))
+                off = np.where(
+                    off > m, np.maximum(-m, 2 * m - off), np.where(off < -m, np.minimum(m, -2 * m - off), off)
+                )
                 self.off = np.where(self.walk, off, 0)
                 jit = np.where(self.walk, base + self.off, jit)
             d = np.where(self.uniform | self.gauss | self.walk, jit, base)
@@ -360,7 +392,7 @@ class Side:
     energy, the arrival slots (by arrival tick mod cap: newest send index arriving then), and the receiver's
     held packet and released energy."""
 
-    __slots__ = ("h1", "h2", "hS", "arr", "last", "v1", "v2", "vS", "rel", "sent", "link")
+    __slots__ = ("arr", "h1", "h2", "hS", "last", "link", "rel", "sent", "v1", "v2", "vS")
 
     def __init__(self, cap: int, link: Link):
         self.h1, self.h2, self.hS = [0.0] * cap, [0.0] * cap, [0.0] * cap

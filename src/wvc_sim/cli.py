@@ -13,15 +13,37 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .params import FIELDS, NOT_IMPLEMENTED, RECONSTRUCTED, STRUCTURES, ParamError, Params, condition_notes, make_params, parse_overrides, preset_names
+from .params import (
+    FIELDS,
+    NOT_IMPLEMENTED,
+    RECONSTRUCTED,
+    STRUCTURES,
+    ParamError,
+    Params,
+    condition_notes,
+    parse_overrides,
+)
+from .presets import make_params, preset_names
 from .simulate import run
 from .structures import LABELS
 
 SUMMARY_KEYS = (
-    "steps", "diverged", "rmse_velocity", "rmse_position", "rmse_force", "peak_contact_force",
-    "E_m_final", "E_s_final", "channel_energy_final", "channel_energy_min", "energy_generated",
-    "achieved_k_p_mean", "achieved_k_p_std", "achieved_k_f_mean", "achieved_k_f_std",
-)  # fmt: skip
+    "steps",
+    "diverged",
+    "rmse_velocity",
+    "rmse_position",
+    "rmse_force",
+    "peak_contact_force",
+    "E_m_final",
+    "E_s_final",
+    "channel_energy_final",
+    "channel_energy_min",
+    "energy_generated",
+    "achieved_k_p_mean",
+    "achieved_k_p_std",
+    "achieved_k_f_mean",
+    "achieved_k_f_std",
+)
 PAPER_B = {"bate2011": 600.0}  # the paper's wave impedance for [36] (section 5.2.4)
 
 
@@ -58,7 +80,10 @@ def cmd_run(args) -> int:
         print(json.dumps(s, allow_nan=False, default=_finite))
     else:
         label = s["label"] + (" [reconstructed: spec §5]" if s["reconstructed"] else "")
-        print(f"{label}: {s['steps']} steps of {p.dt * 1e3:g} ms" + (f"; DIVERGED: {s['diverged_reason']}" if s["diverged"] else ""))
+        print(
+            f"{label}: {s['steps']} steps of {p.dt * 1e3:g} ms"
+            + (f"; DIVERGED: {s['diverged_reason']}" if s["diverged"] else "")
+        )
         for key in SUMMARY_KEYS[2:]:
             print(f"  {key:24s} {_fmt(s[key])}")
     return 0
@@ -91,7 +116,10 @@ def cmd_compare(args) -> int:
         if r.get("not_implemented"):
             print(f"{r['structure']:46s} {r['label']}")
             continue
-        print(f"{r['label']:46s} {r['b']:6g} {'yes' if r['diverged'] else 'no':>8s} " + " ".join(f"{_fmt(r[c]):>18s}" for c in cols))
+        print(
+            f"{r['label']:46s} {r['b']:6g} {'yes' if r['diverged'] else 'no':>8s} "
+            + " ".join(f"{_fmt(r[c]):>18s}" for c in cols)
+        )
     print("shifted RMSE: xdot_sd(i) - k_p xdot_m(i-N) [m/s], x_sd(i) - k_p x_m(i-N) [m], f_md(i) - f_s(i-N) [N]")
     return 0
 
@@ -128,10 +156,17 @@ def cmd_replay(args) -> int:
     orig, new, p_new, ghost_rows = recmod.replay_recording(rec, over or None, ghost_rows=True)
     before = recmod.session_figures(rec.initial_params, rec.commands, rec.steps, orig)
     out: dict[str, Any] = {
-        "file": str(rec.path), "rows": int(rec.steps.size), "first_step": rec.first_step, "end_step": rec.end_step,
-        "sim_seconds": rec.steps.size * rec.dt, "commands": len(rec.commands), "gaps": rec.gaps,
-        "footer": rec.has_footer, "blueprint": rec.has_blueprint, "recorded": before,
-    }  # fmt: skip
+        "file": str(rec.path),
+        "rows": int(rec.steps.size),
+        "first_step": rec.first_step,
+        "end_step": rec.end_step,
+        "sim_seconds": rec.steps.size * rec.dt,
+        "commands": len(rec.commands),
+        "gaps": rec.gaps,
+        "footer": rec.has_footer,
+        "blueprint": rec.has_blueprint,
+        "recorded": before,
+    }
     if not over:
         dev = recmod.deviation_by_group(orig, new)
         out["max_abs_deviation"] = dev
@@ -140,16 +175,29 @@ def cmd_replay(args) -> int:
         out["overrides"] = over
         out["replayed"] = recmod.session_figures(p_new, recmod.override_log(rec.commands, over), rec.steps, new)
     if args.out:
-        path = recmod.write_recording(args.out, p_new, recmod.replay_log(rec, over or None)[1], new, int(rec.steps[0]) if rec.steps.size else 0,
-                                      info={"replay_of": str(rec.path), "overrides": over}, ghosts=ghost_rows)  # fmt: skip
+        path = recmod.write_recording(
+            args.out,
+            p_new,
+            recmod.replay_log(rec, over or None)[1],
+            new,
+            int(rec.steps[0]) if rec.steps.size else 0,
+            info={"replay_of": str(rec.path), "overrides": over},
+            ghosts=ghost_rows,
+        )
         out["out"] = str(path)
     if args.json:
         print(json.dumps(out, allow_nan=False, default=_finite))
         return 0 if (over or out["reproduces"]) else 1
-    print(f"{rec.path}: {out['rows']} rows ({out['sim_seconds']:.3f} s sim, steps {out['first_step']}..{out['end_step'] - 1}), "
-          f"{out['commands']} commands, gaps {len(rec.gaps)}, footer {'yes' if rec.has_footer else 'NO'}")  # fmt: skip
+    print(
+        f"{rec.path}: {out['rows']} rows ({out['sim_seconds']:.3f} s sim, "
+        f"steps {out['first_step']}..{out['end_step'] - 1}), "
+        f"{out['commands']} commands, gaps {len(rec.gaps)}, footer {'yes' if rec.has_footer else 'NO'}"
+    )
     if not over:
-        print(("reproduces" if out["reproduces"] else "DOES NOT reproduce") + f" the recording (tolerance {args.tol:g}); max abs deviation:")
+        print(
+            ("reproduces" if out["reproduces"] else "DOES NOT reproduce")
+            + f" the recording (tolerance {args.tol:g}); max abs deviation:"
+        )
         for g, d in out["max_abs_deviation"].items():
             print(f"  {g:8s} {d:.3g}")
         for k, v in before.items():
@@ -191,14 +239,23 @@ def cmd_map(args) -> int:
     maps.write_csv(m, out / f"{stem}.csv")
     maps.plot_map(m, out / f"{stem}.png")
     rate = m["runs"] / m["wall_s"] if m["wall_s"] > 0 else math.inf
-    summary = {"csv": str(out / f"{stem}.csv"), "png": str(out / f"{stem}.png"), "runs": m["runs"],
-               "diverged": int(m["diverged"].sum()), "lane_steps": m["lane_steps"], "wall_s": m["wall_s"],
-               "runs_per_s": rate, "lane_steps_per_s": m["lane_steps"] / m["wall_s"] if m["wall_s"] > 0 else None}  # fmt: skip
+    summary = {
+        "csv": str(out / f"{stem}.csv"),
+        "png": str(out / f"{stem}.png"),
+        "runs": m["runs"],
+        "diverged": int(m["diverged"].sum()),
+        "lane_steps": m["lane_steps"],
+        "wall_s": m["wall_s"],
+        "runs_per_s": rate,
+        "lane_steps_per_s": m["lane_steps"] / m["wall_s"] if m["wall_s"] > 0 else None,
+    }
     if args.json:
         print(json.dumps(summary, allow_nan=False, default=_finite))
     else:
-        print(f"{m['runs']} runs ({ax.n} {ax.key} x {ay.n} {ay.key}, {m['duration_s']:g} s each) in {m['wall_s']:.1f} s: "
-              f"{rate:.0f} runs/s, {summary['lane_steps_per_s'] / 1e6:.2f} M lane-steps/s; {summary['diverged']} diverged")  # fmt: skip
+        print(
+            f"{m['runs']} runs ({ax.n} {ax.key} x {ay.n} {ay.key}, {m['duration_s']:g} s each) in {m['wall_s']:.1f} s: "
+            f"{rate:.0f} runs/s, {summary['lane_steps_per_s'] / 1e6:.2f} M lane-steps/s; {summary['diverged']} diverged"
+        )
         print(f"wrote {summary['csv']}\nwrote {summary['png']}")
     return 0
 
@@ -224,7 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
         ("compare", cmd_compare, "every structure on the same set-up (like the paper's Table 2)"),
     ):
         sp = sub.add_parser(name, help=helptext)
-        sp.add_argument("--preset", choices=preset_names(), help="a preset from assets/presets")
+        sp.add_argument(
+            "--preset", metavar="NAME|FILE.toml", help=f"a shipped preset ({', '.join(preset_names())}) or a TOML file"
+        )
         sp.add_argument("--set", nargs="+", action="append", metavar="KEY=VALUE", help=f"override; keys: {keys}")
         sp.add_argument("--json", action="store_true", help="print one JSON document")
         if name == "run":
@@ -232,7 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.set_defaults(fn=fn)
     sp = sub.add_parser("replay", help="re-simulate a recorded session (.rrd) exactly, or with changed parameters")
     sp.add_argument("file", metavar="FILE.rrd")
-    sp.add_argument("--set", nargs="+", action="append", metavar="KEY=VALUE", help=f"re-run with overrides; keys: {keys}")
+    sp.add_argument(
+        "--set", nargs="+", action="append", metavar="KEY=VALUE", help=f"re-run with overrides; keys: {keys}"
+    )
     sp.add_argument("--json", action="store_true", help="print one JSON document")
     sp.add_argument("--out", metavar="NEW.rrd", help="write the re-run as a new recording (same layout)")
     sp.add_argument("--tol", type=float, default=1e-9, help="max abs deviation that counts as reproduced")
@@ -252,8 +313,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--set", nargs="+", action="append", metavar="KEY=VALUE", help=f"fixed overrides; keys: {keys}")
     sp.add_argument("--out", default="out/map", metavar="DIR", help="output folder (default out/map)")
     sp.add_argument("--duration", type=float, default=None, metavar="S", help="seconds per run (default: duration_s)")
-    sp.add_argument("--metric", nargs="+", metavar="NAME", help="metrics to map (default: peak_contact_force "
-                    "rmse_velocity rmse_force energy_generated)")  # fmt: skip
+    sp.add_argument(
+        "--metric",
+        nargs="+",
+        metavar="NAME",
+        help="metrics to map (default: peak_contact_force rmse_velocity rmse_force energy_generated)",
+    )
     sp.add_argument("--log-x", action="store_true", help="log-spaced x values (lo > 0)")
     sp.add_argument("--log-y", action="store_true", help="log-spaced y values (lo > 0)")
     sp.add_argument("--workers", type=int, default=1, help="threads per batch")

@@ -22,7 +22,7 @@ from __future__ import annotations
 import ast
 import inspect
 import textwrap
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from . import ops
 from .pipeline import STATE
@@ -129,8 +129,12 @@ class _Rewrite(ast.NodeTransformer):
         law, target = self.free[name], node.targets[0]
         fdef = parse_function(law)
         *body, ret = fdef.body
-        if not (isinstance(ret, ast.Return) and isinstance(ret.value, ast.Tuple) and isinstance(target, ast.Tuple)
-                and len(ret.value.elts) == len(target.elts)):  # fmt: skip
+        if not (
+            isinstance(ret, ast.Return)
+            and isinstance(ret.value, ast.Tuple)
+            and isinstance(target, ast.Tuple)
+            and len(ret.value.elts) == len(target.elts)
+        ):
             raise TypeError(f"{law.__qualname__}: must end in 'return <tuple>' matching its call's targets")
         sub = _Rewrite(law, f"{self.prefix}_{name}_", self.temps)
         args = [self.visit(a) for a in node.value.args]
@@ -145,8 +149,13 @@ class _Rewrite(ast.NodeTransformer):
         arg_names = {v.id for v in args if isinstance(v, ast.Name)}
         returned = [v.id for v in ret.value.elts if isinstance(v, ast.Name)]
         for t, v in zip(targets, ret.value.elts):
-            if (isinstance(v, ast.Name) and isinstance(t, ast.Name) and v.id in assigned and returned.count(v.id) == 1
-                    and t.id not in arg_names):  # fmt: skip
+            if (
+                isinstance(v, ast.Name)
+                and isinstance(t, ast.Name)
+                and v.id in assigned
+                and returned.count(v.id) == 1
+                and t.id not in arg_names
+            ):
                 sub.alias[v.id] = t.id
         for s in body:
             r = sub.visit(s)
@@ -156,8 +165,11 @@ class _Rewrite(ast.NodeTransformer):
         written: set[str] = set()
         for t, v in pairs:
             if _reads(v) & written:  # a later value reads an earlier target: assign them all at once
-                return out + [ast.Assign([ast.Tuple([t for t, _ in pairs], ast.Store())],
-                                         ast.Tuple([v for _, v in pairs], ast.Load()))]  # fmt: skip
+                return out + [
+                    ast.Assign(
+                        [ast.Tuple([t for t, _ in pairs], ast.Store())], ast.Tuple([v for _, v in pairs], ast.Load())
+                    )
+                ]
             written |= _writes(t)
         return out + [ast.Assign([t], v) for t, v in pairs]
 
@@ -203,6 +215,7 @@ def _names(node: ast.expr, what: str) -> list[str]:
         raise TypeError(f"tick: {what} must be a tuple of names, got {ast.unparse(node)!r}")
     return [e.id for e in node.elts]
 
+
 _LOOP = """
 def _factory({consts}):
     def _advance(_n, _k, _st, _rings, _k0, _f_ext, _append, _pack, {defaults}):
@@ -243,18 +256,19 @@ def _factory({consts}):
 """
 
 
-
-
 def _generate(tick: Callable, signals: tuple[str, ...], f_ext: bool, params: list[str]) -> Callable:
     """Compile the fused loop of ``tick``: ``_factory(*params, _dt, _limit, _BLOWUP) -> advance``."""
     fdef = parse_function(tick)
     x_arg, rx_arg, t_arg, f_arg = (a.arg for a in fdef.args.args)
     head = fdef.body[:2]
-    if not (len(fdef.body) > 3 and all(isinstance(s, ast.Assign) for s in head)
-            and [ast.unparse(s.value) for s in head] == [x_arg, rx_arg]
-            and _names(head[0].targets[0], "the state unpacking") == list(STATE)):  # fmt: skip
+    if not (
+        len(fdef.body) > 3
+        and all(isinstance(s, ast.Assign) for s in head)
+        and [ast.unparse(s.value) for s in head] == [x_arg, rx_arg]
+        and _names(head[0].targets[0], "the state unpacking") == list(STATE)
+    ):
         raise TypeError("tick: must begin by unpacking x into pipeline.STATE and rx into the received packets")
-    unpack_x, unpack_rx, *body, ret = fdef.body
+    _unpack_x, unpack_rx, *body, ret = fdef.body
     state = list(STATE)
     rx = _names(unpack_rx.targets[0], "the received packets")
     if not (isinstance(ret, ast.Return) and isinstance(ret.value, ast.Tuple) and len(ret.value.elts) == 3):
@@ -272,7 +286,9 @@ def _generate(tick: Callable, signals: tuple[str, ...], f_ext: bool, params: lis
             if isinstance(s2, ast.Assign) and ast.unparse(s2.targets[0]) == ret_row.id:
                 row_names = _names(s2.value, "row")  # built where the tick builds it, of the chosen signals
                 pick = [row_names[INDEX[s]] for s in signals if s in INDEX]
-                s2 = ast.Assign([ast.Name("_row", ast.Store())], ast.Tuple([ast.Name(n, ast.Load()) for n in pick], ast.Load()))
+                s2 = ast.Assign(
+                    [ast.Name("_row", ast.Store())], ast.Tuple([ast.Name(n, ast.Load()) for n in pick], ast.Load())
+                )
             elif row_names is not None:
                 after_row |= _writes(s2)
             stmts.append(s2)
@@ -287,8 +303,14 @@ def _generate(tick: Callable, signals: tuple[str, ...], f_ext: bool, params: lis
     # the read of a packet nobody uses.
     assigned = set().union(*(_writes(s) for s in stmts))
     reads = set().union(*(_reads(s) for s in stmts))
-    zero = {s.targets[0].id for s in stmts if isinstance(s, ast.Assign) and isinstance(s.targets[0], ast.Name)
-            and isinstance(s.value, ast.Constant) and s.value.value == 0.0}  # fmt: skip
+    zero = {
+        s.targets[0].id
+        for s in stmts
+        if isinstance(s, ast.Assign)
+        and isinstance(s.targets[0], ast.Name)
+        and isinstance(s.value, ast.Constant)
+        and s.value.value == 0.0
+    }
     zero = {n for n in zero if sum(n in _writes(s) for s in stmts) == 1}
     write = [i for i in range(6) if not ((tx[i] == rx[i] and rx[i] not in assigned) or tx[i] in zero)]
     read = [i for i in range(6) if rx[i] in reads or (i in write and tx[i] == rx[i])]
@@ -296,12 +318,15 @@ def _generate(tick: Callable, signals: tuple[str, ...], f_ext: bool, params: lis
     src = _LOOP.format(
         consts=", ".join([*params, "_dt", "_limit", "_BLOWUP"]),
         defaults=", ".join(f"{n}={n}" for n in [*params, "_dt", "_limit", "_BLOWUP"]),
-        state=", ".join(state), t=t_arg, f_ext=f_arg,
+        state=", ".join(state),
+        t=t_arg,
+        f_ext=f_arg,
         f_ext_line=f"{f_arg} = _f_ext[_k] if _k < _n_ext else (_f_ext[-1] if _n_ext else 0.0)" if f_ext else "pass",
         rx_line="; ".join(f"{rx[i]} = {slot[i]}" for i in read) or "pass",
         tx_line="; ".join(f"{slot[i]} = {tx[i]}" for i in write) or "pass",
-        fs=fs, fmd=fmd,
-    )  # fmt: skip
+        fs=fs,
+        fmd=fmd,
+    )
     marker = " " * 12 + "# --- tick ---"
     code = ast.unparse(ast.fix_missing_locations(ast.Module(stmts, [])))
     src = src.replace(marker, textwrap.indent(code, " " * 12))

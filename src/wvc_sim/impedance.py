@@ -21,7 +21,8 @@ Where measurement and theory part, and why:
   step (phase about -w dt/2, -1.7 deg at 60 rad/s) and a magnitude error below 1 % up to 60 rad/s.
   Measurement requires the closed loop to be stable: ``ideal_delay_margin`` gives the delay past which the
   ideal loop M_m s + B_m + k_p k_f e^{-2sT} Z_e(s) = 0 has a root in the right half-plane (0.132 s for the
-  paper's plant and tissue at k_p k_f = 1, crossover 8.0 rad/s), so the paper's T = 200 ms cannot be measured in the ideal case;
+  paper's plant and tissue at k_p k_f = 1, crossover 8.0 rad/s), so the paper's T = 200 ms cannot be measured
+  in the ideal case;
   the sweep uses a shorter delay (50 ms by default in ``paper.py``).
 * WVT (k = 0) and WVC with k < 1: the bias terms (spec §3.3, attenuated by rho = (1-k)/(1+k)) make the felt
   impedance differ from Eq. 41. ``Z_linear`` is the exact linear theory for constant gains,
@@ -36,7 +37,8 @@ Where measurement and theory part, and why:
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy import signal
@@ -79,7 +81,9 @@ def rho(p: Params) -> tuple[float, float]:
     if p.structure == "wvc":
         km, ks = _gain(p, p.E_m0), _gain(p, p.E_s0)
         return (1 - km) / (1 + km), (1 - ks) / (1 + ks)
-    raise ParamError(f"structure={p.structure!r}: no linear felt-impedance theory; allowed {'|'.join(LINEAR_STRUCTURES)}")
+    raise ParamError(
+        f"structure={p.structure!r}: no linear felt-impedance theory; allowed {'|'.join(LINEAR_STRUCTURES)}"
+    )
 
 
 def slave_port_impedance(p: Params, omega) -> np.ndarray:
@@ -125,7 +129,7 @@ def ideal_delay_margin(p: Params, omega_max: float = 1e4) -> dict[str, float]:
         Lc = p.k_p * p.k_f * complex(tissue_impedance(p, [wc])[0]) / (p.Mm * 1j * wc + p.Bm)
         ph = (math.pi + math.atan2(Lc.imag, Lc.real)) % (2 * math.pi)
         T = ph / (2 * wc)
-        if T < best[0]:
+        if best[0] > T:
             best = (T, wc)
     return {"T_star": best[0], "omega_c": best[1]}
 
@@ -133,11 +137,11 @@ def ideal_delay_margin(p: Params, omega_max: float = 1e4) -> dict[str, float]:
 def project(t: np.ndarray, sig: np.ndarray, omega: float, t_from: float, dt: float) -> tuple[complex, int]:
     """Phasor of ``sig`` at ``omega`` over the last whole number of periods after ``t_from`` (single-bin DFT)."""
     period_steps = 2 * math.pi / omega / dt
-    avail = sig.size - int(math.ceil(t_from / dt - 1e-9))
+    avail = sig.size - math.ceil(t_from / dt - 1e-9)
     n_per = int(avail // period_steps)
     if n_per < 1:
         raise ParamError(f"omega={omega:g} rad/s: the tail after {t_from:g} s holds no whole period; run longer")
-    n = int(round(n_per * period_steps))
+    n = round(n_per * period_steps)
     tt, ss = t[-n:], sig[-n:]
     return complex(2.0 / n * np.dot(ss, np.exp(-1j * omega * tt))), n_per
 
@@ -182,14 +186,23 @@ def felt_impedance(
     except ParamError:
         zl = np.full(w.size, np.nan + 0j)
     return {
-        "omega": w, "Z_measured": zm, "Z_theory": theory_eq41(base, w), "Z_linear": zl, "periods": periods,
-        "diverged": diverged, "params": base, "settle_s": settle_s, "duration_s": float(duration_s),
+        "omega": w,
+        "Z_measured": zm,
+        "Z_theory": theory_eq41(base, w),
+        "Z_linear": zl,
+        "periods": periods,
+        "diverged": diverged,
+        "params": base,
+        "settle_s": settle_s,
+        "duration_s": float(duration_s),
         "T_star": ideal_delay_margin(base)["T_star"],
-    }  # fmt: skip
+    }
 
 
 def agreement(measured: np.ndarray, theory: np.ndarray) -> dict[str, float]:
     """Worst magnitude ratio error |Zm|/|Zt| - 1 and worst phase difference (deg) over the sweep."""
     r = np.asarray(measured) / np.asarray(theory)
-    return {"max_abs_mag_err": float(np.nanmax(np.abs(np.abs(r) - 1.0))),
-            "max_abs_phase_deg": float(np.nanmax(np.abs(np.degrees(np.angle(r)))))}  # fmt: skip
+    return {
+        "max_abs_mag_err": float(np.nanmax(np.abs(np.abs(r) - 1.0))),
+        "max_abs_phase_deg": float(np.nanmax(np.abs(np.degrees(np.angle(r))))),
+    }

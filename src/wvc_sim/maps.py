@@ -13,15 +13,17 @@ per delay value, and a 100-lane batch costs ~70 us of Python per step (about 70 
 ``pipeline.make_tick`` and structure laws as ``run_batch``, with one ring per channel of the longest delay
 and each lane reading its own packet ``k - N_lane`` back (gathered per step), and the shifted-RMSE sums kept
 with per-lane shifts (``metrics.Accumulator``). Lanes are still grouped by (structure, dt, step count,
-ideal_slave), one batch per group. Only constant-delay channels mix; lanes with a network channel (jitter, loss, a delay trace:
-``Params.network``) or a trace_file run through ``run_batch``, one batch per delay value. ``tests/test_maps.py`` checks that every lane equals ``run_batch`` of its own delay group.
+ideal_slave), one batch per group. Only constant-delay channels mix; lanes with a network channel (jitter, loss,
+a delay trace: ``Params.network``) or a trace_file run through ``run_batch``, one batch per delay value.
+``tests/test_maps.py`` checks that every lane equals ``run_batch`` of its own delay group.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -34,11 +36,29 @@ from .structures import REGISTRY
 ALIASES: dict[str, tuple[str, ...]] = {"E0": ("E_m0", "E_s0")}
 MAP_METRICS = ("peak_contact_force", "rmse_velocity", "rmse_force", "energy_generated")
 """The map's figures per cell (plus ``diverged``); any key of ``BatchResult.metrics`` may be asked for."""
-UNITS = {"peak_contact_force": "N", "rmse_velocity": "m/s", "rmse_force": "N", "energy_generated": "J",
-         "rmse_position": "m", "channel_energy_min": "J", "E_m_final": "J", "E_s_final": "J"}  # fmt: skip
-METRIC_CHOICES = ("peak_contact_force", "rmse_velocity", "rmse_position", "rmse_force", "energy_generated",
-                  "channel_energy_min", "channel_energy_final", "E_m_final", "E_s_final", "achieved_k_p_mean",
-                  "achieved_k_f_mean")  # fmt: skip
+UNITS = {
+    "peak_contact_force": "N",
+    "rmse_velocity": "m/s",
+    "rmse_force": "N",
+    "energy_generated": "J",
+    "rmse_position": "m",
+    "channel_energy_min": "J",
+    "E_m_final": "J",
+    "E_s_final": "J",
+}
+METRIC_CHOICES = (
+    "peak_contact_force",
+    "rmse_velocity",
+    "rmse_position",
+    "rmse_force",
+    "energy_generated",
+    "channel_energy_min",
+    "channel_energy_final",
+    "E_m_final",
+    "E_s_final",
+    "achieved_k_p_mean",
+    "achieved_k_f_mean",
+)
 MAX_CELLS = 1_000_000
 _FS, _FMD = INDEX["f_s"], INDEX["f_md"]
 _GROUP = ("structure", "dt", "steps", "ideal_slave")  # what lanes of one batch must share (delays may differ)
@@ -88,7 +108,9 @@ def make_axis(spec: Any, log: bool = False, name: str = "x") -> Axis:
     try:
         lo_f, hi_f = float(lo), float(hi)
     except (TypeError, ValueError):
-        raise ParamError(f"{name} axis {key}: bounds {lo!r}:{hi!r} refused: not numbers; allowed {field.allowed()}") from None
+        raise ParamError(
+            f"{name} axis {key}: bounds {lo!r}:{hi!r} refused: not numbers; allowed {field.allowed()}"
+        ) from None
     for v in (lo_f, hi_f):
         for f in _fields_of(key):
             try:
@@ -96,7 +118,9 @@ def make_axis(spec: Any, log: bool = False, name: str = "x") -> Axis:
             except ParamError as e:
                 raise ParamError(f"{name} axis {key}: {e}") from None
     if lo_f > hi_f:
-        raise ParamError(f"{name} axis {key}: lo={lo_f:g} > hi={hi_f:g} refused: need lo <= hi within {field.allowed()}")
+        raise ParamError(
+            f"{name} axis {key}: lo={lo_f:g} > hi={hi_f:g} refused: need lo <= hi within {field.allowed()}"
+        )
     try:
         n_f = float(n)
     except (TypeError, ValueError):
@@ -135,9 +159,13 @@ def _check_group(ps: Sequence[Params]) -> None:
     for p in ps[1:]:
         for key in _GROUP:
             if getattr(p, key) != getattr(first, key):
-                raise ParamError(f"mixed-delay batch lanes must share {key}: {getattr(p, key)!r} != {getattr(first, key)!r}")
+                raise ParamError(
+                    f"mixed-delay batch lanes must share {key}: {getattr(p, key)!r} != {getattr(first, key)!r}"
+                )
     if any(p.trace_file or _network(p) for p in ps):
-        raise ParamError("mixed-delay batches take constant-delay channels without a trace_file (use run_batch per delay)")
+        raise ParamError(
+            "mixed-delay batches take constant-delay channels without a trace_file (use run_batch per delay)"
+        )
 
 
 def _network(p: Params) -> bool:
@@ -301,12 +329,20 @@ def compute_map(
     dt = np.array([p.dt for p in flat])
     ds = met["diverged_step"]
     out: dict[str, Any] = {
-        "x_key": ax.key, "y_key": ay.key, "x": ax.values(), "y": ay.values(), "log_x": ax.log, "log_y": ay.log,
+        "x_key": ax.key,
+        "y_key": ay.key,
+        "x": ax.values(),
+        "y": ay.values(),
+        "log_x": ax.log,
+        "log_y": ay.log,
         "diverged": (ds >= 0).reshape(shape),
         "diverged_t": np.where(ds >= 0, ds * dt, np.nan).reshape(shape),
-        "runs": len(flat), "lane_steps": int(sum(p.steps for p in flat)), "wall_s": wall,
-        "structure": base.structure, "duration_s": flat[0].duration_s,
-    }  # fmt: skip
+        "runs": len(flat),
+        "lane_steps": int(sum(p.steps for p in flat)),
+        "wall_s": wall,
+        "structure": base.structure,
+        "duration_s": flat[0].duration_s,
+    }
     for key in metric_keys:
         out[key] = np.asarray(met[key], dtype=float).reshape(shape)
     out["metrics"] = tuple(metric_keys)
@@ -319,8 +355,10 @@ def map_csv_rows(m: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
     rows = []
     for iy, yv in enumerate(m["y"]):
         for ix, xv in enumerate(m["x"]):
-            rows.append([ix, iy, float(xv), float(yv), int(m["diverged"][iy, ix]), float(m["diverged_t"][iy, ix])]
-                        + [float(m[k][iy, ix]) for k in m["metrics"]])  # fmt: skip
+            rows.append(
+                [ix, iy, float(xv), float(yv), int(m["diverged"][iy, ix]), float(m["diverged_t"][iy, ix])]
+                + [float(m[k][iy, ix]) for k in m["metrics"]]
+            )
     return header, rows
 
 
@@ -364,11 +402,14 @@ def plot_map(m: dict[str, Any], path, title: str = "") -> None:
         if m["log_y"]:
             ax.set_yscale("log")
         ax.set_title(key + (" (grey: diverged)" if div.any() else ""), fontsize=9)
-    for ax in list(axes.flat)[len(keys):]:
+    for ax in list(axes.flat)[len(keys) :]:
         ax.set_visible(False)
     n_div = int(div.sum())
-    fig.suptitle(title or f"{m['structure']}: {m['y_key']} vs {m['x_key']}, {m['duration_s']:g} s runs, "
-                 f"{n_div}/{div.size} diverged", fontsize=10)  # fmt: skip
+    fig.suptitle(
+        title
+        or f"{m['structure']}: {m['y_key']} vs {m['x_key']}, {m['duration_s']:g} s runs, {n_div}/{div.size} diverged",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path)
 

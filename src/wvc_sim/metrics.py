@@ -15,7 +15,7 @@ and ``finish`` turns sums into figures once.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -24,14 +24,24 @@ from .params import Params
 from .signals import INDEX
 
 SUMS = (
-    "n_v", "n_f", "s_ev", "s_ex", "s_ef",
-    "s_vnd", "s_vdd", "s_fnd", "s_fdd",
-    "peak_fs", "min_ech", "E_m", "E_s", "E_ch", "steps",
-)  # fmt: skip
-
-_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD = (
-    INDEX[k] for k in ("xm_dot", "x_m", "xsd_dot", "x_sd", "f_s", "f_md", "fp_md")
+    "n_v",
+    "n_f",
+    "s_ev",
+    "s_ex",
+    "s_ef",
+    "s_vnd",
+    "s_vdd",
+    "s_fnd",
+    "s_fdd",
+    "peak_fs",
+    "min_ech",
+    "E_m",
+    "E_s",
+    "E_ch",
+    "steps",
 )
+
+_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD = (INDEX[k] for k in ("xm_dot", "x_m", "xsd_dot", "x_sd", "f_s", "f_md", "fp_md"))
 
 
 def _sqrt_ratio(a, n):
@@ -92,17 +102,22 @@ def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
     ex = xsd[nf:] - p.k_p * x[: max(n - nf, 0)]
     ef = fmd[nb:] - df
     s = {
-        "n_v": ev.size, "n_f": ef.size,
-        "s_ev": np.dot(ev, ev), "s_ex": np.dot(ex, ex), "s_ef": np.dot(ef, ef),
-        "s_vnd": np.dot(nv_, dv), "s_vdd": np.dot(dv, dv),
-        "s_fnd": np.dot(nf_, df), "s_fdd": np.dot(df, df),
+        "n_v": ev.size,
+        "n_f": ef.size,
+        "s_ev": np.dot(ev, ev),
+        "s_ex": np.dot(ex, ex),
+        "s_ef": np.dot(ef, ef),
+        "s_vnd": np.dot(nv_, dv),
+        "s_vdd": np.dot(dv, dv),
+        "s_fnd": np.dot(nf_, df),
+        "s_fdd": np.dot(df, df),
         "peak_fs": float(np.max(np.abs(fs))) if n else 0.0,
         "min_ech": float(np.min(data[:, INDEX["E_ch"]])) if n else 0.0,
         "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,
         "E_s": data[-1, INDEX["E_s"]] if n else p.E_s0,
         "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
         "steps": n,
-    }  # fmt: skip
+    }
     return finish(s, p.k_p, p.k_f, diverged, scalar=True)
 
 

@@ -16,9 +16,16 @@ def _where(cond, a, b):
     return a if cond else b
 
 
-SCALAR = SimpleNamespace(exp=math.exp, sqrt=math.sqrt, sin=math.sin, maximum=max, minimum=min, where=_where, abs=abs,
-                         copysign=math.copysign)
+SCALAR = SimpleNamespace(
+    exp=math.exp, sqrt=math.sqrt, sin=math.sin, maximum=max, minimum=min, where=_where, abs=abs, copysign=math.copysign
+)
 BATCH = SimpleNamespace(
-    exp=np.exp, sqrt=np.sqrt, sin=np.sin, maximum=np.maximum, minimum=np.minimum, where=np.where, abs=np.abs,
+    exp=np.exp,
+    sqrt=np.sqrt,
+    sin=np.sin,
+    maximum=np.maximum,
+    minimum=np.minimum,
+    where=np.where,
+    abs=np.abs,
     copysign=np.copysign,
 )

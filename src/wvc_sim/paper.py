@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -210,10 +211,16 @@ def _plot_wvc(spec: RunSpec, tr: Trace, out_dir: Path) -> Path:
     a_v, a_f, a_r, a_e = axes[:, 0]
     _velocity_force(a_v, a_f, t, tr)
     k_m, k_s = tr["k_m"], tr["k_s"]
-    a_r.plot(t, _d(tr["E_m"]), color="C0", lw=1.2, label=f"$E'_m$ (master), gain $k_m$ = {k_m.min():.4f}..{k_m.max():.4f}")
-    a_r.plot(t, _d(tr["E_s"]), color="C3", lw=1.2, label=f"$E'_s$ (slave), gain $k_s$ = {k_s.min():.4f}..{k_s.max():.4f}")
+    a_r.plot(
+        t, _d(tr["E_m"]), color="C0", lw=1.2, label=f"$E'_m$ (master), gain $k_m$ = {k_m.min():.4f}..{k_m.max():.4f}"
+    )
+    a_r.plot(
+        t, _d(tr["E_s"]), color="C3", lw=1.2, label=f"$E'_s$ (slave), gain $k_s$ = {k_s.min():.4f}..{k_s.max():.4f}"
+    )
     a_r.set_ylabel("reservoir [J]\n(paper's scale)")
-    a_e.plot(t, _d(tr["E_ch"]), color="C2", lw=1.2, label=r"$E_{ch}=\int(f_{md}\dot{x}'_m - f_s\dot{x}_{sd})\,dt$ (power)")
+    a_e.plot(
+        t, _d(tr["E_ch"]), color="C2", lw=1.2, label=r"$E_{ch}=\int(f_{md}\dot{x}'_m - f_s\dot{x}_{sd})\,dt$ (power)"
+    )
     ec_paper = np.cumsum(tr["u_m"] * tr["v_m"] - tr["u_s"] * tr["v_s"]) * p.dt
     a_e.plot(t, _d(ec_paper), color="C4", lw=1.0, ls=":", label=r"paper's printed $E_c=\int(u_m v_m - u_s v_s)\,dt$")
     a_e.axhline(0.0, color="k", lw=0.6)
@@ -373,17 +380,24 @@ def _plot_felt_impedance(out_dir: Path, log: Callable[[str], Any] = print) -> Pa
         for z, color, ls, label in curves:
             a_m.loglog(wf, np.abs(z), color=color, ls=ls, lw=1.3, label=label)
             a_p.semilogx(wf, np.degrees(np.unwrap(np.angle(z))), color=color, ls=ls, lw=1.3)
-        for r, style, label in ((ideal, {"marker": "o", "color": "C0", "ms": 5}, "measured, ideal slave"),
-                                (pd, {"marker": "s", "mfc": "none", "color": "C3", "ms": 6}, "measured, PD slave")):  # fmt: skip
+        for r, style, label in (
+            (ideal, {"marker": "o", "color": "C0", "ms": 5}, "measured, ideal slave"),
+            (pd, {"marker": "s", "mfc": "none", "color": "C3", "ms": 6}, "measured, PD slave"),
+        ):
             zm = r["Z_measured"]
             a_m.loglog(w, np.abs(zm), ls="none", label=label, **style)
             ph = np.degrees(np.unwrap(np.angle(zm)))
             a_p.semilogx(w, ph, ls="none", **style)
         ag = agreement(ideal["Z_measured"], ideal["Z_theory"])
-        a_m.set_title(f"{title}\nideal slave vs Eq. 41: |Z| {100 * ag['max_abs_mag_err']:.2g} %, "
-                      f"phase {ag['max_abs_phase_deg']:.2g}\u00b0", fontsize=8.5)  # fmt: skip
-        log(f"felt impedance, {over['structure']}: ideal slave vs Eq. 41 |Z| {100 * ag['max_abs_mag_err']:.3g} %, "
-            f"phase {ag['max_abs_phase_deg']:.3g} deg")  # fmt: skip
+        a_m.set_title(
+            f"{title}\nideal slave vs Eq. 41: |Z| {100 * ag['max_abs_mag_err']:.2g} %, "
+            f"phase {ag['max_abs_phase_deg']:.2g}\u00b0",
+            fontsize=8.5,
+        )
+        log(
+            f"felt impedance, {over['structure']}: ideal slave vs Eq. 41 |Z| {100 * ag['max_abs_mag_err']:.3g} %, "
+            f"phase {ag['max_abs_phase_deg']:.3g} deg"
+        )
         a_m.set_ylabel("|Z_felt| [N s/m]")
         a_p.set_ylabel("phase [deg]")
         a_p.set_xlabel("\u03c9 [rad/s]")
@@ -402,7 +416,8 @@ def _plot_felt_impedance(out_dir: Path, log: Callable[[str], Any] = print) -> Pa
         f"Felt impedance Z_felt = F'_md/\u1e8a_m at the master port (Eq. 41), frequency sweep f_h = sin(\u03c9t) N, "
         f"T = {FELT_DELAY * 1e3:.0f} ms, k_p = k_f = 1 (not a paper figure)\nT = 50 ms because the ideal loop (k = 1, "
         "ideal slave) is unstable past T* = 0.132 s; Eq. 41 is exact only there (left: measured on the line up to the "
-        "discrete half-step lag).\nWVT and WVC (k < 1) depart by their bias terms and follow the exact linear theory; a "
+        "discrete half-step lag).\nWVT and WVC (k < 1) depart by their bias terms and follow the exact linear theory; "
+        "a "
         "real PD slave adds its own dynamics.",
         fontsize=9,
     )
@@ -415,7 +430,7 @@ def hf_ripple(tr: Trace, min_growth: float = 3.0) -> dict | None:
 
     The ripple is measured by the largest second difference of f_md (insensitive to the 1 rad/s motion)."""
     n = tr.steps
-    w = int(round(10.0 / tr.params.dt))
+    w = round(10.0 / tr.params.dt)
     if tr.diverged or n < 3 * w:
         return None
     f = tr["f_md"]
@@ -460,8 +475,18 @@ def _table(traces: dict[str, Trace]) -> str:
         head,
         "|" + "---|" * (head.count("|") - 1),
     ]
-    order = ["fig12_direct", "fig13_wvt", "fig14_wvc", KAWASHIMA_ROW, "fig17_bate2011", "fig18_ye2009",
-             "fig19_ye2010", "extra_tdpa_not_in_paper", "fig20_scaled_0p5_2", "fig21_scaled_0p05_20"]  # fmt: skip
+    order = [
+        "fig12_direct",
+        "fig13_wvt",
+        "fig14_wvc",
+        KAWASHIMA_ROW,
+        "fig17_bate2011",
+        "fig18_ye2009",
+        "fig19_ye2010",
+        "extra_tdpa_not_in_paper",
+        "fig20_scaled_0p5_2",
+        "fig21_scaled_0p05_20",
+    ]
     specs = {r.key: r for r in RUNS}
     for key in order:
         if key == KAWASHIMA_ROW:
@@ -511,7 +536,8 @@ def _table(traces: dict[str, Trace]) -> str:
         "(xsd_dot(t) = xm_dot(t\u2212T), f_md(t) = f_s(t\u2212T)) over the part that was simulated; it is not a good "
         "result: the loop is unstable and the run stopped when |f_s| passed 100 N. Its peak force and generated "
         "energy are those at the stop.",
-        "- **Energy generated** = max(0, \u2212min_t E_ch(t)) with E_ch = \u222b(f_md k_p xm_dot \u2212 f_s xsd_dot) dt, "
+        "- **Energy generated** = max(0, \u2212min_t E_ch(t)) with "
+        "E_ch = \u222b(f_md k_p xm_dot \u2212 f_s xsd_dot) dt, "
         "the energy the channel put out beyond what entered it (0 for a passive channel).",
         "- **Scaled WVC rows** are in slave-side units: the velocity error compares xsd_dot with k_p xm_dot, and the "
         "force error compares f_md (before k_f) with f_s, so they shrink with k_p and are not comparable with the "
@@ -528,7 +554,8 @@ def _table(traces: dict[str, Trace]) -> str:
         lines.append(
             f"- **Growing ripple in {row}:** f_md carries a ~{r['freq_hz']:.0f} Hz oscillation whose amplitude grows "
             f"\u00d7{r['growth']:.0f} between t = 10-20 s and the last 10 s while the channel energy stays \u2265 0, "
-            "so the energy must come from the discrete-time implementation of the terminations, not the channel (not yet "
+            "so the energy must come from the discrete-time implementation of the terminations, not the channel "
+            "(not yet "
             "diagnosed). It is small within 40 s and inflates the RMSEs only slightly, but the run is not "
             "asymptotically stable."
         )

@@ -1,4 +1,4 @@
-"""Parameters of one simulated set-up: the paper's Table 1 defaults, ranges, validation, presets.
+"""Parameters of one simulated set-up: the paper's Table 1 defaults, ranges and validation.
 
 Every field is SI. ``FIELDS`` is the single table of names, kinds, allowed ranges and meanings that
 the CLI (``--set KEY=VALUE``), the web UI and the presets all validate against.
@@ -8,15 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 STRUCTURES = ("direct", "wvt", "wvc", "bate2011", "ye2009_force", "ye2010_trajectory", "tdpa")
 RECONSTRUCTED = ("bate2011", "ye2009_force", "ye2010_trajectory")
@@ -29,17 +22,7 @@ CONTACTS = ("bonded", "unilateral")
 JITTER_MODELS = ("none", "uniform", "gaussian", "walk")
 """Per-packet delay models of the network channel (``wvc_sim.channel``)."""
 
-ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
-PRESETS_DIR = ASSETS_DIR / "presets"
 SEED_MAX = 2**32 - 1
-
-
-def resolve_asset(path: str, sub: str) -> Path:
-    """A file path as given, else relative to ``assets/<sub>/``, else to ``assets/``."""
-    for cand in (Path(path), ASSETS_DIR / sub / path, ASSETS_DIR / path):
-        if cand.is_file():
-            return cand
-    raise ParamError(f"delay_trace={path!r} refused: no such file (looked in ., assets/{sub}/, assets/)")
 
 
 class ParamError(ValueError):
@@ -103,18 +86,30 @@ FIELDS: dict[str, Field] = {
     "tdpa_eps": Field(float, 0.0, 1.0, True, doc="TDPA: smallest |v| or |f| the controllers act on"),
     "force_limit": Field(float, 0.0, 1e6, True, unit="N", doc="contact force past which a run is called diverged"),
     # Network channel (wvc_sim.channel): per-packet delay, loss, reordering, and the passivity remedy.
-    "jitter_model": Field(str, choices=JITTER_MODELS, doc="per-packet delay jitter: none (constant), uniform, "
-                          "gaussian (truncated), walk (bounded random walk)"),
+    "jitter_model": Field(
+        str,
+        choices=JITTER_MODELS,
+        doc="per-packet delay jitter: none (constant), uniform, gaussian (truncated), walk (bounded random walk)",
+    ),
     "jitter_s": Field(float, 0.0, 1.0, unit="s", doc="jitter size: uniform half-width, gaussian std, walk half-band"),
     "jitter_rate_hz": Field(float, 0.0, 1e3, unit="1/s", doc="walk: one-step delay moves per second"),
-    "delay_trace": Field(str, doc="CSV of recorded one-way delays (t, fwd, back) or (t, rtt) replacing the "
-                         "constant delays (repeats); empty for none. Set delay_s to its mean for the metrics"),
+    "delay_trace": Field(
+        str,
+        doc="CSV of recorded one-way delays (t, fwd, back) or (t, rtt) replacing the "
+        "constant delays (repeats); empty for none. Set delay_s to its mean for the metrics",
+    ),
     "loss": Field(float, 0.0, 0.9, doc="packet loss fraction (each direction)"),
-    "loss_burst": Field(float, 0.0, 1e4, doc="mean loss burst in packets: 0 independent (Bernoulli), "
-                        ">= max(1, loss/(1-loss)) Gilbert-Elliott bursts"),
+    "loss_burst": Field(
+        float,
+        0.0,
+        1e4,
+        doc="mean loss burst in packets: 0 independent (Bernoulli), >= max(1, loss/(1-loss)) Gilbert-Elliott bursts",
+    ),
     "seed": Field(int, 0, SEED_MAX, doc="seed of the channel's random delays and losses"),
-    "wave_energy_limit": Field(bool, doc="wave channels: the receiver releases at most the wave energy sent "
-                               "(keeps E_ch >= 0 under jitter and loss)"),
+    "wave_energy_limit": Field(
+        bool,
+        doc="wave channels: the receiver releases at most the wave energy sent (keeps E_ch >= 0 under jitter and loss)",
+    ),
 }
 
 
@@ -173,8 +168,10 @@ class Params:
         if self.loss_burst != 0.0:
             lo = max(1.0, self.loss / (1.0 - self.loss))
             if self.loss_burst < lo:
-                raise ParamError(f"loss_burst={self.loss_burst!r} refused: allowed 0 (independent losses) or "
-                                 f"[{lo:g}, 10000] packets (>= max(1, loss/(1-loss)) at loss={self.loss:g})")
+                raise ParamError(
+                    f"loss_burst={self.loss_burst!r} refused: allowed 0 (independent losses) or "
+                    f"[{lo:g}, 10000] packets (>= max(1, loss/(1-loss)) at loss={self.loss:g})"
+                )
         if self.delay_trace:
             from .channel import load_delay_trace
 
@@ -260,39 +257,6 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
     return out
 
 
-def preset_names() -> list[str]:
-    return sorted(p.stem for p in PRESETS_DIR.glob("*.toml"))
-
-
-def load_preset(name: str) -> dict[str, Any]:
-    """A preset is a TOML table of field overrides (plus an optional ``title`` and ``figure``)."""
-    path = PRESETS_DIR / f"{name}.toml"
-    if not path.is_file():
-        raise ParamError(f"unknown preset {name!r}: allowed {', '.join(preset_names())}")
-    data = tomllib.loads(path.read_text())
-    params = dict(data.get("params", {}))
-    for key, value in params.items():
-        if key not in FIELDS:
-            raise ParamError(f"preset {name}: unknown key {key!r}")
-        if FIELDS[key].kind is float and isinstance(value, int) and not isinstance(value, bool):
-            params[key] = float(value)
-        check_value(key, params[key])
-    return params
-
-
-def preset_meta(name: str) -> dict[str, Any]:
-    data = tomllib.loads((PRESETS_DIR / f"{name}.toml").read_text())
-    return {k: v for k, v in data.items() if k != "params"}
-
-
-def make_params(preset: str | None = None, overrides: dict[str, Any] | None = None) -> Params:
-    values: dict[str, Any] = {}
-    if preset:
-        values.update(load_preset(preset))
-    values.update(overrides or {})
-    return Params(**values)
-
-
 def condition_notes(p: Params) -> list[str]:
     """Warnings about the scaled-WVC conditions (Eq. 33 passivity, Eq. 42 transparency) and rounding."""
     notes = []
@@ -309,5 +273,8 @@ def condition_notes(p: Params) -> list[str]:
         if label == "delay_back_s" and t < 0:
             continue
         if abs(n * p.dt - t) > 1e-12:
-            notes.append(f"note: {label}={t:g} s is not a whole number of {p.dt:g} s steps; rounded to {n} steps = {n * p.dt:g} s")
+            notes.append(
+                f"note: {label}={t:g} s is not a whole number of {p.dt:g} s steps; "
+                f"rounded to {n} steps = {n * p.dt:g} s"
+            )
     return notes

@@ -16,8 +16,8 @@ explicit in its springs: (M_s + dt (B_s + K_d)) xdot_s+ = M_s xdot_s + dt (K_d x
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from types import SimpleNamespace
-from typing import Sequence
 
 import numpy as np
 
@@ -102,7 +102,15 @@ def make_tick(c, o, master, slave, waves: bool = True):
     dt, b, sq2b, k_p, k_f = c.dt, c.b, c.sq2b, c.k_p, c.k_f
     M_i, dt_i, S_i, dtS_i, Kp, Kd, ideal = c.M_i, c.dt_i, c.S_i, c.dtS_i, c.slave_kp, c.slave_kd, c.ideal
     k_i, w_decay, w_gain, surface, d_floor, f_floor = c.k_i, c.w_decay, c.w_gain, c.surface, c.d_floor, c.f_floor
-    A, omega, f_bias, hand_k, hand_b, hand_x, hand_lp = c.amplitude, c.omega, c.f_bias, c.hand_k, c.hand_b, c.hand_x, c.hand_lp
+    A, omega, f_bias, hand_k, hand_b, hand_x, hand_lp = (
+        c.amplitude,
+        c.omega,
+        c.f_bias,
+        c.hand_k,
+        c.hand_b,
+        c.hand_x,
+        c.hand_lp,
+    )
     hand = not (_is(hand_k, 0.0) and _is(hand_b, 0.0))
     unilateral = not _is(d_floor, -math.inf)
 

@@ -16,6 +16,7 @@ The child ignores SIGINT (the parent decides when to stop) and stops by itself w
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import multiprocessing as mp
@@ -118,8 +119,10 @@ def _shared_rings(shm: shared_memory.SharedMemory, capacity: int) -> tuple[Signa
     counters = np.ndarray((2,), dtype=np.int64, buffer=shm.buf)
     buf = np.ndarray((capacity, len(NAMES)), dtype=np.float64, buffer=shm.buf, offset=16)
     gbuf = np.ndarray((capacity, GHOST_WIDTH), dtype=np.float64, buffer=shm.buf, offset=16 + buf.nbytes)
-    return (SignalRing(capacity, buf=buf, counter=counters[0:1]),
-            SignalRing(capacity, GHOST_WIDTH, buf=gbuf, counter=counters[1:2]))  # fmt: skip
+    return (
+        SignalRing(capacity, buf=buf, counter=counters[0:1]),
+        SignalRing(capacity, GHOST_WIDTH, buf=gbuf, counter=counters[1:2]),
+    )
 
 
 class ProcessRunner(CommandSender):
@@ -133,14 +136,29 @@ class ProcessRunner(CommandSender):
         self._shm = shared_memory.SharedMemory(create=True, size=_shm_size(ring_capacity))
         self.ring, self.ghost_ring = _shared_rings(self._shm, ring_capacity)
         self.ring._counter[0] = self.ghost_ring._counter[0] = 0
-        self.snapshot = Snapshot(steps=0, sim_time=0.0, params=params, paused=False, rate=rate, diverged=None,
-                                 overruns=0, row=None, ring_count=0, epoch_start=0, n_commands=0)  # fmt: skip
+        self.snapshot = Snapshot(
+            steps=0,
+            sim_time=0.0,
+            params=params,
+            paused=False,
+            rate=rate,
+            diverged=None,
+            overruns=0,
+            row=None,
+            ring_count=0,
+            epoch_start=0,
+            n_commands=0,
+        )
         self._stats: dict[str, float | int] = {}
         kwargs["rate"] = rate
         ctx = mp.get_context("spawn")  # never fork a process that runs viser's threads
         self._conn, child_conn = ctx.Pipe()
-        self._proc = ctx.Process(target=_child, args=(child_conn, params, self._shm.name, ring_capacity, kwargs),
-                                 name="wvc-sim-1kHz", daemon=True)  # fmt: skip
+        self._proc = ctx.Process(
+            target=_child,
+            args=(child_conn, params, self._shm.name, ring_capacity, kwargs),
+            name="wvc-sim-1kHz",
+            daemon=True,
+        )
         self._receiver: threading.Thread | None = None
         self._running = threading.Event()
         self._send_lock = threading.Lock()
@@ -149,11 +167,9 @@ class ProcessRunner(CommandSender):
     # --- commands (any thread) -------------------------------------------------------------------------
 
     def submit(self, cmd: Command) -> None:
-        with self._send_lock:
-            try:
-                self._conn.send(cmd)
-            except (BrokenPipeError, OSError):
-                pass  # the child has stopped: nothing runs any more
+        # the child may have stopped: then nothing runs any more
+        with self._send_lock, contextlib.suppress(BrokenPipeError, OSError):
+            self._conn.send(cmd)
 
     # --- lifetime ----------------------------------------------------------------------------------------
 
@@ -205,8 +221,16 @@ class ProcessRunner(CommandSender):
     def stats(self) -> dict[str, float | int]:
         """The child's pacing figures; ``cpu_percent`` counts both processes (sim + UI) of one core,
         ``sim_cpu_percent`` the sim process alone and ``ui_cpu_percent`` this one."""
-        out = dict(self._stats) or {"steps": 0, "sim_time_s": 0.0, "wall_time_s": 0.0, "lateness_p50_ms": 0.0,
-                                     "lateness_p99_ms": 0.0, "lateness_max_ms": 0.0, "overruns": 0, "cpu_percent": 0.0}
+        out = dict(self._stats) or {
+            "steps": 0,
+            "sim_time_s": 0.0,
+            "wall_time_s": 0.0,
+            "lateness_p50_ms": 0.0,
+            "lateness_p99_ms": 0.0,
+            "lateness_max_ms": 0.0,
+            "overruns": 0,
+            "cpu_percent": 0.0,
+        }
         wall = time.perf_counter() - self._t0 if self._t0 else 0.0
         sim = float(out["cpu_percent"])
         ui = 100.0 * (time.process_time() - self._cpu0) / wall if wall > 0 else 0.0

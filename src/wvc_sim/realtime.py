@@ -32,8 +32,9 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -223,8 +224,9 @@ class SignalRing:
     ``buf`` and ``counter`` may live in shared memory (``process_runner``): the writer and its readers can then
     be in different processes."""
 
-    def __init__(self, capacity: int, width: int = len(NAMES), buf: np.ndarray | None = None,
-                 counter: np.ndarray | None = None):  # fmt: skip
+    def __init__(
+        self, capacity: int, width: int = len(NAMES), buf: np.ndarray | None = None, counter: np.ndarray | None = None
+    ):
         self.capacity = capacity
         self.buf = np.zeros((capacity, width)) if buf is None else buf
         self._counter = np.zeros(1, dtype=np.int64) if counter is None else counter

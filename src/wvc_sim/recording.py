@@ -8,8 +8,9 @@ that are exact functions of them and of the parameters in force (t, fp_md = k_f 
 u_m, v_m, u_s, v_s = (+-f + b v)/sqrt(2b) with v = k_p xm_dot at the master, xsd_dot at the slave) are
 rebuilt by ``read_recording`` from the initial parameters and the command log (t restarts at each Reset),
 so ``Recording.signals`` keeps all 20 (the waves to rounding, ~1e-15). Every command of ``runner.log``
-goes in as a ``TextLog`` (for people) and as JSON (for ``replay_recording``); the initial ``Params`` are static JSON. The 3-D scene (master handle, tool,
-tissue surface) is decimated to >= 30 Hz. A default blueprint lays the viewer out like the live UI.
+goes in as a ``TextLog`` (for people) and as JSON (for ``replay_recording``); the initial ``Params`` are static
+JSON. The 3-D scene (master handle, tool, tissue surface) is decimated to >= 30 Hz. A default blueprint lays the
+viewer out like the live UI.
 
 The file carries everything exact replay needs: the runner's initial parameters and *every* command since
 step 0 (also those before recording started), each with its step index. ``realtime.replay`` re-simulates
@@ -29,6 +30,7 @@ Layout (entity: series; FORMAT 2, ~9 MB per minute at 1x)::
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import math
@@ -37,9 +39,10 @@ import shutil
 import threading
 import time
 import uuid
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -65,7 +68,22 @@ FORMAT = 2  # bump when the layout changes in a way read_recording must know abo
 DEFAULT_FOLDER = "recordings"
 
 GROUPS: dict[str, tuple[str, ...]] = {  # stored at the full rate: every independent signal
-    "/signals/lane": ("E_m", "E_s", "E_ch", "k_m", "k_s", "x_m", "x_sd", "x_s", "xm_dot", "xsd_dot", "xs_dot", "f_h", "f_md", "f_s"),
+    "/signals/lane": (
+        "E_m",
+        "E_s",
+        "E_ch",
+        "k_m",
+        "k_s",
+        "x_m",
+        "x_sd",
+        "x_s",
+        "xm_dot",
+        "xsd_dot",
+        "xs_dot",
+        "f_h",
+        "f_md",
+        "f_s",
+    ),
 }
 DERIVED = ("t", "fp_md", "u_m", "v_m", "u_s", "v_s")  # rebuilt by read_recording (``derive_signals``)
 DISPLAY = "/signals/derived"  # fp_md and the waves at the scene rate, for the viewer only (the reader ignores it)
@@ -91,12 +109,27 @@ REPORT_GROUPS: dict[str, tuple[str, ...]] = {
     "waves": ("u_m", "v_m", "u_s", "v_s"),
 }
 _COLORS = {
-    "E_m": (40, 110, 200), "E_s": (220, 90, 40), "E_ch": (90, 90, 90), "k_m": (40, 110, 200), "k_s": (220, 90, 40),
-    "x_m": (40, 110, 200), "x_sd": (120, 120, 120), "x_s": (220, 90, 40),
-    "xm_dot": (110, 170, 240), "xsd_dot": (170, 170, 170), "xs_dot": (245, 160, 110), "t": (0, 0, 0),
-    "f_h": (60, 160, 60), "f_md": (120, 120, 120), "fp_md": (40, 110, 200), "f_s": (220, 90, 40),
-    "u_m": (40, 110, 200), "v_m": (110, 170, 240), "u_s": (220, 90, 40), "v_s": (245, 160, 110),
-}  # fmt: skip
+    "E_m": (40, 110, 200),
+    "E_s": (220, 90, 40),
+    "E_ch": (90, 90, 90),
+    "k_m": (40, 110, 200),
+    "k_s": (220, 90, 40),
+    "x_m": (40, 110, 200),
+    "x_sd": (120, 120, 120),
+    "x_s": (220, 90, 40),
+    "xm_dot": (110, 170, 240),
+    "xsd_dot": (170, 170, 170),
+    "xs_dot": (245, 160, 110),
+    "t": (0, 0, 0),
+    "f_h": (60, 160, 60),
+    "f_md": (120, 120, 120),
+    "fp_md": (40, 110, 200),
+    "f_s": (220, 90, 40),
+    "u_m": (40, 110, 200),
+    "v_m": (110, 170, 240),
+    "u_s": (220, 90, 40),
+    "v_s": (245, 160, 110),
+}
 
 # Scene (display metres; the sim's cm of motion magnified GAIN times, tool axis vertical, +x_s is down).
 GAIN = 10.0
@@ -118,7 +151,11 @@ class RecordingError(RuntimeError):
 def encode_command(cmd: Command) -> dict[str, Any]:
     """A JSON-able dict for one of the five command types (floats round-trip exactly through ``json``)."""
     if isinstance(cmd, SetParams):
-        return {"type": "SetParams", "changes": [[k, v] for k, v in cmd.changes], "restart_channel": cmd.restart_channel}
+        return {
+            "type": "SetParams",
+            "changes": [[k, v] for k, v in cmd.changes],
+            "restart_channel": cmd.restart_channel,
+        }
     if isinstance(cmd, Reset):
         return {"type": "Reset", "params": None if cmd.params is None else cmd.params.to_dict()}
     if isinstance(cmd, Pause):
@@ -220,7 +257,9 @@ def blueprint():
     def plot(name: str, series: tuple[str, ...]):
         """A subset of the series of one or two multi-series entities: per-view ``visible_series`` overrides."""
         ents = {ent: names for ent, names in [*GROUPS.items(), (DISPLAY, DISPLAY_NAMES)] if set(names) & set(series)}
-        over = {ent: rr.SeriesLines.from_fields(visible_series=[n in series for n in names]) for ent, names in ents.items()}
+        over = {
+            ent: rr.SeriesLines.from_fields(visible_series=[n in series for n in names]) for ent, names in ents.items()
+        }
         return rrb.TimeSeriesView(origin="/signals", contents=list(ents), name=name, time_ranges=window, overrides=over)
 
     v = [plot(name, series) for name, series in VIEWS]
@@ -241,14 +280,21 @@ def blueprint():
 class _Writer:
     """Owns one ``rerun.RecordingStream`` saving to a file; not thread-safe (the caller serialises)."""
 
-    def __init__(self, path: Path, initial: Params, dt: float, first_step: int, flush_tick_s: float = 0.1,
-                 info: dict[str, Any] | None = None):  # fmt: skip
+    def __init__(
+        self,
+        path: Path,
+        initial: Params,
+        dt: float,
+        first_step: int,
+        flush_tick_s: float = 0.1,
+        info: dict[str, Any] | None = None,
+    ):
         import rerun as rr
 
         self.rr = rr
         self.path = path
         self.dt = dt
-        self.dt_ns = int(round(dt * 1e9))  # the timeline in integer ns: exactly 1 ms per step, no float drift
+        self.dt_ns = round(dt * 1e9)  # the timeline in integer ns: exactly 1 ms per step, no float drift
         self.rec = rr.RecordingStream(
             APP_ID,
             recording_id=uuid.uuid4(),
@@ -263,7 +309,12 @@ class _Writer:
 
     def _static(self, initial: Params, dt: float, first_step: int, info: dict[str, Any]) -> None:
         rr, rec = self.rr, self.rec
-        meta = {"format": FORMAT, "dt": float(dt), "first_step": int(first_step), "groups": {k: list(v) for k, v in GROUPS.items()}}
+        meta = {
+            "format": FORMAT,
+            "dt": float(dt),
+            "first_step": int(first_step),
+            "groups": {k: list(v) for k, v in GROUPS.items()},
+        }
         meta.update(info)
         rec.log("/session/initial_params", rr.AnyValues(json=json.dumps(initial.to_dict())), static=True)
         rec.log("/session/info", rr.AnyValues(json=json.dumps(meta)), static=True)
@@ -273,20 +324,44 @@ class _Writer:
                 rr.SeriesLines(names=list(names), colors=[_COLORS[n] for n in names]),
                 static=True,
             )
-        rec.log(DISPLAY, rr.SeriesLines(names=[f"{n} (scene rate)" for n in DISPLAY_NAMES],
-                                        colors=[_COLORS[n] for n in DISPLAY_NAMES]), static=True)  # fmt: skip
-        for s, o in GHOST_SLOT.items():
+        rec.log(
+            DISPLAY,
+            rr.SeriesLines(
+                names=[f"{n} (scene rate)" for n in DISPLAY_NAMES], colors=[_COLORS[n] for n in DISPLAY_NAMES]
+            ),
+            static=True,
+        )
+        for s, _o in GHOST_SLOT.items():
             rec.log(f"/ghosts/{s}", rr.SeriesLines(names=[f"{n} ({s})" for n in GHOST_SIGNALS]), static=True)
         # Scene furniture (static): master base, handle knob, tissue block, tool shaft.
-        rec.log("/scene/master/base", rr.Boxes3D(centers=[[0, Y_MASTER, -0.24]], half_sizes=[[0.11, 0.11, 0.02]],
-                                                  colors=[(70, 75, 85)]), static=True)  # fmt: skip
-        rec.log("/scene/master/handle/knob", rr.Ellipsoids3D(centers=[[0, 0, 0.03]], half_sizes=[[0.045] * 3],
-                                                             colors=[(40, 110, 200)], fill_mode="solid"), static=True)  # fmt: skip
+        rec.log(
+            "/scene/master/base",
+            rr.Boxes3D(centers=[[0, Y_MASTER, -0.24]], half_sizes=[[0.11, 0.11, 0.02]], colors=[(70, 75, 85)]),
+            static=True,
+        )
+        rec.log(
+            "/scene/master/handle/knob",
+            rr.Ellipsoids3D(
+                centers=[[0, 0, 0.03]], half_sizes=[[0.045] * 3], colors=[(40, 110, 200)], fill_mode="solid"
+            ),
+            static=True,
+        )
         z0 = -GAIN * initial.surface
-        rec.log("/scene/slave/tissue/block", rr.Boxes3D(centers=[[0, Y_SLAVE, z0 - 0.11]],
-                                                        half_sizes=[[TISSUE_W / 2, TISSUE_W / 2, 0.11]],
-                                                        colors=[(236, 170, 160, 90)], fill_mode="solid"), static=True)  # fmt: skip
-        rec.log("/scene/slave/tool/shaft", rr.Capsules3D(lengths=[0.4], radii=[0.012], colors=[(180, 180, 190)]), static=True)
+        rec.log(
+            "/scene/slave/tissue/block",
+            rr.Boxes3D(
+                centers=[[0, Y_SLAVE, z0 - 0.11]],
+                half_sizes=[[TISSUE_W / 2, TISSUE_W / 2, 0.11]],
+                colors=[(236, 170, 160, 90)],
+                fill_mode="solid",
+            ),
+            static=True,
+        )
+        rec.log(
+            "/scene/slave/tool/shaft",
+            rr.Capsules3D(lengths=[0.4], radii=[0.012], colors=[(180, 180, 190)]),
+            static=True,
+        )
         rec.log("/scene/slave/tool/tip", rr.Points3D([[0, 0, 0]], radii=[0.02], colors=[(220, 90, 40)]), static=True)
 
     def command(self, step: int, cmd: Command) -> None:
@@ -300,8 +375,14 @@ class _Writer:
         self.rec.set_time("sim_time", duration=np.timedelta64(step * self.dt_ns, "ns"))
         self.rec.log("/events", self.rr.TextLog(text, level=level))
 
-    def rows(self, first: int, rows: np.ndarray, surface: float = 0.0, unilateral: bool = False,
-             ghosts: np.ndarray | None = None) -> None:  # fmt: skip
+    def rows(
+        self,
+        first: int,
+        rows: np.ndarray,
+        surface: float = 0.0,
+        unilateral: bool = False,
+        ghosts: np.ndarray | None = None,
+    ) -> None:
         """Send rows for steps first .. first+len-1 (one send_columns per entity); ``ghosts``: the ghost ring rows
         of the same steps (a ghost's entity gets the steps where its slot is finite)."""
         rr, rec = self.rr, self.rec
@@ -317,8 +398,12 @@ class _Writer:
         sel = np.nonzero(steps % self.scene_every == 0)[0]
         if sel.size:
             self._scene(steps[sel], rows[sel], surface, unilateral)
-            rec.send_columns(DISPLAY, indexes=self._idx(steps[sel]),
-                             columns=rr.Scalars.columns(scalars=rows[sel][:, _DISPLAY_COLS]), strict=True)  # fmt: skip
+            rec.send_columns(
+                DISPLAY,
+                indexes=self._idx(steps[sel]),
+                columns=rr.Scalars.columns(scalars=rows[sel][:, _DISPLAY_COLS]),
+                strict=True,
+            )
 
     def _idx(self, steps: np.ndarray) -> list:
         """The one timeline (no ``step`` sequence: ~5 B per entity-row; the reader divides sim_time by dt)."""
@@ -342,8 +427,12 @@ class _Writer:
         x_m, x_s = rows[:, INDEX["x_m"]], rows[:, INDEX["x_s"]]
         hand = np.stack([np.zeros(m), np.full(m, Y_MASTER), Z_HANDLE - GAIN * x_m], axis=1)
         tool = np.stack([np.zeros(m), np.full(m, Y_SLAVE), -GAIN * x_s], axis=1)
-        rec.send_columns("/scene/master/handle", indexes=idx, columns=rr.Transform3D.columns(translation=hand), strict=True)
-        rec.send_columns("/scene/slave/tool", indexes=idx, columns=rr.Transform3D.columns(translation=tool), strict=True)
+        rec.send_columns(
+            "/scene/master/handle", indexes=idx, columns=rr.Transform3D.columns(translation=hand), strict=True
+        )
+        rec.send_columns(
+            "/scene/slave/tool", indexes=idx, columns=rr.Transform3D.columns(translation=tool), strict=True
+        )
         depth = x_s - surface
         if unilateral:
             depth = np.maximum(depth, 0.0)
@@ -451,8 +540,13 @@ class Recorder:
         r = self.runner
         self.cursor = self.first_step = r.ring.count
         try:
-            self._writer = _Writer(self.path, r.initial_params, r.dt, self.first_step,
-                                   info={"recorder_period_s": self.period_s, "started": time.strftime("%Y-%m-%dT%H:%M:%S")})  # fmt: skip
+            self._writer = _Writer(
+                self.path,
+                r.initial_params,
+                r.dt,
+                self.first_step,
+                info={"recorder_period_s": self.period_s, "started": time.strftime("%Y-%m-%dT%H:%M:%S")},
+            )
         except Exception as e:  # rerun refused the file
             raise RecordingError(f"cannot record to {str(self.path)!r}: {e}") from e
         self.started_at = time.monotonic()
@@ -541,10 +635,8 @@ class Recorder:
                     self._pump(final=False)
                 except Exception as e:
                     self._fail(f"recording to {str(self.path)!r} stopped: {e}")
-                    try:
-                        self._writer.close()  # what was written stays readable (footer if possible)
-                    except Exception:
-                        pass
+                    with contextlib.suppress(Exception):  # what was written stays readable (footer if possible)
+                        self._writer.close()
                     self.stopped = True
                     return
 
@@ -586,10 +678,8 @@ class Recorder:
         if self.error is None:
             self.error = msg
         if self.on_error is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self.on_error(msg)
-            except Exception:
-                pass
 
 
 def _free_bytes(folder: Path) -> int | None:
@@ -675,7 +765,11 @@ def read_recording(path: str | os.PathLike) -> Recording:
             col = next((n for n in b.schema.names if n.endswith("scalars")), None)
             if col is None:
                 continue
-            steps = np.asarray(b.column("sim_time").to_numpy(zero_copy_only=False)).astype("timedelta64[ns]").astype(np.int64)
+            steps = (
+                np.asarray(b.column("sim_time").to_numpy(zero_copy_only=False))
+                .astype("timedelta64[ns]")
+                .astype(np.int64)
+            )
             vals = np.stack(b.column(col).to_numpy(zero_copy_only=False)).astype(float)
             parts[ent].append((steps, vals.reshape(len(steps), -1)))
         elif ent == "/session/initial_params":
@@ -689,7 +783,9 @@ def read_recording(path: str | os.PathLike) -> Recording:
     if initial is None or info is None:
         raise ValueError(f"{str(path)!r} is not a wvc-sim recording (no /session/initial_params)")
     if int(info.get("format", 1)) != FORMAT:
-        raise ValueError(f"{str(path)!r} has recording format {info.get('format', 1)}; this version reads format {FORMAT}")
+        raise ValueError(
+            f"{str(path)!r} has recording format {info.get('format', 1)}; this version reads format {FORMAT}"
+        )
     dt_ns = round(float(info["dt"]) * 1e9)
     parts = {ent: [(ns // dt_ns, v) for ns, v in ps] for ent, ps in parts.items()}  # sim_time is exactly step * dt_ns
     # Assemble (n, 20): each group sorted by step, all groups on the same steps.
@@ -722,14 +818,27 @@ def read_recording(path: str | os.PathLike) -> Recording:
     # Commands in log order (stable by step; the file may hold them in any chunk order).
     log = [(at, decode_command(d)) for at, d in sorted(commands, key=lambda x: x[0])]
     derive_signals(out, steps_ref, initial, log)
-    return Recording(path, initial, log, steps_ref, out, float(info["dt"]), int(info["first_step"]), info,
-                     has_footer, has_blueprint, ghosts)  # fmt: skip
+    return Recording(
+        path,
+        initial,
+        log,
+        steps_ref,
+        out,
+        float(info["dt"]),
+        int(info["first_step"]),
+        info,
+        has_footer,
+        has_blueprint,
+        ghosts,
+    )
 
 
 # --- exact replay ----------------------------------------------------------------------------------------
 
 
-def derive_signals(out: np.ndarray, steps: np.ndarray, initial: Params, log: Sequence[tuple[int, Command]]) -> np.ndarray:
+def derive_signals(
+    out: np.ndarray, steps: np.ndarray, initial: Params, log: Sequence[tuple[int, Command]]
+) -> np.ndarray:
     """Fill the DERIVED columns of ``out`` (n, 20) in place from the stored ones and the parameters in force at
     each step (a command at step k acts before step k runs), as ``pipeline``'s tick computes them: t = (step -
     last Reset) dt exactly, fp_md = k_f f_md exactly, u_s, v_s exactly, u_m, v_m with the port velocity
@@ -787,9 +896,12 @@ def replay_log(rec: Recording, overrides: dict[str, Any] | None = None) -> tuple
 
 
 def replay_recording(
-    path: str | os.PathLike | Recording, overrides: dict[str, Any] | None = None, *, ghosts: bool = False,
+    path: str | os.PathLike | Recording,
+    overrides: dict[str, Any] | None = None,
+    *,
+    ghosts: bool = False,
     ghost_rows: bool = False,
-):  # fmt: skip
+):
     """Re-simulate a recording from its initial parameters and command log.
 
     Returns (original_signals, replayed_signals, params): both (n, 20) over the recorded steps (rows the
@@ -842,8 +954,13 @@ def write_recording(
         n = signals.shape[0] if good.all() else int(np.argmin(good))  # a diverged re-run ends at its last row
         for s in range(0, n, batch):
             q = params_after(initial, log, first_step + s)
-            w.rows(first_step + s, signals[s : min(s + batch, n)], surface=q.surface, unilateral=q.contact == "unilateral",
-                   ghosts=None if ghosts is None else ghosts[s : min(s + batch, n)])  # fmt: skip
+            w.rows(
+                first_step + s,
+                signals[s : min(s + batch, n)],
+                surface=q.surface,
+                unilateral=q.contact == "unilateral",
+                ghosts=None if ghosts is None else ghosts[s : min(s + batch, n)],
+            )
     finally:
         w.close()
     return path
@@ -865,7 +982,9 @@ def deviation_by_group(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
     return out
 
 
-def session_figures(initial: Params, log: Sequence[tuple[int, Command]], steps: np.ndarray, data: np.ndarray) -> dict[str, Any]:
+def session_figures(
+    initial: Params, log: Sequence[tuple[int, Command]], steps: np.ndarray, data: np.ndarray
+) -> dict[str, Any]:
     """Shifted RMSE (velocity, position, force), peak force, final reservoirs, min channel energy of a session.
 
     The session is cut into epochs at each Reset (where the lane's t restarts at 0); each epoch is scored by

@@ -13,9 +13,9 @@ import copy
 import csv
 import operator
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -75,8 +75,13 @@ class Lane:
     Its rows hold ``signals`` (default: all of SIGNALS; they must include f_s and f_md). Over the constant
     channel it steps with the fused kernel (``wvc_sim.fused``), over the network channel with the tick itself."""
 
-    def __init__(self, p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None, f_ext: list | None = None,
-                 signals: Sequence[str] = NAMES):  # fmt: skip
+    def __init__(
+        self,
+        p: Params,
+        trace: tuple[np.ndarray, np.ndarray] | None = None,
+        f_ext: list | None = None,
+        signals: Sequence[str] = NAMES,
+    ):
         self._set_signals(signals)
         self.f_ext = f_ext if f_ext is not None else trace_samples(p, p.steps, trace)
         self._build(p)
@@ -285,8 +290,14 @@ class BatchResult:
         return {k: (v[i].item() if hasattr(v[i], "item") else v[i]) for k, v in self.metrics.items()}
 
 
-_LOCKSTEP = {"structure": "structure", "dt": "step dt", "n_fwd": "forward delay (steps)",
-             "n_back": "backward delay (steps)", "steps": "duration (steps)", "ideal_slave": "ideal_slave setting"}
+_LOCKSTEP = {
+    "structure": "structure",
+    "dt": "step dt",
+    "n_fwd": "forward delay (steps)",
+    "n_back": "backward delay (steps)",
+    "steps": "duration (steps)",
+    "ideal_slave": "ideal_slave setting",
+}
 
 
 def _check_lockstep(ps: Sequence[Params]) -> None:
@@ -331,8 +342,12 @@ def run_batch(
 def _run_group(ps: list[Params], keep_idx: list[int], decimate: int, f_ext: list | None):
     p0, L = ps[0], len(ps)
     c = pipeline.batch_coefficients(ps)
-    tick = pipeline.make_tick(c, ops.BATCH, *REGISTRY[p0.structure].laws(c, ops.BATCH), waves=any(
-        i in keep_idx for i in (INDEX["u_m"], INDEX["v_m"], INDEX["u_s"], INDEX["v_s"])))
+    tick = pipeline.make_tick(
+        c,
+        ops.BATCH,
+        *REGISTRY[p0.structure].laws(c, ops.BATCH),
+        waves=any(i in keep_idx for i in (INDEX["u_m"], INDEX["v_m"], INDEX["u_s"], INDEX["v_s"])),
+    )
     nf, nb, steps, dt = p0.n_fwd, p0.n_back, p0.steps, p0.dt
     nr = nf + nb
     init = np.array([pipeline.initial_state(p) for p in ps], dtype=float).T
@@ -355,8 +370,12 @@ def _run_group(ps: list[Params], keep_idx: list[int], decimate: int, f_ext: list
             else:  # the network channel, as Lane._advance_net; histories stay nominal-round-trip rings
                 i = k % nr
                 rf1, rf2, rb1, rb2 = net.receive(k)
-                x, tx, row = tick(x, (rf1, rf2, rb1, rb2, rings[4][i].copy(), rings[5][i].copy()), k * dt,
-                                  f_ext[k] if f_ext is not None else 0.0)
+                x, tx, row = tick(
+                    x,
+                    (rf1, rf2, rb1, rb2, rings[4][i].copy(), rings[5][i].copy()),
+                    k * dt,
+                    f_ext[k] if f_ext is not None else 0.0,
+                )
                 net.send(k, tx)
                 rings[4][i], rings[5][i] = tx[4], tx[5]
             acc.update(k, row)
@@ -394,8 +413,9 @@ class _BatchNet:
         self.lanes = np.arange(L)
         self.lim = np.array([p.wave_energy_limit for p in ps]) & bool(REGISTRY[ps[0].structure].WAVE_CHANNEL)
         self.any_lim = bool(self.lim.any())
-        self.sides = [_BatchSide(self.cap, L, channel.BatchLink(ps, d, self.cap - 1))
-                      for d in (channel.FORWARD, channel.BACKWARD)]
+        self.sides = [
+            _BatchSide(self.cap, L, channel.BatchLink(ps, d, self.cap - 1)) for d in (channel.FORWARD, channel.BACKWARD)
+        ]
 
     def receive(self, k: int):
         slot = k % self.cap

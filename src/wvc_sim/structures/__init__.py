@@ -9,7 +9,8 @@ together with the law, X being the scaled velocity the master would reach withou
 solves that linear loop in closed form, as WVC's own same-instant loops (spec §3.2).
 
 (r1, r2): the packet received this tick (sent one delay ago); (t1, t2): the packet sent; h: a side-local
-history value one round trip old, returned updated; E, E_in, E_out: the side's energy states. FORWARD/BACKWARD name what the channel carries.
+history value one round trip old, returned updated; E, E_in, E_out: the side's energy states. FORWARD/BACKWARD
+name what the channel carries.
 WAVE_CHANNEL: slot 1 of each direction is a wave variable, so the network channel's wave energy limiter applies
 (``wvc_sim.channel``); the power-variable structures (direct, bate2011, tdpa) are not limited.
 """

@@ -16,6 +16,7 @@ BACKWARD = ("v_s",)
 RECONSTRUCTED = True
 WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter applies (channel.py)
 
+
 def laws(c, o):
     sq2b, sq2ob, inv_b = c.sq2b, c.sq2ob, c.inv_b
 

@@ -1,9 +1,11 @@
 """Benchmarks of the live demo with a real browser connected (not tests: figures for the notes and README).
 
-    python -m app.measure tab [--duration S]     pacing stats with one headless Chromium tab connected
-    python -m app.measure latency [--presses N]  k_p key press -> server -> frame -> updated text in the page
-    python -m app.measure ghosts [--phase S] [--pairs N]
-                                                 CPU of the live demo: one lane against all seven ghosts on
+    python -m tests.benchmarks.measure tab [--duration S]
+        pacing stats with one headless Chromium tab connected
+    python -m tests.benchmarks.measure latency [--presses N]
+        k_p key press -> server -> frame -> updated text in the page
+    python -m tests.benchmarks.measure ghosts [--phase S] [--pairs N]
+        CPU of the live demo: one lane against all seven ghosts on
 
 ``tab`` and ``latency`` use Debian's Chromium through Playwright, as the browser tests do.
 """
@@ -17,10 +19,9 @@ import sys
 import threading
 import time
 
+from tests.browser import CHROMIUM, browser_page, by_id
+from wvc_demo.main import DEFAULT, Demo
 from wvc_sim.params import STRUCTURES
-
-from .browser import CHROMIUM, browser_page, by_id
-from .main import DEFAULT, Demo
 
 
 def _session(max_steps: int | None = None) -> tuple[Demo, threading.Event, threading.Thread]:
@@ -119,19 +120,22 @@ def ghosts(phase_s: float, pairs: int) -> dict:
     total = {k: [sum(v) for v in vs] for k, vs in phases.items()}
     inc = [100.0 * (g - o) / o for o, g in zip(total["one lane"], total["all ghosts"])]
     return {
-        "phase_s": phase_s, "pairs": pairs,
+        "phase_s": phase_s,
+        "pairs": pairs,
         "cpu_percent": {k: [round(x, 2) for x in v] for k, v in total.items()},
         "ui_cpu_percent": {k: [round(x[0], 2) for x in v] for k, v in phases.items()},
         "sim_cpu_percent": {k: [round(x[1], 2) for x in v] for k, v in phases.items()},
         "increase_percent_per_pair": [round(x, 1) for x in inc],
         "increase_percent_median": statistics.median(inc),
-        "increase_percent_of_means": 100.0 * (statistics.mean(total["all ghosts"]) / statistics.mean(total["one lane"]) - 1),
-        "lateness_p99_ms": stats["lateness_p99_ms"], "overruns": stats["overruns"],
-    }  # fmt: skip
+        "increase_percent_of_means": 100.0
+        * (statistics.mean(total["all ghosts"]) / statistics.mean(total["one lane"]) - 1),
+        "lateness_p99_ms": stats["lateness_p99_ms"],
+        "overruns": stats["overruns"],
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m app.measure", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m tests.benchmarks.measure", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
     sub.add_parser("tab").add_argument("--duration", type=float, default=30.0)
     sub.add_parser("latency").add_argument("--presses", type=int, default=6)
@@ -143,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(ghosts(args.phase, args.pairs), indent=1))
         return 0
     if CHROMIUM is None:
-        print("app.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
+        print("tests.benchmarks.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
         return 2
     result = tab(args.duration) if args.what == "tab" else latency(args.presses)
     print(json.dumps(result, indent=1))

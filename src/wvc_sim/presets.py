@@ -1,0 +1,86 @@
+"""Presets: a TOML table of parameter overrides (``[params]``) plus an optional ``title`` and ``figure``.
+
+A preset is named by a shipped file (``wvc_sim.resources``, folder ``presets``) or given as a path to a TOML file.
+A malformed file is refused with one ``ParamError`` line naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+from . import resources
+from .params import FIELDS, ParamError, Params, check_value
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+MAX_BYTES = 1 << 20
+"""A preset is a few lines; anything larger is not one."""
+
+
+def preset_names() -> list[str]:
+    """The shipped presets, by name."""
+    return resources.names("presets")
+
+
+def _read(preset: str) -> tuple[str, dict[str, Any]]:
+    """(label for messages, parsed TOML) of a shipped name or a path."""
+    shipped = resources.find("presets", preset)
+    if shipped is not None:
+        label, raw = f"preset {Path(preset).stem}", shipped.read_bytes()
+    else:
+        path = Path(preset)
+        if path.suffix != ".toml" and not path.exists():
+            raise ParamError(f"unknown preset {preset!r}: allowed a TOML file or one of {', '.join(preset_names())}")
+        label = f"preset file {str(path)!r}"
+        if not path.is_file():
+            raise ParamError(f"{label}: no such file")
+        if path.stat().st_size > MAX_BYTES:
+            raise ParamError(f"{label}: larger than {MAX_BYTES // 1024} KiB, not a preset")
+        raw = path.read_bytes()
+    try:
+        return label, tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ParamError(f"{label}: not a text file (not UTF-8)") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ParamError(f"{label}: TOML syntax error: {e}") from None
+
+
+def load_preset(preset: str) -> dict[str, Any]:
+    """The checked field overrides of ``preset`` (a shipped name or a path to a TOML file)."""
+    label, data = _read(preset)
+    params = data.get("params", {})
+    if not isinstance(params, dict):
+        raise ParamError(f"{label}: 'params' must be a table of field = value")
+    unknown = set(data) - {"params", "title", "figure"}
+    if unknown:
+        raise ParamError(f"{label}: unknown top-level key {sorted(unknown)[0]!r}: allowed params, title, figure")
+    out = dict(params)
+    for key, value in out.items():
+        if key not in FIELDS:
+            raise ParamError(f"{label}: unknown key {key!r}")
+        if FIELDS[key].kind is float and isinstance(value, int) and not isinstance(value, bool):
+            out[key] = float(value)
+        try:
+            check_value(key, out[key])
+        except ParamError as e:
+            raise ParamError(f"{label}: {e}") from None
+    return out
+
+
+def preset_meta(preset: str) -> dict[str, Any]:
+    """The preset's ``title`` and ``figure`` (whatever is not a parameter)."""
+    return {k: v for k, v in _read(preset)[1].items() if k != "params"}
+
+
+def make_params(preset: str | None = None, overrides: dict[str, Any] | None = None) -> Params:
+    """``Params`` from a preset (name or path) with ``overrides`` on top."""
+    values: dict[str, Any] = {}
+    if preset:
+        values.update(load_preset(preset))
+    values.update(overrides or {})
+    return Params(**values)
