@@ -281,7 +281,7 @@ class Ui:
         self.pause.label = "Resume" if snap.paused else "Pause"
         self.pause.icon = viser.Icon.PLAYER_PLAY if snap.paused else viser.Icon.PLAYER_PAUSE
         self.structure_note.content = (
-            "⚠️ *reconstructed* from the paper's description (spec §5), not the authors' equations."
+            "⚠️ *reconstructed* from the paper's description (docs/model.md §5), not the authors' equations."
             if p.structure in RECONSTRUCTED
             else ""
         )

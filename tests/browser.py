@@ -26,6 +26,10 @@ ARGS = [
     "--mute-audio",
 ]
 
+GUARD_MS = 60_000
+"""How long a browser check waits for what it expects: a hang guard (>= 10x the usual time on a loaded 2-core
+machine), never a performance bound. Speed is measured by ``tests.benchmarks.measure``."""
+
 try:
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
@@ -39,6 +43,7 @@ def browser_page(demo, width: int, height: int, css: str | None = None):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         pg = browser.new_page(viewport={"width": width, "height": height})
+        pg.set_default_timeout(GUARD_MS)
         console: list[str] = []
         pg.on("console", lambda msg: console.append(f"{msg.type}: {msg.text}"))
         pg.goto(f"http://127.0.0.1:{demo.port}/")
@@ -65,7 +70,7 @@ def by_id(page, handle):
     return page.locator(f'[id="{handle._impl.uuid}"]')
 
 
-__all__ = ["advancing", "browser_page", "by_id", "require_browser", "running_demo", "wait_for"]
+__all__ = ["GUARD_MS", "advancing", "browser_page", "by_id", "require_browser", "running_demo", "wait_for"]
 
 
 def require_browser() -> None:
@@ -95,7 +100,7 @@ def running_demo(recordings_dir: str):
         d.close()
 
 
-def wait_for(cond, timeout=10.0) -> bool:
+def wait_for(cond, timeout=GUARD_MS / 1000) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if cond():
@@ -106,4 +111,4 @@ def wait_for(cond, timeout=10.0) -> bool:
 
 def advancing(demo) -> bool:
     s0 = demo.runner.snapshot.steps
-    return wait_for(lambda: demo.runner.snapshot.steps > s0 + 50, 5.0)
+    return wait_for(lambda: demo.runner.snapshot.steps > s0 + 50)

@@ -50,7 +50,7 @@ def _same(single: dict, lane: dict):
         ("bate2011", [dict(b=600.0), dict(b=40.0, f_bias=0.5)]),
     ],
 )
-@pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_batch_lanes_equal_single_runs(structure, variants, workers):
     ps = [Params(structure=structure, duration_s=25.0, **v) for v in variants]
     res = run_batch(ps, keep=("f_s", "E_m"), decimate=7, workers=workers)

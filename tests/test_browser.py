@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from tests.browser import advancing, browser_page, by_id, require_browser, wait_for
+from tests.browser import GUARD_MS, advancing, browser_page, by_id, require_browser, wait_for
 
 pytestmark = pytest.mark.browser
 require_browser()
@@ -49,10 +49,10 @@ def test_invalid_entry_is_refused_and_the_sim_keeps_going(page, demo):
     thumb = by_id(page, demo.ui.k_p).get_by_role("slider")
     thumb.focus()
     page.keyboard.press("Home")  # k_p = 0
-    page.get_by_text("Value refused").first.wait_for(timeout=5000)
+    page.get_by_text("Value refused").first.wait_for(timeout=GUARD_MS)
     assert page.get_by_text("(0, 1000]").first.is_visible()
     assert demo.runner.snapshot.params.k_p == 0.5
-    assert wait_for(lambda: thumb.get_attribute("aria-valuenow") == "0.5", 5.0), "slider was not set back"
+    assert wait_for(lambda: thumb.get_attribute("aria-valuenow") == "0.5"), "slider was not set back"
     assert advancing(demo)
 
 
@@ -61,29 +61,20 @@ def test_switching_structure(page, demo):
     by_id(page, demo.ui.structure).click()
     page.get_by_role("option", name="WVT (wave variables)").click()
     assert wait_for(lambda: demo.runner.snapshot.params.structure == "wvt")
-    page.get_by_text("Channel restarted").first.wait_for(timeout=5000)
+    page.get_by_text("Channel restarted").first.wait_for(timeout=GUARD_MS)
     assert advancing(demo)
 
 
-def test_input_to_visible_change_latency(page, demo, capsys):
-    """Key press on the k_p slider -> browser -> sim applies it -> the publisher's next frame (the same
-    atomic frame that moves the scene) -> the indicator text in the DOM. Measured and printed; lenient bound."""
+def test_key_press_reaches_the_sim_and_the_indicator(page, demo):
+    """Key press on the k_p slider -> browser -> sim applies it -> the publisher's next frame -> the indicator text
+    in the DOM. How long that takes is a benchmark (``python -m tests.benchmarks.measure latency``), not a test."""
     page.get_by_role("tab", name="Method").click()
     thumb = by_id(page, demo.ui.k_p).get_by_role("slider")
-    times = []
-    for key, target in (("ArrowLeft", "0.49"), ("ArrowRight", "0.5"), ("ArrowLeft", "0.49"), ("ArrowRight", "0.5")):
+    for key, target in (("ArrowLeft", 0.49), ("ArrowRight", 0.5)):
         thumb.focus()
-        time.sleep(0.3)
-        t0 = page.evaluate("performance.now()")
         page.keyboard.press(key)
-        page.wait_for_function(
-            f"() => document.body.textContent.includes('k_p = {target}')",
-            polling=10,  # no layout, unlike innerText
-        )
-        times.append(page.evaluate("performance.now()") - t0)
-    with capsys.disabled():
-        print(f"\n[latency] k_p key press -> indicator updated from the sim: {', '.join(f'{t:.0f}' for t in times)} ms")
-    assert min(times) < 2000  # a software-rendered tab on 2 shared cores; see the report for idle figures
+        page.wait_for_function(f"() => document.body.textContent.includes('k_p = {target:g}')", polling=50)
+        assert wait_for(lambda t=target: abs(demo.runner.snapshot.params.k_p - t) < 1e-9)
 
 
 def test_direct_feedback_goes_unstable_pauses_and_reset_recovers(page, demo):
@@ -96,8 +87,8 @@ def test_direct_feedback_goes_unstable_pauses_and_reset_recovers(page, demo):
     by_id(page, demo.ui.structure).click()
     page.get_by_role("option", name="direct force feedback").click()
     page.get_by_role("button", name="10×").click()
-    assert wait_for(lambda: demo.runner.snapshot.diverged is not None, 30.0), "direct feedback did not diverge"
-    page.get_by_text("Unstable: the simulation paused itself").first.wait_for(timeout=5000)
+    assert wait_for(lambda: demo.runner.snapshot.diverged is not None), "direct feedback did not diverge"
+    page.get_by_text("Unstable: the simulation paused itself").first.wait_for(timeout=GUARD_MS)
     assert page.get_by_text("not passive").first.is_visible()
     assert demo.runner.snapshot.paused
     by_id(page, demo.ui.reset).click()
@@ -117,21 +108,21 @@ def test_record_button_starts_and_stops_a_readable_recording(page, demo):
     )  # text inputs carry no uuid
     name.fill("lesson-1")
     name.press("Enter")
-    assert wait_for(lambda: demo.ui.record.name.value == "lesson-1", 5.0)
+    assert wait_for(lambda: demo.ui.record.name.value == "lesson-1")
     by_id(page, demo.ui.record.button).click()
-    assert wait_for(lambda: demo.ui.record.recorder is not None and demo.ui.record.recorder.recording, 5.0)
-    page.get_by_text("lesson-1.rrd").first.wait_for(timeout=5000)  # file name and size shown while recording
+    assert wait_for(lambda: demo.ui.record.recorder is not None and demo.ui.record.recorder.recording)
+    page.get_by_text("lesson-1.rrd").first.wait_for(timeout=GUARD_MS)  # file name and size shown while recording
     assert advancing(demo)
     by_id(page, demo.ui.record.button).click()
     rec = demo.ui.record.recorder
-    assert wait_for(lambda: rec.stopped, 5.0)
+    assert wait_for(lambda: rec.stopped)
     back = read_recording(rec.path)
     assert back.has_footer and back.signals.shape[0] > 50
     name.fill("../escape")
     name.press("Enter")
-    assert wait_for(lambda: demo.ui.record.name.value == "../escape", 5.0)
+    assert wait_for(lambda: demo.ui.record.name.value == "../escape")
     by_id(page, demo.ui.record.button).click()
-    page.get_by_text("Recording refused").first.wait_for(timeout=5000)
+    page.get_by_text("Recording refused").first.wait_for(timeout=GUARD_MS)
 
 
 def test_ghost_checkboxes_add_side_by_side_lanes(page, demo):
@@ -145,19 +136,19 @@ def test_ghost_checkboxes_add_side_by_side_lanes(page, demo):
     boxes = demo.ui.compare.boxes
     by_id(page, boxes["wvt"]).click()
     by_id(page, boxes["tdpa"]).click()
-    assert wait_for(lambda: tuple(s for s, _ in demo.runner.snapshot.ghosts) == ("wvt", "tdpa"), 10.0)
+    assert wait_for(lambda: tuple(s for s, _ in demo.runner.snapshot.ghosts) == ("wvt", "tdpa"))
     assert wait_for(
         lambda: any(isinstance(c, SetGhosts) and c.structures == ("wvt", "tdpa") for _, c in demo.runner.log)
     )
-    page.get_by_text("WVT (ghost)").first.wait_for(timeout=5000)
-    page.get_by_text("TDPA (ghost)").first.wait_for(timeout=5000)
+    page.get_by_text("WVT (ghost)").first.wait_for(timeout=GUARD_MS)
+    page.get_by_text("TDPA (ghost)").first.wait_for(timeout=GUARD_MS)
     n0 = demo.scores.ghosts["wvt"].rows
-    assert wait_for(lambda: demo.scores.ghosts["wvt"].rows > n0 + 200 and demo.scores.ghosts["tdpa"].rows > 200, 5.0)
+    assert wait_for(lambda: demo.scores.ghosts["wvt"].rows > n0 + 200 and demo.scores.ghosts["tdpa"].rows > 200)
     g, _ = demo.runner.ghost_ring.read(demo.runner.snapshot.ring_count - 300, demo.runner.snapshot.ring_count)
     x_s = g[:, GHOST_SLOT["tdpa"]]
     assert np.isfinite(x_s).all() and np.ptp(x_s) > 0  # the ghost tool moves
     assert "tdpa" in demo._ghost_xs and demo.scene._ghost_shown["tdpa"]
     by_id(page, boxes["wvt"]).click()
     by_id(page, boxes["tdpa"]).click()
-    assert wait_for(lambda: demo.runner.snapshot.ghosts == (), 10.0)
+    assert wait_for(lambda: demo.runner.snapshot.ghosts == ())
     assert advancing(demo)

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from tests.browser import advancing, browser_page, by_id, require_browser, wait_for
+from tests.browser import GUARD_MS, advancing, browser_page, by_id, require_browser, wait_for
 
 pytestmark = pytest.mark.browser
 require_browser()
@@ -38,7 +38,7 @@ def test_network_controls_change_the_running_simulation(page, demo):
     enter(page, net.loss, "0.1")
     assert wait_for(lambda: demo.runner.snapshot.params.loss == 0.1)
     assert demo.runner.snapshot.params.network
-    page.get_by_text("network channel active").first.wait_for(timeout=5000)
+    page.get_by_text("network channel active").first.wait_for(timeout=GUARD_MS)
     by_id(page, net.jitter_model).click()
     page.get_by_role("option", name="uniform", exact=True).click()
     enter(page, net.jitter_ms, "5")
@@ -47,13 +47,13 @@ def test_network_controls_change_the_running_simulation(page, demo):
     )
     by_id(page, net.limit).click()
     assert wait_for(lambda: demo.runner.snapshot.params.wave_energy_limit is False)
-    page.get_by_text("wave energy limit off").first.wait_for(timeout=5000)
+    page.get_by_text("wave energy limit off").first.wait_for(timeout=GUARD_MS)
     by_id(page, net.limit).click()
     assert wait_for(lambda: demo.runner.snapshot.params.wave_energy_limit is True)
     by_id(page, net.trace).click()  # the Zigbee trace; T set to its mean (channel restart)
     assert wait_for(lambda: demo.runner.snapshot.params.delay_trace == "zigbee_rtt135.csv")
     assert demo.runner.snapshot.params.delay_s == 0.067
-    page.get_by_text("Channel restarted").first.wait_for(timeout=5000)
+    page.get_by_text("Channel restarted").first.wait_for(timeout=GUARD_MS)
     if SHOTS:
         page.screenshot(path=os.path.join(SHOTS, "network_tab.png"))
     by_id(page, net.trace).click()
@@ -68,12 +68,12 @@ def test_invalid_network_entries_are_refused_and_snap_back(page, demo):
     page.get_by_role("tab", name="Network").click()
     before = demo.runner.snapshot.params
     enter(page, net.loss, "0.95")
-    page.get_by_text("Value refused").first.wait_for(timeout=5000)
+    page.get_by_text("Value refused").first.wait_for(timeout=GUARD_MS)
     assert page.get_by_text("allowed [0, 0.9]").first.is_visible()
-    assert wait_for(lambda: by_id(page, net.loss).input_value() == str(before.loss), 5.0), "loss did not snap back"
+    assert wait_for(lambda: by_id(page, net.loss).input_value() == str(before.loss)), "loss did not snap back"
     enter(page, net.loss_burst, "0.5")  # cross-field: a burst must be 0 or >= max(1, loss/(1-loss)) packets
-    page.get_by_text("[1, 10000] packets").first.wait_for(timeout=5000)
-    assert wait_for(lambda: net.loss_burst.value == before.loss_burst, 5.0)
+    page.get_by_text("[1, 10000] packets").first.wait_for(timeout=GUARD_MS)
+    assert wait_for(lambda: net.loss_burst.value == before.loss_burst)
     p = demo.runner.snapshot.params
     assert (p.loss, p.loss_burst) == (before.loss, before.loss_burst)
     assert advancing(demo), "the sim stopped after a refused network entry"
@@ -85,29 +85,29 @@ def test_analysis_tab_computes_a_map_and_a_felt_impedance_sweep(page, demo, caps
     page.get_by_role("tab", name="Analysis").click()
     t0 = time.perf_counter()
     page.get_by_role("button", name="Compute map").click()
-    page.get_by_text("Computing map").first.wait_for(timeout=5000)
-    assert wait_for(lambda: an.last_map is not None and not an.busy, 30.0)
+    page.get_by_text("Computing map").first.wait_for(timeout=GUARD_MS)
+    assert wait_for(lambda: an.last_map is not None and not an.busy)
     t_map = time.perf_counter() - t0
     assert an.map_image.visible and an.map_image.image.shape[2] == 4 and an.map_image.image.shape[0] > 200
     assert an.last_map["rmse_force"].shape == (12, 12)
-    page.get_by_text("12 × 12 map").first.wait_for(timeout=5000)
+    page.get_by_text("12 × 12 map").first.wait_for(timeout=GUARD_MS)
     img = page.locator("img[src^='blob:']").first  # the heatmap in the panel, decoded by the browser
-    img.wait_for(timeout=5000)
-    page.wait_for_function("(el) => el.complete && el.naturalWidth > 0", arg=img.element_handle(), timeout=5000)
+    img.wait_for(timeout=GUARD_MS)
+    page.wait_for_function("(el) => el.complete && el.naturalWidth > 0", arg=img.element_handle(), timeout=GUARD_MS)
     assert img.evaluate("el => el.naturalWidth") == an.map_image.image.shape[1]
 
     t0 = time.perf_counter()
     sweep = page.get_by_role("button", name="Sweep felt impedance")
     sweep.click()
     sweep.click()  # a second click while it runs is refused
-    page.get_by_text("Busy").first.wait_for(timeout=5000)
-    assert wait_for(lambda: an.last_sweep is not None and not an.busy, 30.0)
+    page.get_by_text("Busy").first.wait_for(timeout=GUARD_MS)
+    assert wait_for(lambda: an.last_sweep is not None and not an.busy)
     t_sweep = time.perf_counter() - t0
     w, mag_m, mag_t, _mag_l = an.mag_plot.data
     assert w.size == 12 and an.mag_plot.visible and an.phase_plot.visible
     assert (mag_m > 0).all() and (mag_t > 0).all()
-    page.get_by_text("Swept 12 frequencies").first.wait_for(timeout=5000)
-    page.get_by_text("part from").first.wait_for(timeout=5000)  # where measurement and Eq. 41 part
+    page.get_by_text("Swept 12 frequencies").first.wait_for(timeout=GUARD_MS)
+    page.get_by_text("part from").first.wait_for(timeout=GUARD_MS)  # where measurement and Eq. 41 part
     if SHOTS:
         page.screenshot(path=os.path.join(SHOTS, "analysis_tab.png"))
         page.locator(".uplot").last.screenshot(path=os.path.join(SHOTS, "analysis_phase.png"))
@@ -124,9 +124,9 @@ def test_bad_map_range_is_refused_naming_the_field(page, demo):
     an = demo.ui.analysis
     page.get_by_role("tab", name="Analysis").click()
     enter(page, an.x_lo, "-1")
-    assert wait_for(lambda: an.x_lo.value == -1, 5.0)
+    assert wait_for(lambda: an.x_lo.value == -1)
     page.get_by_role("button", name="Compute map").click()
-    page.get_by_text("Map refused").first.wait_for(timeout=5000)
+    page.get_by_text("Map refused").first.wait_for(timeout=GUARD_MS)
     assert page.get_by_text("delay_s").first.is_visible()
     assert not an.busy
     enter(page, an.x_lo, "0")

@@ -1,4 +1,5 @@
-"""wvc-demo end to end in a subprocess: headless run with stats JSON, and a clean stop on SIGTERM."""
+"""wvc-demo end to end in a subprocess of the installed package, started from an unrelated folder: headless run with
+stats JSON, and a clean stop on SIGTERM. Every child is waited for with a timeout and its output reported."""
 
 from __future__ import annotations
 
@@ -7,13 +8,16 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
-from pathlib import Path
 
 import numpy as np
+import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT), os.environ.get("PYTHONPATH", "")])}
+pytestmark = pytest.mark.slow
+
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+ENV.pop("PYTHONPATH", None)
 KEYS = {
     "steps",
     "sim_time_s",
@@ -37,7 +41,7 @@ def test_headless_run_writes_stats(tmp_path):
     proc = subprocess.run(
         demo("--headless", "--duration", "2", "--stats-json", str(out)),
         env=ENV,
-        cwd=ROOT,
+        cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=60,
@@ -47,14 +51,14 @@ def test_headless_run_writes_stats(tmp_path):
     assert set(stats) == KEYS
     assert abs(stats["steps"] - 2000) <= 1
     assert abs(stats["sim_time_s"] - 2.0) <= 1e-3
-    assert 1.5 < stats["wall_time_s"] < 10.0
+    assert stats["wall_time_s"] > 1.5  # paced to the wall clock, not run as fast as possible
 
 
-def test_bad_override_is_refused():
+def test_bad_override_is_refused(tmp_path):
     proc = subprocess.run(
         demo("--headless", "--duration", "1", "--set", "k_p=0"),
         env=ENV,
-        cwd=ROOT,
+        cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=60,
@@ -65,19 +69,26 @@ def test_bad_override_is_refused():
 def test_sigterm_stops_cleanly(tmp_path):
     out = tmp_path / "stats.json"
     proc = subprocess.Popen(
-        demo("--stats-json", str(out)), env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        demo("--stats-json", str(out)), env=ENV, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     try:
-        deadline = time.monotonic() + 30
-        for line in proc.stdout:
-            if "serving http://127.0.0.1:" in line or time.monotonic() > deadline:
-                break
+        serving = threading.Event()
+
+        def watch() -> None:
+            for line in proc.stdout:
+                if "serving http://" in line:
+                    serving.set()
+
+        threading.Thread(target=watch, daemon=True).start()
+        assert serving.wait(120), "wvc-demo never printed its URL"  # a hang guard, >= 10x the usual ~2 s
         time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
+        code = proc.wait(timeout=60)
+        assert code == 0, proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
+            proc.wait(timeout=10)
     assert json.loads(out.read_text())["steps"] > 300
 
 
@@ -88,7 +99,7 @@ def test_record_flag_writes_a_complete_replayable_file(tmp_path):
     proc = subprocess.run(
         demo("--headless", "--duration", "3", "--rate", "4", "--record", str(f)),
         env=ENV,
-        cwd=ROOT,
+        cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=60,
@@ -107,7 +118,7 @@ def test_record_flag_refuses_an_unwritable_place(tmp_path):
     proc = subprocess.run(
         demo("--headless", "--duration", "1", "--record", str(blocker / "x.rrd")),
         env=ENV,
-        cwd=ROOT,
+        cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=60,

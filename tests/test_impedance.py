@@ -42,12 +42,14 @@ def test_ideal_case_matches_eq41(ideal):
     assert np.allclose(np.unwrap(np.angle(zm)), np.unwrap(np.angle(zt)), atol=np.radians(2.0))
 
 
+@pytest.mark.slow
 def test_unit_gain_wvc_is_the_ideal_case(ideal):
-    """WVC with k = 1 exactly (beta = 1, E(0) = 1e9) is direct feedback (spec §3.3): same felt impedance."""
+    """WVC with k = 1 exactly (beta = 1, E(0) = 1e9) is direct feedback (docs/model.md §3.3): same felt impedance."""
     r = felt_impedance(IDEAL.replace(structure="wvc", reg_beta=1.0, E_m0=1e9, E_s0=1e9), OMEGAS)
     np.testing.assert_allclose(r["Z_measured"], ideal["Z_measured"], rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_scaled_ideal_case_follows_kp_kf():
     """k_p k_f = 1 (0.5, 2) feels Z_e; k_p k_f = 0.5 feels half of it (Eqs. 41-42)."""
     w = OMEGAS[::3]
@@ -70,6 +72,7 @@ def test_wvt_departs_from_eq41_and_follows_the_line_theory():
     assert agreement(r["Z_measured"], r["Z_linear"])["max_abs_phase_deg"] < 2.0
 
 
+@pytest.mark.slow
 def test_wvc_paper_gains_and_pd_slave_follow_the_linear_theory():
     """WVC (beta = 0.2, E(0) = 10 J: k = 0.865) sits between; a real PD slave adds its dynamics."""
     for p in (
@@ -99,6 +102,7 @@ def test_linear_theory_limits():
     assert abs(tissue_impedance(p, [1e5])[0] * 1j * 1e5 - p.kb_alpha1 / p.kb_gamma1) < 1.0
 
 
+@pytest.mark.slow
 def test_ideal_delay_margin_matches_simulation():
     m = ideal_delay_margin(IDEAL)
     T = m["T_star"]

@@ -198,6 +198,7 @@ def test_without_the_limiter_the_wave_channel_generates_energy():
 
 
 @pytest.mark.parametrize("structure", ["wvt", "wvc", "tdpa", "direct", "ye2009_force"])
+@pytest.mark.slow
 def test_lossy_jittery_batch_lanes_equal_single_runs(structure):
     base = dict(structure=structure, duration_s=3.0, delay_s=0.03, omega=5.0, amplitude=3.0)
     variants = [

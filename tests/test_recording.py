@@ -29,7 +29,7 @@ from wvc_sim.signals import NAMES
 STEPS = 10_000
 
 
-def _wait_steps(r: Runner, n: int, timeout: float = 10.0) -> None:
+def _wait_steps(r: Runner, n: int, timeout: float = 120.0) -> None:
     t_end = time.monotonic() + timeout
     while r.steps < n and not r.finished.is_set():
         assert time.monotonic() < t_end, "runner too slow"
@@ -303,6 +303,7 @@ def _read_until(p, steps):
     raise AssertionError(p.stderr.read())
 
 
+@pytest.mark.slow
 def test_signals_leave_complete_or_readable_files(tmp_path):
     procs = {sig: _spawn(tmp_path, sig.name) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)}
     last = {}
@@ -310,7 +311,13 @@ def test_signals_leave_complete_or_readable_files(tmp_path):
         last[sig] = _read_until(p, 1200)  # ~1.2 s of real time recorded
         p.send_signal(sig)
     for sig, (p, path) in procs.items():
-        out, err = p.communicate(timeout=20)
+        try:
+            out, err = p.communicate(timeout=120)  # a hang guard: a stop takes ~1-3 s
+        except subprocess.TimeoutExpired:
+            for q, _ in procs.values():
+                q.kill()
+                q.wait(timeout=10)
+            raise AssertionError(f"the child sent {sig.name} did not exit within 120 s") from None
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             got = read_recording(path)

@@ -1,4 +1,5 @@
-"""Structure identities: WVC reductions (spec §3.3), the bias law, stability and passivity, the paper's claims."""
+"""Structure identities: WVC reductions (docs/model.md §3.3), the bias law, stability and passivity, the paper's
+claims."""
 
 from __future__ import annotations
 
@@ -102,7 +103,7 @@ def test_direct_feedback_unstable_at_200ms_with_stiff_slave_while_wvt_stable(pap
 
 
 def test_soft_slave_makes_direct_feedback_stable():
-    """spec §3.5: reproducing Fig. 12 depends on the (unspecified) slave controller."""
+    """docs/model.md §3.5: reproducing Fig. 12 depends on the (unspecified) slave controller."""
     tr = run(Params(structure="direct", slave_kp=400.0, slave_kd=40.0))
     assert tr.diverged is None
 
@@ -112,7 +113,7 @@ def test_wvc_cuts_wvt_shifted_rmse_by_80_percent(paper_runs):
     assert c["diverged"] is None
     for key in ("rmse_velocity", "rmse_force"):
         assert c[key] <= 0.2 * v[key], key
-    # spec §3.5 independent model: WVT 0.153 N, 3.2e-3 m/s; WVC 0.0098 N, 5.2e-4 m/s
+    # docs/model.md §3.5 independent model: WVT 0.153 N, 3.2e-3 m/s; WVC 0.0098 N, 5.2e-4 m/s
     assert v["rmse_force"] == pytest.approx(0.153, rel=0.02)
     assert c["rmse_force"] == pytest.approx(0.0098, rel=0.02)
     assert c["rmse_velocity"] == pytest.approx(5.2e-4, rel=0.02)
@@ -146,7 +147,8 @@ def test_transparent_scaling_leaves_the_master_unchanged_for_wvt():
 
 
 def test_reconstructed_structures_track_as_the_paper_describes():
-    """spec §5: [37] force exact (one trip), [38] velocity exact, [36] at b=600 velocity good and force degraded."""
+    """docs/model.md §5: [37] force exact (one trip), [38] velocity exact, [36] at b=600 velocity good and force
+    degraded."""
     f = run(Params(structure="ye2009_force")).metrics
     v = run(Params(structure="ye2010_trajectory")).metrics
     bt = run(Params(structure="bate2011", b=600.0)).metrics

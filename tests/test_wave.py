@@ -1,4 +1,4 @@
-"""Wave transform identities (Eqs. 1-10) and the per-tick closed-form solution of WVC (spec §3.2)."""
+"""Wave transform identities (Eqs. 1-10) and the per-tick closed-form solution of WVC (docs/model.md §3.2)."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ def test_wvc_closed_form_solves_the_compensated_waves(X, d, e, fs, a, cm, E_m, E
 
 
 def test_empty_reservoir_chokes_the_gain_off():
-    """spec §3.6: k = 0 for E' <= 0, never negative (the literal formula would anti-compensate)."""
+    """docs/model.md §3.6: k = 0 for E' <= 0, never negative (the literal formula would anti-compensate)."""
     _, (master, slave) = _laws(wvc, structure="wvc")
     for E in (0.0, -3.0):
         assert master(0.1, 0.2, 0.3, 0.0, E, 0.0, 0.0)[-1] == 0.0

@@ -79,7 +79,7 @@ def cmd_run(args) -> int:
     if args.json:
         print(json.dumps(s, allow_nan=False, default=_finite))
     else:
-        label = s["label"] + (" [reconstructed: spec §5]" if s["reconstructed"] else "")
+        label = s["label"] + (" [reconstructed: see docs/model.md §5]" if s["reconstructed"] else "")
         print(
             f"{label}: {s['steps']} steps of {p.dt * 1e3:g} ms"
             + (f"; DIVERGED: {s['diverged_reason']}" if s["diverged"] else "")

@@ -15,7 +15,7 @@ Where measurement and theory part, and why:
 
 * Eq. 41 is exact for the *ideal* case, k = 1 (structure ``direct``, or WVC with gains that are exactly 1,
   e.g. reg_beta = 1, E_m0 = E_s0 = 1e9) with ``ideal_slave=True``: then f_md(t) = f_s(t - T), xdot_s(t) =
-  k_p xdot_m(t - T) and f_s = Z_e xdot_s are algebraic identities (spec §3.3), so the master's own dynamics
+  k_p xdot_m(t - T) and f_s = Z_e xdot_s are algebraic identities (docs/model.md §3.3), so the master's own dynamics
   (M_m, B_m, in the loop) do not enter a ratio measured at its port. What is left is discretisation: the
   slave position is integrated by forward Euler and the tissue by a zero-order hold, a lag of about half a
   step (phase about -w dt/2, -1.7 deg at 60 rad/s) and a magnitude error below 1 % up to 60 rad/s.
@@ -24,7 +24,7 @@ Where measurement and theory part, and why:
   paper's plant and tissue at k_p k_f = 1, crossover 8.0 rad/s), so the paper's T = 200 ms cannot be measured
   in the ideal case;
   the sweep uses a shorter delay (50 ms by default in ``paper.py``).
-* WVT (k = 0) and WVC with k < 1: the bias terms (spec §3.3, attenuated by rho = (1-k)/(1+k)) make the felt
+* WVT (k = 0) and WVC with k < 1: the bias terms (docs/model.md §3.3, attenuated by rho = (1-k)/(1+k)) make the felt
   impedance differ from Eq. 41. ``Z_linear`` is the exact linear theory for constant gains,
       q = e^{-2sT} (Z_e' - rho_m b)/(1 + rho_s Z_e'/b),   Z_felt = k_p k_f (q + rho_m b)/(1 - rho_s q/b),
   which is b (1 - G e^{-2sT})/(1 + G e^{-2sT}), G = (b - Z_e')/(b + Z_e'), for WVT (the transmission line) and

@@ -1,4 +1,4 @@
-"""Tracking and energy figures of a run (paper Eqs. 45-47 with the delay shift corrected, Table 4, spec §1).
+"""Tracking and energy figures of a run (paper Eqs. 45-47 with the delay shift corrected, Table 4, docs/model.md §1).
 
 RMSE_v = rms(xsd_dot(i) - k_p xm_dot(i-N)),  RMSE_x = rms(x_sd(i) - k_p x_m(i-N)),  RMSE_f = rms(f_md(i) - f_s(i-N))
 over i >= N (the paper prints (i-1), a typo for the one-trip shift; N forward for motion, backward for force).

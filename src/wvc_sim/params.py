@@ -13,7 +13,8 @@ from typing import Any
 
 STRUCTURES = ("direct", "wvt", "wvc", "bate2011", "ye2009_force", "ye2010_trajectory", "tdpa")
 RECONSTRUCTED = ("bate2011", "ye2009_force", "ye2010_trajectory")
-"""Structures whose equations are reconstructed from the paper's description (spec §5), not a primary source."""
+"""Structures whose equations are reconstructed from the paper's description (docs/model.md §5), not a primary
+source."""
 NOT_IMPLEMENTED = {
     "kawashima2009": "not implemented: source unavailable ([35] Kawashima et al., ICRA 2009; no primary "
     "description found, and a stand-in would be made up)",
@@ -115,7 +116,7 @@ FIELDS: dict[str, Field] = {
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    """One set-up. Defaults: the paper's Table 1 and section 5.2 simulation (spec §10)."""
+    """One set-up. Defaults: the paper's Table 1 and section 5.2 simulation (docs/model.md §10)."""
 
     structure: str = "wvc"
     dt: float = 1e-3
@@ -184,7 +185,7 @@ class Params:
 
     @property
     def n_fwd(self) -> int:
-        """Forward delay in steps, N = round(T/dt), at least 1 (spec §1)."""
+        """Forward delay in steps, N = round(T/dt), at least 1 (docs/model.md §1)."""
         return max(1, round(self.delay_s / self.dt))
 
     @property

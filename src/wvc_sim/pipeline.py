@@ -1,8 +1,8 @@
-"""One simulation step in signal-flow order (paper Figs. 6-7, 10; spec §1), shared by both backends.
+"""One simulation step in signal-flow order (paper Figs. 6-7, 10; docs/model.md §1), shared by both backends.
 
 Order within tick k: operator -> tissue force f_s(k) from the current slave position -> master law (uses the
 packet sent at k-N) solved with the master's implicit port -> slave law -> send -> channel energy -> slave
-(Eq. 44 with a PD local controller, or ideal) and tissue (exact zero-order hold, spec §6) integrated.
+(Eq. 44 with a PD local controller, or ideal) and tissue (exact zero-order hold, docs/model.md §6) integrated.
 
 Master (Eq. 43, typo fixed: M_m xddot_m + B_m xdot_m = f_h - f'_md) steps by backward Euler,
     (M_m + dt (B_m + B_h)) xdot_m+ = M_m xdot_m + dt (f_h0 - k_f f_md),   x'_m_dot = k_p xdot_m+  (Eqs. 27-28)
@@ -124,7 +124,8 @@ def make_tick(c, o, master, slave, waves: bool = True):
         if hand:
             fh = fh + hand_k * (xh - xm)
         X = k_p * (M_i * xm_dot + dt_i * fh)
-        # Tissue (spec §6): f = k_i delta + w. Unilateral: delta, f >= 0 (floors 0; bonded: -inf), w = 0 out of contact.
+        # Tissue (docs/model.md §6): f = k_i delta + w. Unilateral: delta, f >= 0 (floors 0; bonded: -inf),
+        # w = 0 out of contact.
         if unilateral:
             d_raw = xs - surface
             touching = d_raw > d_floor

@@ -6,7 +6,7 @@ over lanes) and the math namespace ``o`` (``wvc_sim.ops``) and returns the two s
 
 The master's port is implicit (backward Euler, see ``pipeline``): its velocity x'_m_dot = X - G f_md solves
 together with the law, X being the scaled velocity the master would reach without f_md and G = c.G. Each law
-solves that linear loop in closed form, as WVC's own same-instant loops (spec §3.2).
+solves that linear loop in closed form, as WVC's own same-instant loops (docs/model.md §3.2).
 
 (r1, r2): the packet received this tick (sent one delay ago); (t1, t2): the packet sent; h: a side-local
 history value one round trip old, returned updated; E, E_in, E_out: the side's energy states. FORWARD/BACKWARD
