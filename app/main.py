@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import signal
+import socket
 import sys
 import time
 from collections.abc import Callable
@@ -27,6 +29,7 @@ from wvc_sim.recording import RecordingError
 from wvc_sim.structures import LABELS
 
 from .compare import COLORS, SHORT, Scores
+from .guard import MAX_CLIENTS, Guard
 from .plots import GHOST_PLOTTED, MAX_POINTS, PlotWindow
 from .scene import Scene
 from .ui import Ui
@@ -36,6 +39,27 @@ DEFAULT = Params(structure="wvc", k_p=0.5, k_f=2.0)
 FRAME_HZ = 30.0
 PLOT_EVERY, TEXT_EVERY = 2, 6  # frames
 WINDOW_S = 10.0
+RESTARTS = 3
+"""Sim child deaths survived (restarted from the last parameters) before the demo gives up."""
+
+log = logging.getLogger("wvc_demo")
+
+
+class PortBusy(OSError):
+    """The requested port is taken (viser would silently serve on the next one)."""
+
+
+def check_port(host: str, port: int) -> None:
+    """Raise ``PortBusy`` naming the port if ``host:port`` cannot be bound now (port 0: any port, no check)."""
+    if port == 0:
+        return
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as asyncio's server does
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise PortBusy(f"port {port} on {host} is busy ({e.strerror}): stop the other server, or --port 0") from e
 
 
 def finite_rows(rows: np.ndarray) -> np.ndarray:
@@ -56,6 +80,10 @@ def divergence_message(snap, row) -> str:
     return f"{why} Stopped because {snap.diverged}. The simulation paused itself; press Reset to recover."
 
 
+class SimDied(RuntimeError):
+    """The sim child died more often than the demo restarts it."""
+
+
 class Demo:
     """One live session: runner + viser server + scene + panel + plots, and the publisher loop."""
 
@@ -68,13 +96,23 @@ class Demo:
         max_steps: int | None = None,
         recordings_dir: str = "recordings",
         in_process: bool = False,
+        guard: Guard | None = None,
     ):
+        check_port(host, port)
+        self.guard = guard or Guard(host)
         runner_type = Runner if in_process else ProcessRunner
         self.runner = runner_type(params, rate=rate, max_steps=max_steps)
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        with self.guard.serving():
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        if port and self.server.get_port() != port:  # taken between the check and the bind
+            self.server.stop()
+            raise PortBusy(f"port {port} on {host} is busy: stop the other server or use --port 0")
+        self.guard.attach(self.server)
         self.server.gui.set_panel_label("wvc-sim: scaled WVC, live at 1 kHz")
         self.scene = Scene(self.server)
-        self.ui = Ui(self.server, self.runner, self.scene, recordings_dir)
+        self.ui = Ui(self.server, self.runner, self.scene, recordings_dir, self.guard)
+        self.restarts = 0
+        self.errors: dict[str, int] = {}  # publisher exceptions by message (each logged once)
         self.scores = Scores()
         self.window = PlotWindow()
         self.scene.add_ghosts(STRUCTURES, COLORS, SHORT)
@@ -102,12 +140,24 @@ class Demo:
             )
 
     def publish(self, until: Callable[[], bool]) -> None:
-        """Frames at FRAME_HZ on absolute deadlines until ``until()`` is true."""
+        """Frames at FRAME_HZ on absolute deadlines until ``until()`` is true. A frame that raises is logged
+        (once per message) and the next one is tried: the publisher never takes the server down. A sim child
+        that died is announced and restarted (``recover``) before ``until`` is asked."""
         period = 1.0 / FRAME_HZ
         t0 = time.perf_counter()
         k = 0
-        while not until():
-            self.frame()
+        while True:
+            if isinstance(self.runner, ProcessRunner) and self.runner.died is not None:
+                self.recover()
+            if until():
+                break
+            try:
+                self.frame()
+            except Exception as e:
+                key = f"{type(e).__name__}: {e}"
+                if key not in self.errors:
+                    log.exception("publisher frame failed (the demo keeps serving)")
+                self.errors[key] = self.errors.get(key, 0) + 1
             k += 1
             wait = t0 + k * period - time.perf_counter()
             if wait > 0:
@@ -165,6 +215,35 @@ class Demo:
         self._frame += 1
         self.last_frame_wall = time.perf_counter()
 
+    def recover(self) -> None:
+        """The sim child died: tell every page at once, close the recording, restart the sim from its last
+        parameters, rate and ghosts (``SimDied`` after ``RESTARTS`` deaths)."""
+        r = self.runner
+        why, snap = r.died, r.snapshot
+        rec = self.ui.record.stop()
+        saved = f" The recording {rec.path} was closed and is readable." if rec is not None and rec.path else ""
+        self.restarts += 1
+        give_up = self.restarts > RESTARTS
+        body = f"The 1 kHz simulation process {why}.{saved} " + (
+            f"It died {self.restarts} times: the demo stops." if give_up else "Restarting it from the last parameters."
+        )
+        log.error(body)
+        for client in self.server.get_clients().values():
+            client.add_notification("Simulation process died", body, color="red", with_close_button=True)
+        self.ui.status.content = f"⛔ **{body}**"
+        self.server.flush()
+        if give_up:
+            raise SimDied(body)
+        r.restart(snap.params, snap.rate, snap.ghosts)
+        self._score_pos = self._epoch = 0
+        self.scores.reset()
+        self.window = PlotWindow()
+        self._notified = None
+        for client in self.server.get_clients().values():
+            client.add_notification(
+                "Simulation restarted", "Running again from the last parameters.", auto_close_seconds=6.0, color="green"
+            )
+
     def _score(self, snap, active: tuple[str, ...]) -> None:
         """Feed the scores every ring row since the last call (at the text rate: a call costs about the same
         for 30 rows or 300, so scoring 5x a second instead of 30x is the cheap way)."""
@@ -198,7 +277,7 @@ class Demo:
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="wvc-demo", description=__doc__.splitlines()[0])
     ap.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback only)")
-    ap.add_argument("--port", type=int, default=8080, help="port (0: any free port; busy: viser tries the next)")
+    ap.add_argument("--port", type=int, default=8080, help="port (0: any free port; a busy port is an error)")
     ap.add_argument("--headless", action="store_true", help="no browser needed: run, publish, write stats, exit")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
     ap.add_argument("--stats-json", default=None, help="write pacing statistics here at exit")
@@ -215,6 +294,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument(
         "--recordings-dir", default="recordings", help="folder of the UI's recordings (default ./recordings)"
     )
+    ap.add_argument(
+        "--traces-dir",
+        default=None,
+        help="folder whose .csv delay/operator traces the UI may pick by name (default: shipped traces only)",
+    )
+    ap.add_argument("--max-clients", type=int, default=MAX_CLIENTS, help=f"connections at once (default {MAX_CLIENTS})")
     args = ap.parse_args(argv)
     if args.headless and args.duration is None:
         ap.error("--headless needs --duration")
@@ -228,9 +313,15 @@ def main(argv: list[str] | None = None) -> int:
     except (ParamError, TypeError) as e:
         print(f"wvc-demo: {e}", file=sys.stderr)
         return 2
+    logging.basicConfig(level=logging.INFO, format="wvc-demo: %(name)s: %(message)s", stream=sys.stderr)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # run the finally below, as Ctrl-C does
     max_steps = round(args.duration / params.dt) if args.duration is not None else None
-    demo = Demo(params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process)
+    guard = Guard(args.host, max_clients=args.max_clients, traces_dir=args.traces_dir)
+    try:
+        demo = Demo(params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process, guard)
+    except PortBusy as e:
+        print(f"wvc-demo: {e}", file=sys.stderr)
+        return 2
     if args.record:
         try:
             rec = demo.ui.record.start(path=args.record)
@@ -247,13 +338,22 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wvc-demo: --ghosts refused: {e}", file=sys.stderr)
             demo.close()
             return 2
+    code = 0
     try:
         demo.start()  # returns once the sim is stepping
+        shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
+        presenter, viewer = guard.urls(shown, demo.port)
         print(f"wvc-demo: serving http://{args.host}:{demo.port}/", flush=True)
+        if viewer is not None:
+            print(f"wvc-demo: presenter (full control, keep private): {presenter}", flush=True)
+            print(f"wvc-demo: viewers (watch only): {viewer}", flush=True)
         t_end = time.monotonic() + (args.duration / args.rate * 1.5 + 5.0 if args.duration is not None else 1e18)
         demo.publish(until=lambda: demo.runner.finished.is_set() or time.monotonic() > t_end)
     except KeyboardInterrupt:
         pass
+    except SimDied as e:
+        print(f"wvc-demo: stopped: {e}", file=sys.stderr)
+        code = 3
     finally:
         demo.close()
         stats = demo.runner.stats()
@@ -261,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
             with open(args.stats_json, "w") as fh:
                 json.dump(stats, fh, indent=2)
         print("wvc-demo: " + ", ".join(f"{k}={v:.4g}" for k, v in stats.items()), flush=True)
-    return 0
+    return code
 
 
 if __name__ == "__main__":

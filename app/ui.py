@@ -27,6 +27,7 @@ from wvc_sim.structures import LABELS
 
 from .analysis import AnalysisPanel
 from .compare import ComparePanel
+from .guard import Guard
 from .network import NetworkPanel
 from .plots import Plots
 from .record import RecordPanel
@@ -55,14 +56,22 @@ def _num(v: Any) -> float:
 class Ui:
     """Builds the panel; ``sync`` and ``refresh`` are called by the publisher thread."""
 
-    def __init__(self, server: viser.ViserServer, runner: Runner, scene: Scene, recordings_dir: str = "recordings"):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        runner: Runner,
+        scene: Scene,
+        recordings_dir: str = "recordings",
+        guard: Guard | None = None,
+    ):
         self.server, self.runner, self.scene = server, runner, scene
+        self.guard = guard or Guard("127.0.0.1")
         self._bound: list[tuple[Any, str, Callable[[Any], Any]]] = []
         self.shown: Params | None = None
         self._sine_amp = runner.initial_params.amplitude or 1.0
         self.drag_time = 0.0
         gui = server.gui
-        gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
         with gui.add_folder("Session"):
             self.status = gui.add_markdown("")
             self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
@@ -173,6 +182,7 @@ class Ui:
     def _submit(self, client, handle, changes: dict[str, Any]) -> bool:
         before = self.runner.snapshot.params  # read first: the sim may apply the change before the next line
         try:
+            changes = self.guard.ui_files(changes)  # a trace is named, never a path (before anything is read)
             self.runner.set_params(**changes)
         except ParamError as e:
             self._refuse(client, str(e), handle, next(iter(changes)))

@@ -151,18 +151,23 @@ class ProcessRunner(CommandSender):
         )
         self._stats: dict[str, float | int] = {}
         kwargs["rate"] = rate
-        ctx = mp.get_context("spawn")  # never fork a process that runs viser's threads
-        self._conn, child_conn = ctx.Pipe()
-        self._proc = ctx.Process(
-            target=_child,
-            args=(child_conn, params, self._shm.name, ring_capacity, kwargs),
-            name="wvc-sim-1kHz",
-            daemon=True,
-        )
+        self._kwargs, self._capacity = kwargs, ring_capacity
         self._receiver: threading.Thread | None = None
         self._running = threading.Event()
         self._send_lock = threading.Lock()
         self._t0 = self._cpu0 = 0.0
+        self._stopping = self._final = False
+        self._spawn(params)
+
+    def _spawn(self, params: Params) -> None:
+        ctx = mp.get_context("spawn")  # never fork a process that runs viser's threads
+        self._conn, child_conn = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_child,
+            args=(child_conn, params, self._shm.name, self._capacity, self._kwargs),
+            name="wvc-sim-1kHz",
+            daemon=True,
+        )
 
     # --- commands (any thread) -------------------------------------------------------------------------
 
@@ -193,14 +198,44 @@ class ProcessRunner(CommandSender):
                 if stats is not None:
                     self._stats = stats
                 if kind == "final":
+                    self._final = True
                     break
         except (EOFError, OSError):
             pass
         self._running.set()
         self.finished.set()
 
+    @property
+    def died(self) -> str | None:
+        """Why the child ended by itself before its last step (e.g. "was killed by signal 9"), else None."""
+        if self._stopping or self._final or not self.finished.is_set():
+            return None
+        self._proc.join(1.0)
+        code = self._proc.exitcode
+        if code is None:
+            return "stopped answering"
+        return f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
+
+    def restart(self, params: Params, rate: float, ghosts=()) -> None:
+        """After ``died``: a fresh child from ``params`` at ``rate`` with these ghost lanes (``Snapshot.ghosts``),
+        as a new session (rings, log and step count from zero)."""
+        from .realtime import set_ghosts_command
+
+        self._proc.join(1.0)
+        self._conn.close()
+        self.ring._counter[0] = self.ghost_ring._counter[0] = 0  # no writer now: the old child is gone
+        self.initial_params, self.log, self._final = params, [], False
+        self._kwargs["rate"] = rate
+        self.finished.clear()
+        self._running.clear()
+        self._spawn(params)
+        self.start()
+        if ghosts:
+            self.submit(set_ghosts_command([s for s, _ in ghosts]))
+
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the child after its current step; every log entry and row up to there is mirrored."""
+        self._stopping = True
         if self._proc.is_alive():
             self.submit(None)
             if self._receiver is not None:

@@ -1,0 +1,509 @@
+"""What a client may do: the demo's guard on viser's websocket server (see ``docs/security.md``).
+
+Every browser (or anything else that speaks the protocol) is a *client*. The guard decides, before viser sees it:
+
+- **who connects**: a websocket whose ``Origin`` is not the demo's own page is refused (403), as is a ``Host``
+  that is not an address or this machine's name (DNS rebinding); past ``max_clients`` connections, 503;
+- **who controls**: bound beyond loopback, only a client that opened the presenter URL (``/<token>/``) may
+  change anything; the others are *viewers*: they watch live, their controls are disabled and their control
+  messages are refused and logged (``is_presenter``). On loopback every client is a presenter;
+- **what a message may say**: only a person's actions on the page pass: an input's ``value`` (right type,
+  inside its range, text at most ``MAX_TEXT`` characters, not while disabled), a button click, a drag of the
+  gizmo, the camera. Anything else (``removed``, ``update_cb``, ``ShareUrlRequest``, uploads, unknown elements)
+  is dropped and logged once per client and kind;
+- **how much**: frames of at most ``MAX_FRAME_BYTES``; ``MESSAGE_RATE`` messages and ``CONTROL_RATE`` control
+  messages per second per client (token buckets, twice that in a burst); a client whose send has not
+  completed in ``SEND_STALL_S`` (it stopped reading) is dropped, and may reconnect;
+- **which files**: the UI names delay traces and operator traces by name only (``ui_file``).
+
+Hooks into viser 1.1.1 (pinned in ``pyproject.toml``; each is a module attribute of ``viser.infra._infra``,
+replaced once, and a server built outside ``Guard.serving()`` keeps viser's behaviour):
+``websockets`` (its ``asyncio.server.serve`` gets our handshake check, frame cap and handler wrapper) and
+``_message_consumer`` (each received frame is screened before it is deserialized and dispatched).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import http
+import ipaddress
+import logging
+import math
+import os
+import secrets
+import socket
+import stat
+import threading
+import time
+import weakref
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import viser
+import viser.infra._infra as _infra
+import websockets
+import websockets.asyncio.server
+from viser import _messages
+from websockets.http11 import Request
+
+from wvc_sim import resources
+from wvc_sim.params import ParamError
+
+log = logging.getLogger("wvc_demo.guard")
+
+MAX_CLIENTS = 64
+"""Connections served at once (the sim held p99 lateness < 0.4 ms with 60 viewers)."""
+MAX_FRAME_BYTES = 64 * 1024
+"""Largest frame a client may send: the page's own messages are a few hundred bytes."""
+MAX_TEXT = 200
+"""Longest text value a client may set (characters), so nothing long is broadcast."""
+MESSAGE_RATE = 150.0
+"""Messages per second per client (the page throttles the camera to 50/s, inputs to 20/s)."""
+CONTROL_RATE = 40.0
+"""Control messages (inputs, clicks, drags) per second per client."""
+SEND_STALL_S = 10.0
+"""A client whose pending send has not completed after this long has stopped reading: it is dropped."""
+SEND_BUFFER_BYTES = 512 * 1024
+"""Kernel send buffer per connection (bounds what a stuck client can hold)."""
+QUOTE = 40
+"""Refusal messages quote at most this many characters of the offending input."""
+NOTIFY_EVERY_S = 5.0
+"""A refused client is told at most this often."""
+TRACE_MAX_BYTES = 4 << 20
+"""Largest trace file the UI may load."""
+FILE_FIELDS = {"delay_trace": "delay_traces", "trace_file": None}
+"""Parameters naming a file, and the shipped asset kind each may also name (``wvc_sim.resources``)."""
+
+PRESENTER, VIEWER = "presenter", "viewer"
+_CONTROL = (
+    _messages.GuiUpdateMessage,
+    _messages.TransformControlsUpdateMessage,
+    _messages.TransformControlsDragStartMessage,
+    _messages.TransformControlsDragEndMessage,
+)
+_ALLOWED = (_messages.ViewerCameraMessage, *_CONTROL)
+
+
+def quote(value: Any, n: int = QUOTE) -> str:
+    """A short printable prefix of ``value`` for a refusal message."""
+    s = value if isinstance(value, str) else repr(value)
+    s = "".join(c if c.isprintable() else "?" for c in s)
+    return repr(s[:n] + "…" if len(s) > n else s)
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost", ""):
+        return host == "localhost"
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class _Bucket:
+    """Token bucket: ``rate`` per second, at most ``2 * rate`` saved up."""
+
+    def __init__(self, rate: float):
+        self.rate, self.level, self.t = rate, 2 * rate, time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.level = min(2 * self.rate, self.level + (now - self.t) * self.rate)
+        self.t = now
+        if self.level < 1.0:
+            return False
+        self.level -= 1.0
+        return True
+
+
+@dataclass
+class _Client:
+    """What the guard knows of one connection."""
+
+    guard: Guard
+    role: str
+    address: str
+    connection: Any
+    messages: _Bucket
+    controls: _Bucket
+    client_id: int | None = None
+    logged: set[str] = field(default_factory=set)
+    told_at: float = -1e9
+    refused: int = 0
+
+
+_BY_CONNECTION: weakref.WeakKeyDictionary[Any, _Client] = weakref.WeakKeyDictionary()
+_PENDING: list[Guard] = []  # the guard of the server being built (Guard.serving)
+_BUILD_LOCK = threading.Lock()
+_REAL_SERVE = websockets.asyncio.server.serve
+_REAL_CONSUMER = _infra._message_consumer
+
+
+class Guard:
+    """The policy for one demo server; build the server inside ``serving()``, then ``attach`` it."""
+
+    def __init__(
+        self,
+        host: str,
+        *,
+        token: bool | None = None,
+        max_clients: int = MAX_CLIENTS,
+        max_frame: int = MAX_FRAME_BYTES,
+        send_stall_s: float = SEND_STALL_S,
+        message_rate: float = MESSAGE_RATE,
+        control_rate: float = CONTROL_RATE,
+        traces_dir: str | os.PathLike | None = None,
+    ):
+        self.host = host
+        self.token = secrets.token_urlsafe(16) if (token if token is not None else not is_loopback(host)) else None
+        self.max_clients, self.max_frame, self.send_stall_s = max_clients, max_frame, send_stall_s
+        self.message_rate, self.control_rate = message_rate, control_rate
+        self.traces_dir = Path(traces_dir) if traces_dir else None
+        self.server: viser.ViserServer | None = None
+        self._clients: dict[Any, _Client] = {}
+        self.dropped: list[str] = []  # why each dropped connection went (for the log and the tests)
+        self._names = {"localhost", socket.gethostname().lower(), socket.getfqdn().lower()}
+
+    # --- the public side: roles, URLs ----------------------------------------------------------------
+
+    def role(self, client: viser.ClientHandle | int) -> str | None:
+        """``"presenter"`` or ``"viewer"`` for a connected client (handle or id); None if unknown."""
+        cid = client if isinstance(client, int) else client.client_id
+        for c in list(self._clients.values()):
+            if self._client_id(c) == cid:
+                return c.role
+        return None
+
+    def is_presenter(self, client: viser.ClientHandle | int | None) -> bool:
+        """May this client change the session? (None: the server itself, yes.)"""
+        return client is None or self.role(client) == PRESENTER
+
+    def urls(self, shown_host: str, port: int) -> tuple[str, str | None]:
+        """(presenter URL, viewer URL or None when everyone presents)."""
+        base = f"http://{shown_host}:{port}/"
+        return (f"{base}{self.token}/", base) if self.token else (base, None)
+
+    def counts(self) -> dict[str, int]:
+        roles = [c.role for c in list(self._clients.values())]
+        return {PRESENTER: roles.count(PRESENTER), VIEWER: roles.count(VIEWER)}
+
+    # --- building the server ---------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def serving(self) -> Iterator[None]:
+        """Build the viser server inside this context: its websocket server gets this guard."""
+        install()
+        with _BUILD_LOCK:
+            _PENDING.append(self)
+            try:
+                yield
+            finally:
+                _PENDING.remove(self)
+
+    def attach(self, server: viser.ViserServer) -> None:
+        """The built server: disable the controls of each viewer that connects (the share button is hidden by
+        the theme, ``Ui``; a share request is refused in ``screen`` either way)."""
+        self.server = server
+        server.on_client_connect(self._on_connect)
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        if self.is_presenter(client):
+            return
+        gui = self.server.gui
+        for uuid in list(gui._gui_input_handle_from_uuid):
+            client._websock_connection.queue_message(_messages.GuiUpdateMessage(uuid, {"disabled": True}))
+        client.add_notification(
+            "Watching",
+            "You are a viewer: everything is live, the controls are the presenter's.",
+            auto_close_seconds=6.0,
+            color="blue",
+        )
+
+    # --- handshake (websockets' process_request) -------------------------------------------------------
+
+    def _split(self, path: str) -> tuple[bool, str]:
+        """(the path carries the presenter token, the path without it)."""
+        if self.token:
+            head, _, rest = path.lstrip("/").partition("/")
+            if hmac.compare_digest(head.encode(), self.token.encode()):
+                return True, "/" + rest
+        return False, path
+
+    def _host_ok(self, host_header: str) -> bool:
+        host = urlsplit("//" + host_header).hostname or ""
+        try:
+            ipaddress.ip_address(host)
+            return True
+        except ValueError:
+            return host.lower() in self._names
+
+    def _refusal(self, request: Request) -> tuple[http.HTTPStatus, str] | None:
+        headers = request.headers
+        origin, host = headers.get("Origin"), headers.get("Host", "")
+        if not self._host_ok(host):
+            return http.HTTPStatus.FORBIDDEN, f"refused: Host {quote(host)} is not this machine"
+        if origin is not None:
+            o = urlsplit(origin)
+            if o.scheme not in ("http", "https") or o.netloc.lower() != host.lower():
+                return http.HTTPStatus.FORBIDDEN, f"refused: Origin {quote(origin)} is not this demo's page"
+        path = request.path.partition("?")[0].rstrip("/")
+        _, rest = self._split(path + "/")
+        if rest.rstrip("/") != "":
+            return http.HTTPStatus.NOT_FOUND, f"refused: no websocket at {quote(path)}"
+        if len(self._clients) >= self.max_clients:
+            return http.HTTPStatus.SERVICE_UNAVAILABLE, f"refused: the demo serves at most {self.max_clients} clients"
+        return None
+
+    def _process_request(self, inner: Callable | None) -> Callable:
+        def process_request(connection, request: Request):
+            if request.headers.get("Upgrade", "").lower() == "websocket":
+                refusal = self._refusal(request)
+                if refusal is not None:
+                    log.warning("websocket from %s %s", _peer(connection), refusal[1])
+                    return connection.respond(*refusal)
+                return None
+            path, q, query = request.path.partition("?")
+            _, rest = self._split(path)
+            if rest != path:  # the presenter page: serve the same files under /<token>/
+                request = Request(rest + q + query, request.headers)
+            return inner(connection, request) if inner is not None else None
+
+        return process_request
+
+    # --- the connection --------------------------------------------------------------------------------
+
+    def _wrap(self, handler: Callable) -> Callable:
+        async def guarded(connection) -> None:
+            token, _ = self._split(connection.request.path.partition("?")[0].rstrip("/") + "/")
+            role = PRESENTER if (token or self.token is None) else VIEWER
+            if len(self._clients) >= self.max_clients:  # raced past the handshake check
+                await connection.close(1013, f"the demo serves at most {self.max_clients} clients")
+                return
+            c = _Client(
+                self, role, _peer(connection), connection, _Bucket(self.message_rate), _Bucket(self.control_rate)
+            )
+            self._clients[connection] = _BY_CONNECTION[connection] = c
+            sock = connection.transport.get_extra_info("socket")
+            if sock is not None:
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
+            connection.send = self._bounded_send(c, connection.send)
+            log.info("%s connected from %s", role, c.address)
+            try:
+                await handler(connection)
+            finally:
+                self._clients.pop(connection, None)
+
+        return guarded
+
+    def _bounded_send(self, c: _Client, send: Callable) -> Callable:
+        async def bounded_send(message, *args, **kwargs):
+            try:
+                await asyncio.wait_for(send(message, *args, **kwargs), self.send_stall_s)
+            except TimeoutError:
+                why = f"{c.role} {c.address} dropped: a send stalled for {self.send_stall_s:g} s (not reading)"
+                log.warning(why)
+                self.dropped.append(why)
+                c.connection.transport.abort()
+                raise websockets.exceptions.ConnectionClosedError(None, None) from None
+
+        return bounded_send
+
+    def _client_id(self, c: _Client) -> int | None:
+        if c.client_id is None and self.server is not None:
+            for cid, conn in list(self.server._websock_server._live_connections.items()):
+                if conn is c.connection:
+                    c.client_id = cid
+        return c.client_id
+
+    # --- each frame -------------------------------------------------------------------------------------
+
+    def screen(self, c: _Client, raw: Any, message_class: type) -> Any:
+        """The message to dispatch, or None (dropped, logged once per client and kind)."""
+        if not isinstance(raw, bytes):
+            return self._drop(c, "text frame", "a text frame (the protocol is binary msgpack)")
+        if not c.messages.take():
+            return self._drop(c, "flood", f"more than {self.message_rate:g} messages/s", tell=True)
+        try:
+            msg = message_class.deserialize(raw)
+        except Exception:
+            return self._drop(c, "malformed", f"a malformed frame of {len(raw)} bytes")
+        kind = type(msg).__name__
+        if not isinstance(msg, _ALLOWED):
+            return self._drop(c, kind, f"{kind} (not something this page sends)")
+        if isinstance(msg, _messages.ViewerCameraMessage):
+            return msg
+        if c.role != PRESENTER:
+            return self._drop(c, "viewer control", f"{kind} from a viewer (no presenter token)", tell=True)
+        if self.server is None or self._client_id(c) not in self.server._connected_clients:
+            return self._drop(c, "early control", f"{kind} before the page's first camera message")
+        if not c.controls.take():
+            return self._drop(c, "control flood", f"more than {self.control_rate:g} controls/s", tell=True)
+        why = self._check_gui(msg) if isinstance(msg, _messages.GuiUpdateMessage) else self._check_gizmo(msg)
+        if why is not None:
+            if isinstance(msg, _messages.GuiUpdateMessage):
+                self._restore(c, msg.uuid)
+            target = msg.uuid if isinstance(msg, _messages.GuiUpdateMessage) else msg.name
+            return self._drop(c, f"{kind} {target}", f"{kind} refused: {why}")
+        return msg
+
+    def _check_gui(self, msg: _messages.GuiUpdateMessage) -> str | None:
+        handle = self.server.gui._gui_input_handle_from_uuid.get(msg.uuid)
+        if handle is None or handle._impl.removed:
+            return f"no such input {quote(msg.uuid)}"
+        if not isinstance(msg.updates, dict) or list(msg.updates) != ["value"]:
+            keys = list(msg.updates) if isinstance(msg.updates, dict) else msg.updates
+            return f"only 'value' may come from a client, not {quote(keys)}"
+        impl, v = handle._impl, msg.updates["value"]
+        props = impl.props
+        if getattr(props, "disabled", False):
+            return f"{quote(getattr(props, 'label', msg.uuid))} is disabled"
+        return value_error(impl.value, v, impl.is_button, props)
+
+    def _check_gizmo(self, msg: Any) -> str | None:
+        if msg.name not in self.server.scene._handle_from_transform_controls_name:
+            return f"no such gizmo {quote(msg.name)}"
+        if isinstance(msg, _messages.TransformControlsUpdateMessage):
+            for part, n in (("wxyz", 4), ("position", 3)):
+                vals = getattr(msg, part)
+                if not (isinstance(vals, (list, tuple)) and len(vals) == n and all(_finite(x) for x in vals)):
+                    return f"{part} must be {n} finite numbers"
+        return None
+
+    def _restore(self, c: _Client, uuid: str) -> None:
+        """Send the refused client the value the server kept, so its page does not show the refused one."""
+        handle = self.server.gui._gui_input_handle_from_uuid.get(uuid)
+        client = self.server._connected_clients.get(self._client_id(c))
+        if handle is not None and client is not None and not handle._impl.is_button:
+            value = handle._impl.value
+            client._websock_connection.queue_message(_messages.GuiUpdateMessage(uuid, {"value": value}))
+
+    def _drop(self, c: _Client, key: str, what: str, tell: bool = False) -> None:
+        c.refused += 1
+        if key not in c.logged:
+            c.logged.add(key)
+            log.warning("refused from %s %s: %s (logged once per client)", c.role, c.address, what)
+        now = time.monotonic()
+        if tell and self.server is not None and now - c.told_at > NOTIFY_EVERY_S:
+            client = self.server._connected_clients.get(self._client_id(c))
+            if client is not None:
+                c.told_at = now
+                client.add_notification("Refused", f"{what}.", auto_close_seconds=5.0, color="red")
+        return None
+
+    # --- files named in the UI --------------------------------------------------------------------------
+
+    def ui_files(self, changes: dict[str, Any]) -> dict[str, Any]:
+        """``changes`` with each file field resolved by ``ui_file`` (raises ``ParamError``)."""
+        return {k: (self.ui_file(k, v) if k in FILE_FIELDS and v else v) for k, v in changes.items()}
+
+    def ui_file(self, key: str, name: Any) -> str:
+        """A trace named in the UI: a shipped asset (``FILE_FIELDS``) or a regular file of ``traces_dir``, by
+        name only. Checked before anything is opened; the messages name the field, never the file's content."""
+        kind = FILE_FIELDS[key]
+        where = f"{self.traces_dir}/" if self.traces_dir else "no folder (start wvc-demo with --traces-dir)"
+        shipped = resources.names(kind) if kind else []
+        allowed = f"allowed: a name from {', '.join(shipped) or 'nothing shipped'} or a .csv file in {where}"
+        if not isinstance(name, str) or not name or len(name) > 100 or not name.isprintable():
+            raise ParamError(f"{key}={quote(name)} refused: {allowed}")
+        if "/" in name or "\\" in name or name.startswith(".") or "\x00" in name:
+            raise ParamError(f"{key}={quote(name)} refused: a name, not a path; {allowed}")
+        if kind and resources.find(kind, name) is not None:
+            return name
+        if self.traces_dir is not None:
+            f = self.traces_dir / (name if name.endswith(".csv") else name + ".csv")
+            try:
+                st = os.lstat(f)
+            except OSError:
+                st = None
+            if st is not None and stat.S_ISREG(st.st_mode) and st.st_size <= TRACE_MAX_BYTES:
+                return str(f.resolve())
+            if st is not None:
+                raise ParamError(f"{key}={quote(name)} refused: not a regular file of at most {TRACE_MAX_BYTES} B")
+        raise ParamError(f"{key}={quote(name)} refused: no such trace; {allowed}")
+
+
+def value_error(current: Any, v: Any, is_button: bool, props: Any) -> str | None:
+    """Why ``v`` cannot be what a person set on an input now holding ``current`` (None: it can)."""
+    options = getattr(props, "options", None)
+    if is_button:
+        return None if v is True else "a click is value true"
+    if isinstance(current, bool):
+        return None if isinstance(v, bool) else f"a checkbox takes true/false, not {quote(v)}"
+    if isinstance(current, (int, float)):
+        if not _finite(v):
+            return f"a finite number is needed, not {quote(v)}"
+        lo, hi = getattr(props, "min", None), getattr(props, "max", None)
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            return f"{quote(v)} is outside [{lo}, {hi}]"
+        return None
+    if isinstance(current, str):
+        if not isinstance(v, str):
+            return f"text is needed, not {quote(v)}"
+        if len(v) > MAX_TEXT:
+            return f"text longer than {MAX_TEXT} characters ({len(v)})"
+        if options is not None and v not in options:
+            return f"{quote(v)} is not one of the choices"
+        return None
+    if isinstance(current, tuple):
+        if not (isinstance(v, (list, tuple)) and len(v) == len(current) and all(_finite(x) for x in v)):
+            return f"{len(current)} finite numbers are needed"
+        return None
+    return "this input takes nothing from a client"
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _peer(connection) -> str:
+    addr = connection.remote_address
+    return f"{addr[0]}:{addr[1]}" if addr else "?"
+
+
+# --- the hooks (viser 1.1.1) ----------------------------------------------------------------------------------
+
+
+def _serve(handler, host, port, **kwargs):
+    """``websockets.asyncio.server.serve`` as viser's server thread calls it, with the pending guard's checks."""
+    guard = _PENDING[-1] if _PENDING else None
+    if guard is None:
+        return _REAL_SERVE(handler, host, port, **kwargs)
+    kwargs["max_size"] = guard.max_frame
+    kwargs["process_request"] = guard._process_request(kwargs.get("process_request"))
+    return _REAL_SERVE(guard._wrap(handler), host, port, **kwargs)
+
+
+async def _consumer(websocket, handle_message, message_class) -> None:
+    """viser's ``_message_consumer`` with each frame screened by the connection's guard."""
+    c = _BY_CONNECTION.get(websocket)
+    if c is None:
+        return await _REAL_CONSUMER(websocket, handle_message, message_class)
+    while True:
+        msg = c.guard.screen(c, await websocket.recv(), message_class)
+        if msg is not None:
+            handle_message(msg)
+
+
+class _Websockets:
+    """Stands for the ``websockets`` package inside ``viser.infra._infra``: the same, but ``serve`` is ours."""
+
+    def __init__(self, real):
+        self._real = real
+        server = {"serve": staticmethod(_serve), "ServerConnection": real.asyncio.server.ServerConnection}
+        self.asyncio = type("asyncio", (), {"server": type("server", (), server)})
+
+    def __getattr__(self, name: str):
+        return getattr(self._real, name)
+
+
+def install() -> None:
+    """Put the hooks in place (idempotent)."""
+    if not isinstance(_infra.websockets, _Websockets):
+        _infra.websockets = _Websockets(_infra.websockets)
+    _infra._message_consumer = _consumer

@@ -1,0 +1,93 @@
+"""A raw websocket client of the demo (viser 1.1.1's private protocol, see ``app/guard.py``), for the hostile
+tests: client frames are msgpack ``{"type": <message class>, ...fields}``; server frames are 8 B inner length,
+8 B compressed length, zstd msgpack ``{"messages": [...]}``, then raw buffers."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import msgspec
+import viser
+import zstandard
+from websockets.sync.client import connect
+
+CAMERA = {
+    "type": "ViewerCameraMessage",
+    "wxyz": [1.0, 0.0, 0.0, 0.0],
+    "position": [0.0, 0.0, 1.0],
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 600,
+    "image_width": 800,
+    "look_at": [0.0, 0.0, 0.0],
+    "up_direction": [0.0, 0.0, 1.0],
+}
+
+
+def decode(frame: bytes) -> list[dict[str, Any]]:
+    inner = int.from_bytes(frame[:8], "little")
+    clen = int.from_bytes(frame[8:16], "little")
+    raw = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + clen], max_output_size=inner)
+    return msgspec.msgpack.decode(raw)["messages"]
+
+
+class Client:
+    """One connection; a thread collects the decoded server messages in ``messages``."""
+
+    def __init__(self, port: int, path: str = "/", origin: str | None = None, camera: bool = True, **kw):
+        headers = {"Origin": origin} if origin else None
+        self.ws = connect(
+            f"ws://127.0.0.1:{port}{path}",
+            subprotocols=[f"viser-v{viser.__version__}"],
+            additional_headers=headers,
+            max_size=None,
+            open_timeout=20,
+            **kw,
+        )
+        self.messages: list[dict[str, Any]] = []
+        self.closed: Exception | None = None
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+        if camera:
+            self.send(CAMERA)
+
+    def _read(self) -> None:
+        try:
+            for frame in self.ws:
+                if isinstance(frame, bytes):
+                    self.messages.extend(decode(frame))
+        except Exception as e:
+            self.closed = e
+            return
+        self.closed = EOFError("closed")
+
+    def send(self, msg: dict[str, Any]) -> None:
+        self.ws.send(msgspec.msgpack.encode(msg))
+
+    def value(self, handle, value: Any) -> None:
+        self.send({"type": "GuiUpdateMessage", "uuid": handle._impl.uuid, "updates": {"value": value}})
+
+    def notes(self) -> list[str]:
+        """Titles and bodies of the notifications this client was shown."""
+        out = []
+        for m in list(self.messages):
+            if m.get("type") == "NotificationShowMessage":
+                props = m.get("props", {})
+                out.append(f"{props.get('title', '')}: {props.get('body', '')}")
+        return out
+
+    def wait_note(self, text: str, timeout: float = 15.0) -> str | None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            hit = next((n for n in self.notes() if text in n), None)
+            if hit is not None:
+                return hit
+            time.sleep(0.05)
+        return None
+
+    def close(self) -> None:
+        self.ws.close()
+        self._thread.join(10)
