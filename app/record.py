@@ -90,7 +90,7 @@ class RecordPanel:
             self.button.label = "Record"
             self.button.icon = viser.Icon.PLAYER_RECORD
             if rec is not None and rec.error:
-                lines.append(f"⚠️ recording stopped: {rec.error} (what was recorded so far is readable)")
+                lines.append(f"⚠️ {rec.error}")
                 if self._failed_shown != rec.error:
                     for c in clients:
                         c.add_notification("Recording stopped", rec.error, color="red", with_close_button=True)

@@ -143,20 +143,20 @@ def _trace_text(path: str) -> str:
 def load_delay_trace(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A recorded delay trace: CSV rows ``t_s, fwd_s, back_s`` (one-way delays of the packet sent at t) or
     ``t_s, rtt_s`` (split equally), '#' comments and a header row allowed, strictly increasing t."""
-    rows = []
-    for rec in csv.reader(_trace_text(path).splitlines()):
+    rows = []  # a refusal names the line, never its content (the file may not be a trace at all)
+    for line, rec in enumerate(csv.reader(_trace_text(path).splitlines()), 1):
         if not rec or rec[0].strip().startswith("#"):
             continue
         try:
             vals = [float(v) for v in rec[:3]]
         except ValueError:
             if rows:
-                raise ParamError(f"delay_trace {path}: bad row {rec!r}; expected t,fwd,back numbers") from None
+                raise ParamError(f"delay_trace {path}: line {line} is not t,fwd,back numbers") from None
             continue  # header
         if len(vals) == 2:
             vals = [vals[0], vals[1] / 2.0, vals[1] / 2.0]
         if len(vals) != 3:
-            raise ParamError(f"delay_trace {path}: bad row {rec!r}; expected t,fwd,back or t,rtt")
+            raise ParamError(f"delay_trace {path}: line {line} is not t,fwd,back or t,rtt")
         rows.append(vals)
     if len(rows) < 2:
         raise ParamError(f"delay_trace {path}: needs at least two rows")

@@ -224,6 +224,8 @@ def check_name(name: str) -> str:
         raise ParamError(f"recording name={name!r} refused: no path separators ('/', '\\\\') or '..' allowed")
     if "\x00" in name or name.startswith("."):
         raise ParamError(f"recording name={name!r} refused: no NUL and no leading '.'")
+    if not name.isprintable() or len(name) > 120:  # no newline, no bidi override (U+202E) or other control
+        raise ParamError(f"recording name={name[:40]!r} refused: printable single-line text of at most 120 characters")
     return name if name.endswith(".rrd") else name + ".rrd"
 
 
@@ -534,21 +536,26 @@ class Recorder:
         if self._writer is not None:
             raise RuntimeError("recorder already started")
         _prepare(self.path, self.overwrite)
-        free = _free_bytes(self.path.parent)
-        if free is not None and free < self.min_free_bytes:
-            raise RecordingError(f"not enough free disk space for {str(self.path)!r}: {free / 1e6:.0f} MB free")
-        r = self.runner
-        self.cursor = self.first_step = r.ring.count
         try:
-            self._writer = _Writer(
-                self.path,
-                r.initial_params,
-                r.dt,
-                self.first_step,
-                info={"recorder_period_s": self.period_s, "started": time.strftime("%Y-%m-%dT%H:%M:%S")},
-            )
-        except Exception as e:  # rerun refused the file
-            raise RecordingError(f"cannot record to {str(self.path)!r}: {e}") from e
+            free = _free_bytes(self.path.parent)
+            if free is not None and free < self.min_free_bytes:
+                raise RecordingError(f"not enough free disk space for {str(self.path)!r}: {free / 1e6:.0f} MB free")
+            r = self.runner
+            self.cursor = self.first_step = r.ring.count
+            try:
+                self._writer = _Writer(
+                    self.path,
+                    r.initial_params,
+                    r.dt,
+                    self.first_step,
+                    info={"recorder_period_s": self.period_s, "started": time.strftime("%Y-%m-%dT%H:%M:%S")},
+                )
+            except Exception as e:  # rerun refused the file
+                raise RecordingError(f"cannot record to {str(self.path)!r}: {e}") from e
+        except RecordingError:
+            with contextlib.suppress(OSError):  # a refused start leaves no file (it would block the retry)
+                self.path.unlink()
+            raise
         self.started_at = time.monotonic()
         self._thread = threading.Thread(target=self._loop, name="wvc-recorder", daemon=True)
         self._thread.start()
@@ -637,6 +644,7 @@ class Recorder:
                     self._fail(f"recording to {str(self.path)!r} stopped: {e}")
                     with contextlib.suppress(Exception):  # what was written stays readable (footer if possible)
                         self._writer.close()
+                    self._salvage()
                     self.stopped = True
                     return
 
@@ -674,12 +682,50 @@ class Recorder:
             w.flush()
         self.send_time_s += time.perf_counter() - t0
 
+    def _salvage(self) -> None:
+        """After a failed write: cut the file back to its last complete message and say what it keeps."""
+        try:
+            cut = salvage(self.path)
+            kept = read_recording(self.path).signals.shape[0] if cut else self.rows_written
+        except Exception as e:
+            self.error = f"{self.error}; the file could not be repaired ({e})"
+            return
+        dt = self.runner.dt
+        self.error = (
+            f"{self.error}; {str(self.path)!r} keeps {kept * dt:.1f} s of the {self.rows_written * dt:.1f} s sent"
+            + (f" (cut back {cut} B to its last complete message)" if cut else "")
+            + " and is readable"
+        )
+
     def _fail(self, msg: str) -> None:
         if self.error is None:
             self.error = msg
         if self.on_error is not None:
             with contextlib.suppress(Exception):
                 self.on_error(msg)
+
+
+def salvage(path: str | os.PathLike) -> int:
+    """Cut an .rrd back to its last complete message; returns the bytes removed. A write that failed in the middle
+    of a message (a full disk) leaves a partial one that no reader accepts. The framing is rerun 0.41's: a 12-byte
+    ``RRF2`` header, then messages of (kind u64, length u64, payload); kind 0 ends the stream (a footer follows)."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        if fh.read(12)[:4] != b"RRF2":
+            return 0
+        off = 12
+        while off + 16 <= size:
+            head = fh.read(16)
+            kind, n = int.from_bytes(head[:8], "little"), int.from_bytes(head[8:], "little")
+            if kind == 0:
+                return 0  # the stream's end marker: complete
+            if off + 16 + n > size:
+                break
+            off += 16 + n
+            fh.seek(off)
+    if off < size:
+        os.truncate(path, off)
+    return size - off
 
 
 def _free_bytes(folder: Path) -> int | None:

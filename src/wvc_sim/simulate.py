@@ -34,14 +34,14 @@ def load_trace(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """A tabulated operator input: CSV rows of (t [s], f_h [N]), increasing t, optional header."""
     rows = []
     with open(path, newline="") as fh:
-        for rec in csv.reader(fh):
+        for line, rec in enumerate(csv.reader(fh), 1):  # a refusal names the line, never its content
             if not rec or rec[0].strip().startswith("#"):
                 continue
             try:
                 rows.append((float(rec[0]), float(rec[1])))
             except (ValueError, IndexError):
                 if rows:
-                    raise ParamError(f"trace_file {path}: bad row {rec!r}; expected t,f_h numbers") from None
+                    raise ParamError(f"trace_file {path}: line {line} is not t,f_h numbers") from None
     if len(rows) < 2:
         raise ParamError(f"trace_file {path}: needs at least two rows of t,f_h")
     t, f = np.asarray(rows).T
