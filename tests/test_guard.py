@@ -1,0 +1,318 @@
+"""The guard (app/guard.py) against a raw websocket client: each hostile message is refused and logged, the demo
+keeps serving and the sim keeps its value; foreign Origin, viewer without the token, trace-file probes, the
+connection cap, an oversized frame, a stuck client, a command flood."""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import urllib.error
+import urllib.request
+from contextlib import contextmanager
+
+import psutil
+import pytest
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+from wvc_demo.guard import MAX_FRAME_BYTES, MAX_TEXT, Guard
+
+from .browser import wait_for
+from .wsclient import Client
+
+pytestmark = pytest.mark.slow
+
+
+class Records(logging.Handler):
+    def __init__(self):
+        super().__init__()
+        self.lines: list[str] = []
+
+    def emit(self, record):
+        self.lines.append(record.getMessage())
+
+    def has(self, text: str) -> bool:
+        return any(text in line for line in list(self.lines))
+
+
+@contextmanager
+def live(guard: Guard | None = None, **kw):
+    """A Demo with its publisher thread; the guard's log collected in ``demo.records``."""
+    from wvc_demo.main import Demo
+
+    records = Records()
+    logger = logging.getLogger("wvc_demo")
+    logger.addHandler(records)
+    logger.setLevel(logging.INFO)
+    d = Demo(port=0, guard=guard or Guard("127.0.0.1"), **kw)
+    d.records = records
+    d.start()
+    stop = threading.Event()
+    th = threading.Thread(target=d.publish, args=(stop.is_set,), daemon=True)
+    th.start()
+    try:
+        yield d
+    finally:
+        stop.set()
+        th.join(5)
+        d.close()
+        logger.removeHandler(records)
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    traces = tmp_path_factory.mktemp("traces")
+    (traces / "mine.csv").write_text("t,f_h\n0,0\n1,0.5\n2,0\n")
+    os.mkfifo(traces / "fifo.csv")
+    with live(Guard("127.0.0.1", traces_dir=traces), recordings_dir=str(tmp_path_factory.mktemp("rec"))) as d:
+        yield d
+
+
+@pytest.fixture
+def client(demo):
+    c = Client(demo.port)
+    assert wait_for(lambda: len(demo.server.get_clients()) >= 1)
+    yield c
+    c.close()
+
+
+def serving(demo) -> bool:
+    """The publisher still runs (frames advance) and a new client still gets the page's state."""
+    f0 = demo._frame
+    if not wait_for(lambda: demo._frame > f0 + 5, 10):
+        return False
+    c = Client(demo.port)
+    try:
+        return wait_for(lambda: any(m.get("type") == "GuiSliderMessage" for m in c.messages), 10)
+    finally:
+        c.close()
+
+
+def sim(demo, field):
+    return getattr(demo.runner.snapshot.params, field)
+
+
+def test_a_client_cannot_remove_or_rewire_an_element(demo, client):
+    client.send({"type": "GuiUpdateMessage", "uuid": demo.ui.pause._impl.uuid, "updates": {"removed": True}})
+    client.send({"type": "GuiUpdateMessage", "uuid": demo.ui.k_p._impl.uuid, "updates": {"update_cb": []}})
+    client.send({"type": "GuiUpdateMessage", "uuid": demo.ui.k_f._impl.uuid, "updates": {"value": 3.0, "label": "x"}})
+    assert wait_for(lambda: demo.records.has("only 'value' may come from a client"))
+    assert not demo.ui.pause._impl.removed and demo.ui.k_p._impl.update_cb and sim(demo, "k_f") == 2.0
+    assert serving(demo)
+    client.value(demo.ui.k_p, 0.7)  # k_p still reaches the sim
+    assert wait_for(lambda: sim(demo, "k_p") == 0.7)
+    time.sleep(0.2)  # let the publisher's write-back pass (see settle)
+    client.value(demo.ui.k_p, 0.5)
+    assert wait_for(lambda: sim(demo, "k_p") == 0.5)
+
+
+def test_values_of_the_wrong_type_or_range_are_refused(demo, client):
+    before = demo.runner.snapshot.params
+    client.value(demo.ui.k_p, 1e9)  # outside the slider's [0, 2]
+    client.value(demo.ui.k_p, "0.9")
+    client.value(demo.ui.k_p, float("nan"))
+    client.value(demo.ui.ideal, 1)
+    client.value(demo.ui.structure, "no such structure")
+    client.value(demo.ui.delay, -5.0)  # right type: refused by the demo's own validation (delay_s range)
+    client.send({"type": "GuiUpdateMessage", "uuid": "not-an-element", "updates": {"value": 1.0}})
+    assert wait_for(lambda: client.wait_note("delay_s", 10) is not None)
+    assert demo.records.has("outside [0.0, 2.0]") and demo.records.has("no such input")
+    time.sleep(0.3)
+    p = demo.runner.snapshot.params
+    assert (p.k_p, p.delay_s, p.ideal_slave, p.structure) == (before.k_p, before.delay_s, False, before.structure)
+    assert demo.ui.k_p.value == before.k_p and wait_for(lambda: demo.ui.delay.value == before.delay_s * 1e3)
+
+
+def test_a_client_without_a_camera_message_changes_nothing(demo):
+    c = Client(demo.port, camera=False)
+    try:
+        c.value(demo.ui.k_p, 1.9)
+        assert wait_for(lambda: demo.records.has("before the page's first camera message"))
+        time.sleep(0.3)
+        assert sim(demo, "k_p") == 0.5 and demo.ui.k_p.value == 0.5
+    finally:
+        c.close()
+
+
+def test_long_text_is_refused_before_it_is_broadcast(demo, client):
+    client.value(demo.ui.expert, "k_p=" + "9" * (MAX_TEXT + 10))
+    assert wait_for(lambda: demo.records.has(f"text longer than {MAX_TEXT}"))
+    assert demo.ui.expert.value == ""
+    big = Client(demo.port)  # a 5 MB value: the frame itself is refused and the connection closed (1009)
+    try:
+        big.value(demo.ui.expert, "x" * (5 << 20))
+        assert wait_for(lambda: big.closed is not None, 10)
+    except ConnectionClosed:
+        pass
+    finally:
+        big.close()
+    assert demo.ui.expert.value == "" and serving(demo)
+
+
+def test_oversized_and_malformed_frames(demo, client):
+    c = Client(demo.port)
+    c.ws.send(b"\x00" * (MAX_FRAME_BYTES + 1))
+    assert wait_for(lambda: c.closed is not None, 10)
+    c.close()
+    client.ws.send(b"\xc1\xc1 not msgpack")
+    client.ws.send("a text frame")
+    assert wait_for(lambda: demo.records.has("malformed frame") and demo.records.has("a text frame"))
+    client.value(demo.ui.k_f, 2.5)  # the connection that sent garbage still works
+    assert wait_for(lambda: sim(demo, "k_f") == 2.5)
+    time.sleep(0.2)
+    client.value(demo.ui.k_f, 2.0)
+    assert wait_for(lambda: sim(demo, "k_f") == 2.0), (sim(demo, "k_f"), demo.ui.k_f.value, client.notes()[-3:])
+    assert serving(demo)
+
+
+def test_share_and_other_messages_are_refused(demo, client):
+    client.send({"type": "ShareUrlRequest"})
+    client.send({"type": "GuiFormSubmitMessage", "uuid": demo.ui.k_p._impl.uuid})
+    assert wait_for(lambda: demo.records.has("ShareUrlRequest (not something this page sends)"))
+    assert wait_for(lambda: demo.records.has("GuiFormSubmitMessage"))
+    time.sleep(0.5)
+    assert demo.server._share_tunnel is None
+
+
+def test_gizmo_drag_is_checked(demo, client):
+    name = demo.scene.gizmo.name
+    msg = {"type": "TransformControlsUpdateMessage", "name": name, "wxyz": [1.0, 0, 0, 0], "owner": ""}
+    client.send({**msg, "position": [0.0, 0.0, float("inf")]})
+    client.send({**msg, "name": "/nowhere", "position": [0.0, 0.0, 0.0]})
+    assert wait_for(lambda: demo.records.has("position must be 3 finite numbers"))
+    assert demo.records.has("no such gizmo")
+
+
+def test_a_foreign_origin_is_refused(demo):
+    with pytest.raises(InvalidStatus) as e:
+        Client(demo.port, origin="http://evil.example:1234")
+    assert e.value.response.status_code == 403
+    with pytest.raises(InvalidStatus):
+        Client(demo.port, origin=f"http://attacker.test:{demo.port}")  # DNS rebinding: Host is the page's, too
+    own = Client(demo.port, origin=f"http://127.0.0.1:{demo.port}")
+    own.close()
+    assert demo.records.has("is not this demo's page")
+
+
+def test_ui_traces_are_names_in_their_folders(demo, client, tmp_path):
+    secret = tmp_path / "secret.csv"
+    secret.write_text("API_KEY=hunter2\n0,0\n")
+    for text in (f"trace_file={secret}", "trace_file=/nonexistent/x.csv", f"delay_trace={secret}", "trace_file=fifo"):
+        n = len(client.notes())
+        client.value(demo.ui.expert, text)
+        assert wait_for(lambda text=text: demo.ui.expert.value == text)
+        client.value(demo.ui.apply_expert, True)
+        assert wait_for(lambda n=n: len(client.notes()) > n)
+        note = client.notes()[-1]
+        assert "refused" in note and "hunter2" not in note and "API_KEY" not in note
+    assert sum("a name, not a path" in n for n in client.notes()) >= 3  # exists or not: the same answer
+    assert "not a regular file" in client.notes()[-1]  # the FIFO, refused without being opened
+    assert sim(demo, "trace_file") == "" and sim(demo, "delay_trace") == ""
+    client.value(demo.ui.expert, "trace_file=mine")  # a name from --traces-dir is accepted
+    assert wait_for(lambda: demo.ui.expert.value == "trace_file=mine")
+    client.value(demo.ui.apply_expert, True)
+    assert wait_for(lambda: sim(demo, "trace_file").endswith("mine.csv"))
+    client.value(demo.ui.expert, "trace_file=")
+    assert wait_for(lambda: demo.ui.expert.value == "trace_file=")
+    client.value(demo.ui.apply_expert, True)
+    assert wait_for(lambda: sim(demo, "trace_file") == "")
+
+
+def test_a_trace_refusal_never_echoes_content(tmp_path):
+    from wvc_sim.channel import load_delay_trace
+    from wvc_sim.params import ParamError
+    from wvc_sim.simulate import load_trace
+
+    f = tmp_path / "t.csv"
+    f.write_text("0,0.1,0.1\n1,0.1,0.1\nAPI_KEY=hunter2\n")
+    for load in (load_delay_trace, load_trace):
+        with pytest.raises(ParamError) as e:
+            load(str(f))
+        assert "hunter2" not in str(e.value) and "line 3" in str(e.value)
+
+
+def test_a_flood_of_valid_changes_keeps_the_sim_consistent_and_memory_bounded(demo, client):
+    proc = psutil.Process()
+    rss0, log0 = proc.memory_info().rss, len(demo.runner.log)
+    t0 = time.monotonic()
+    for i in range(20000):
+        client.value(demo.ui.k_p, round(0.4 + (i % 100) * 0.001, 3))
+    client.value(demo.ui.k_p, 0.55)
+    wall = time.monotonic() - t0
+    assert wait_for(lambda: demo.records.has("controls/s"))
+    time.sleep(1.0)
+    accepted = len(demo.runner.log) - log0
+    rate = demo.guard.control_rate
+    assert accepted <= rate * (wall + 2.0) + 2 * rate  # the bucket, not the flood, sets the pace
+    p = demo.runner.snapshot.params
+    assert demo.ui.k_p.value == p.k_p and 0.4 <= p.k_p <= 0.55  # the panel shows what the sim has
+    assert proc.memory_info().rss - rss0 < 60e6
+    client.value(demo.ui.k_p, 0.5)
+    assert wait_for(lambda: sim(demo, "k_p") == 0.5, 15)
+
+
+def test_a_viewer_without_the_token_cannot_change_anything():
+    with live(Guard("127.0.0.1", token=True)) as d:
+        viewer = Client(d.port)
+        presenter = Client(d.port, path=f"/{d.guard.token}")
+        try:
+            assert wait_for(lambda: len(d.server.get_clients()) == 2)
+            assert d.guard.counts() == {"presenter": 1, "viewer": 1}
+            cids = {c.client_id: d.guard.role(c) for c in d.server.get_clients().values()}
+            assert sorted(cids.values()) == ["presenter", "viewer"]
+            assert wait_for(lambda: any(m.get("updates") == {"disabled": True} for m in viewer.messages))
+            assert not any(m.get("updates") == {"disabled": True} for m in presenter.messages)
+            viewer.value(d.ui.k_p, 1.2)
+            viewer.value(d.ui.reset, True)
+            assert wait_for(lambda: d.records.has("from a viewer (no presenter token)"))
+            assert viewer.wait_note("from a viewer") is not None
+            time.sleep(0.3)
+            assert sim(d, "k_p") == 0.5 and d.ui.k_p.value == 0.5
+            presenter.value(d.ui.k_p, 1.2)
+            assert wait_for(lambda: sim(d, "k_p") == 1.2)
+            base = f"http://127.0.0.1:{d.port}"
+            for path in ("/", f"/{d.guard.token}/"):
+                with urllib.request.urlopen(base + path, timeout=10) as r:
+                    assert r.status == 200 and b"<html" in r.read(2000).lower()
+            with pytest.raises(urllib.error.HTTPError):
+                urllib.request.urlopen(base + "/not-the-token/", timeout=10)
+            with pytest.raises(InvalidStatus):
+                Client(d.port, path="/not-the-token")
+        finally:
+            viewer.close()
+            presenter.close()
+
+
+def test_the_connection_cap_refuses_clearly():
+    with live(Guard("127.0.0.1", max_clients=2)) as d:
+        a, b = Client(d.port), Client(d.port)
+        try:
+            with pytest.raises(InvalidStatus) as e:
+                Client(d.port)
+            assert e.value.response.status_code == 503 and b"at most 2" in e.value.response.body
+            a.close()
+            assert wait_for(lambda: len(d.guard._clients) == 1)
+            Client(d.port).close()  # room again
+        finally:
+            b.close()
+
+
+def test_a_client_that_stops_reading_is_dropped():
+    with live(Guard("127.0.0.1", send_stall_s=2.0)) as d:
+        s = socket.socket()
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        s.connect(("127.0.0.1", d.port))
+        s.sendall(
+            b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+            b"Sec-WebSocket-Protocol: viser-v1.1.1\r\n\r\n"
+        )
+        try:  # never read: the server's sends back up until one stalls
+            assert wait_for(lambda: d.guard.dropped, 90), "the stuck client was never dropped"
+            assert "not reading" in d.guard.dropped[0]
+            assert wait_for(lambda: not d.guard._clients, 10)
+            assert serving(d)
+        finally:
+            s.close()
