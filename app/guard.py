@@ -339,15 +339,16 @@ class Guard:
         if isinstance(msg, _messages.ViewerCameraMessage):
             return msg
         if c.role != PRESENTER:
+            self._restore(c, msg)
             return self._drop(c, "viewer control", f"{kind} from a viewer (no presenter token)", tell=True)
         if self.server is None or self._client_id(c) not in self.server._connected_clients:
             return self._drop(c, "early control", f"{kind} before the page's first camera message")
         if not c.controls.take():
+            self._restore(c, msg)
             return self._drop(c, "control flood", f"more than {self.control_rate:g} controls/s", tell=True)
         why = self._check_gui(msg) if isinstance(msg, _messages.GuiUpdateMessage) else self._check_gizmo(msg)
         if why is not None:
-            if isinstance(msg, _messages.GuiUpdateMessage):
-                self._restore(c, msg.uuid)
+            self._restore(c, msg)
             target = msg.uuid if isinstance(msg, _messages.GuiUpdateMessage) else msg.name
             return self._drop(c, f"{kind} {target}", f"{kind} refused: {why}")
         return msg
@@ -375,13 +376,16 @@ class Guard:
                     return f"{part} must be {n} finite numbers"
         return None
 
-    def _restore(self, c: _Client, uuid: str) -> None:
-        """Send the refused client the value the server kept, so its page does not show the refused one."""
-        handle = self.server.gui._gui_input_handle_from_uuid.get(uuid)
+    def _restore(self, c: _Client, msg: Any) -> None:
+        """After a refused input: send that client the value the server kept, so its page does not show the
+        refused one."""
+        if not isinstance(msg, _messages.GuiUpdateMessage) or self.server is None:
+            return
+        handle = self.server.gui._gui_input_handle_from_uuid.get(msg.uuid)
         client = self.server._connected_clients.get(self._client_id(c))
         if handle is not None and client is not None and not handle._impl.is_button:
-            value = handle._impl.value
-            client._websock_connection.queue_message(_messages.GuiUpdateMessage(uuid, {"value": value}))
+            update = _messages.GuiUpdateMessage(msg.uuid, {"value": handle._impl.value})
+            client._websock_connection.queue_message(update)
 
     def _drop(self, c: _Client, key: str, what: str, tell: bool = False) -> None:
         c.refused += 1
