@@ -220,8 +220,10 @@ class Demo:
         parameters, rate and ghosts (``SimDied`` after ``RESTARTS`` deaths)."""
         r = self.runner
         why, snap = r.died, r.snapshot
-        rec = self.ui.record.stop()
-        saved = f" The recording {rec.path} was closed and is readable." if rec is not None and rec.path else ""
+        rec = self.ui.record.recorder
+        was_recording = rec is not None and rec.recording
+        self.ui.record.stop()
+        saved = f" The recording {rec.path} was closed and is readable." if was_recording else ""
         self.restarts += 1
         give_up = self.restarts > RESTARTS
         body = f"The 1 kHz simulation process {why}.{saved} " + (
