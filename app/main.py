@@ -315,7 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ParamError, TypeError) as e:
         print(f"wvc-demo: {e}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=logging.INFO, format="wvc-demo: %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(level=logging.WARNING, format="wvc-demo: %(name)s: %(message)s", stream=sys.stderr)
+    logging.getLogger("wvc_demo").setLevel(logging.INFO)  # connections and refusals (app/guard.py)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # run the finally below, as Ctrl-C does
     max_steps = round(args.duration / params.dt) if args.duration is not None else None
     guard = Guard(args.host, max_clients=args.max_clients, traces_dir=args.traces_dir)
