@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -155,3 +156,40 @@ def test_recording_names_are_printable_single_line(name):
 
 def test_a_plain_name_is_kept():
     assert check_name("lesson 3 (wvc)") == "lesson 3 (wvc).rrd"
+
+
+def test_wvc_demo_survives_kill_9_of_its_sim_child():
+    import psutil
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "wvc_demo.main", "--port", "0"],
+        env=ENV,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        port = None
+        for line in proc.stdout:
+            if "serving http://127.0.0.1:" in line:
+                port = int(line.rsplit(":", 1)[1].strip("/\n"))
+                break
+        assert port, "wvc-demo never served"
+        c = Client(port)
+        time.sleep(2.0)  # the camera message registers the client with viser
+        children = psutil.Process(proc.pid).children()
+        sim = next(ch for ch in children if "spawn_main" in " ".join(ch.cmdline()))  # not the resource tracker
+        sim.kill()
+        note = c.wait_note("Simulation process died", 20)
+        assert note is not None and "killed by signal 9" in note
+        assert c.wait_note("Simulation restarted", 60) is not None
+        assert proc.poll() is None  # still serving
+        c.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+        assert "killed by signal 9" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
