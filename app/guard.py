@@ -167,7 +167,9 @@ class Guard:
         self.server: viser.ViserServer | None = None
         self._clients: dict[Any, _Client] = {}
         self.dropped: list[str] = []  # why each dropped connection went (for the log and the tests)
-        self._names = {"localhost", socket.gethostname().lower(), socket.getfqdn().lower()}
+        name = socket.gethostname().lower()
+        self._names = {"localhost", name, f"{name}.local", socket.getfqdn().lower(), host.lower()}
+        """Host names a page may use (besides any IP address): against DNS rebinding."""
 
     # --- the public side: roles, URLs ----------------------------------------------------------------
 

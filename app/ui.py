@@ -27,7 +27,7 @@ from wvc_sim.structures import LABELS
 
 from .analysis import AnalysisPanel
 from .compare import ComparePanel
-from .guard import Guard
+from .guard import Guard, quote
 from .network import NetworkPanel
 from .plots import Plots
 from .record import RecordPanel
@@ -260,8 +260,13 @@ class Ui:
         key = key.strip()
         try:
             value = parse_value(key, raw.strip())
-        except ParamError as e:
-            self._refuse(event.client, str(e), None, key)
+        except ParamError as e:  # quote a short prefix of what was typed, never all of it
+            self._refuse(
+                event.client,
+                str(e).replace(repr(key), quote(key)).replace(repr(raw.strip()), quote(raw.strip())),
+                None,
+                key,
+            )
             return
         if self._submit(event.client, None, {key: value}) and event.client is not None:
             event.client.add_notification("Applied", f"{key} = {value!r}", auto_close_seconds=3.0, color="green")

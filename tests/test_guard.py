@@ -151,6 +151,17 @@ def test_long_text_is_refused_before_it_is_broadcast(demo, client):
     assert demo.ui.expert.value == "" and serving(demo)
 
 
+def test_a_refusal_quotes_a_short_prefix(demo, client):
+    text = "k_p=" + "x" * 150
+    client.value(demo.ui.expert, text)
+    assert wait_for(lambda: demo.ui.expert.value == text)
+    n = len(client.notes())
+    client.value(demo.ui.apply_expert, True)
+    assert wait_for(lambda: len(client.notes()) > n)
+    note = client.notes()[-1]
+    assert "refused" in note and "x" * 41 not in note and "allowed (0, 1000]" in note
+
+
 def test_oversized_and_malformed_frames(demo, client):
     c = Client(demo.port)
     c.ws.send(b"\x00" * (MAX_FRAME_BYTES + 1))
