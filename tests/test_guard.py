@@ -185,6 +185,8 @@ def test_share_and_other_messages_are_refused(demo, client):
     assert wait_for(lambda: demo.records.has("GuiFormSubmitMessage"))
     time.sleep(0.5)
     assert demo.server._share_tunnel is None
+    themes = [m for m in client.messages if m.get("type") == "ThemeConfigurationMessage"]
+    assert themes and themes[-1]["show_share_button"] is False  # the button is hidden, too
 
 
 def test_gizmo_drag_is_checked(demo, client):
