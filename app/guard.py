@@ -97,8 +97,9 @@ def quote(value: Any, n: int = QUOTE) -> str:
 
 
 def is_loopback(host: str) -> bool:
-    if host in ("localhost", ""):
-        return host == "localhost"
+    """Does binding ``host`` keep the server on this machine? ("" and 0.0.0.0 mean every interface.)"""
+    if host == "localhost":
+        return True
     try:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:

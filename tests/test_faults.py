@@ -72,7 +72,7 @@ FULL_DISK = textwrap.dedent(
     r.start()
     resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[2]), resource.RLIM_INFINITY))
     rec = Recorder(r, sys.argv[1], min_free_bytes=0, period_s=0.05).start()
-    end = time.monotonic() + 30
+    end = time.monotonic() + 120
     while rec.error is None and time.monotonic() < end:
         time.sleep(0.05)
     r.stop()
@@ -90,7 +90,7 @@ def test_a_recording_cut_by_a_full_disk_is_readable_and_says_what_it_keeps(tmp_p
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     error = proc.stdout.strip().splitlines()[-1]

@@ -641,10 +641,9 @@ class Recorder:
                             raise RecordingError(f"disk nearly full ({free / 1e6:.0f} MB free): recording stopped")
                     self._pump(final=False)
                 except Exception as e:
-                    self._fail(f"recording to {str(self.path)!r} stopped: {e}")
                     with contextlib.suppress(Exception):  # what was written stays readable (footer if possible)
                         self._writer.close()
-                    self._salvage()
+                    self._fail(f"recording to {str(self.path)!r} stopped: {e}; {self._salvage()}")
                     self.stopped = True
                     return
 
@@ -682,17 +681,16 @@ class Recorder:
             w.flush()
         self.send_time_s += time.perf_counter() - t0
 
-    def _salvage(self) -> None:
-        """After a failed write: cut the file back to its last complete message and say what it keeps."""
+    def _salvage(self) -> str:
+        """After a failed write: cut the file back to its last complete message; says what it keeps."""
         try:
             cut = salvage(self.path)
             kept = read_recording(self.path).signals.shape[0] if cut else self.rows_written
         except Exception as e:
-            self.error = f"{self.error}; the file could not be repaired ({e})"
-            return
+            return f"the file could not be repaired ({e})"
         dt = self.runner.dt
-        self.error = (
-            f"{self.error}; {str(self.path)!r} keeps {kept * dt:.1f} s of the {self.rows_written * dt:.1f} s sent"
+        return (
+            f"{str(self.path)!r} keeps {kept * dt:.1f} s of the {self.rows_written * dt:.1f} s sent"
             + (f" (cut back {cut} B to its last complete message)" if cut else "")
             + " and is readable"
         )
