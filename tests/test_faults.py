@@ -18,7 +18,7 @@ from wvc_sim.params import ParamError
 from wvc_sim.recording import Recorder, RecordingError, check_name, read_recording
 
 from .browser import wait_for
-from .test_demo_headless import ENV, ROOT
+from .test_demo_headless import ENV
 from .test_guard import live
 from .wsclient import Client
 
@@ -87,7 +87,7 @@ def test_a_recording_cut_by_a_full_disk_is_readable_and_says_what_it_keeps(tmp_p
     proc = subprocess.run(
         [sys.executable, "-c", FULL_DISK, str(f), str(2 << 20)],
         env=ENV,
-        cwd=ROOT,
+        cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=300,
@@ -101,7 +101,7 @@ def test_a_recording_cut_by_a_full_disk_is_readable_and_says_what_it_keeps(tmp_p
     replay = subprocess.run(
         [sys.executable, "-m", "wvc_sim.cli", "replay", str(f)],
         env=ENV,
-        cwd=ROOT,
+        cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=120,
@@ -132,7 +132,7 @@ def test_a_refused_start_leaves_no_file(tmp_path):
     assert f.exists()
 
 
-def test_a_busy_port_is_an_error_naming_it():
+def test_a_busy_port_is_an_error_naming_it(tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
@@ -140,7 +140,7 @@ def test_a_busy_port_is_an_error_naming_it():
         proc = subprocess.run(
             [sys.executable, "-m", "wvc_demo.main", "--port", str(port), "--headless", "--duration", "1"],
             env=ENV,
-            cwd=ROOT,
+            cwd=tmp_path,
             capture_output=True,
             text=True,
             timeout=60,
@@ -158,13 +158,13 @@ def test_a_plain_name_is_kept():
     assert check_name("lesson 3 (wvc)") == "lesson 3 (wvc).rrd"
 
 
-def test_wvc_demo_survives_kill_9_of_its_sim_child():
+def test_wvc_demo_survives_kill_9_of_its_sim_child(tmp_path):
     import psutil
 
     proc = subprocess.Popen(
         [sys.executable, "-m", "wvc_demo.main", "--port", "0"],
         env=ENV,
-        cwd=ROOT,
+        cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
