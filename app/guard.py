@@ -183,8 +183,8 @@ class Guard:
         return None
 
     def is_presenter(self, client: viser.ClientHandle | int | None) -> bool:
-        """May this client change the session? (None: the server itself, yes.)"""
-        return client is None or self.role(client) == PRESENTER
+        """May this client change the session? (None: the server itself, yes; without a token, everyone.)"""
+        return client is None or self.token is None or self.role(client) == PRESENTER
 
     def urls(self, shown_host: str, port: int) -> tuple[str, str | None]:
         """(presenter URL, viewer URL or None when everyone presents)."""
