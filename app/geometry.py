@@ -1,4 +1,4 @@
-"""Scene geometry: the tissue block as a deformable triangle mesh, and the display scale.
+"""Scene geometry: the tissue block as two meshes deformed by a scale, the tool mesh, and the display scale.
 
 Scene units are metres of the *display*: the sim's motion (a few cm) is magnified by ``GAIN`` so it is
 visible and stays well above viser's pose-change threshold (~3 µm relative near the origin).
@@ -12,29 +12,37 @@ GAIN = 10.0
 """Display metres per sim metre along the tool axis (1 cm of motion shows as 10 cm)."""
 
 
-def tissue_block(n: int = 21, width: float = 0.5, depth: float = 0.22) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A box centred on the z axis, top face at z = 0: an n x n grid on top (it deforms) over a flat bottom.
+def tissue_parts(n: int = 21, width: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The tissue block as two fixed meshes that a pose and a per-axis scale deform (no vertices re-sent):
 
-    Returns (vertices (2 n^2, 3), faces (F, 3) uint32, indentation profile (n^2,) in [0, 1] for the top
-    vertices, 1 under the tip, a Gaussian falloff of width/6)."""
+    - the body, an open-top box of unit depth (top edge z = 0, bottom z = -1): scaled in z to the block's height;
+    - the dent, an n x n sheet over the top, z = -profile, the indentation profile of unit depth (1 under the
+      tip, a Gaussian falloff of width/6, lowered to 0 at the edges so the sheet meets the body's top edge):
+      scaled in z by the indentation depth (negative: bonded tissue pulled up).
+
+    Returns (body vertices (8 (n-1), 3), body faces, dent vertices (n^2, 3), dent faces), float32 / uint32."""
     s = np.linspace(-width / 2, width / 2, n)
     gx, gy = np.meshgrid(s, s, indexing="ij")
-    top = np.stack([gx.ravel(), gy.ravel(), np.zeros(n * n)], axis=1)
-    bottom = top.copy()
-    bottom[:, 2] = -depth
-    vertices = np.concatenate([top, bottom])
+    edge = np.exp(-((width / 2) ** 2) / (width / 6) ** 2)
+    profile = np.clip((np.exp(-(gx.ravel() ** 2 + gy.ravel() ** 2) / (width / 6) ** 2) - edge) / (1 - edge), 0, 1)
+    dent = np.stack([gx.ravel(), gy.ravel(), -profile], axis=1)
     idx = np.arange(n * n).reshape(n, n)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    faces = [np.stack([a, b, c], 1), np.stack([a, c, d], 1)]  # top, facing +z
-    off = n * n
-    faces += [np.stack([a + off, c + off, b + off], 1), np.stack([a + off, d + off, c + off], 1)]  # bottom
-    # Side walls: walk the perimeter counter-clockwise seen from above, two triangles per edge.
+    dent_faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])  # facing +z
+    # Body: the sheet's perimeter, counter-clockwise seen from above, at z = 0 and z = -1; walls and a bottom.
     ring = np.concatenate([idx[:, 0], idx[-1, 1:], idx[-2::-1, -1], idx[0, -2:0:-1]])
-    p, q = ring, np.roll(ring, -1)
-    faces += [np.stack([p, p + off, q + off], 1), np.stack([p, q + off, q], 1)]
-    r2 = gx.ravel() ** 2 + gy.ravel() ** 2
-    profile = np.exp(-r2 / (width / 6) ** 2)
-    return vertices.astype(np.float32), np.concatenate(faces).astype(np.uint32), profile.astype(np.float32)
+    m = ring.size
+    top = dent[ring].copy()
+    top[:, 2] = 0.0
+    bottom = top.copy()
+    bottom[:, 2] = -1.0
+    body = np.concatenate([top, bottom])
+    p, q = np.arange(m), np.roll(np.arange(m), -1)
+    walls = [np.stack([p, p + m, q + m], 1), np.stack([p, q + m, q], 1)]
+    c0, c1, c2, c3 = m + np.arange(4) * (n - 1)  # the bottom's corners, counter-clockwise from above
+    bottom_faces = np.array([[c0, c2, c1], [c0, c3, c2]])  # facing -z
+    body_faces = np.concatenate([*walls, bottom_faces])
+    return body.astype(np.float32), body_faces.astype(np.uint32), dent.astype(np.float32), dent_faces.astype(np.uint32)
 
 
 def tool_mesh(

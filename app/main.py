@@ -2,8 +2,9 @@
 
 The 1 kHz sim runs in a child process (``wvc_sim.process_runner``: no UI thread can hold its GIL), its signal
 ring in shared memory. Here: viser's own server thread and callback pool; the publisher (the main thread),
-which reads the runner's snapshot and ring buffer and pushes one ``server.atomic()`` frame at 30 Hz (plots
-at 15 Hz, text at 5 Hz); and, while recording, the recorder, one more reader of ``runner.ring`` and ``runner.log``.
+which reads the runner's snapshot and ring buffer and pushes one ``server.atomic()`` frame at 30 Hz (each plot
+at 10 Hz, text at 5 Hz; what a frame sends and how a slow viewer is served: ``docs/live-page.md``); and,
+while recording, the recorder, one more reader of ``runner.ring`` and ``runner.log``.
 ``--in-process`` runs the sim as a thread of this process instead (``wvc_sim.realtime.Runner``).
 """
 
@@ -27,14 +28,17 @@ from wvc_sim.recording import RecordingError
 from wvc_sim.structures import LABELS
 
 from .compare import COLORS, SHORT, Scores
-from .plots import GHOST_PLOTTED, MAX_POINTS, PlotWindow
+from .plots import BUCKETS, GHOST_COLS, MAIN_COLS, PlotWindow
 from .scene import Scene
+from .stream import Stream
 from .ui import Ui
 
 DEFAULT = Params(structure="wvc", k_p=0.5, k_f=2.0)
 """The paper's set-up, scaled WVC (k_p, k_f) = (0.5, 2), scripted sinusoid f_h = sin(t)."""
 FRAME_HZ = 30.0
-PLOT_EVERY, TEXT_EVERY = 2, 6  # frames
+PLOT_GROUPS = ((0, 1), (2,), (3,))
+"""The plots each frame refreshes, in turn: every plot at FRAME_HZ / 3 = 10 Hz, the bytes spread over frames."""
+TEXT_EVERY = 6  # frames
 WINDOW_S = 10.0
 
 
@@ -73,10 +77,11 @@ class Demo:
         self.runner = runner_type(params, rate=rate, max_steps=max_steps)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.set_panel_label("wvc-sim: scaled WVC, live at 1 kHz")
+        self.stream = Stream(self.server)
         self.scene = Scene(self.server)
         self.ui = Ui(self.server, self.runner, self.scene, recordings_dir)
         self.scores = Scores()
-        self.window = PlotWindow()
+        self.window = PlotWindow(MAIN_COLS, GHOST_COLS)
         self.scene.add_ghosts(STRUCTURES, COLORS, SHORT)
         self._ghost_xs: dict[str, float] = {}
         self._ghosts_seen: tuple[str, ...] = ()
@@ -136,22 +141,17 @@ class Demo:
         text_due = self._frame % TEXT_EVERY == 0 or p is not self.ui.shown  # indicators follow a change at once
         if text_due:
             self._score(snap, active)
-        with self.server.atomic():
+        with self.stream.frame():
             self.ui.sync(p)
             self.ui.compare.sync(snap)
             if row is not None:
                 self.scene.update(snap, recent, None if dragging else p.hand_x)
             self.scene.update_ghosts(self._ghost_xs)
-            if self._frame % PLOT_EVERY == 0:
-                n = round(WINDOW_S / p.dt)
-                step = -(-n // MAX_POINTS)
-                a, b = max(snap.epoch_start, snap.ring_count - n), snap.ring_count
-                window, gwin = self.window.update(ring, gring, a, b, step)
-                ok = np.isfinite(window).all(axis=1)
-                if not ok.all():
-                    window, gwin = window[ok], gwin[ok]
-                series = {g: {sig: gwin[:, GHOST_SLOT[g] + GHOST_INDEX[sig]] for sig in GHOST_PLOTTED} for g in active}
-                self.ui.plots.update(window, p, series, COLORS, SHORT)
+            n = round(WINDOW_S / p.dt)
+            a, b = max(snap.epoch_start, snap.ring_count - n), snap.ring_count
+            t, main, ghost = self.window.update(ring, gring, a, b, -(-n // BUCKETS))
+            which = PLOT_GROUPS[self._frame % len(PLOT_GROUPS)]
+            self.ui.plots.update(t, main, ghost, p, active, COLORS, SHORT, which)
             if text_due:
                 self.ui.compare.refresh(self.scores, snap)
                 self.ui.refresh(snap, row)

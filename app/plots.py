@@ -1,6 +1,8 @@
 """Live plots (viser uPlot) over a rolling window, and the readouts: shifted RMSE so far, pacing figures.
 
-Plots are decimated to at most ``MAX_POINTS`` per series and refreshed by the publisher (>= 15 Hz).
+A plot shows its 10 s window as ``BUCKETS`` min/max buckets (about two of its 292 drawn pixels each in the
+default panel): two points per bucket and series, float32 on the wire (``docs/live-page.md``). The publisher
+refreshes each plot at 10 Hz, the four plots spread over three frames.
 Ghost lanes (``app.compare``) add one dashed series each to the velocity (ẋsd/k_p) and force (f_s) plots.
 """
 
@@ -10,11 +12,16 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from wvc_sim.realtime import read_with_ghosts
+from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, read_with_ghosts
 from wvc_sim.signals import INDEX
+from wvc_sim.structures import STRUCTURES
 
-MAX_POINTS = 1000
-_C = {k: INDEX[k] for k in ("t", "E_m", "E_s", "E_ch", "xm_dot", "xsd_dot", "f_s", "fp_md", "f_md", "k_m", "k_s")}
+from .stream import set_plot_data
+
+BUCKETS = 150
+"""Buckets per plot window (min and max of each): the plot draws 292 px wide in the default panel."""
+MAIN = ("E_m", "E_s", "E_ch", "xm_dot", "xsd_dot", "f_s", "fp_md", "k_m", "k_s")
+MAIN_COLS = tuple(INDEX[k] for k in MAIN)
 _BLUE, _RED, _GREY, _GREEN = "#1f77b4", "#d62728", "#7f7f7f", "#2ca02c"
 
 
@@ -24,27 +31,27 @@ def _series(label: str, stroke: str, dash: tuple[float, ...] | None = None) -> u
     return uplot.Series(label=label, stroke=stroke, width=1.5, dash=dash)
 
 
-# (title, series, column extractor (rows, params) -> tuple of y arrays)
+# (title, series, y arrays from (main signals by name, params))
 PLOTS = (
     (
         "Energy: reservoirs E'_m, E'_s and channel E_ch [J]",
         (_series("E'_m", _BLUE), _series("E'_s", _RED), _series("E_ch", _GREY, (5.0, 3.0))),
-        lambda r, p: (r[:, _C["E_m"]], r[:, _C["E_s"]], r[:, _C["E_ch"]]),
+        lambda c, p: (c["E_m"], c["E_s"], c["E_ch"]),
     ),
     (
         "Scaled velocity tracking [m/s]",
         (_series("ẋm", _BLUE), _series("ẋsd / k_p", _RED)),
-        lambda r, p: (r[:, _C["xm_dot"]], r[:, _C["xsd_dot"]] / p.k_p),
+        lambda c, p: (c["xm_dot"], c["xsd_dot"] / p.k_p),
     ),
     (
         "Scaled force tracking [N]",
         (_series("f_s", _RED), _series("f'_md / k_f", _BLUE)),
-        lambda r, p: (r[:, _C["f_s"]], r[:, _C["fp_md"]] / p.k_f),
+        lambda c, p: (c["f_s"], c["fp_md"] / p.k_f),
     ),
     (
         "Regulator gains k_m, k_s (0 = compensation off)",
         (_series("k_m", _BLUE), _series("k_s", _GREEN)),
-        lambda r, p: (r[:, _C["k_m"]], r[:, _C["k_s"]]),
+        lambda c, p: (c["k_m"], c["k_s"]),
     ),
 )
 
@@ -52,6 +59,8 @@ PLOTS = (
 GHOST_SERIES = {1: ("xsd_dot", "ẋsd/k_p"), 2: ("f_s", "f_s")}
 """Plot index -> (ghost signal, label): one extra series per ghost lane (the velocity plot divides by k_p)."""
 GHOST_PLOTTED = tuple(sig for sig, _ in GHOST_SERIES.values())
+GHOST_COLS = tuple(GHOST_SLOT[g] + GHOST_INDEX[sig] for g in STRUCTURES for sig in GHOST_PLOTTED)
+"""Ghost ring columns the plots can show: every structure's GHOST_PLOTTED signals, in that order."""
 
 
 def _filled(y: np.ndarray) -> np.ndarray:
@@ -70,40 +79,76 @@ def _filled(y: np.ndarray) -> np.ndarray:
     return out
 
 
+def minmax_buckets(idx: np.ndarray, t: np.ndarray, values: np.ndarray, width: int):
+    """Rows grouped by bucket ``idx // width`` (idx ascending): per bucket two points, at its first and last
+    sample time, each column's minimum and maximum in the order they occur, so the line drawn through them
+    passes through every bucket's extremes. Non-finite values are ignored (a bucket without any: NaN).
+    Returns (bucket ids (m,), t (2m,), values (2m, C))."""
+    ids = idx // width
+    ids_u, start = np.unique(ids, return_index=True)
+    m, c = ids_u.size, values.shape[1]
+    if m == 0:
+        return ids_u, np.zeros(0), np.zeros((0, c))
+    grid = np.full((m, width, c), np.nan)  # (bucket, place in it, column); unfilled places NaN
+    grid[np.searchsorted(ids_u, ids), idx - ids * width] = np.where(np.isfinite(values), values, np.nan)
+    lo, hi = np.where(np.isnan(grid), np.inf, grid), np.where(np.isnan(grid), -np.inf, grid)
+    i_lo, i_hi = lo.argmin(axis=1), hi.argmax(axis=1)
+    v_lo, v_hi = np.take_along_axis(lo, i_lo[:, None], 1)[:, 0], np.take_along_axis(hi, i_hi[:, None], 1)[:, 0]
+    empty = np.isinf(v_lo)
+    v_lo[empty] = v_hi[empty] = np.nan
+    first_lo = i_lo <= i_hi
+    out = np.empty((m, 2, c))
+    out[:, 0] = np.where(first_lo, v_lo, v_hi)
+    out[:, 1] = np.where(first_lo, v_hi, v_lo)
+    last = np.append(start[1:], idx.size) - 1
+    ts = np.stack([t[start], t[last]], axis=1)
+    return ids_u, ts.reshape(-1), out.reshape(2 * m, c)
+
+
 class PlotWindow:
-    """What the plots show: the last n ring rows, every ``step``-th by step index plus the newest, kept here
-    from each update's new rows (a short contiguous read of both rings) instead of gathering ~MAX_POINTS rows
-    spread over megabytes of ring at every plot frame (cache misses, most of it)."""
+    """What the plots show: the window of ring rows [first, end) as min/max buckets of ``width`` steps
+    (``minmax_buckets``), kept here from each update's new rows (a short contiguous read of both rings): the
+    complete buckets are stored, the newest partial one is summarised anew at each update."""
 
-    def __init__(self) -> None:
-        self.step, self.fed = 0, 0
-        self.idx = np.zeros(0, dtype=np.int64)
-        self.rows = self.grows = None
+    def __init__(self, main_cols: tuple[int, ...], ghost_cols: tuple[int, ...]) -> None:
+        self.main_cols, self.ghost_cols = main_cols, ghost_cols
+        self.width, self.fed = 0, 0
+        self._reset()
 
-    def update(self, ring, gring, first: int, end: int, step: int) -> tuple[np.ndarray, np.ndarray]:
-        """Rows [first, end) of ``ring`` (main) and ``gring`` (ghosts), decimated: (rows, ghost rows)."""
-        if step != self.step or self.rows is None:
-            self.step, self.fed = step, first
-            self.idx, self.rows, self.grows, self.newest = np.zeros(0, dtype=np.int64), None, None, (-1, None, None)
+    def _reset(self) -> None:
+        c = len(self.main_cols) + len(self.ghost_cols)
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.t, self.values = np.zeros(0), np.zeros((0, c))
+        self.p_idx, self.p_t, self.p_values = np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, c))
+
+    def update(self, ring, gring, first: int, end: int, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows [first, end) of ``ring`` (main) and ``gring`` (ghosts) as buckets: (t (2m,), main values
+        (2m, len(main_cols)), ghost values (2m, len(ghost_cols))), oldest first."""
+        if width != self.width:
+            self.width, self.fed = width, first
+            self._reset()
         new, gnew, a = read_with_ghosts(ring, gring, max(self.fed, first), end)
         if gnew is None:  # lapped between the reads: no ghost values for these
             gnew = np.full((new.shape[0], gring.buf.shape[1]), np.nan)
-        idx = np.arange(a, a + new.shape[0])
-        take = idx % step == 0
-        if self.rows is None:
-            self.rows, self.grows = new[:0], gnew[:0]
-        keep = self.idx >= first
-        self.idx = np.concatenate([self.idx[keep], idx[take]])
-        self.rows = np.concatenate([self.rows[keep], new[take]])
-        self.grows = np.concatenate([self.grows[keep], gnew[take]])
+        if a > self.fed:  # rows skipped (a reset, or the ring lapped): the partial bucket is stale
+            self.p_idx, self.p_t, self.p_values = self.p_idx[:0], self.p_t[:0], self.p_values[:0]
         self.fed = max(self.fed, a + new.shape[0])
-        if new.shape[0]:
-            self.newest = (a + new.shape[0] - 1, new[-1:], gnew[-1:])
-        rows, grows = self.rows, self.grows
-        i, row, grow = self.newest
-        if i >= first and i % step:  # the newest row always shows
-            rows, grows = np.concatenate([rows, row]), np.concatenate([grows, grow])
-        return rows, grows
+        idx = np.concatenate([self.p_idx, np.arange(a, a + new.shape[0])])
+        t = np.concatenate([self.p_t, new[:, 0]])
+        values = np.concatenate([self.p_values, np.hstack([new[:, self.main_cols], gnew[:, self.ghost_cols]])])
+        keep = idx >= first
+        idx, t, values = idx[keep], t[keep], values[keep]
+        done = idx < (self.fed // width) * width  # rows of buckets that are complete
+        ids, bt, bv = minmax_buckets(idx[done], t[done], values[done], width)
+        old = self.ids >= first // width
+        self.ids = np.concatenate([self.ids[old], ids])
+        self.t = np.concatenate([self.t[np.repeat(old, 2)], bt])
+        self.values = np.concatenate([self.values[np.repeat(old, 2)], bv])
+        self.p_idx, self.p_t, self.p_values = idx[~done], t[~done], values[~done]
+        _, pt, pv = minmax_buckets(self.p_idx, self.p_t, self.p_values, width)
+        tt, vv = np.concatenate([self.t, pt]), np.concatenate([self.values, pv])
+        k = len(self.main_cols)
+        return tt, vv[:, :k], vv[:, k:]
 
 
 class Plots:
@@ -123,44 +168,47 @@ class Plots:
             for title, series, _ in PLOTS
         ]
         self.readout = gui.add_markdown("")
-        self._ghosts: tuple[str, ...] = ()
+        self._ghosts = {i: () for i in GHOST_SERIES}  # plot -> the ghost lanes its series show
 
     def update(
         self,
-        rows: np.ndarray,
+        t: np.ndarray,
+        main: np.ndarray,
+        ghost: np.ndarray,
         p,
-        ghost_series: dict[str, dict[str, np.ndarray]] | None = None,
+        active: tuple[str, ...] = (),
         colors: dict[str, str] | None = None,
         names: dict[str, str] | None = None,
+        which: tuple[int, ...] = (0, 1, 2, 3),
     ) -> None:
-        """rows: the window to show, decimated to <= MAX_POINTS (finite, oldest first); ghost_series: per ghost
-        lane, its GHOST_PLOTTED signals at the same steps."""
-        if rows.shape[0] == 0:
+        """Plots ``which`` from a PlotWindow's buckets: t (n,), main (n, len(MAIN)), ghost (n, len(GHOST_COLS));
+        the ``active`` ghost lanes get their dashed series. Points where a main signal is not finite are left out."""
+        ok = np.isfinite(main).all(axis=1)
+        if not ok.all():
+            t, main, ghost = t[ok], main[ok], ghost[ok]
+        if t.shape[0] == 0:
             return
-        r = rows
-        t = r[:, _C["t"]]
-        ghost_series = {g: v for g, v in (ghost_series or {}).items() if v[GHOST_PLOTTED[0]].shape[0] == r.shape[0]}
-        ghosts = tuple(ghost_series)
-        relabel = ghosts != self._ghosts
-        for i, (h, (_, series, cols)) in enumerate(zip(self.handles, PLOTS)):
-            ys = [np.asarray(c, dtype=np.float64) for c in cols(r, p)]
+        c = {k: main[:, i] for i, k in enumerate(MAIN)}
+        for i in which:
+            h, (_, series, cols) = self.handles[i], PLOTS[i]
+            ys = list(cols(c, p))
             extra = GHOST_SERIES.get(i)
             if extra is not None:
                 sig, label = extra
                 gain = 1.0 / p.k_p if sig == "xsd_dot" else 1.0
-                for g in ghosts:
-                    ys.append(_filled(gain * ghost_series[g][sig]))
-                if relabel:
+                for g in active:
+                    ys.append(_filled(gain * ghost[:, GHOST_COLS.index(GHOST_SLOT[g] + GHOST_INDEX[sig])]))
+                if self._ghosts.get(i) != active:
                     h.series = (
                         uplot.Series(label="t [s]"),
                         *series,
                         *(
                             _series(f"{label} {(names or {}).get(g, g)}", (colors or {}).get(g, _GREY), (4.0, 3.0))
-                            for g in ghosts
+                            for g in active
                         ),
                     )
-            h.data = (t, *ys)
-        self._ghosts = ghosts
+                    self._ghosts[i] = active
+            set_plot_data(h, (t, *ys))
 
     def set_readout(self, rmse, stats: dict) -> None:
         """rmse: the main lane's running score (``compare.LaneScore``: .velocity, .force)."""

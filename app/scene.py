@@ -11,12 +11,14 @@ import viser
 
 from wvc_sim.signals import INDEX
 
-from .geometry import GAIN, tissue_block, tool_mesh
+from .geometry import GAIN, tissue_parts, tool_mesh
 
 Y_MASTER, Y_SLAVE = -0.55, 0.55
 Z_HANDLE = 0.12  # master handle height at x_m = 0
 Z_FWD, Z_BACK = 0.52, 0.36  # the two channel lanes
-N_DOTS = 40
+N_DOTS = 24  # per lane
+TISSUE_DEPTH = 0.22
+MIN_DENT = 1e-4  # display m: the dent's z scale never reaches 0 (a singular scale has no normals)
 GHOST_DY = (-0.2, -0.14, -0.08, 0.09, 0.15, 0.21, -0.26)  # ghost tools across the tissue (main tool at 0)
 PEAK_DECAY = 0.997  # per frame: the dots' scale forgets an old peak in a few seconds
 ARROW_PER_N = 0.12  # display metres per newton, clamped at ARROW_MAX
@@ -75,10 +77,15 @@ class Scene:
         self.tool = sc.add_frame("/slave/tool", show_axes=False, position=(0, Y_SLAVE, 0.0))
         sc.add_cylinder("/slave/tool/shaft", radius=0.012, height=0.55, color=(190, 195, 205), position=(0, 0, 0.305))
         sc.add_icosphere("/slave/tool/tip", radius=0.02, color=(120, 125, 135), position=(0, 0, 0.02))
-        self._verts, faces, self._profile = tissue_block()
-        self._n_top = self._profile.shape[0]
+        # Tissue: a body scaled to the block's height and a dent sheet scaled by the indentation (geometry sent
+        # once; a frame sends their poses and scales).
+        body, body_faces, dent, dent_faces = tissue_parts()
+        rest = tuple(int(c) for c in _TISSUE)
         self.tissue = sc.add_mesh_simple(
-            "/slave/tissue", self._verts, faces, color=tuple(int(c) for c in _TISSUE), position=(0, Y_SLAVE, 0.0)
+            "/slave/tissue", body, body_faces, color=rest, scale=(1.0, 1.0, TISSUE_DEPTH), position=(0, Y_SLAVE, 0.0)
+        )
+        self.dent = sc.add_mesh_simple(
+            "/slave/tissue_top", dent, dent_faces, color=rest, scale=(1.0, 1.0, MIN_DENT), position=(0, Y_SLAVE, 0.0)
         )
         sc.add_label("/slave/label", "slave tool + tissue", position=(0, Y_SLAVE, -0.32), anchor="top-center")
         # Channel: two lanes of dots; a dot's place along the line is how long ago its value was sent.
@@ -89,10 +96,9 @@ class Scene:
         self._fwd_pts = np.stack([np.zeros(N_DOTS), ys, np.full(N_DOTS, Z_FWD)], 1).astype(np.float32)
         self._back_pts = np.stack([np.zeros(N_DOTS), ys[::-1], np.full(N_DOTS, Z_BACK)], 1).astype(np.float32)
         grey = np.full((N_DOTS, 3), 200, np.uint8)
-        self.fwd = sc.add_point_cloud("/channel/forward", self._fwd_pts, grey, point_size=0.016, point_shape="circle")
-        self.back = sc.add_point_cloud(
-            "/channel/backward", self._back_pts, grey, point_size=0.016, point_shape="circle"
-        )
+        dots = dict(point_size=0.02, point_shape="circle", precision="float16")
+        self.fwd = sc.add_point_cloud("/channel/forward", self._fwd_pts, grey, **dots)
+        self.back = sc.add_point_cloud("/channel/backward", self._back_pts, grey, **dots)
         self.fwd_label = sc.add_label("/channel/fwd_label", "", position=(0, 0, Z_FWD + 0.09), anchor="bottom-center")
         self.back_label = sc.add_label("/channel/back_label", "", position=(0, 0, Z_BACK - 0.09), anchor="top-center")
         # Force arrows: f_s on the tool tip, f'_md on the master handle (up = pushing back at the operator).
@@ -190,12 +196,15 @@ class Scene:
             self.gizmo.position = (0.0, Y_MASTER - 0.13, self.hand_z(show_gizmo_at))
         # Tissue: rest surface at -GAIN*surface; the tip indents it (bonded contact also pulls it up).
         indent = x_s - surface if p.contact == "bonded" else max(0.0, x_s - surface)
-        v = self._verts.copy()
-        v[: self._n_top, 2] = -GAIN * surface - GAIN * indent * self._profile
-        v[self._n_top :, 2] = min(-GAIN * surface, 0.0) - 0.22
-        self.tissue.vertices = v
+        top = -GAIN * surface
+        self.tissue.position = self.dent.position = (0.0, Y_SLAVE, top)
+        self.tissue.scale = (1.0, 1.0, top - (min(top, 0.0) - TISSUE_DEPTH))
+        dent = GAIN * indent
+        self.dent.scale = (1.0, 1.0, dent if abs(dent) > MIN_DENT else MIN_DENT)
         s = min(abs(f_s) / 3.0, 1.0)
-        self.tissue.color = tuple(int(c) for c in _TISSUE + s * ((_PRESS if f_s >= 0 else _PULL) - _TISSUE))
+        self.tissue.color = self.dent.color = tuple(
+            int(c) for c in _TISSUE + s * ((_PRESS if f_s >= 0 else _PULL) - _TISSUE)
+        )
         self.arrow_s.points = _arrow(np.array([0.0, Y_SLAVE + 0.05, z_tip]), f_s)
         self.arrow_m.points = _arrow(np.array([0.0, Y_MASTER + 0.06, z_m + 0.03]), fp_md)
         self._update_channel(p, history)

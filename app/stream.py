@@ -1,0 +1,206 @@
+"""The stream to each viewer: per-client lag measured with websocket pings, frames skipped for a client that lags.
+
+viser sends every client the shared state from one persistent broadcast buffer, which keeps only the newest
+message per entity and property (older ones are dropped as they are replaced). Each connection walks that buffer
+with its own cursor and sends what it finds in windows; a send waits only on the kernel's socket buffers, which
+on a slow link hold many seconds of frames. Here each connection's walk is *gated*: after every websocket frame
+the server sends a ping, and the next broadcast window is only taken from the buffer while the unanswered bytes
+stay under ``MAX_IN_FLIGHT`` and the oldest unanswered ping is younger than ``MAX_LAG_S``. While a client is
+held, the publisher's frames replace each other in the buffer, so when its pongs come back it gets the newest
+state in one window: fewer frames, never a backlog. Its lag stays near ``MAX_IN_FLIGHT`` / link rate, and what
+the server holds for it is at most that plus one window. Other clients and the sim do not wait on it.
+
+The hook: ``install()`` wraps viser 1.1.1's per-connection producer (``viser.infra._infra._message_producer``,
+called once for the client's own buffer and once for the broadcast buffer) and hands it a websocket whose
+``send`` counts bytes and pings, and a broadcast buffer whose window generator waits at the gate. It wraps
+whatever producer is installed, so another wrapper (e.g. a server guard) can chain with it in either order.
+A client that stops reading altogether stays held (dropping it is the server guard's job).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import dataclasses
+import time
+import weakref
+from collections.abc import Iterator
+
+import numpy as np
+import viser
+from viser.infra import _infra
+
+MAX_IN_FLIGHT = 48_000
+"""Bytes sent to a client and not yet acknowledged by a pong, beyond which its next window waits."""
+MAX_LAG_S = 0.25
+"""Age of the oldest unanswered ping beyond which a client's next window waits."""
+WAIT_POLL_S = 0.1
+"""A held window rechecks the connection's end this often."""
+
+
+@dataclasses.dataclass
+class ClientStream:
+    """What one connection was sent and how far behind it is (updated on viser's event loop thread)."""
+
+    client_id: int
+    windows: int = 0
+    bytes_sent: int = 0
+    held: int = 0  # broadcast windows that had to wait at the gate
+    frames_skipped: int = 0  # publisher frames that replaced each other in the buffer while the client was held
+    lag_s: float = 0.0  # the newest pong's round trip: send of a frame -> its pong
+    lag_max_s: float = 0.0
+    _pending: collections.deque = dataclasses.field(default_factory=collections.deque)  # (bytes, pong, sent at)
+
+    def in_flight(self) -> tuple[int, float]:
+        """(unacknowledged bytes, age of the oldest unanswered ping in s), dropping answered pings."""
+        now = time.monotonic()
+        while self._pending and self._pending[0][1].done():
+            fut = self._pending.popleft()[1]
+            if not fut.cancelled() and fut.exception() is None:
+                self.lag_s = fut.result()  # websockets: ping sent -> pong received, s
+                self.lag_max_s = max(self.lag_max_s, self.lag_s)
+        if not self._pending:
+            return 0, 0.0
+        return sum(n for n, _, _ in self._pending), now - self._pending[0][2]
+
+    def open(self) -> bool:
+        n, age = self.in_flight()
+        return n == 0 or (n < MAX_IN_FLIGHT and age < MAX_LAG_S)
+
+    @property
+    def queued(self) -> int:
+        """Bytes the server has sent this client that it has not acknowledged yet."""
+        return self.in_flight()[0]
+
+
+class _CountingSocket:
+    """The connection as the producer sees it: each ``send`` is counted and followed by a ping."""
+
+    def __init__(self, ws, stats: ClientStream):
+        self._ws, self._stats = ws, stats
+
+    async def send(self, data) -> None:
+        await self._ws.send(data)
+        s = self._stats
+        s.windows += 1
+        s.bytes_sent += len(data)
+        pong = await self._ws.ping()
+        s._pending.append((len(data), pong, time.monotonic()))
+
+    def __getattr__(self, name):
+        return getattr(self._ws, name)
+
+
+class _GatedBuffer:
+    """The broadcast buffer as the producer sees it: its windows are taken only while the client keeps up."""
+
+    def __init__(self, buffer, stats: ClientStream, stream: Stream):
+        self._buffer, self._stats, self._stream = buffer, stats, stream
+
+    @property
+    def done(self) -> bool:
+        return self._buffer.done
+
+    def window_generator(self, client_id, backlog_done_message=None):
+        return self._gated(self._buffer.window_generator(client_id, backlog_done_message=backlog_done_message))
+
+    async def _gated(self, inner):
+        s = self._stats
+        try:
+            while not self._buffer.done:
+                if not s.open():
+                    s.held += 1
+                    frame0 = self._stream.frames
+                    while not s.open() and not self._buffer.done:
+                        await asyncio.wait([s._pending[0][1]], timeout=WAIT_POLL_S)
+                    s.frames_skipped += max(0, self._stream.frames - frame0 - 1)
+                try:
+                    window = await inner.__anext__()
+                except StopAsyncIteration:
+                    return
+                yield window
+        finally:
+            await inner.aclose()
+
+
+class Stream:
+    """Per-client gates and counters for one viser server; ``frame()`` wraps one publisher frame."""
+
+    def __init__(self, server: viser.ViserServer):
+        self.server = server
+        self.clients: dict[int, ClientStream] = {}
+        self.frames = 0
+        install()
+        _STREAMS[id(server._websock_server)] = self
+
+    @contextlib.contextmanager
+    def frame(self) -> Iterator[None]:
+        """One publisher frame: its updates land together (``server.atomic()``), and it is counted."""
+        with self.server.atomic():
+            yield
+        self.frames += 1
+
+    def _producer_args(self, websocket, buffer, client_id):
+        stats = self.clients.get(client_id)
+        if stats is None:
+            stats = self.clients[client_id] = ClientStream(client_id)
+        sock = _CountingSocket(websocket, stats)
+        if buffer is self.server._websock_server._broadcast_buffer:
+            buffer = _GatedBuffer(buffer, stats, self)
+        return sock, buffer
+
+    def summary(self) -> dict[int, dict]:
+        return {
+            cid: {
+                "windows": s.windows,
+                "bytes_sent": s.bytes_sent,
+                "held": s.held,
+                "frames_skipped": s.frames_skipped,
+                "lag_ms": round(1e3 * s.lag_s, 1),
+                "lag_max_ms": round(1e3 * s.lag_max_s, 1),
+            }
+            for cid, s in self.clients.items()
+        }
+
+
+_STREAMS: weakref.WeakValueDictionary[int, Stream] = weakref.WeakValueDictionary()
+_INSTALLED = False
+
+
+def install() -> None:
+    """Wrap viser's per-connection producer once per process (servers without a Stream pass through)."""
+    global _INSTALLED
+    if _INSTALLED:
+        return
+    inner = _infra._message_producer
+
+    async def producer(websocket, buffer, client_id, backlog_done_message=None):
+        stream = next((s for s in list(_STREAMS.values()) if _serves(s, buffer, client_id)), None)
+        if stream is None:
+            return await inner(websocket, buffer, client_id, backlog_done_message)
+        sock, buf = stream._producer_args(websocket, buffer, client_id)
+        try:
+            return await inner(sock, buf, client_id, backlog_done_message)
+        finally:
+            if buf is not buffer:  # the broadcast producer ends with the connection
+                stream.clients.pop(client_id, None)
+
+    _infra._message_producer = producer
+    _INSTALLED = True
+
+
+def _serves(stream: Stream, buffer, client_id) -> bool:
+    ws = stream.server._websock_server
+    if buffer is ws._broadcast_buffer:
+        return True
+    state = ws._client_state_from_id.get(client_id)
+    return state is not None and state.message_buffer is buffer
+
+
+def set_plot_data(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...]) -> None:
+    """``handle.data = data`` as float32 on the wire (viser's setter casts to float64, twice the bytes): the
+    page builds its arrays from the dtype it is sent, and uPlot reads any typed array."""
+    data = tuple(np.ascontiguousarray(a, dtype=np.float32) for a in data)
+    handle._impl.props.data = data  # what a late joiner is sent comes from the buffer, not from here
+    handle._queue_update("data", data)
