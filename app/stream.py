@@ -46,8 +46,10 @@ class ClientStream:
     client_id: int
     windows: int = 0
     bytes_sent: int = 0
+    max_window: int = 0  # bytes of the largest websocket frame sent
     held: int = 0  # broadcast windows that had to wait at the gate
     frames_skipped: int = 0  # publisher frames that replaced each other in the buffer while the client was held
+    held_since: int | None = None  # the publisher's frame count when the current hold began
     lag_s: float = 0.0  # the newest pong's round trip: send of a frame -> its pong
     lag_max_s: float = 0.0
     _pending: collections.deque = dataclasses.field(default_factory=collections.deque)  # (bytes, pong, sent at)
@@ -70,8 +72,8 @@ class ClientStream:
 
     @property
     def queued(self) -> int:
-        """Bytes the server has sent this client that it has not acknowledged yet."""
-        return self.in_flight()[0]
+        """Bytes the server has sent this client that it has not acknowledged yet (safe from any thread)."""
+        return sum(n for n, fut, _ in list(self._pending) if not fut.done())
 
 
 class _CountingSocket:
@@ -85,6 +87,7 @@ class _CountingSocket:
         s = self._stats
         s.windows += 1
         s.bytes_sent += len(data)
+        s.max_window = max(s.max_window, len(data))
         pong = await self._ws.ping()
         s._pending.append((len(data), pong, time.monotonic()))
 
@@ -111,10 +114,11 @@ class _GatedBuffer:
             while not self._buffer.done:
                 if not s.open():
                     s.held += 1
-                    frame0 = self._stream.frames
+                    s.held_since = self._stream.frames
                     while not s.open() and not self._buffer.done:
                         await asyncio.wait([s._pending[0][1]], timeout=WAIT_POLL_S)
-                    s.frames_skipped += max(0, self._stream.frames - frame0 - 1)
+                    s.frames_skipped += self._stream.skipped_since(s.held_since)
+                    s.held_since = None
                 try:
                     window = await inner.__anext__()
                 except StopAsyncIteration:
@@ -141,6 +145,15 @@ class Stream:
             yield
         self.frames += 1
 
+    def skipped_since(self, frame: int) -> int:
+        """Frames a client held since ``frame`` did not get (the newest one it gets when released)."""
+        return max(0, self.frames - frame - 1)
+
+    def skipped(self, client_id: int) -> int:
+        """Frames skipped for a client so far, its current hold included."""
+        s = self.clients[client_id]
+        return s.frames_skipped + (0 if s.held_since is None else self.skipped_since(s.held_since))
+
     def _producer_args(self, websocket, buffer, client_id):
         stats = self.clients.get(client_id)
         if stats is None:
@@ -156,7 +169,8 @@ class Stream:
                 "windows": s.windows,
                 "bytes_sent": s.bytes_sent,
                 "held": s.held,
-                "frames_skipped": s.frames_skipped,
+                "frames_skipped": self.skipped(cid),
+                "queued_bytes": s.queued,
                 "lag_ms": round(1e3 * s.lag_s, 1),
                 "lag_max_ms": round(1e3 * s.lag_max_s, 1),
             }

@@ -93,8 +93,8 @@ class RawViewer:
 
 
 class StalledViewer:
-    """A client that completes the websocket handshake, sends its camera, then never reads again (a tiny receive
-    buffer, so the kernel holds little for it)."""
+    """A client over a plain socket: the websocket handshake, its camera, then it reads nothing (a tiny receive
+    buffer, so the kernel holds little for it) unless ``read_slowly`` runs it as a viewer on a slow link."""
 
     def __init__(self, port: int):
         self.sock = socket.socket()
@@ -114,12 +114,58 @@ class StalledViewer:
                 raise ConnectionError("handshake refused")
             head += chunk
         assert head.startswith(b"HTTP/1.1 101"), head[:100]
-        payload = msgspec.msgpack.encode(CAMERA)
-        mask = b"\x00\x00\x00\x00"  # a client frame must be masked; a zero mask leaves the payload as is
-        self.sock.sendall(bytes([0x82, 0x80 | 126]) + len(payload).to_bytes(2, "big") + mask + payload)
+        self._send(0x2, msgspec.msgpack.encode(CAMERA))
+        self.lags: list[float] = []  # per frame read: now - the server's timestampSec (same process, same clock)
+        self.bytes = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _send(self, opcode: int, payload: bytes) -> None:
+        """A client frame: masked, with a zero mask (the payload goes as it is)."""
+        n = len(payload)
+        size = bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + n.to_bytes(2, "big")
+        self.sock.sendall(bytes([0x80 | opcode]) + size + b"\x00\x00\x00\x00" + payload)
+
+    def read_slowly(self, bytes_per_s: float) -> None:
+        """From now on read at most ``bytes_per_s`` (in 20 ms slices), answer pings, note each frame's lag."""
+        self._thread = threading.Thread(target=self._run, args=(bytes_per_s,), daemon=True)
+        self._thread.start()
+
+    def _run(self, bytes_per_s: float) -> None:
+        buf = b""
+        slice_s = 0.02
+        t_next = time.perf_counter()
+        try:
+            while not self._stop.is_set():
+                buf += self.sock.recv(max(1, int(bytes_per_s * slice_s)))
+                while len(buf) >= 2:
+                    n, off = buf[1] & 0x7F, 2
+                    if n == 126:
+                        n, off = int.from_bytes(buf[2:4], "big"), 4
+                    elif n == 127:
+                        n, off = int.from_bytes(buf[2:10], "big"), 10
+                    if len(buf) < off + n:
+                        break
+                    opcode, payload, buf = buf[0] & 0x0F, buf[off : off + n], buf[off + n :]
+                    self.bytes += off + n
+                    if opcode == 0x9:
+                        self._send(0xA, payload)
+                    elif opcode == 0x2:
+                        n_comp = int.from_bytes(payload[8:16], "little")
+                        inner = zstandard.ZstdDecompressor().decompress(
+                            payload[16 : 16 + n_comp], max_output_size=int.from_bytes(payload[:8], "little")
+                        )
+                        self.lags.append(time.perf_counter() - msgspec.msgpack.decode(inner)["timestampSec"])
+                t_next += slice_s
+                time.sleep(max(0.0, t_next - time.perf_counter()))
+        except OSError:
+            pass
 
     def close(self) -> None:
+        self._stop.set()
         self.sock.close()
+        if self._thread is not None:
+            self._thread.join(10)
 
 
 def wait_for(cond, timeout: float = 20.0, poll: float = 0.01) -> bool:

@@ -1,0 +1,91 @@
+"""The stream to each viewer (wvc_demo.stream), counted at the websocket: the bytes a default session sends a
+client per second of sim stay under the budget, and a client that stops reading gets frames skipped while what
+the server holds for it stays bounded. Counts of bytes and frames only; no wall-clock figure is asserted."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from tests.browser import running_demo
+from tests.viewers import RawViewer, StalledViewer, wait_for
+from wvc_demo.main import FRAME_HZ, WINDOW_S, Demo
+from wvc_demo.stream import MAX_IN_FLIGHT
+
+pytestmark = pytest.mark.slow
+BUDGET = 300e3
+"""Bytes per second of sim a viewer may be sent at the default settings (issue: <= 300 kB/s)."""
+
+
+def _delivered(demo: Demo, viewer: RawViewer, cid: int) -> bool:
+    """Every message pushed so far went out in a window to ``cid``, and the viewer read all that was sent."""
+    buf = demo.server._websock_server._broadcast_buffer
+    sent = demo.stream.clients[cid].bytes_sent
+    return buf.generator_cursors.get(cid, -1) >= buf.message_counter - 1 and viewer.counts()[1] == sent
+
+
+def test_bytes_per_second_of_sim_at_the_defaults_stay_under_the_budget(tmp_path):
+    """90 frames (3 s of sim at 1x) with a full 10 s plot window, each frame delivered before the next is made
+    (so none is merged into another and under-counted)."""
+    demo = Demo(port=0, recordings_dir=str(tmp_path), rate=10.0)  # fill the plot window quickly, then 1x
+    demo.start()
+    viewer = None
+    try:
+        n_full = round(WINDOW_S / demo.runner.snapshot.params.dt)
+        assert wait_for(lambda: demo.runner.snapshot.ring_count - demo.runner.snapshot.epoch_start > n_full, 60)
+        demo.runner.set_rate(1.0)
+        viewer = RawViewer(demo.port, decode=True)
+        assert wait_for(lambda: len(demo.stream.clients) == 1)
+        cid = next(iter(demo.stream.clients))
+        demo.frame()  # the first frame after connecting: the backlog and the whole plot window
+        assert wait_for(lambda: _delivered(demo, viewer, cid))
+        _, b0 = viewer.counts()
+        kinds0 = dict(viewer.by_type)
+        n = 90
+        t0 = time.perf_counter()
+        for k in range(n):
+            demo.frame()
+            assert wait_for(lambda: _delivered(demo, viewer, cid))
+            time.sleep(max(0.0, t0 + (k + 1) / FRAME_HZ - time.perf_counter()))
+        per_s = (viewer.counts()[1] - b0) * FRAME_HZ / n
+        kinds = {k: (v - kinds0.get(k, 0)) * FRAME_HZ / n for k, v in viewer.by_type.items()}
+        print(
+            f"\n[stream] {per_s / 1e3:.1f} kB/s per viewer: "
+            + ", ".join(f"{k} {v / 1e3:.1f}" for k, v in kinds.items() if v)
+        )
+        assert demo.stream.clients[cid].held == 0  # a reading client on loopback was never held back
+        assert per_s <= BUDGET
+        assert kinds["GuiUpdateMessage.data"] > 0 and kinds["SceneNodeUpdateMessage.points"] > 0  # plots, waves
+        assert kinds["SetPositionMessage"] > 0  # the tool and the master move
+    finally:
+        if viewer is not None:
+            viewer.close()
+        demo.close()
+
+
+def test_a_client_that_stops_reading_gets_frames_skipped_and_a_bounded_queue(tmp_path):
+    with running_demo(str(tmp_path)) as demo:
+        stalled = StalledViewer(demo.port)
+        reader = None
+        try:
+            assert wait_for(lambda: len(demo.stream.clients) == 1)
+            sid = next(iter(demo.stream.clients))
+            reader = RawViewer(demo.port)
+            assert wait_for(lambda: len(demo.stream.clients) == 2)
+            s = demo.stream.clients[sid]
+            f0 = demo.stream.frames
+            assert wait_for(lambda: demo.stream.frames >= f0 + 30 and s.held_since is not None, 30)
+            windows, sent = s.windows, s.bytes_sent
+            f1, (r1, _) = demo.stream.frames, reader.counts()
+            assert wait_for(lambda: demo.stream.frames >= f1 + 90, 30)
+            assert (s.windows, s.bytes_sent) == (windows, sent)  # no frame went to it ...
+            assert demo.stream.skipped(sid) >= 90  # ... all were skipped
+            assert s.queued <= MAX_IN_FLIGHT + s.max_window  # what it holds unacknowledged, bounded
+            transport = demo.server._websock_server._live_connections[sid].transport
+            assert transport.get_write_buffer_size() <= s.queued
+            assert reader.counts()[0] - r1 >= 45  # the other viewer kept getting frames
+        finally:
+            stalled.close()
+            if reader is not None:
+                reader.close()
