@@ -11,7 +11,7 @@ import viser
 
 from wvc_sim.signals import INDEX
 
-from .geometry import GAIN, tissue_parts, tool_mesh
+from .geometry import GAIN, dot_mesh, tissue_parts, tool_mesh
 
 Y_MASTER, Y_SLAVE = -0.55, 0.55
 Z_HANDLE = 0.12  # master handle height at x_m = 0
@@ -20,7 +20,7 @@ N_DOTS = 24  # per lane
 TISSUE_DEPTH = 0.22
 MIN_DENT = 1e-4  # display m: the dent's z scale never reaches 0 (a singular scale has no normals)
 GHOST_DY = (-0.2, -0.14, -0.08, 0.09, 0.15, 0.21, -0.26)  # ghost tools across the tissue (main tool at 0)
-PEAK_DECAY = 0.997  # per frame: the dots' scale forgets an old peak in a few seconds
+PEAK_DECAY = 0.997  # per frame of sim: the dots' scale forgets an old peak in a few seconds
 ARROW_PER_N = 0.12  # display metres per newton, clamped at ARROW_MAX
 ARROW_MAX = 0.4
 _I = {k: INDEX[k] for k in ("x_m", "x_s", "xm_dot", "f_s", "fp_md")}
@@ -55,6 +55,9 @@ class Scene:
         server.initial_camera.look_at = (0.0, 0.02, 0.1)
         server.initial_camera.up = (0.0, 0.0, 1.0)
         sc.set_up_direction("+z")
+        # No shadow maps: each would be one more pass of every render, and the page renders each frame that
+        # moves something (in software, on a laptop without a GPU driver): docs/live-page.md.
+        sc.configure_default_lights(enabled=True, cast_shadow=False)
         sc.add_grid("/floor", width=2.4, height=1.2, cell_size=0.1, position=(0.0, 0.0, -0.26))
         # Master console: base, rail, the handle (actual x_m) and a draggable hand target (hand_x).
         sc.add_box("/master/base", color=(70, 75, 85), dimensions=(0.22, 0.22, 0.04), position=(0, Y_MASTER, -0.24))
@@ -95,10 +98,19 @@ class Scene:
         ys = Y_MASTER + 0.1 + self._frac * (Y_SLAVE - Y_MASTER - 0.2)
         self._fwd_pts = np.stack([np.zeros(N_DOTS), ys, np.full(N_DOTS, Z_FWD)], 1).astype(np.float32)
         self._back_pts = np.stack([np.zeros(N_DOTS), ys[::-1], np.full(N_DOTS, Z_BACK)], 1).astype(np.float32)
-        grey = np.full((N_DOTS, 3), 200, np.uint8)
-        dots = dict(point_size=0.02, point_shape="circle", precision="float16")
-        self.fwd = sc.add_point_cloud("/channel/forward", self._fwd_pts, grey, **dots)
-        self.back = sc.add_point_cloud("/channel/backward", self._back_pts, grey, **dots)
+        # Both lanes' dots: instances of one small sphere, moved and coloured per instance (a point cloud's
+        # material is rebuilt, shaders and all, whenever its colours change).
+        self._dot_pts = np.concatenate([self._fwd_pts, self._back_pts])
+        self.dots = sc.add_batched_meshes_simple(
+            "/channel/dots",
+            *dot_mesh(),
+            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (2 * N_DOTS, 1)),
+            batched_positions=self._dot_pts,
+            batched_colors=np.full((2 * N_DOTS, 3), 200, np.uint8),
+            lod="off",
+            cast_shadow=False,
+            receive_shadow=False,
+        )
         self.fwd_label = sc.add_label("/channel/fwd_label", "", position=(0, 0, Z_FWD + 0.09), anchor="bottom-center")
         self.back_label = sc.add_label("/channel/back_label", "", position=(0, 0, Z_BACK - 0.09), anchor="top-center")
         # Force arrows: f_s on the tool tip, f'_md on the master handle (up = pushing back at the operator).
@@ -120,6 +132,7 @@ class Scene:
         )
         self._label_key: tuple | None = None
         self._peak = [1e-6, 1e-6]
+        self._peak_t = None  # sim time of the row the dots last showed (paused: nothing moves, nothing decays)
         self.ghost_labels: dict[str, viser.LabelHandle] = {}
         self._ghost_shown: dict[str, bool] = {}
 
@@ -212,19 +225,22 @@ class Scene:
     def _update_channel(self, p, history: np.ndarray) -> None:
         """Dot i of a lane shows the value sent frac_i * delay ago: forward k_p*xm_dot, backward f_s."""
         n = history.shape[0]
-        for i, (cloud, base, z0, col, gain, n_delay) in enumerate(
-            (
-                (self.fwd, self._fwd_pts, Z_FWD, _I["xm_dot"], p.k_p, p.n_fwd),
-                (self.back, self._back_pts, Z_BACK, _I["f_s"], 1.0, p.n_back),
-            )
+        t = float(history[-1, 0])
+        decay = PEAK_DECAY if t != self._peak_t else 1.0
+        self._peak_t = t
+        pts = self._dot_pts.copy()
+        colors = np.empty((2 * N_DOTS, 3), np.uint8)
+        for i, (z0, col, gain, n_delay) in enumerate(
+            ((Z_FWD, _I["xm_dot"], p.k_p, p.n_fwd), (Z_BACK, _I["f_s"], 1.0, p.n_back))
         ):
             lag = np.minimum((self._frac * n_delay).astype(int), n - 1)
             values = gain * history[n - 1 - lag, col]
-            self._peak[i] = scale = max(float(np.abs(values).max()), self._peak[i] * PEAK_DECAY, 1e-6)
-            pts = base.copy()
-            pts[:, 2] = z0 + 0.06 * values / scale
-            cloud.points = pts
-            cloud.colors = _diverging(values, scale)
+            self._peak[i] = scale = max(float(np.abs(values).max()), self._peak[i] * decay, 1e-6)
+            lane = slice(i * N_DOTS, (i + 1) * N_DOTS)
+            pts[lane, 2] = z0 + 0.06 * values / scale
+            colors[lane] = _diverging(values, scale)
+        self.dots.batched_positions = pts
+        self.dots.batched_colors = colors
         key = (p.n_fwd, p.n_back, p.dt)  # text re-layout is costly in the browser: only on a new delay
         if key != self._label_key:
             self.fwd_label.text = f"velocity k_p·ẋm in flight →  (T = {p.n_fwd * p.dt * 1e3:.0f} ms)"

@@ -216,5 +216,8 @@ def set_plot_data(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...]) ->
     """``handle.data = data`` as float32 on the wire (viser's setter casts to float64, twice the bytes): the
     page builds its arrays from the dtype it is sent, and uPlot reads any typed array."""
     data = tuple(np.ascontiguousarray(a, dtype=np.float32) for a in data)
+    old = handle._impl.props.data
+    if len(old) == len(data) and all(a.dtype == b.dtype and np.array_equal(a, b) for a, b in zip(old, data)):
+        return  # unchanged (paused): nothing to send
     handle._impl.props.data = data  # what a late joiner is sent comes from the buffer, not from here
     handle._queue_update("data", data)

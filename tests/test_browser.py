@@ -161,3 +161,30 @@ def test_ghost_checkboxes_add_side_by_side_lanes(page, demo):
     by_id(page, boxes["tdpa"]).click()
     assert wait_for(lambda: demo.runner.snapshot.ghosts == (), 10.0)
     assert advancing(demo)
+
+
+def test_page_shows_the_moving_tool_the_four_plots_and_the_live_indicators(page, demo):
+    """What the bounded stream must still show: the tool's pose as the page applies it, the tissue's dent, four
+    uPlots fed float32 min/max buckets whose window advances, and the status line's sim time."""
+    from wvc_demo.plots import BUCKETS
+
+    page.get_by_role("tab", name="Plots").click()
+    tool = "() => window.__viserMutable.nodePoseData['/slave/tool']?.position?.[2] ?? null"
+    dent = "() => window.__viserSceneTree.getState()['/slave/tissue_top']?.message?.props?.scale ?? null"
+    plots = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map((u) => ({
+        n: u.chart.data[0].length, x_end: u.chart.data[0][u.chart.data[0].length - 1],
+        f32: u.chart.data.every((a) => a instanceof Float32Array), series: u.chart.data.length,
+        created: u.createCount}))"""
+    status = "() => document.body.textContent.match(/t = ([0-9.]+) s/)?.[1] ?? null"
+    assert wait_for(lambda: page.evaluate(tool) is not None and len(page.evaluate(plots)) == 4, 10.0)
+    z0, p0, s0 = page.evaluate(tool), page.evaluate(plots), page.evaluate(status)
+    zs = {z0}
+    assert wait_for(lambda: zs.add(page.evaluate(tool)) or len(zs) >= 5, 10.0), "the tool does not move"
+    assert page.evaluate(dent) is not None
+    assert wait_for(lambda: all(b["x_end"] > a["x_end"] for a, b in zip(p0, page.evaluate(plots))), 10.0)
+    p1 = page.evaluate(plots)
+    assert [p["series"] for p in p1] == [4, 3, 3, 3]
+    for p in p1:
+        assert p["f32"] and 2 <= p["n"] <= 2 * (BUCKETS + 1)
+    assert [p["created"] for p in p1] == [p["created"] for p in p0]  # data pushed, charts not rebuilt
+    assert wait_for(lambda: page.evaluate(status) != s0, 5.0), "the status line is not live"

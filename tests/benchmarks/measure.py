@@ -6,8 +6,15 @@
         k_p key press -> server -> frame -> updated text in the page
     python -m tests.benchmarks.measure ghosts [--phase S] [--pairs N]
         CPU of the live demo: one lane against all seven ghosts on
+    python -m tests.benchmarks.measure page [--phase S] [--pairs N] [--presses N]
+        the page while the sim runs and paused (fps, long tasks, websocket kB/s), and k_p key press -> indicator
+        latency against a bare viser page (one slider, one markdown) in the same run
+    python -m tests.benchmarks.measure classroom [--viewers 1,10,30] [--phase S] [--soak-min M] [--slow-kbps K]
+        ``wvc-demo`` in a subprocess with N raw websocket viewers (read and discard, in another process) and one
+        real tab: sim pacing against no viewer at all, server CPU and RSS, kB/s per viewer, the tab's fps
+        running / paused, a viewer on a slow link; the largest N held for M minutes with RSS sampled
 
-``tab`` and ``latency`` use Debian's Chromium through Playwright, as the browser tests do.
+``tab``, ``latency``, ``page`` and ``classroom`` use Debian's Chromium through Playwright, as the browser tests do.
 """
 
 from __future__ import annotations
@@ -134,6 +141,136 @@ def ghosts(phase_s: float, pairs: int) -> dict:
     }
 
 
+PAGE_COUNTERS = """() => {
+  const b = (window.__bench = {frames: 0, long: 0});
+  const tick = () => { b.frames++; requestAnimationFrame(tick); };
+  requestAnimationFrame(tick);
+  new PerformanceObserver((l) => l.getEntries().forEach((e) => (b.long += e.duration))).observe({type: "longtask"});
+}"""
+
+
+class PageMeter:
+    """requestAnimationFrame callbacks, main-thread long tasks and websocket bytes received, read over a phase
+    (waiting with page.wait_for_timeout: Playwright delivers the websocket events only inside its own calls)."""
+
+    def __init__(self, page):
+        """Before the page loads (to see its websocket); ``start`` once it is connected."""
+        self.page, self.ws_bytes = page, 0
+        page.on("websocket", lambda ws: ws.on("framereceived", self._count))
+
+    def _count(self, payload) -> None:
+        self.ws_bytes += len(payload)
+
+    def start(self) -> None:
+        self.page.evaluate(PAGE_COUNTERS)
+
+    def phase(self, seconds: float) -> dict:
+        b0, w0, t0 = self.page.evaluate("() => ({...window.__bench})"), self.ws_bytes, time.perf_counter()
+        self.page.wait_for_timeout(1e3 * seconds)
+        b1, w1, t1 = self.page.evaluate("() => ({...window.__bench})"), self.ws_bytes, time.perf_counter()
+        dt = t1 - t0
+        return {
+            "fps": round((b1["frames"] - b0["frames"]) / dt, 1),
+            "long_task_ms_per_s": round((b1["long"] - b0["long"]) / dt, 1),
+            "ws_kB_per_s": round((w1 - w0) / dt / 1e3, 1),
+        }
+
+
+def _press_latency(page, thumb, presses: int, text: str, values=(0.49, 0.5)) -> list[float]:
+    """Key presses on a focused slider thumb (left, right, ...) -> ms until the page's text shows the value."""
+    out = []
+    for i in range(presses):
+        key, value = ("ArrowLeft", values[0]) if i % 2 == 0 else ("ArrowRight", values[1])
+        thumb.focus()
+        page.wait_for_timeout(400)
+        t0 = time.perf_counter()
+        page.keyboard.press(key)
+        page.wait_for_function(f"() => document.body.textContent.includes('{text}{value:g}')", polling=10)
+        out.append(round(1e3 * (time.perf_counter() - t0), 1))
+    return out
+
+
+def _bare_server():
+    """The baseline: a bare viser page, one slider whose callback writes one markdown."""
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    slider = server.gui.add_slider("k_p", min=0.01, max=1.0, step=0.01, initial_value=0.5)
+    md = server.gui.add_markdown("bare k_p = 0.5")
+    slider.on_update(lambda e: setattr(md, "content", f"bare k_p = {slider.value:g}"))
+    return server, slider
+
+
+def _bare_latency(browser, server, slider, presses: int) -> list[float]:
+    page = browser.new_page(viewport={"width": 1400, "height": 850})
+    page.goto(f"http://127.0.0.1:{server.get_port()}/")
+    page.get_by_text("bare k_p").wait_for(timeout=60000)
+    thumb = page.locator(f'[id="{slider._impl.uuid}"]').get_by_role("slider")
+    try:
+        return _press_latency(page, thumb, presses, "bare k_p = ")
+    finally:
+        page.close()
+
+
+def _summary(xs: list[float]) -> dict:
+    return {"median": statistics.median(xs), "min": min(xs), "max": max(xs), "all": xs}
+
+
+def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
+    """One Chromium, the demo's page and a bare viser page in the same run (see the module docstring)."""
+    import psutil
+    from playwright.sync_api import sync_playwright
+
+    from tests.browser import ARGS
+    from wvc_sim.realtime import Pause, Resume
+
+    load0 = psutil.getloadavg()
+    demo, stop, th = _session()
+    bare, bare_slider = _bare_server()
+    out: dict = {"viewport": [1400, 850], "phase_s": phase_s}
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            bare_ms = _bare_latency(browser, bare, bare_slider, presses)
+            page = browser.new_page(viewport={"width": 1400, "height": 850})
+            meter = PageMeter(page)
+            page.goto(f"http://127.0.0.1:{demo.port}/")
+            page.get_by_text("Connected").wait_for(timeout=60000)
+            meter.start()
+            page.wait_for_timeout(3000)  # settle
+            phases: dict[str, list[dict]] = {"running": [], "paused": []}
+            for _ in range(pairs):
+                for label in ("running", "paused"):
+                    demo.runner.submit(Pause() if label == "paused" else Resume())
+                    page.wait_for_timeout(1000)
+                    phases[label].append(meter.phase(phase_s))
+            demo.runner.submit(Resume())
+            page.get_by_role("tab", name="Method").click()
+            thumb = by_id(page, demo.ui.k_p).get_by_role("slider")
+            demo_ms = _press_latency(page, thumb, presses, "k_p = ")
+            page.close()
+            bare_ms += _bare_latency(browser, bare, bare_slider, presses)
+            browser.close()
+        stream = demo.stream.summary()
+    finally:
+        stop.set()
+        th.join(5)
+        demo.close()
+        bare.stop()
+
+    def mean(label, key):
+        return round(statistics.mean(x[key] for x in phases[label]), 1)
+
+    for label in phases:
+        out[label] = {k: mean(label, k) for k in phases[label][0]} | {"phases": phases[label]}
+    out["fps_running_over_paused"] = round(out["running"]["fps"] / max(out["paused"]["fps"], 1e-9), 3)
+    out["latency_ms"] = {"demo": _summary(demo_ms), "bare_viser_page": _summary(bare_ms)}
+    out["latency_over_bare_ms"] = round(statistics.median(demo_ms) - statistics.median(bare_ms), 1)
+    out["stream_per_client"] = stream
+    out["load_average_1_5_15"] = [round(x, 2) for x in load0]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.benchmarks.measure", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -142,6 +279,10 @@ def main(argv: list[str] | None = None) -> int:
     g = sub.add_parser("ghosts")
     g.add_argument("--phase", type=float, default=10.0, help="seconds measured per phase")
     g.add_argument("--pairs", type=int, default=6, help="phases of each kind, alternated")
+    pg = sub.add_parser("page")
+    pg.add_argument("--phase", type=float, default=6.0, help="seconds per running / paused phase")
+    pg.add_argument("--pairs", type=int, default=2, help="running + paused phases")
+    pg.add_argument("--presses", type=int, default=6, help="key presses per page (bare page: twice, before and after)")
     args = ap.parse_args(argv)
     if args.what == "ghosts":
         print(json.dumps(ghosts(args.phase, args.pairs), indent=1))
@@ -149,7 +290,10 @@ def main(argv: list[str] | None = None) -> int:
     if CHROMIUM is None:
         print("tests.benchmarks.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
         return 2
-    result = tab(args.duration) if args.what == "tab" else latency(args.presses)
+    if args.what == "page":
+        result = page_bench(args.phase, args.pairs, args.presses)
+    else:
+        result = tab(args.duration) if args.what == "tab" else latency(args.presses)
     print(json.dumps(result, indent=1))
     return 0
 
