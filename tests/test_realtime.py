@@ -105,7 +105,12 @@ def test_commands_apply_at_step_boundaries_and_replay_exactly():
 
 
 def test_pause_holds_and_resume_does_not_burst():
-    hooks = {0.3: lambda r: r.submit(Pause()), 0.8: lambda r: r.submit(Resume())}
+    seen = {}
+    hooks = {
+        0.3: lambda r: r.submit(Pause()),
+        0.5: lambda r: seen.setdefault("paused", r.snapshot.paused),
+        0.8: lambda r: r.submit(Resume()),
+    }
     r, _fake, wakes = make(600, hooks=hooks)
     r.run()
     assert r.steps == 600 and r.overruns == 0
@@ -113,6 +118,7 @@ def test_pause_holds_and_resume_does_not_burst():
     ts = np.array([t for t, _ in wakes])
     assert np.diff(ts).max() == pytest.approx(0.5, abs=0.01)  # one gap: the pause
     assert r.stats()["lateness_max_ms"] < 6.0  # idle poll granularity, not 500 ms of debt
+    assert seen["paused"] and not r.snapshot.paused  # the snapshot showed the pause while it lasted
 
 
 def test_rate_factor_slows_the_wall_clock_only():

@@ -175,3 +175,33 @@ def wait_for(cond, timeout: float = 20.0, poll: float = 0.01) -> bool:
             return True
         time.sleep(poll)
     return cond()
+
+
+def main(argv: list[str]) -> None:
+    """``python -m tests.viewers PORT N SETTLE_S SECONDS``: N raw viewers; after SETTLE_S, count SECONDS; print
+    each viewer's kB/s and frames/s as JSON (the classroom benchmark runs this in its own process)."""
+    import json
+
+    port, n, settle_s, seconds = int(argv[0]), int(argv[1]), float(argv[2]), float(argv[3])
+    viewers = [RawViewer(port) for _ in range(n)]
+    time.sleep(settle_s)
+    c0, t0 = [v.counts() for v in viewers], time.perf_counter()
+    time.sleep(seconds)
+    c1, t1 = [v.counts() for v in viewers], time.perf_counter()
+    for v in viewers:
+        v.close()
+    dt = t1 - t0
+    print(
+        json.dumps(
+            {
+                "kB_per_s": [round((b[1] - a[1]) / dt / 1e3, 1) for a, b in zip(c0, c1)],
+                "frames_per_s": [round((b[0] - a[0]) / dt, 1) for a, b in zip(c0, c1)],
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    import sys
+
+    main(sys.argv[1:])

@@ -435,6 +435,9 @@ class Runner(CommandSender):
                     self._drain()
                     since_snap = self.snapshot_every
                 if self._paused:
+                    if since_snap >= self.snapshot_every:  # readers see the pause (and any command) at once
+                        self.snapshot = self._make_snapshot()
+                        since_snap = 0
                     sleep(self.idle_s)
                     continue
                 now = clock()

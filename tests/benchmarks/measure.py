@@ -271,6 +271,162 @@ def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
     return out
 
 
+class DemoProcess:
+    """``wvc-demo`` at its defaults in a subprocess (``--port 0``), stopped with SIGTERM (its stats JSON written)."""
+
+    def __init__(self, stats_path: str):
+        import subprocess
+
+        self.stats_path = stats_path
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "wvc_demo.main", "--port", "0", "--stats-json", stats_path],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        for line in self.proc.stdout:
+            if line.startswith("wvc-demo: serving"):
+                self.port = int(line.rsplit(":", 1)[1].strip(" /\n"))
+                break
+        else:
+            raise RuntimeError("wvc-demo did not start")
+        threading.Thread(target=lambda: self.proc.stdout.read(), daemon=True).start()  # drain
+
+    def cpu(self) -> tuple[float, float]:
+        """CPU seconds so far: (UI process, sim child)."""
+        import psutil
+
+        ui = psutil.Process(self.proc.pid)
+        kids = ui.children()
+        return sum(ui.cpu_times()[:2]), sum(sum(k.cpu_times()[:2]) for k in kids)
+
+    def rss_mb(self) -> float:
+        import psutil
+
+        return round(psutil.Process(self.proc.pid).memory_info().rss / 2**20, 1)
+
+    def stop(self) -> dict:
+        import signal
+
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(30)
+        with open(self.stats_path) as fh:
+            return json.load(fh)
+
+
+def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: float | None, tmp: str) -> dict:
+    """One demo process; n raw viewers (another process) and one tab (n > 0); the figures of that phase."""
+    import subprocess
+
+    from tests.viewers import StalledViewer
+
+    demo = DemoProcess(f"{tmp}/stats_{n}.json")
+    out: dict = {"viewers": n}
+    viewers = page = slow = None
+    settle = 5.0
+    try:
+        if n:
+            viewers = subprocess.Popen(
+                [sys.executable, "-m", "tests.viewers", str(demo.port), str(n), str(settle), str(run_s)],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            page = browser.new_page(viewport={"width": 1400, "height": 850})
+            meter = PageMeter(page)
+            page.goto(f"http://127.0.0.1:{demo.port}/")
+            page.get_by_text("Connected").wait_for(timeout=60000)
+            meter.start()
+            if slow_bps:
+                slow = StalledViewer(demo.port)
+                slow.read_slowly(slow_bps)
+            page.wait_for_timeout(1e3 * settle)
+        else:
+            time.sleep(settle)
+        c0, t0 = demo.cpu(), time.perf_counter()
+        rss = [demo.rss_mb()]
+        b0 = slow.bytes if slow else 0
+        n_lags = len(slow.lags) if slow else 0
+        chunks, running = max(1, round(run_s / 30.0)), []
+        for _ in range(chunks):  # RSS sampled every ~30 s
+            if page is not None:
+                running.append(meter.phase(run_s / chunks))
+            else:
+                time.sleep(run_s / chunks)
+            rss.append(demo.rss_mb())
+        c1, t1 = demo.cpu(), time.perf_counter()
+        out["ui_cpu_percent"] = round(100 * (c1[0] - c0[0]) / (t1 - t0), 1)
+        out["sim_cpu_percent"] = round(100 * (c1[1] - c0[1]) / (t1 - t0), 1)
+        out["ui_rss_mb"] = rss
+        if slow:
+            lags = sorted(slow.lags[n_lags:])
+            out["slow_viewer"] = {
+                "link_kB_per_s": slow_bps / 1e3,
+                "received_kB_per_s": round((slow.bytes - b0) / (t1 - t0) / 1e3, 1),
+                "frames_per_s": round(len(lags) / (t1 - t0), 1),
+                "lag_ms_p50": round(1e3 * lags[len(lags) // 2], 1) if lags else None,
+                "lag_ms_max": round(1e3 * lags[-1], 1) if lags else None,
+            }
+        if page is not None:
+            out["tab_running"] = {k: round(statistics.mean(x[k] for x in running), 1) for k in running[0]}
+            page.get_by_role("button", name="Pause", exact=True).click()
+            page.get_by_role("button", name="Resume", exact=True).wait_for(timeout=120000)
+            page.wait_for_timeout(1000)
+            out["tab_paused"] = meter.phase(paused_s)
+            page.get_by_role("button", name="Resume", exact=True).click()
+            out["tab_fps_running_over_paused"] = round(
+                out["tab_running"]["fps"] / max(out["tab_paused"]["fps"], 1e-9), 3
+            )
+        if viewers is not None:
+            got = json.loads(viewers.communicate(timeout=run_s + 120)[0])
+            kb = got["kB_per_s"]
+            out["raw_viewer_kB_per_s"] = {"min": min(kb), "median": statistics.median(kb), "max": max(kb)}
+            out["raw_viewer_frames_per_s_median"] = statistics.median(got["frames_per_s"])
+    finally:
+        if slow is not None:
+            slow.close()
+        if page is not None:
+            page.close()
+        if viewers is not None and viewers.poll() is None:
+            viewers.kill()
+            viewers.wait(10)
+        stats = demo.stop()
+    out["lateness_p99_ms"] = stats["lateness_p99_ms"]
+    out["lateness_max_ms"] = stats["lateness_max_ms"]
+    out["overruns"] = stats["overruns"]
+    return out
+
+
+def classroom(counts: list[int], phase_s: float, soak_min: float, slow_kbps: float) -> dict:
+    """The floor (no viewer at all), then each N of ``counts``; the largest runs ``soak_min`` minutes and gets a
+    viewer on a ``slow_kbps`` link too."""
+    import tempfile
+
+    import psutil
+    from playwright.sync_api import sync_playwright
+
+    from tests.browser import ARGS
+
+    out: dict = {"load_average_1_5_15_at_start": [round(x, 2) for x in psutil.getloadavg()], "phases": []}
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            out["phases"].append(_classroom_phase(browser, 0, phase_s, 0, None, tmp))
+            for n in counts:
+                big = n == max(counts)
+                run_s = max(phase_s, 60 * soak_min) if big else phase_s
+                out["phases"].append(
+                    _classroom_phase(browser, n, run_s, phase_s / 2, 1e3 * slow_kbps if big else None, tmp)
+                )
+        finally:
+            browser.close()
+    by_n = {ph["viewers"]: ph for ph in out["phases"]}
+    floor, one, most = by_n[0], by_n[min(counts)], by_n[max(counts)]
+    out["p99_over_floor_ms"] = {n: round(ph["lateness_p99_ms"] - floor["lateness_p99_ms"], 3) for n, ph in by_n.items()}
+    out["ui_cpu_most_over_one"] = round(most["ui_cpu_percent"] / max(one["ui_cpu_percent"], 1e-9), 3)
+    out["load_average_1_5_15_at_end"] = [round(x, 2) for x in psutil.getloadavg()]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.benchmarks.measure", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -283,6 +439,11 @@ def main(argv: list[str] | None = None) -> int:
     pg.add_argument("--phase", type=float, default=6.0, help="seconds per running / paused phase")
     pg.add_argument("--pairs", type=int, default=2, help="running + paused phases")
     pg.add_argument("--presses", type=int, default=6, help="key presses per page (bare page: twice, before and after)")
+    cl = sub.add_parser("classroom")
+    cl.add_argument("--viewers", default="1,10,30", help="raw viewer counts, one phase each")
+    cl.add_argument("--phase", type=float, default=20.0, help="seconds measured per phase")
+    cl.add_argument("--soak-min", type=float, default=5.0, help="minutes the largest phase runs (RSS sampled)")
+    cl.add_argument("--slow-kbps", type=float, default=100.0, help="link of one more viewer in the largest phase")
     args = ap.parse_args(argv)
     if args.what == "ghosts":
         print(json.dumps(ghosts(args.phase, args.pairs), indent=1))
@@ -292,6 +453,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.what == "page":
         result = page_bench(args.phase, args.pairs, args.presses)
+    elif args.what == "classroom":
+        result = classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
     else:
         result = tab(args.duration) if args.what == "tab" else latency(args.presses)
     print(json.dumps(result, indent=1))
