@@ -55,9 +55,12 @@ class Scene:
         server.initial_camera.look_at = (0.0, 0.02, 0.1)
         server.initial_camera.up = (0.0, 0.0, 1.0)
         sc.set_up_direction("+z")
-        # No shadow maps: each would be one more pass of every render, and the page renders each frame that
-        # moves something (in software, on a laptop without a GPU driver): docs/live-page.md.
+        # The page renders every frame that moves something, in software on a machine without a GPU driver:
+        # no shadow maps (one more pass each) and no environment map (its per-pixel image lighting cost the
+        # running page most of its frame rate): docs/live-page.md.
         sc.configure_default_lights(enabled=True, cast_shadow=False)
+        sc.configure_environment_map(None)
+        sc.add_light_ambient("/ambient", intensity=1.5)  # what the environment map lit: the sides in shade
         sc.add_grid("/floor", width=2.4, height=1.2, cell_size=0.1, position=(0.0, 0.0, -0.26))
         # Master console: base, rail, the handle (actual x_m) and a draggable hand target (hand_x).
         sc.add_box("/master/base", color=(70, 75, 85), dimensions=(0.22, 0.22, 0.04), position=(0, Y_MASTER, -0.24))
