@@ -174,7 +174,7 @@ class Stream:
                 "lag_ms": round(1e3 * s.lag_s, 1),
                 "lag_max_ms": round(1e3 * s.lag_max_s, 1),
             }
-            for cid, s in self.clients.items()
+            for cid, s in list(self.clients.items())
         }
 
 

@@ -248,10 +248,10 @@ def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
             page.get_by_role("tab", name="Method").click()
             thumb = by_id(page, demo.ui.k_p).get_by_role("slider")
             demo_ms = _press_latency(page, thumb, presses, "k_p = ")
+            stream = demo.stream.summary()  # while the page is still connected
             page.close()
             bare_ms += _bare_latency(browser, bare, bare_slider, presses)
             browser.close()
-        stream = demo.stream.summary()
     finally:
         stop.set()
         th.join(5)
