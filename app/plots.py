@@ -83,12 +83,12 @@ def minmax_buckets(idx: np.ndarray, t: np.ndarray, values: np.ndarray, width: in
     """Rows grouped by bucket ``idx // width`` (idx ascending): per bucket two points, at its first and last
     sample time, each column's minimum and maximum in the order they occur, so the line drawn through them
     passes through every bucket's extremes. Non-finite values are ignored (a bucket without any: NaN).
-    Returns (bucket ids (m,), t (2m,), values (2m, C))."""
+    Returns (each bucket's first sample index (m,), t (2m,), values (2m, C))."""
     ids = idx // width
     ids_u, start = np.unique(ids, return_index=True)
     m, c = ids_u.size, values.shape[1]
     if m == 0:
-        return ids_u, np.zeros(0), np.zeros((0, c))
+        return idx[:0], np.zeros(0), np.zeros((0, c))
     grid = np.full((m, width, c), np.nan)  # (bucket, place in it, column); unfilled places NaN
     grid[np.searchsorted(ids_u, ids), idx - ids * width] = np.where(np.isfinite(values), values, np.nan)
     lo, hi = np.where(np.isnan(grid), np.inf, grid), np.where(np.isnan(grid), -np.inf, grid)
@@ -102,7 +102,7 @@ def minmax_buckets(idx: np.ndarray, t: np.ndarray, values: np.ndarray, width: in
     out[:, 1] = np.where(first_lo, v_hi, v_lo)
     last = np.append(start[1:], idx.size) - 1
     ts = np.stack([t[start], t[last]], axis=1)
-    return ids_u, ts.reshape(-1), out.reshape(2 * m, c)
+    return idx[start], ts.reshape(-1), out.reshape(2 * m, c)
 
 
 class PlotWindow:
@@ -117,7 +117,7 @@ class PlotWindow:
 
     def _reset(self) -> None:
         c = len(self.main_cols) + len(self.ghost_cols)
-        self.ids = np.zeros(0, dtype=np.int64)
+        self.firsts = np.zeros(0, dtype=np.int64)  # each stored bucket's first sample index
         self.t, self.values = np.zeros(0), np.zeros((0, c))
         self.p_idx, self.p_t, self.p_values = np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, c))
 
@@ -139,9 +139,9 @@ class PlotWindow:
         keep = idx >= first
         idx, t, values = idx[keep], t[keep], values[keep]
         done = idx < (self.fed // width) * width  # rows of buckets that are complete
-        ids, bt, bv = minmax_buckets(idx[done], t[done], values[done], width)
-        old = self.ids >= first // width
-        self.ids = np.concatenate([self.ids[old], ids])
+        firsts, bt, bv = minmax_buckets(idx[done], t[done], values[done], width)
+        old = self.firsts >= first  # a bucket holding rows before the window (or the epoch) goes
+        self.firsts = np.concatenate([self.firsts[old], firsts])
         self.t = np.concatenate([self.t[np.repeat(old, 2)], bt])
         self.values = np.concatenate([self.values[np.repeat(old, 2)], bv])
         self.p_idx, self.p_t, self.p_values = idx[~done], t[~done], values[~done]

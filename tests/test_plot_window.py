@@ -15,8 +15,9 @@ def test_buckets_hold_each_buckets_min_and_max_in_time_order():
     values = rng.normal(size=(idx.size, 3))
     values[17, 1] = np.nan  # a non-finite sample is ignored
     width = 40
-    ids, t, out = minmax_buckets(idx, idx * 1e-3, values, width)
-    assert list(ids) == sorted(set(idx // width))
+    firsts, t, out = minmax_buckets(idx, idx * 1e-3, values, width)
+    ids = firsts // width
+    assert list(ids) == sorted(set(idx // width)) and firsts[0] == 5
     for j, k in enumerate(ids):
         rows = values[idx // width == k]
         pts = out[2 * j : 2 * j + 2]
@@ -37,7 +38,8 @@ def test_every_local_extreme_survives():
     y = np.sin(idx * 2e-3)
     spikes = np.arange(150, n, 333)
     y[spikes] += np.where(np.arange(spikes.size) % 2, 2.0, -2.0)
-    ids, _, out = minmax_buckets(idx, idx.astype(float), y[:, None], width)
+    firsts, _, out = minmax_buckets(idx, idx.astype(float), y[:, None], width)
+    ids = firsts // width
     inner = y[1:-1]
     local_max = 1 + np.flatnonzero((inner > y[:-2]) & (inner > y[2:]))
     local_min = 1 + np.flatnonzero((inner < y[:-2]) & (inner < y[2:]))
@@ -77,14 +79,15 @@ def test_window_fed_frame_by_frame_equals_the_ring():
             continue
         # the stored buckets began where the window was when they were filled: compare from the first full one
         idx = np.arange(a, written)
-        want_ids, want_t, want = minmax_buckets(
+        want_firsts, want_t, want = minmax_buckets(
             idx,
             ring.buf[idx % 512, 0],
             np.hstack([ring.buf[idx % 512][:, [1, 2]], gring.buf[idx % 512][:, [0, 3]]]),
             width,
         )
-        k = want_ids.size - 1  # the newest (partial) bucket
+        k = want_firsts.size - 1  # all but the oldest bucket (it may hold rows from before the window)
         np.testing.assert_array_equal(t_got[-2:], want_t[-2:])
         np.testing.assert_array_equal(main[-2 * k :], want[-2 * k :, :2])
         np.testing.assert_array_equal(ghost[-2 * k :], want[-2 * k :, 2:])
         assert t_got.size <= 2 * (300 // width + 2)
+        assert t_got[0] >= a  # nothing from before the window (or before a reset)

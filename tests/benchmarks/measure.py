@@ -176,6 +176,21 @@ class PageMeter:
         }
 
 
+def _open(page, port: int) -> None:
+    """Load the demo's page; one that did not connect in 60 s (a loaded machine) is reloaded, twice."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    page.goto(f"http://127.0.0.1:{port}/")
+    for attempt in range(3):
+        try:
+            page.get_by_text("Connected").wait_for(timeout=60000)
+            return
+        except PlaywrightTimeout:
+            if attempt == 2:
+                raise
+            page.reload()
+
+
 def _press_latency(page, thumb, presses: int, text: str, values=(0.49, 0.5)) -> list[float]:
     """Key presses on a focused slider thumb (left, right, ...) -> ms until the page's text shows the value."""
     out = []
@@ -234,8 +249,7 @@ def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
             bare_ms = _bare_latency(browser, bare, bare_slider, presses)
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
-            page.goto(f"http://127.0.0.1:{demo.port}/")
-            page.get_by_text("Connected").wait_for(timeout=60000)
+            _open(page, demo.port)
             meter.start()
             page.wait_for_timeout(3000)  # settle
             phases: dict[str, list[dict]] = {"running": [], "paused": []}
@@ -333,8 +347,7 @@ def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: f
             )
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
-            page.goto(f"http://127.0.0.1:{demo.port}/")
-            page.get_by_text("Connected").wait_for(timeout=60000)
+            _open(page, demo.port)
             meter.start()
             if slow_bps:
                 slow = StalledViewer(demo.port)
