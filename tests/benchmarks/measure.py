@@ -381,14 +381,17 @@ def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: f
             }
         if page is not None:
             out["tab_running"] = {k: round(statistics.mean(x[k] for x in running), 1) for k in running[0]}
-            page.get_by_role("button", name="Pause", exact=True).click()
-            page.get_by_role("button", name="Resume", exact=True).wait_for(timeout=120000)
-            page.wait_for_timeout(1000)
-            out["tab_paused"] = meter.phase(paused_s)
-            page.get_by_role("button", name="Resume", exact=True).click()
-            out["tab_fps_running_over_paused"] = round(
-                out["tab_running"]["fps"] / max(out["tab_paused"]["fps"], 1e-9), 3
-            )
+            try:  # the button's own click event: an overlay (a toast) must not stop the benchmark
+                page.get_by_role("button", name="Pause", exact=True).dispatch_event("click")
+                page.get_by_role("button", name="Resume", exact=True).wait_for(timeout=120000)
+                page.wait_for_timeout(1000)
+                out["tab_paused"] = meter.phase(paused_s)
+                page.get_by_role("button", name="Resume", exact=True).dispatch_event("click")
+                out["tab_fps_running_over_paused"] = round(
+                    out["tab_running"]["fps"] / max(out["tab_paused"]["fps"], 1e-9), 3
+                )
+            except Exception as e:  # reported in the figures; the other phases still run
+                out["tab_paused_error"] = f"{type(e).__name__}: {str(e).splitlines()[0]}"
         if viewers is not None:
             got = json.loads(viewers.communicate(timeout=run_s + 120)[0])
             kb = got["kB_per_s"]
