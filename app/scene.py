@@ -11,14 +11,16 @@ import viser
 
 from wvc_sim.signals import INDEX
 
-from .geometry import GAIN, tissue_block, tool_mesh
+from .geometry import GAIN, dot_mesh, tissue_parts, tool_mesh
 
 Y_MASTER, Y_SLAVE = -0.55, 0.55
 Z_HANDLE = 0.12  # master handle height at x_m = 0
 Z_FWD, Z_BACK = 0.52, 0.36  # the two channel lanes
-N_DOTS = 40
+N_DOTS = 24  # per lane
+TISSUE_DEPTH = 0.22
+MIN_DENT = 1e-4  # display m: the dent's z scale never reaches 0 (a singular scale has no normals)
 GHOST_DY = (-0.2, -0.14, -0.08, 0.09, 0.15, 0.21, -0.26)  # ghost tools across the tissue (main tool at 0)
-PEAK_DECAY = 0.997  # per frame: the dots' scale forgets an old peak in a few seconds
+PEAK_DECAY = 0.997  # per frame of sim: the dots' scale forgets an old peak in a few seconds
 ARROW_PER_N = 0.12  # display metres per newton, clamped at ARROW_MAX
 ARROW_MAX = 0.4
 _I = {k: INDEX[k] for k in ("x_m", "x_s", "xm_dot", "f_s", "fp_md")}
@@ -53,6 +55,12 @@ class Scene:
         server.initial_camera.look_at = (0.0, 0.02, 0.1)
         server.initial_camera.up = (0.0, 0.0, 1.0)
         sc.set_up_direction("+z")
+        # The page renders every frame that moves something, in software on a machine without a GPU driver:
+        # no shadow maps (one more pass each) and no environment map (its per-pixel image lighting cost the
+        # running page most of its frame rate): docs/live-page.md.
+        sc.configure_default_lights(enabled=True, cast_shadow=False)
+        sc.configure_environment_map(None)
+        sc.add_light_ambient("/ambient", intensity=1.5)  # what the environment map lit: the sides in shade
         sc.add_grid("/floor", width=2.4, height=1.2, cell_size=0.1, position=(0.0, 0.0, -0.26))
         # Master console: base, rail, the handle (actual x_m) and a draggable hand target (hand_x).
         sc.add_box("/master/base", color=(70, 75, 85), dimensions=(0.22, 0.22, 0.04), position=(0, Y_MASTER, -0.24))
@@ -75,10 +83,15 @@ class Scene:
         self.tool = sc.add_frame("/slave/tool", show_axes=False, position=(0, Y_SLAVE, 0.0))
         sc.add_cylinder("/slave/tool/shaft", radius=0.012, height=0.55, color=(190, 195, 205), position=(0, 0, 0.305))
         sc.add_icosphere("/slave/tool/tip", radius=0.02, color=(120, 125, 135), position=(0, 0, 0.02))
-        self._verts, faces, self._profile = tissue_block()
-        self._n_top = self._profile.shape[0]
+        # Tissue: a body scaled to the block's height and a dent sheet scaled by the indentation (geometry sent
+        # once; a frame sends their poses and scales).
+        body, body_faces, dent, dent_faces = tissue_parts()
+        rest = tuple(int(c) for c in _TISSUE)
         self.tissue = sc.add_mesh_simple(
-            "/slave/tissue", self._verts, faces, color=tuple(int(c) for c in _TISSUE), position=(0, Y_SLAVE, 0.0)
+            "/slave/tissue", body, body_faces, color=rest, scale=(1.0, 1.0, TISSUE_DEPTH), position=(0, Y_SLAVE, 0.0)
+        )
+        self.dent = sc.add_mesh_simple(
+            "/slave/tissue_top", dent, dent_faces, color=rest, scale=(1.0, 1.0, MIN_DENT), position=(0, Y_SLAVE, 0.0)
         )
         sc.add_label("/slave/label", "slave tool + tissue", position=(0, Y_SLAVE, -0.32), anchor="top-center")
         # Channel: two lanes of dots; a dot's place along the line is how long ago its value was sent.
@@ -88,10 +101,18 @@ class Scene:
         ys = Y_MASTER + 0.1 + self._frac * (Y_SLAVE - Y_MASTER - 0.2)
         self._fwd_pts = np.stack([np.zeros(N_DOTS), ys, np.full(N_DOTS, Z_FWD)], 1).astype(np.float32)
         self._back_pts = np.stack([np.zeros(N_DOTS), ys[::-1], np.full(N_DOTS, Z_BACK)], 1).astype(np.float32)
-        grey = np.full((N_DOTS, 3), 200, np.uint8)
-        self.fwd = sc.add_point_cloud("/channel/forward", self._fwd_pts, grey, point_size=0.016, point_shape="circle")
-        self.back = sc.add_point_cloud(
-            "/channel/backward", self._back_pts, grey, point_size=0.016, point_shape="circle"
+        # Both lanes' dots: instances of one small sphere, moved and coloured per instance (a point cloud's
+        # material is rebuilt, shaders and all, whenever its colours change).
+        self._dot_pts = np.concatenate([self._fwd_pts, self._back_pts])
+        self.dots = sc.add_batched_meshes_simple(
+            "/channel/dots",
+            *dot_mesh(),
+            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (2 * N_DOTS, 1)),
+            batched_positions=self._dot_pts,
+            batched_colors=np.full((2 * N_DOTS, 3), 200, np.uint8),
+            lod="off",
+            cast_shadow=False,
+            receive_shadow=False,
         )
         self.fwd_label = sc.add_label("/channel/fwd_label", "", position=(0, 0, Z_FWD + 0.09), anchor="bottom-center")
         self.back_label = sc.add_label("/channel/back_label", "", position=(0, 0, Z_BACK - 0.09), anchor="top-center")
@@ -114,6 +135,7 @@ class Scene:
         )
         self._label_key: tuple | None = None
         self._peak = [1e-6, 1e-6]
+        self._peak_t = None  # sim time of the row the dots last showed (paused: nothing moves, nothing decays)
         self.ghost_labels: dict[str, viser.LabelHandle] = {}
         self._ghost_shown: dict[str, bool] = {}
 
@@ -190,12 +212,15 @@ class Scene:
             self.gizmo.position = (0.0, Y_MASTER - 0.13, self.hand_z(show_gizmo_at))
         # Tissue: rest surface at -GAIN*surface; the tip indents it (bonded contact also pulls it up).
         indent = x_s - surface if p.contact == "bonded" else max(0.0, x_s - surface)
-        v = self._verts.copy()
-        v[: self._n_top, 2] = -GAIN * surface - GAIN * indent * self._profile
-        v[self._n_top :, 2] = min(-GAIN * surface, 0.0) - 0.22
-        self.tissue.vertices = v
+        top = -GAIN * surface
+        self.tissue.position = self.dent.position = (0.0, Y_SLAVE, top)
+        self.tissue.scale = (1.0, 1.0, top - (min(top, 0.0) - TISSUE_DEPTH))
+        dent = GAIN * indent
+        self.dent.scale = (1.0, 1.0, dent if abs(dent) > MIN_DENT else MIN_DENT)
         s = min(abs(f_s) / 3.0, 1.0)
-        self.tissue.color = tuple(int(c) for c in _TISSUE + s * ((_PRESS if f_s >= 0 else _PULL) - _TISSUE))
+        self.tissue.color = self.dent.color = tuple(
+            int(c) for c in _TISSUE + s * ((_PRESS if f_s >= 0 else _PULL) - _TISSUE)
+        )
         self.arrow_s.points = _arrow(np.array([0.0, Y_SLAVE + 0.05, z_tip]), f_s)
         self.arrow_m.points = _arrow(np.array([0.0, Y_MASTER + 0.06, z_m + 0.03]), fp_md)
         self._update_channel(p, history)
@@ -203,19 +228,22 @@ class Scene:
     def _update_channel(self, p, history: np.ndarray) -> None:
         """Dot i of a lane shows the value sent frac_i * delay ago: forward k_p*xm_dot, backward f_s."""
         n = history.shape[0]
-        for i, (cloud, base, z0, col, gain, n_delay) in enumerate(
-            (
-                (self.fwd, self._fwd_pts, Z_FWD, _I["xm_dot"], p.k_p, p.n_fwd),
-                (self.back, self._back_pts, Z_BACK, _I["f_s"], 1.0, p.n_back),
-            )
+        t = float(history[-1, 0])
+        decay = PEAK_DECAY if t != self._peak_t else 1.0
+        self._peak_t = t
+        pts = self._dot_pts.copy()
+        colors = np.empty((2 * N_DOTS, 3), np.uint8)
+        for i, (z0, col, gain, n_delay) in enumerate(
+            ((Z_FWD, _I["xm_dot"], p.k_p, p.n_fwd), (Z_BACK, _I["f_s"], 1.0, p.n_back))
         ):
             lag = np.minimum((self._frac * n_delay).astype(int), n - 1)
             values = gain * history[n - 1 - lag, col]
-            self._peak[i] = scale = max(float(np.abs(values).max()), self._peak[i] * PEAK_DECAY, 1e-6)
-            pts = base.copy()
-            pts[:, 2] = z0 + 0.06 * values / scale
-            cloud.points = pts
-            cloud.colors = _diverging(values, scale)
+            self._peak[i] = scale = max(float(np.abs(values).max()), self._peak[i] * decay, 1e-6)
+            lane = slice(i * N_DOTS, (i + 1) * N_DOTS)
+            pts[lane, 2] = z0 + 0.06 * values / scale
+            colors[lane] = _diverging(values, scale)
+        self.dots.batched_positions = pts
+        self.dots.batched_colors = colors
         key = (p.n_fwd, p.n_back, p.dt)  # text re-layout is costly in the browser: only on a new delay
         if key != self._label_key:
             self.fwd_label.text = f"velocity k_p·ẋm in flight →  (T = {p.n_fwd * p.dt * 1e3:.0f} ms)"

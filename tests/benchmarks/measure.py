@@ -6,8 +6,15 @@
         k_p key press -> server -> frame -> updated text in the page
     python -m tests.benchmarks.measure ghosts [--phase S] [--pairs N]
         CPU of the live demo: one lane against all seven ghosts on
+    python -m tests.benchmarks.measure page [--phase S] [--pairs N] [--presses N]
+        the page while the sim runs and paused (fps, long tasks, websocket kB/s), and k_p key press -> indicator
+        latency against a bare viser page (one slider, one markdown) in the same run
+    python -m tests.benchmarks.measure classroom [--viewers 1,10,30] [--phase S] [--soak-min M] [--slow-kbps K]
+        ``wvc-demo`` in a subprocess with N raw websocket viewers (read and discard, in another process) and one
+        real tab: sim pacing against no viewer at all, server CPU and RSS, kB/s per viewer, the tab's fps
+        running / paused, a viewer on a slow link; the largest N held for M minutes with RSS sampled
 
-``tab`` and ``latency`` use Debian's Chromium through Playwright, as the browser tests do.
+``tab``, ``latency``, ``page`` and ``classroom`` use Debian's Chromium through Playwright, as the browser tests do.
 """
 
 from __future__ import annotations
@@ -134,6 +141,308 @@ def ghosts(phase_s: float, pairs: int) -> dict:
     }
 
 
+PAGE_COUNTERS = """() => {
+  const b = (window.__bench = {frames: 0, long: 0});
+  const tick = () => { b.frames++; requestAnimationFrame(tick); };
+  requestAnimationFrame(tick);
+  new PerformanceObserver((l) => l.getEntries().forEach((e) => (b.long += e.duration))).observe({type: "longtask"});
+}"""
+
+
+class PageMeter:
+    """requestAnimationFrame callbacks, main-thread long tasks and websocket bytes received, read over a phase
+    (waiting with page.wait_for_timeout: Playwright delivers the websocket events only inside its own calls)."""
+
+    def __init__(self, page):
+        """Before the page loads (to see its websocket); ``start`` once it is connected."""
+        self.page, self.ws_bytes = page, 0
+        page.on("websocket", lambda ws: ws.on("framereceived", self._count))
+
+    def _count(self, payload) -> None:
+        self.ws_bytes += len(payload)
+
+    def start(self) -> None:
+        self.page.evaluate(PAGE_COUNTERS)
+
+    def phase(self, seconds: float) -> dict:
+        b0, w0, t0 = self.page.evaluate("() => ({...window.__bench})"), self.ws_bytes, time.perf_counter()
+        self.page.wait_for_timeout(1e3 * seconds)
+        b1, w1, t1 = self.page.evaluate("() => ({...window.__bench})"), self.ws_bytes, time.perf_counter()
+        dt = t1 - t0
+        return {
+            "fps": round((b1["frames"] - b0["frames"]) / dt, 1),
+            "long_task_ms_per_s": round((b1["long"] - b0["long"]) / dt, 1),
+            "ws_kB_per_s": round((w1 - w0) / dt / 1e3, 1),
+        }
+
+
+def _open(page, port: int) -> None:
+    """Load the demo's page; one that did not connect in 60 s (a loaded machine) is reloaded, twice."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    page.goto(f"http://127.0.0.1:{port}/")
+    for attempt in range(3):
+        try:
+            page.get_by_text("Connected").wait_for(timeout=60000)
+            return
+        except PlaywrightTimeout:
+            if attempt == 2:
+                raise
+            page.reload()
+
+
+def _press_latency(page, thumb, presses: int, text: str, values=(0.49, 0.5)) -> list[float]:
+    """Key presses on a focused slider thumb (left, right, ...) -> ms until the page's text shows the value."""
+    out = []
+    for i in range(presses):
+        key, value = ("ArrowLeft", values[0]) if i % 2 == 0 else ("ArrowRight", values[1])
+        thumb.focus()
+        page.wait_for_timeout(400)
+        t0 = time.perf_counter()
+        page.keyboard.press(key)
+        page.wait_for_function(f"() => document.body.textContent.includes('{text}{value:g}')", polling=10)
+        out.append(round(1e3 * (time.perf_counter() - t0), 1))
+    return out
+
+
+def _bare_server():
+    """The baseline: a bare viser page, one slider whose callback writes one markdown."""
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    slider = server.gui.add_slider("k_p", min=0.01, max=1.0, step=0.01, initial_value=0.5)
+    md = server.gui.add_markdown("bare k_p = 0.5")
+    slider.on_update(lambda e: setattr(md, "content", f"bare k_p = {slider.value:g}"))
+    return server, slider
+
+
+def _bare_latency(browser, server, slider, presses: int) -> list[float]:
+    page = browser.new_page(viewport={"width": 1400, "height": 850})
+    page.goto(f"http://127.0.0.1:{server.get_port()}/")
+    page.get_by_text("bare k_p").wait_for(timeout=60000)
+    thumb = page.locator(f'[id="{slider._impl.uuid}"]').get_by_role("slider")
+    try:
+        return _press_latency(page, thumb, presses, "bare k_p = ")
+    finally:
+        page.close()
+
+
+def _summary(xs: list[float]) -> dict:
+    return {"median": statistics.median(xs), "min": min(xs), "max": max(xs), "all": xs}
+
+
+def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
+    """One Chromium, the demo's page and a bare viser page in the same run (see the module docstring)."""
+    import psutil
+    from playwright.sync_api import sync_playwright
+
+    from tests.browser import ARGS
+    from wvc_sim.realtime import Pause, Resume
+
+    load0 = psutil.getloadavg()
+    demo, stop, th = _session()
+    bare, bare_slider = _bare_server()
+    out: dict = {"viewport": [1400, 850], "phase_s": phase_s}
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            bare_ms = _bare_latency(browser, bare, bare_slider, presses)
+            page = browser.new_page(viewport={"width": 1400, "height": 850})
+            meter = PageMeter(page)
+            _open(page, demo.port)
+            meter.start()
+            page.wait_for_timeout(3000)  # settle
+            phases: dict[str, list[dict]] = {"running": [], "paused": []}
+            for _ in range(pairs):
+                for label in ("running", "paused"):
+                    demo.runner.submit(Pause() if label == "paused" else Resume())
+                    page.wait_for_timeout(1000)
+                    phases[label].append(meter.phase(phase_s))
+            demo.runner.submit(Resume())
+            page.get_by_role("tab", name="Method").click()
+            thumb = by_id(page, demo.ui.k_p).get_by_role("slider")
+            demo_ms = _press_latency(page, thumb, presses, "k_p = ")
+            stream = demo.stream.summary()  # while the page is still connected
+            page.close()
+            bare_ms += _bare_latency(browser, bare, bare_slider, presses)
+            browser.close()
+    finally:
+        stop.set()
+        th.join(5)
+        demo.close()
+        bare.stop()
+
+    def mean(label, key):
+        return round(statistics.mean(x[key] for x in phases[label]), 1)
+
+    for label in phases:
+        out[label] = {k: mean(label, k) for k in phases[label][0]} | {"phases": phases[label]}
+    out["fps_running_over_paused"] = round(out["running"]["fps"] / max(out["paused"]["fps"], 1e-9), 3)
+    out["latency_ms"] = {"demo": _summary(demo_ms), "bare_viser_page": _summary(bare_ms)}
+    out["latency_over_bare_ms"] = round(statistics.median(demo_ms) - statistics.median(bare_ms), 1)
+    out["stream_per_client"] = stream
+    out["load_average_1_5_15"] = [round(x, 2) for x in load0]
+    return out
+
+
+class DemoProcess:
+    """``wvc-demo`` at its defaults in a subprocess (``--port 0``), stopped with SIGTERM (its stats JSON written)."""
+
+    def __init__(self, stats_path: str):
+        import subprocess
+
+        self.stats_path = stats_path
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "wvc_demo.main", "--port", "0", "--stats-json", stats_path],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        for line in self.proc.stdout:
+            if line.startswith("wvc-demo: serving"):
+                self.port = int(line.rsplit(":", 1)[1].strip(" /\n"))
+                break
+        else:
+            raise RuntimeError("wvc-demo did not start")
+        threading.Thread(target=lambda: self.proc.stdout.read(), daemon=True).start()  # drain
+
+    def cpu(self) -> tuple[float, float]:
+        """CPU seconds so far: (UI process, sim child)."""
+        import psutil
+
+        ui = psutil.Process(self.proc.pid)
+        kids = ui.children()
+        return sum(ui.cpu_times()[:2]), sum(sum(k.cpu_times()[:2]) for k in kids)
+
+    def rss_mb(self) -> float:
+        import psutil
+
+        return round(psutil.Process(self.proc.pid).memory_info().rss / 2**20, 1)
+
+    def stop(self) -> dict:
+        import signal
+
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(30)
+        with open(self.stats_path) as fh:
+            return json.load(fh)
+
+
+def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: float | None, tmp: str) -> dict:
+    """One demo process; n raw viewers (another process) and one tab (n > 0); the figures of that phase."""
+    import subprocess
+
+    from tests.viewers import StalledViewer
+
+    demo = DemoProcess(f"{tmp}/stats_{n}.json")
+    out: dict = {"viewers": n}
+    viewers = page = slow = None
+    settle = 5.0
+    try:
+        if n:
+            viewers = subprocess.Popen(
+                [sys.executable, "-m", "tests.viewers", str(demo.port), str(n), str(settle), str(run_s)],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            page = browser.new_page(viewport={"width": 1400, "height": 850})
+            meter = PageMeter(page)
+            _open(page, demo.port)
+            meter.start()
+            if slow_bps:
+                slow = StalledViewer(demo.port)
+                slow.read_slowly(slow_bps)
+            page.wait_for_timeout(1e3 * settle)
+        else:
+            time.sleep(settle)
+        c0, t0 = demo.cpu(), time.perf_counter()
+        rss = [demo.rss_mb()]
+        b0 = slow.bytes if slow else 0
+        n_lags = len(slow.lags) if slow else 0
+        chunks, running = max(1, round(run_s / 30.0)), []
+        for _ in range(chunks):  # RSS sampled every ~30 s
+            if page is not None:
+                running.append(meter.phase(run_s / chunks))
+            else:
+                time.sleep(run_s / chunks)
+            rss.append(demo.rss_mb())
+        c1, t1 = demo.cpu(), time.perf_counter()
+        out["ui_cpu_percent"] = round(100 * (c1[0] - c0[0]) / (t1 - t0), 1)
+        out["sim_cpu_percent"] = round(100 * (c1[1] - c0[1]) / (t1 - t0), 1)
+        out["ui_rss_mb"] = rss
+        if slow:
+            lags = sorted(slow.lags[n_lags:])
+            out["slow_viewer"] = {
+                "link_kB_per_s": slow_bps / 1e3,
+                "received_kB_per_s": round((slow.bytes - b0) / (t1 - t0) / 1e3, 1),
+                "frames_per_s": round(len(lags) / (t1 - t0), 1),
+                "lag_ms_p50": round(1e3 * lags[len(lags) // 2], 1) if lags else None,
+                "lag_ms_max": round(1e3 * lags[-1], 1) if lags else None,
+            }
+        if page is not None:
+            out["tab_running"] = {k: round(statistics.mean(x[k] for x in running), 1) for k in running[0]}
+            try:  # the button's own click event: an overlay (a toast) must not stop the benchmark
+                page.get_by_role("button", name="Pause", exact=True).dispatch_event("click")
+                page.get_by_role("button", name="Resume", exact=True).wait_for(timeout=120000)
+                page.wait_for_timeout(1000)
+                out["tab_paused"] = meter.phase(paused_s)
+                page.get_by_role("button", name="Resume", exact=True).dispatch_event("click")
+                out["tab_fps_running_over_paused"] = round(
+                    out["tab_running"]["fps"] / max(out["tab_paused"]["fps"], 1e-9), 3
+                )
+            except Exception as e:  # reported in the figures; the other phases still run
+                out["tab_paused_error"] = f"{type(e).__name__}: {str(e).splitlines()[0]}"
+        if viewers is not None:
+            got = json.loads(viewers.communicate(timeout=run_s + 120)[0])
+            kb = got["kB_per_s"]
+            out["raw_viewer_kB_per_s"] = {"min": min(kb), "median": statistics.median(kb), "max": max(kb)}
+            out["raw_viewer_frames_per_s_median"] = statistics.median(got["frames_per_s"])
+    finally:
+        if slow is not None:
+            slow.close()
+        if page is not None:
+            page.close()
+        if viewers is not None and viewers.poll() is None:
+            viewers.kill()
+            viewers.wait(10)
+        stats = demo.stop()
+    out["lateness_p99_ms"] = stats["lateness_p99_ms"]
+    out["lateness_max_ms"] = stats["lateness_max_ms"]
+    out["overruns"] = stats["overruns"]
+    return out
+
+
+def classroom(counts: list[int], phase_s: float, soak_min: float, slow_kbps: float) -> dict:
+    """The floor (no viewer at all), then each N of ``counts``; the largest runs ``soak_min`` minutes and gets a
+    viewer on a ``slow_kbps`` link too."""
+    import tempfile
+
+    import psutil
+    from playwright.sync_api import sync_playwright
+
+    from tests.browser import ARGS
+
+    out: dict = {"load_average_1_5_15_at_start": [round(x, 2) for x in psutil.getloadavg()], "phases": []}
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            out["phases"].append(_classroom_phase(browser, 0, phase_s, 0, None, tmp))
+            for n in counts:
+                big = n == max(counts)
+                run_s = max(phase_s, 60 * soak_min) if big else phase_s
+                out["phases"].append(
+                    _classroom_phase(browser, n, run_s, phase_s / 2, 1e3 * slow_kbps if big else None, tmp)
+                )
+        finally:
+            browser.close()
+    by_n = {ph["viewers"]: ph for ph in out["phases"]}
+    floor, one, most = by_n[0], by_n[min(counts)], by_n[max(counts)]
+    out["p99_over_floor_ms"] = {n: round(ph["lateness_p99_ms"] - floor["lateness_p99_ms"], 3) for n, ph in by_n.items()}
+    out["ui_cpu_most_over_one"] = round(most["ui_cpu_percent"] / max(one["ui_cpu_percent"], 1e-9), 3)
+    out["load_average_1_5_15_at_end"] = [round(x, 2) for x in psutil.getloadavg()]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.benchmarks.measure", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -142,6 +451,15 @@ def main(argv: list[str] | None = None) -> int:
     g = sub.add_parser("ghosts")
     g.add_argument("--phase", type=float, default=10.0, help="seconds measured per phase")
     g.add_argument("--pairs", type=int, default=6, help="phases of each kind, alternated")
+    pg = sub.add_parser("page")
+    pg.add_argument("--phase", type=float, default=6.0, help="seconds per running / paused phase")
+    pg.add_argument("--pairs", type=int, default=2, help="running + paused phases")
+    pg.add_argument("--presses", type=int, default=6, help="key presses per page (bare page: twice, before and after)")
+    cl = sub.add_parser("classroom")
+    cl.add_argument("--viewers", default="1,10,30", help="raw viewer counts, one phase each")
+    cl.add_argument("--phase", type=float, default=20.0, help="seconds measured per phase")
+    cl.add_argument("--soak-min", type=float, default=5.0, help="minutes the largest phase runs (RSS sampled)")
+    cl.add_argument("--slow-kbps", type=float, default=100.0, help="link of one more viewer in the largest phase")
     args = ap.parse_args(argv)
     if args.what == "ghosts":
         print(json.dumps(ghosts(args.phase, args.pairs), indent=1))
@@ -149,7 +467,12 @@ def main(argv: list[str] | None = None) -> int:
     if CHROMIUM is None:
         print("tests.benchmarks.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
         return 2
-    result = tab(args.duration) if args.what == "tab" else latency(args.presses)
+    if args.what == "page":
+        result = page_bench(args.phase, args.pairs, args.presses)
+    elif args.what == "classroom":
+        result = classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
+    else:
+        result = tab(args.duration) if args.what == "tab" else latency(args.presses)
     print(json.dumps(result, indent=1))
     return 0
 
