@@ -13,7 +13,8 @@ Every browser (or anything else that speaks the protocol) is a *client*. The gua
   is dropped and logged once per client and kind;
 - **how much**: frames of at most ``MAX_FRAME_BYTES``; ``MESSAGE_RATE`` messages and ``CONTROL_RATE`` control
   messages per second per client (token buckets, twice that in a burst); a client whose send has not
-  completed in ``SEND_STALL_S`` (it stopped reading) is dropped, and may reconnect;
+  completed, or whose oldest ping is unanswered, after ``SEND_STALL_S`` (it stopped reading) is dropped, and may
+  reconnect;
 - **which files**: the UI names delay traces and operator traces by name only (``ui_file``).
 
 Hooks into viser 1.1.1 (pinned in ``pyproject.toml``; each is a module attribute of ``viser.infra._infra``,
@@ -25,6 +26,7 @@ replaced once, and a server built outside ``Guard.serving()`` keeps viser's beha
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import hmac
 import http
@@ -67,7 +69,8 @@ MESSAGE_RATE = 150.0
 CONTROL_RATE = 40.0
 """Control messages (inputs, clicks, drags) per second per client."""
 SEND_STALL_S = 10.0
-"""A client whose pending send has not completed after this long has stopped reading: it is dropped."""
+"""A client whose pending send has not completed, or whose oldest ping has no pong, after this long has stopped
+reading: it is dropped. (The stream holds a lagging client's frames, so a stuck one shows as unanswered pings.)"""
 SEND_BUFFER_BYTES = 512 * 1024
 """Kernel send buffer per connection (bounds what a stuck client can hold)."""
 QUOTE = 40
@@ -296,10 +299,13 @@ class Guard:
                 with contextlib.suppress(OSError):
                     sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
             connection.send = self._bounded_send(c, connection.send)
+            pings = self._tracked_pings(connection)
+            watchdog = asyncio.ensure_future(self._watch_pings(c, pings))
             log.info("%s connected from %s", role, c.address)
             try:
                 await handler(connection)
             finally:
+                watchdog.cancel()
                 self._clients.pop(connection, None)
 
         return guarded
@@ -309,13 +315,42 @@ class Guard:
             try:
                 await asyncio.wait_for(send(message, *args, **kwargs), self.send_stall_s)
             except TimeoutError:
-                why = f"{c.role} {c.address} dropped: a send stalled for {self.send_stall_s:g} s (not reading)"
-                log.warning(why)
-                self.dropped.append(why)
-                c.connection.transport.abort()
+                self._drop_stuck(c, f"a send stalled for {self.send_stall_s:g} s")
                 raise websockets.exceptions.ConnectionClosedError(None, None) from None
 
         return bounded_send
+
+    @staticmethod
+    def _tracked_pings(connection) -> collections.deque:
+        """(sent at, pong waiter) of every ping the server sends on ``connection`` (the stream pings after each
+        frame and holds a lagging client's frames, so a client that stops reading shows as pings left unanswered
+        rather than as a stalled send)."""
+        pings: collections.deque = collections.deque()
+        ping = connection.ping
+
+        async def tracked_ping(*args, **kwargs):
+            waiter = await ping(*args, **kwargs)
+            pings.append((time.monotonic(), waiter))
+            return waiter
+
+        connection.ping = tracked_ping
+        return pings
+
+    async def _watch_pings(self, c: _Client, pings: collections.deque) -> None:
+        """Drop the client once its oldest unanswered ping is older than ``send_stall_s``."""
+        while True:
+            await asyncio.sleep(min(1.0, self.send_stall_s / 4))
+            while pings and pings[0][1].done():
+                pings.popleft()
+            if pings and time.monotonic() - pings[0][0] > self.send_stall_s:
+                self._drop_stuck(c, f"no answer to pings for {self.send_stall_s:g} s")
+                return
+
+    def _drop_stuck(self, c: _Client, what: str) -> None:
+        why = f"{c.role} {c.address} dropped: {what} (not reading)"
+        log.warning(why)
+        self.dropped.append(why)
+        c.connection.transport.abort()
 
     def _client_id(self, c: _Client) -> int | None:
         if c.client_id is None and self.server is not None:
