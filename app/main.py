@@ -20,6 +20,7 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
+from wvc_sim.lessons import load_lesson
 from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
 from wvc_sim.process_runner import ProcessRunner
 from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, Runner, read_with_ghosts, set_ghosts_command
@@ -117,6 +118,7 @@ class Demo:
 
     def frame(self) -> None:
         snap = self.runner.snapshot
+        self.ui.lesson.tick(snap)
         ring = self.runner.ring
         p = snap.params
         recent, _ = ring.read(max(snap.epoch_start, snap.ring_count - max(p.n_fwd, p.n_back) - 1), snap.ring_count)
@@ -215,9 +217,19 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument(
         "--recordings-dir", default="recordings", help="folder of the UI's recordings (default ./recordings)"
     )
+    ap.add_argument("--lesson", metavar="NAME|FILE.toml", help="start this lesson (shipped name or TOML file)")
+    ap.add_argument(
+        "--next-after",
+        type=float,
+        default=8.0,
+        metavar="S",
+        help="--headless --lesson: hold each Next step this many sim seconds (no presenter; default 8)",
+    )
     args = ap.parse_args(argv)
-    if args.headless and args.duration is None:
-        ap.error("--headless needs --duration")
+    if args.headless and args.duration is None and not args.lesson:
+        ap.error("--headless needs --duration (or --lesson: then the lesson's length)")
+    if not 0 < args.next_after <= 3600:
+        ap.error(f"--next-after={args.next_after:g} refused: allowed (0, 3600] s")
     return args
 
 
@@ -228,6 +240,13 @@ def main(argv: list[str] | None = None) -> int:
     except (ParamError, TypeError) as e:
         print(f"wvc-demo: {e}", file=sys.stderr)
         return 2
+    lesson = None
+    if args.lesson:
+        try:
+            lesson = load_lesson(args.lesson)
+        except ParamError as e:
+            print(f"wvc-demo: --lesson refused: {e}", file=sys.stderr)
+            return 2
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # run the finally below, as Ctrl-C does
     max_steps = round(args.duration / params.dt) if args.duration is not None else None
     demo = Demo(params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process)
@@ -247,11 +266,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wvc-demo: --ghosts refused: {e}", file=sys.stderr)
             demo.close()
             return 2
+    if lesson is not None:
+        demo.ui.lesson.start(args.lesson, args.next_after if args.headless else None)
+    sim_s = args.duration
+    if sim_s is None and args.headless:  # the lesson's length (a diverged Next step advances at once)
+        sim_s = lesson.sim_seconds(args.next_after)
     try:
         demo.start()  # returns once the sim is stepping
         print(f"wvc-demo: serving http://{args.host}:{demo.port}/", flush=True)
-        t_end = time.monotonic() + (args.duration / args.rate * 1.5 + 5.0 if args.duration is not None else 1e18)
-        demo.publish(until=lambda: demo.runner.finished.is_set() or time.monotonic() > t_end)
+        t_end = time.monotonic() + (sim_s / args.rate * 1.5 + 5.0 if sim_s is not None else 1e18)
+        lesson_over = (lambda: demo.ui.lesson.done) if args.headless and lesson is not None else (lambda: False)
+        demo.publish(until=lambda: demo.runner.finished.is_set() or lesson_over() or time.monotonic() > t_end)
     except KeyboardInterrupt:
         pass
     finally:

@@ -1,7 +1,10 @@
-"""The record control: start/stop a rerun recording of the live session, its file and size, recent files.
+"""The record control: start/stop a rerun recording of the live session, its file and size, recent files;
+notes and bookmarks into it; playback in rerun's web viewer.
 
 The recorder (``wvc_sim.recording.Recorder``) is a reader thread of the runner's ring and command log; this
-panel only starts and stops it and shows its status (refreshed by the publisher at a few Hz).
+panel only starts and stops it and shows its status (refreshed by the publisher at a few Hz). A note or a
+bookmark is a ``Note`` command: the runner logs it at the current step, so it lands on the recording's timeline.
+Play back serves the last recording with ``wvc_sim.viewer.WebViewer`` (loopback) and links to the page.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import viser
 
 from wvc_sim.params import ParamError
 from wvc_sim.recording import Recorder, RecordingError
+from wvc_sim.viewer import ViewerError, WebViewer
 
 RECENT = 5
 
@@ -34,6 +38,16 @@ class RecordPanel:
         self.button = gui.add_button("Record", color="red", icon=viser.Icon.PLAYER_RECORD)
         self.status = gui.add_markdown("")
         self.button.on_click(self._on_click)
+        self.note = gui.add_text("note", "", hint="a line for the recording's timeline, at the current sim time")
+        self.add_note = gui.add_button("Add note", icon=viser.Icon.NOTE)
+        self.bookmark = gui.add_button("Bookmark", icon=viser.Icon.BOOKMARK)
+        self.play = gui.add_button("Play back", icon=viser.Icon.MOVIE)
+        self.playback = gui.add_markdown("")
+        self.viewer: WebViewer | None = None
+        self._bookmarks = 0
+        self.add_note.on_click(lambda e: self._note(e.client, "note", self.note.value))
+        self.bookmark.on_click(lambda e: self._note(e.client, "bookmark", None))
+        self.play.on_click(self._on_play)
 
     def start(self, name: str | None = None, path: str | Path | None = None) -> Recorder:
         """Start recording (raises ParamError for a bad name, RecordingError for an unwritable place)."""
@@ -53,7 +67,58 @@ class RecordPanel:
         rec = self.recorder
         if rec is not None:
             rec.stop()
+        if self.viewer is not None:
+            self.viewer.stop()
         return rec
+
+    def _note(self, client, kind: str, text: str | None) -> None:
+        """A note (the text box) or a numbered bookmark, at the runner's current step."""
+        t = self.runner.snapshot.sim_time
+        if text is None:
+            self._bookmarks += 1
+            text = f"bookmark {self._bookmarks}" + (f": {self.note.value.strip()}" if self.note.value.strip() else "")
+        try:
+            self.runner.note(kind, text)
+        except ParamError as e:
+            if client is not None:
+                client.add_notification("Note refused", str(e), auto_close_seconds=6.0, color="red")
+            return
+        self.note.value = ""
+        if client is not None:
+            recording = self.recorder is not None and self.recorder.recording
+            where = "in the recording" if recording else "in the session log"
+            client.add_notification(f"{kind.capitalize()} added", f"at t ≈ {t:.2f} s, {where}", auto_close_seconds=3.0)
+
+    def playable(self) -> Path | None:
+        """The last recording of this session once stopped, else the newest file in the folder."""
+        rec = self.recorder
+        if rec is not None and not rec.recording and rec.path.is_file():
+            return rec.path
+        files = sorted(self.folder.glob("*.rrd"), key=lambda f: f.stat().st_mtime, reverse=True)
+        busy = rec.path.resolve() if rec is not None and rec.recording else None
+        return next((f for f in files if f.resolve() != busy), None)
+
+    def play_back(self) -> str:
+        """Serve ``playable()`` in rerun's web viewer (one at a time) and return the page's URL."""
+        path = self.playable()
+        if path is None:
+            raise ViewerError("nothing to play back yet: record a session first (and stop it)")
+        if self.viewer is not None:
+            self.viewer.stop()
+        self.viewer = WebViewer(path)
+        url = self.viewer.start()
+        self.playback.content = f"▶ [**Open the playback of `{path.name}`**]({url}) — rerun's web viewer, this machine"
+        return url
+
+    def _on_play(self, event) -> None:
+        try:
+            url = self.play_back()
+        except ViewerError as e:
+            if event.client is not None:
+                event.client.add_notification("Play back refused", str(e), auto_close_seconds=8.0, color="red")
+            return
+        if event.client is not None:
+            event.client.add_notification("Playback ready", f"open {url}", auto_close_seconds=8.0, color="green")
 
     def _on_click(self, event) -> None:
         client = event.client

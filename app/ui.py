@@ -27,6 +27,7 @@ from wvc_sim.structures import LABELS
 
 from .analysis import AnalysisPanel
 from .compare import ComparePanel
+from .lesson import LessonPanel
 from .network import NetworkPanel
 from .plots import Plots
 from .record import RecordPanel
@@ -63,6 +64,7 @@ class Ui:
         self.drag_time = 0.0
         gui = server.gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        self.lesson = LessonPanel(gui, runner)  # its caption first: at the top for every viewer
         with gui.add_folder("Session"):
             self.status = gui.add_markdown("")
             self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
@@ -120,6 +122,8 @@ class Ui:
             self.analysis = AnalysisPanel(gui, self)
         with tabs.add_tab("Compare", viser.Icon.LAYOUT_COLUMNS):
             self.compare = ComparePanel(gui, runner)
+        with tabs.add_tab("Lesson", viser.Icon.SCHOOL):
+            self.lesson.add_controls(gui)
 
         ms = (lambda v: _num(v) / 1e3, lambda v: v * 1e3)
         for handle, field, conv in (

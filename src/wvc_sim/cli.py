@@ -162,6 +162,7 @@ def cmd_replay(args) -> int:
         "end_step": rec.end_step,
         "sim_seconds": rec.steps.size * rec.dt,
         "commands": len(rec.commands),
+        "notes": [{"step": at, "sim_time": at * rec.dt, "kind": k, "text": t} for at, k, t in rec.notes],
         "gaps": rec.gaps,
         "footer": rec.has_footer,
         "blueprint": rec.has_blueprint,
@@ -210,6 +211,34 @@ def cmd_replay(args) -> int:
     if args.out:
         print(f"wrote {out['out']}")
     return 0 if (over or out["reproduces"]) else 1
+
+
+def cmd_view(args) -> int:
+    """Serve ``args.file`` in rerun's web viewer on loopback until Ctrl-C (or SIGTERM)."""
+    import signal
+    import webbrowser
+
+    from .viewer import ViewerError, WebViewer
+
+    path = Path(args.file)
+    if path.suffix != ".rrd" or not path.is_file():
+        print(f"wvc-sim: error: cannot view {args.file!r}: not an existing .rrd file", file=sys.stderr)
+        return 2
+    viewer = WebViewer(path)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # stop the viewer in the finally below
+    try:
+        url = viewer.start()
+        print(f"wvc-sim: {path} in rerun's web viewer at {url} (loopback only; Ctrl-C stops it)", flush=True)
+        if not args.no_open:
+            webbrowser.open(url)
+        return viewer.wait()
+    except ViewerError as e:
+        print(f"wvc-sim: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        viewer.stop()
 
 
 def cmd_map(args) -> int:
@@ -298,6 +327,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", metavar="NEW.rrd", help="write the re-run as a new recording (same layout)")
     sp.add_argument("--tol", type=float, default=1e-9, help="max abs deviation that counts as reproduced")
     sp.set_defaults(fn=cmd_replay)
+    sp = sub.add_parser("view", help="play a recording back in rerun's web viewer, served on loopback")
+    sp.add_argument("file", metavar="FILE.rrd")
+    sp.add_argument("--no-open", action="store_true", help="print the page's URL, do not open a browser")
+    sp.set_defaults(fn=cmd_view)
     sp = sub.add_parser("paper", help="reproduce the paper's simulation figures and table")
     sp.add_argument("out_dir")
     sp.set_defaults(fn=cmd_paper)

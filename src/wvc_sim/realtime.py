@@ -7,8 +7,9 @@ counts an overrun and re-anchors to now instead of chasing the lag.
 
 Thread boundary (no viser here, nothing slow in the loop):
 
-- in: frozen commands (``SetParams``, ``Reset``, ``Pause``, ``Resume``, ``SetRate``, ``SetGhosts``) queued by any
-  thread, applied between steps and appended to ``log`` as ``(step, command)``; ``replay`` re-simulates a log exactly.
+- in: frozen commands (``SetParams``, ``Reset``, ``Pause``, ``Resume``, ``SetRate``, ``SetGhosts``, ``Note``) queued
+  by any thread, applied between steps and appended to ``log`` as ``(step, command)``; ``replay`` re-simulates a log
+  exactly (a ``Note`` changes nothing but the log).
 - out: ``ring`` (a preallocated numpy ring of signal rows with a monotonically increasing write counter,
   single writer) and ``snapshot`` (an immutable ``Snapshot``, published by rebinding one reference).
 
@@ -84,8 +85,19 @@ class SetGhosts:
     structures: tuple[str, ...]
 
 
-Command = SetParams | Reset | Pause | Resume | SetRate | SetGhosts
+@dataclass(frozen=True)
+class Note:
+    """A text event at a step boundary: a teacher's note or bookmark, or a lesson caption as it is shown.
+    It changes nothing in the physics; it goes in the command log (so a recording holds it at its exact step)."""
+
+    kind: str  # one of NOTE_KINDS
+    text: str
+
+
+Command = SetParams | Reset | Pause | Resume | SetRate | SetGhosts | Note
 RATE_RANGE = (0.05, 20.0)
+NOTE_KINDS = ("note", "bookmark", "caption")
+NOTE_MAX_CHARS = 4000
 
 
 def set_params_command(current: Params, restart_channel: bool = False, **changes: Any) -> SetParams:
@@ -111,6 +123,15 @@ def set_ghosts_command(structures) -> SetGhosts:
     if bad:
         raise ParamError(f"ghost structure {bad[0]!r} refused: allowed {', '.join(STRUCTURES)}")
     return SetGhosts(tuple(s for s in STRUCTURES if s in chosen))
+
+
+def note_command(kind: str, text: str) -> Note:
+    """Validate a note (``ParamError`` naming the field and what is allowed) and build the command."""
+    if kind not in NOTE_KINDS:
+        raise ParamError(f"note kind={kind!r} refused: allowed one of {'|'.join(NOTE_KINDS)}")
+    if not isinstance(text, str) or not text.strip() or len(text) > NOTE_MAX_CHARS:
+        raise ParamError(f"note text refused: allowed 1..{NOTE_MAX_CHARS} characters, not blank")
+    return Note(kind, text.strip())
 
 
 # --- ghosts ---------------------------------------------------------------------------------------------
@@ -330,6 +351,9 @@ class CommandSender:
 
     def set_ghosts(self, structures) -> None:
         self.submit(set_ghosts_command(structures))
+
+    def note(self, kind: str, text: str) -> None:
+        self.submit(note_command(kind, text))
 
 
 class Runner(CommandSender):

@@ -22,6 +22,7 @@ Layout (entity: series; FORMAT 2, ~9 MB per minute at 1x)::
                       (each entity-row costs ~25 B of row id and timeline; the plots pick series by override)
     /signals/derived  fp_md u_m v_m u_s v_s   for the viewer only, at the scene rate (~30 Hz)
     /events          TextLog per command and per gap
+    /events/notes    TextLog per note, bookmark and lesson caption (a ``Note`` command), at its step
     /session/initial_params, /session/info      static JSON (AnyValues ``json``)
     /session/command                            JSON per command (AnyValues ``json``) at its step
     /scene/...                                  3-D state at ~30 Hz
@@ -52,6 +53,7 @@ from .realtime import (
     GHOST_SIGNALS,
     GHOST_SLOT,
     Command,
+    Note,
     Pause,
     Reset,
     Resume,
@@ -66,6 +68,7 @@ from .signals import INDEX, NAMES
 APP_ID = "wvc_sim"
 FORMAT = 2  # bump when the layout changes in a way read_recording must know about
 DEFAULT_FOLDER = "recordings"
+NOTES = "/events/notes"  # TextLog of each Note (level NOTE, BOOKMARK or CAPTION), under the Commands view
 
 GROUPS: dict[str, tuple[str, ...]] = {  # stored at the full rate: every independent signal
     "/signals/lane": (
@@ -166,6 +169,8 @@ def encode_command(cmd: Command) -> dict[str, Any]:
         return {"type": "SetRate", "factor": cmd.factor}
     if isinstance(cmd, SetGhosts):
         return {"type": "SetGhosts", "structures": list(cmd.structures)}
+    if isinstance(cmd, Note):
+        return {"type": "Note", "kind": cmd.kind, "text": cmd.text}
     raise TypeError(f"not a command: {cmd!r}")
 
 
@@ -183,6 +188,8 @@ def decode_command(d: dict[str, Any]) -> Command:
         return SetRate(float(d["factor"]))
     if kind == "SetGhosts":
         return SetGhosts(tuple(str(x) for x in d["structures"]))
+    if kind == "Note":
+        return Note(str(d["kind"]), str(d["text"]))
     raise ValueError(f"unknown command type {kind!r}")
 
 
@@ -197,6 +204,8 @@ def describe_command(cmd: Command) -> str:
         return f"real-time factor {cmd.factor:g}"
     if isinstance(cmd, SetGhosts):
         return "ghosts: " + (", ".join(cmd.structures) or "none")
+    if isinstance(cmd, Note):
+        return f"{cmd.kind}: {cmd.text}"
     return type(cmd).__name__.lower()
 
 
@@ -367,8 +376,11 @@ class _Writer:
     def command(self, step: int, cmd: Command) -> None:
         rr, rec = self.rr, self.rec
         rec.set_time("sim_time", duration=np.timedelta64(step * self.dt_ns, "ns"))
-        level = "WARN" if isinstance(cmd, Reset) else "INFO"
-        rec.log("/events", rr.TextLog(f"step {step}: {describe_command(cmd)}", level=level))
+        if isinstance(cmd, Note):  # notes, bookmarks and captions: their own entity on the timeline
+            rec.log(NOTES, rr.TextLog(cmd.text, level=cmd.kind.upper()))
+        else:
+            level = "WARN" if isinstance(cmd, Reset) else "INFO"
+            rec.log("/events", rr.TextLog(f"step {step}: {describe_command(cmd)}", level=level))
         rec.log("/session/command", rr.AnyValues(json=json.dumps({"step": step, "command": encode_command(cmd)})))
 
     def note(self, step: int, text: str, level: str = "WARN") -> None:
@@ -723,6 +735,11 @@ class Recording:
 
     def column(self, name: str) -> np.ndarray:
         return self.signals[:, INDEX[name]]
+
+    @property
+    def notes(self) -> list[tuple[int, str, str]]:
+        """(step, kind, text) of every note, bookmark and lesson caption, in order (sim_time = step * dt)."""
+        return [(at, cmd.kind, cmd.text) for at, cmd in self.commands if isinstance(cmd, Note)]
 
 
 def _any_json(batch) -> list[str]:

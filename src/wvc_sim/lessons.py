@@ -1,0 +1,350 @@
+"""Lessons: a prepared teaching sequence (a TOML file) and the plan that steps a live session through it.
+
+A lesson file (shipped in ``wvc_sim.assets``, folder ``lessons``, or any path)::
+
+    title = "Why delay breaks force feedback"
+    summary = "one line for the lesson list"
+    preset = "paper_fig12_direct"       # optional: the set-up the lesson starts from
+    [params]                            # optional: field overrides on top of the preset
+    delay_s = 0.2
+
+    [[step]]
+    title = "Direct force feedback at 200 ms"
+    caption = '''A few lines of markdown (equations in Unicode), shown to every viewer.'''
+    set = { structure = "direct" }      # parameter changes (any field of ``params.FIELDS``)
+    reset = true                        # restart at t = 0 with the parameters so far (else: changes mid-run)
+    ghosts = ["wvt", "wvc"]             # ghost lanes from this step on ([] clears them)
+    rate = 1.0                          # real-time factor from this step on
+    pause = false                       # pause when the step is shown (needs advance = "next")
+    advance = 8.0                       # after 8 s of sim time, or "next": when the presenter presses Next
+
+A malformed lesson is refused with one ``ParamError`` line naming the file, the step (1-based) and the problem.
+
+``LessonRun`` turns a lesson into runner commands: ``start``, ``next``, ``back`` return the commands of the step
+they go to (the caption first, as a ``Note``, so the recording holds it at the step it was shown), and ``tick``
+advances a timed step once the sim has run its ``advance`` seconds since the step's caption was applied (sim
+steps, so time paused does not count). Going back restarts the earlier step from t = 0 with its parameters.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from . import resources
+from .params import FIELDS, ParamError, Params
+from .presets import make_params
+from .realtime import (
+    Command,
+    Note,
+    Pause,
+    Reset,
+    Resume,
+    SetParams,
+    note_command,
+    set_ghosts_command,
+    set_params_command,
+    set_rate_command,
+)
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+MAX_BYTES = 1 << 20
+MAX_STEPS = 200
+MAX_ADVANCE_S = 3600.0
+TOP_KEYS = ("title", "summary", "preset", "params", "step")
+STEP_KEYS = ("title", "caption", "set", "reset", "ghosts", "rate", "pause", "advance")
+NEXT = "next"
+
+
+@dataclass(frozen=True)
+class Step:
+    title: str
+    caption: str  # markdown
+    changes: tuple[tuple[str, Any], ...]  # the ``set`` table
+    reset: bool
+    ghosts: tuple[str, ...] | None  # None: unchanged
+    rate: float | None  # None: unchanged
+    pause: bool
+    advance: float | None  # sim seconds; None: on Next
+
+    @property
+    def text(self) -> str:
+        """The caption as shown and recorded: a bold title line, then the markdown."""
+        return f"**{self.title}**\n\n{self.caption}"
+
+
+@dataclass(frozen=True)
+class Lesson:
+    name: str
+    title: str
+    summary: str
+    params: Params  # the set-up at the start
+    steps: tuple[Step, ...]
+
+    def params_at(self, i: int) -> Params:
+        """The lesson's parameters while step i is shown (the start's, with every ``set`` up to step i)."""
+        p = self.params
+        for s in self.steps[: i + 1]:
+            if s.changes:
+                p = p.replace(**dict(s.changes))
+        return p
+
+    def ghosts_at(self, i: int) -> tuple[str, ...]:
+        return next((s.ghosts for s in reversed(self.steps[: i + 1]) if s.ghosts is not None), ())
+
+    def rate_at(self, i: int) -> float | None:
+        return next((s.rate for s in reversed(self.steps[: i + 1]) if s.rate is not None), None)
+
+    def sim_seconds(self, next_after: float) -> float:
+        """Sim time the whole lesson takes when every Next step is held ``next_after`` s (a headless run)."""
+        return sum(next_after if s.advance is None else s.advance for s in self.steps)
+
+
+def lesson_names() -> list[str]:
+    """The shipped lessons, by name."""
+    return resources.names("lessons")
+
+
+def _read(lesson: str) -> tuple[str, str, dict[str, Any]]:
+    """(name, label for messages, parsed TOML) of a shipped name or a path."""
+    shipped = resources.find("lessons", lesson)
+    if shipped is not None:
+        name = Path(lesson).stem
+        label, raw = f"lesson {name}", shipped.read_bytes()
+    else:
+        path = Path(lesson)
+        if path.suffix != ".toml" and not path.exists():
+            raise ParamError(f"unknown lesson {lesson!r}: allowed a TOML file or one of {', '.join(lesson_names())}")
+        name, label = path.stem, f"lesson file {str(path)!r}"
+        if not path.is_file():
+            raise ParamError(f"{label}: no such file")
+        if path.stat().st_size > MAX_BYTES:
+            raise ParamError(f"{label}: larger than {MAX_BYTES // 1024} KiB, not a lesson")
+        raw = path.read_bytes()
+    try:
+        return name, label, tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ParamError(f"{label}: not a text file (not UTF-8)") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ParamError(f"{label}: TOML syntax error: {e}") from None
+
+
+def _text(where: str, d: dict, key: str, required: bool = True) -> str:
+    v = d.get(key, "")
+    if not isinstance(v, str) or (required and not v.strip()):
+        raise ParamError(f"{where}: {key!r} must be a non-empty string")
+    return v.strip()
+
+
+def _fields(where: str, table: Any) -> dict[str, Any]:
+    """A table of field = value, each checked (ints taken as floats where the field is a float)."""
+    if not isinstance(table, dict):
+        raise ParamError(f"{where}: must be a table of field = value")
+    out = {}
+    for key, value in table.items():
+        if key not in FIELDS:
+            raise ParamError(f"{where}: unknown field {key!r}")
+        if FIELDS[key].kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        out[key] = value
+    return out
+
+
+def _step(where: str, d: Any, p: Params) -> tuple[Step, Params]:
+    """One checked step, and the lesson's parameters once it is applied to ``p``."""
+    if not isinstance(d, dict):
+        raise ParamError(f"{where}: must be a table ([[step]])")
+    unknown = sorted(set(d) - set(STEP_KEYS))
+    if unknown:
+        raise ParamError(f"{where}: unknown key {unknown[0]!r}: allowed {', '.join(STEP_KEYS)}")
+    title, caption = _text(where, d, "title"), _text(where, d, "caption")
+    changes = _fields(f"{where}: set", d.get("set", {}))
+    try:
+        if changes:
+            set_params_command(p, **changes)  # each field and the combination, as the runner would
+            p = p.replace(**changes)
+        note_command("caption", f"**{title}**\n\n{caption}")
+    except ParamError as e:
+        raise ParamError(f"{where}: {e}") from None
+    flags = {}
+    for key in ("reset", "pause"):
+        flags[key] = d.get(key, False)
+        if not isinstance(flags[key], bool):
+            raise ParamError(f"{where}: {key}={flags[key]!r} refused: allowed true|false")
+    ghosts = d.get("ghosts")
+    if ghosts is not None:
+        if not isinstance(ghosts, list) or not all(isinstance(g, str) for g in ghosts):
+            raise ParamError(f"{where}: ghosts must be a list of structure names")
+        try:
+            ghosts = set_ghosts_command(ghosts).structures
+        except ParamError as e:
+            raise ParamError(f"{where}: {e}") from None
+    rate = d.get("rate")
+    if rate is not None:
+        try:
+            rate = set_rate_command(rate).factor
+        except ParamError as e:
+            raise ParamError(f"{where}: {e}") from None
+    if "advance" not in d:
+        raise ParamError(f"{where}: 'advance' missing: allowed \"next\" or sim seconds in (0, {MAX_ADVANCE_S:g}]")
+    advance = d["advance"]
+    if advance == NEXT:
+        advance = None
+    elif isinstance(advance, bool) or not isinstance(advance, (int, float)) or not 0 < advance <= MAX_ADVANCE_S:
+        allowed = f'"next" or sim seconds in (0, {MAX_ADVANCE_S:g}]'
+        raise ParamError(f"{where}: advance={advance!r} refused: allowed {allowed}")
+    else:
+        advance = float(advance)
+    if flags["pause"] and advance is not None:
+        raise ParamError(f"{where}: pause with advance={advance:g} s never advances (paused sim time stands still)")
+    step = Step(title, caption, tuple(changes.items()), flags["reset"], ghosts, rate, flags["pause"], advance)
+    return step, p
+
+
+def load_lesson(lesson: str) -> Lesson:
+    """A checked lesson (a shipped name or a path to a TOML file); ``ParamError`` naming file, step, problem."""
+    name, label, data = _read(lesson)
+    unknown = sorted(set(data) - set(TOP_KEYS))
+    if unknown:
+        raise ParamError(f"{label}: unknown top-level key {unknown[0]!r}: allowed {', '.join(TOP_KEYS)}")
+    title = _text(label, data, "title")
+    summary = _text(label, data, "summary", required=False)
+    preset = data.get("preset")
+    if preset is not None and not isinstance(preset, str):
+        raise ParamError(f"{label}: preset must be a preset name")
+    try:
+        p = make_params(preset, _fields(f"{label}: params", data.get("params", {})))
+    except ParamError as e:
+        raise ParamError(f"{label}: {e}") from None
+    steps = data.get("step")
+    if not isinstance(steps, list) or not steps:
+        raise ParamError(f"{label}: no steps: add at least one [[step]] table")
+    if len(steps) > MAX_STEPS:
+        raise ParamError(f"{label}: {len(steps)} steps, allowed at most {MAX_STEPS}")
+    out, start = [], p
+    for i, d in enumerate(steps):
+        s, p = _step(f"{label}: step {i + 1}", d, p)
+        out.append(s)
+    return Lesson(name, title, summary, start, tuple(out))
+
+
+class LessonRun:
+    """Where a live session is in a lesson, and the commands that move it (see the module docstring).
+
+    ``next_after``: hold a Next step this many sim seconds and then advance (a run with no presenter); it
+    also advances at once if the sim is paused or diverged then, as nobody is there to resume it."""
+
+    def __init__(self, lesson: Lesson, next_after: float | None = None):
+        self.lesson = lesson
+        self.next_after = next_after
+        self.index = -1  # not started
+        self.began: int | None = None  # runner step at which the shown caption was applied
+        self.done = False  # the last step's time is up (a timed step or next_after)
+        self._caption: Note | None = None
+        self._log_pos = 0  # where to look for the caption in the log; then: the log length the step reaches
+        self._n_cmds = 0
+
+    @property
+    def step(self) -> Step | None:
+        return self.lesson.steps[self.index] if self.index >= 0 else None
+
+    def start(self, snap, log_len: int) -> list[Command]:
+        """The commands of step 1, from t = 0 with the lesson's set-up."""
+        return self._go(0, snap, log_len, restart=True)
+
+    def next(self, snap, log_len: int) -> list[Command]:
+        if self.index < 0:
+            return self.start(snap, log_len)
+        if self.index + 1 >= len(self.lesson.steps):
+            self.done = True
+            return []
+        return self._go(self.index + 1, snap, log_len, restart=False)
+
+    def back(self, snap, log_len: int) -> list[Command]:
+        """The previous step again, from t = 0 with its parameters (step 1: the lesson from the start)."""
+        if self.index < 0:
+            return []
+        return self._go(max(self.index - 1, 0), snap, log_len, restart=True)
+
+    def _go(self, i: int, snap, log_len: int, restart: bool) -> list[Command]:
+        L, s = self.lesson, self.lesson.steps[i]
+        self.index, self.began, self.done, self._log_pos = i, None, False, log_len
+        self._caption = Note("caption", s.text)
+        cmds: list[Command] = [self._caption]
+        if restart or s.reset:
+            cmds.append(Reset(L.params_at(i)))
+        elif s.changes:
+            cmds.append(set_params_command(snap.params, **dict(s.changes)))
+        if restart:
+            cmds.append(set_ghosts_command(L.ghosts_at(i)))
+            if L.rate_at(i) is not None:
+                cmds.append(set_rate_command(L.rate_at(i)))
+        else:
+            if s.ghosts is not None:
+                cmds.append(set_ghosts_command(s.ghosts))
+            if s.rate is not None:
+                cmds.append(set_rate_command(s.rate))
+        if s.pause:
+            cmds.append(Pause())
+        elif snap.paused and not snap.diverged and not any(isinstance(c, Reset) for c in cmds):
+            cmds.append(Resume())
+        self._n_cmds = len(cmds)
+        return cmds
+
+    def tick(self, snap, log) -> list[Command]:
+        """Called a few times a second with the runner's snapshot and command log: the commands of the next step
+        once the shown one's time is up, else []. A sim that stopped (paused, or diverged) waits for the presenter;
+        with ``next_after`` (nobody presenting) it moves on at once."""
+        s = self.step
+        if s is None or self.done:
+            return []
+        if self.began is None:
+            for j in range(self._log_pos, len(log)):
+                at, cmd = log[j]
+                if isinstance(cmd, Note) and cmd == self._caption:
+                    self.began, self._log_pos = at, j + self._n_cmds  # the snapshot is fresh past this entry
+                    break
+            else:
+                return []
+        if snap.n_commands < self._log_pos:
+            return []  # the snapshot is older than this step's commands
+        if snap.diverged or snap.paused:
+            return self.next(snap, len(log)) if self.next_after is not None else []
+        hold = s.advance if s.advance is not None else self.next_after
+        if hold is not None and snap.steps - self.began >= round(hold / snap.params.dt):
+            return self.next(snap, len(log))
+        return []
+
+
+def plan_log(lesson: Lesson, next_after: float) -> tuple[Params, list[tuple[int, Command]], int]:
+    """The lesson as an offline command log with every step held exactly its time (Next steps ``next_after``):
+    (initial parameters, log, steps), for ``realtime.replay_session``. Pause steps are left running."""
+    log: list[tuple[int, Command]] = []
+    p = lesson.params
+    at = 0
+    for i, s in enumerate(lesson.steps):
+        cmds = LessonRun(lesson)._go(i, _Snap(p), 0, restart=i == 0)
+        for c in cmds:
+            if isinstance(c, Pause):
+                continue
+            log.append((at, c))
+            if isinstance(c, Reset):
+                p = c.params
+            elif isinstance(c, SetParams):
+                p = p.replace(**dict(c.changes))
+        dt = p.dt
+        at += round((s.advance if s.advance is not None else next_after) / dt)
+    return lesson.params, log, at
+
+
+@dataclass(frozen=True)
+class _Snap:
+    params: Params
+    paused: bool = False
+    diverged: str | None = None
