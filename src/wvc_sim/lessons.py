@@ -169,9 +169,12 @@ def _step(where: str, d: Any, p: Params) -> tuple[Step, Params]:
         if changes:
             set_params_command(p, **changes)  # each field and the combination, as the runner would
             p = p.replace(**changes)
+    except ParamError as e:
+        raise ParamError(f"{where}: set: {e}") from None
+    try:
         note_command("caption", f"**{title}**\n\n{caption}")
     except ParamError as e:
-        raise ParamError(f"{where}: {e}") from None
+        raise ParamError(f"{where}: caption: {e}") from None
     flags = {}
     for key in ("reset", "pause"):
         flags[key] = d.get(key, False)
