@@ -8,9 +8,11 @@ file into a gRPC server and serves the web viewer next to it, both on free loopb
 
 from __future__ import annotations
 
+import ctypes
 import importlib.util
 import os
 import re
+import signal
 import subprocess
 import sys
 import threading
@@ -19,6 +21,18 @@ from pathlib import Path
 
 _URL = re.compile(r"connect at (http://\S+)")
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def _death_signal():
+    """Linux: a function for the child (between fork and exec, resolved here in the parent so the child only
+    calls it) that makes the viewer get SIGTERM when the thread that started it ends (with its process, however)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None).prctl
+    except (OSError, AttributeError):
+        return None
+    return lambda: prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 class ViewerError(RuntimeError):
@@ -58,6 +72,7 @@ class WebViewer:
             stderr=subprocess.STDOUT,
             text=True,
             errors="replace",
+            preexec_fn=_death_signal(),
         )
         found = threading.Event()
         threading.Thread(target=self._drain, args=(found,), name="rerun-web-viewer", daemon=True).start()

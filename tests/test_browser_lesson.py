@@ -1,0 +1,156 @@
+"""Teaching in a real browser: ``wvc-sim view`` serves rerun's web viewer with the recording loaded (no network
+beyond loopback); a second page on the same demo follows the lesson's captions as the presenter advances; the
+Record panel's Play back links to the served viewer."""
+
+from __future__ import annotations
+
+import io
+import queue
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from tests.browser import ARGS, CHROMIUM, PlaywrightTimeout, by_id, require_browser, sync_playwright, wait_for
+from tests.test_demo_headless import ENV, ROOT
+from wvc_sim.lessons import load_lesson, plan_log
+from wvc_sim.realtime import replay_session
+from wvc_sim.recording import write_recording
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+require_browser()
+
+OFFLINE = ["--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost, EXCLUDE 127.0.0.1"]  # no network but loopback
+NO_CANVAS = "canvas { display: none !important; }"  # two software-WebGL pages starve a loaded machine
+ORANGE = np.array([220, 90, 40])  # E_s, x_s, f_s in the recording's plots (recording._COLORS)
+
+
+def lines_of(proc) -> queue.Queue:
+    q: queue.Queue = queue.Queue()
+
+    def pump():
+        for line in proc.stdout:
+            q.put(line)
+
+    threading.Thread(target=pump, daemon=True).start()
+    return q
+
+
+def orange_pixels(png: bytes) -> int:
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
+    return int((np.abs(img - ORANGE).max(axis=2) < 25).sum())
+
+
+def press(locator) -> None:
+    """Click; if the panel's layout keeps moving under load (Playwright's "stable" check), send the click event."""
+    try:
+        locator.click(timeout=10000)
+    except PlaywrightTimeout:
+        locator.dispatch_event("click")
+
+
+def select_tab(page, name: str) -> None:
+    tab = page.get_by_role("tab", name=name)
+    for _ in range(5):
+        press(tab)
+        if wait_for(lambda: tab.get_attribute("aria-selected") == "true", 3.0):
+            return
+    raise AssertionError(f"the {name} tab never opened")
+
+
+def test_wvc_sim_view_serves_the_recording_in_reruns_web_viewer(tmp_path):
+    p, log, _ = plan_log(load_lesson("b_wvc_reservoirs"), 8.0)
+    rows, ghosts = replay_session(p, log, 10_000)
+    path = write_recording(tmp_path / "lesson.rrd", p, [e for e in log if e[0] < 10_000], rows, ghosts=ghosts)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "wvc_sim.cli", "view", str(path), "--no-open"],
+        env=ENV,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        out = lines_of(proc)
+        url = None
+        end = time.monotonic() + 60
+        while url is None and time.monotonic() < end:
+            try:
+                m = re.search(r"at (http://\S+)", out.get(timeout=1.0))
+            except queue.Empty:
+                continue
+            url = m.group(1) if m else None
+        assert url is not None and url.startswith("http://127.0.0.1:"), "wvc-sim view printed no loopback URL"
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS + OFFLINE)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            served = []
+            page.on("response", lambda r: served.append((r.status, r.url)))
+            page.goto(url.split("?")[0])  # the viewer with nothing loaded: the oracle below can fail
+            page.wait_for_timeout(5000)
+            empty = orange_pixels(page.screenshot(timeout=120000))
+            page.goto(url)
+            seen = []
+            end = time.monotonic() + 120
+            while time.monotonic() < end and (not seen or seen[-1] <= 500):
+                page.wait_for_timeout(3000)
+                seen.append(orange_pixels(page.screenshot(timeout=120000)))
+            browser.close()
+        assert empty < 100 and seen[-1] > 500, f"the recording never showed: orange pixels {empty} empty, then {seen}"
+        assert any(s == 200 and u.split("?")[0].endswith("re_viewer_bg.wasm") for s, u in served)  # from the wheel
+        assert any(s == 200 and "ReadMessages" in u for s, u in served)  # the recording streamed from loopback
+    finally:
+        proc.terminate()
+        proc.wait(20)
+    assert proc.returncode is not None
+
+
+def test_a_viewer_page_follows_the_presenters_lesson_and_play_back_links(demo):
+    panel = demo.ui.lesson
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        pages = []
+        for _ in range(2):  # presenter, viewer: two browser contexts (separate sessions)
+            pg = browser.new_context(viewport={"width": 1400, "height": 850}).new_page()
+            pg.goto(f"http://127.0.0.1:{demo.port}/")
+            for attempt in range(3):  # as browser_page: a page that did not connect (under load) is reloaded
+                try:
+                    pg.get_by_text("Connected").wait_for(timeout=30000)
+                    break
+                except PlaywrightTimeout:
+                    if attempt == 2:
+                        raise
+                    pg.reload()
+            pg.add_style_tag(content=NO_CANVAS)
+            pages.append(pg)
+        presenter, viewer = pages
+        lesson = load_lesson(panel.choice.value)
+        select_tab(presenter, "Lesson")
+        press(presenter.get_by_role("button", name="Start lesson (resets)"))
+        viewer.get_by_text(lesson.steps[0].title).first.wait_for(timeout=20000)
+        assert wait_for(lambda: panel.run is not None and panel.run.index == 0)
+        press(presenter.get_by_role("button", name="Next"))
+        viewer.get_by_text(lesson.steps[1].title).first.wait_for(timeout=20000)
+        assert not viewer.get_by_text(lesson.steps[0].title).first.is_visible()
+        assert f"step 2/{len(lesson.steps)}" in panel.caption.content
+        press(presenter.get_by_role("button", name="Back"))
+        viewer.get_by_text(lesson.steps[0].title).first.wait_for(timeout=20000)
+        # Record a moment, stop, play it back: the panel links to rerun's viewer on loopback.
+        rec_button = by_id(presenter, demo.ui.record.button)
+        press(rec_button)
+        assert wait_for(lambda: demo.ui.record.recorder is not None and demo.ui.record.recorder.rows_written > 500)
+        press(rec_button)
+        assert wait_for(lambda: not demo.ui.record.recorder.recording)
+        press(presenter.get_by_role("button", name="Play back"))
+        link = presenter.get_by_role("link", name=re.compile("Open the playback"))
+        link.wait_for(timeout=60000)
+        assert link.get_attribute("href").startswith("http://127.0.0.1:")
+        browser.close()
+    assert demo.ui.record.viewer.running
+    demo.ui.record.viewer.stop()
+    assert not demo.ui.record.viewer.running
