@@ -198,3 +198,12 @@ def test_lesson_c_only_the_product_sets_the_loop():
     assert abs(xm[1] / xm[0] - 1) < 0.01 and abs(xm[4] / xm[0] - 1) < 0.01  # k_p k_f = 1 three ways
     assert xm[2] > 10 * xm[0]  # k_p k_f = 4 (k_f >= k_p holds) swings far
     assert abs(np.abs(col(s[4], "x_s")).max() / np.abs(col(s[0], "x_s")).max() - 4.0) < 0.05
+
+
+def test_wvc_demo_refuses_a_malformed_lesson_before_starting(tmp_path, capsys):
+    from wvc_demo.main import main
+
+    bad = write(tmp_path, GOOD.replace("advance = 2", "advance = 0", 1))
+    assert main(["--headless", "--port", "0", "--lesson", bad]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("wvc-demo: --lesson refused: lesson file") and "step 1: advance=0 refused" in err
