@@ -117,36 +117,44 @@ def test_a_viewer_page_follows_the_presenters_lesson_and_play_back_links(demo):
         pages = []
         for _ in range(2):  # presenter, viewer: two browser contexts (separate sessions)
             pg = browser.new_context(viewport={"width": 1400, "height": 850}).new_page()
+            pg.set_default_navigation_timeout(120000)
+            n = len(demo.server.get_clients())
             pg.goto(f"http://127.0.0.1:{demo.port}/")
-            for attempt in range(3):  # as browser_page: a page that did not connect (under load) is reloaded
-                try:
-                    pg.get_by_text("Connected").wait_for(timeout=30000)
+            for attempt in range(3):  # a page that did not connect (under load) is reloaded, as in browser_page
+                if wait_for(lambda n=n: len(demo.server.get_clients()) > n, 60.0):
                     break
-                except PlaywrightTimeout:
-                    if attempt == 2:
-                        raise
-                    pg.reload()
+                assert attempt < 2, "a page never connected"
+                pg.reload()
+            by_id(pg, demo.ui.reset).wait_for(timeout=120000)  # the panel is there
             pg.add_style_tag(content=NO_CANVAS)
             pages.append(pg)
         presenter, viewer = pages
         lesson = load_lesson(panel.choice.value)
         select_tab(presenter, "Lesson")
-        press(presenter.get_by_role("button", name="Start lesson (resets)"))
-        viewer.get_by_text(lesson.steps[0].title).first.wait_for(timeout=20000)
-        assert wait_for(lambda: panel.run is not None and panel.run.index == 0)
-        press(presenter.get_by_role("button", name="Next"))
-        viewer.get_by_text(lesson.steps[1].title).first.wait_for(timeout=20000)
-        assert not viewer.get_by_text(lesson.steps[0].title).first.is_visible()
-        assert f"step 2/{len(lesson.steps)}" in panel.caption.content
-        press(presenter.get_by_role("button", name="Back"))
-        viewer.get_by_text(lesson.steps[0].title).first.wait_for(timeout=20000)
+        press(by_id(presenter, panel.start_button))
+        assert wait_for(lambda: panel.run is not None and panel.run.step is not None, 20.0)
+
+        def follows() -> bool:  # the viewer shows the caption of the step the presenter is on (timed steps move on)
+            return viewer.get_by_text(panel.run.step.title).first.is_visible()
+
+        assert wait_for(follows, 30.0), "the viewer never showed the first caption"
+        first = panel.run.index
+        press(by_id(presenter, panel.next_button))
+        assert wait_for(lambda: panel.run.index > first, 20.0)
+        assert wait_for(follows, 30.0), "the viewer did not follow Next"
+        assert not viewer.get_by_text(lesson.steps[first].title).first.is_visible()
+        assert f"step {panel.run.index + 1}/{len(lesson.steps)}" in panel.caption.content
+        now = panel.run.index
+        press(by_id(presenter, panel.back_button))
+        assert wait_for(lambda: panel.run.index == now - 1, 20.0)
+        assert wait_for(follows, 30.0), "the viewer did not follow Back"
         # Record a moment, stop, play it back: the panel links to rerun's viewer on loopback.
         rec_button = by_id(presenter, demo.ui.record.button)
         press(rec_button)
         assert wait_for(lambda: demo.ui.record.recorder is not None and demo.ui.record.recorder.rows_written > 500)
         press(rec_button)
         assert wait_for(lambda: not demo.ui.record.recorder.recording)
-        press(presenter.get_by_role("button", name="Play back"))
+        press(by_id(presenter, demo.ui.record.play))
         link = presenter.get_by_role("link", name=re.compile("Open the playback"))
         link.wait_for(timeout=60000)
         assert link.get_attribute("href").startswith("http://127.0.0.1:")
