@@ -17,7 +17,7 @@ from tests.test_demo_headless import ENV, ROOT
 from wvc_sim.cli import main as cli
 from wvc_sim.lessons import load_lesson
 from wvc_sim.realtime import Note, Reset, SetGhosts, SetParams
-from wvc_sim.recording import STORED, deviation_by_group, read_recording, replay_recording
+from wvc_sim.recording import NOTES, STORED, deviation_by_group, read_recording, replay_recording
 
 pytestmark = pytest.mark.slow
 
@@ -108,4 +108,22 @@ def test_notes_and_bookmarks_land_at_the_sim_time_they_were_made(tmp_path):
     assert [(k, t) for _, k, t in r.notes] == [("note", "note 0"), ("bookmark", "bookmark 1"), ("note", "note 2")]
     for (at, _, _), (before, seen) in zip(r.notes, made):
         assert before <= at <= seen
-    assert r.steps[0] <= r.notes[0][0] and r.notes[-1][0] < r.end_step  # on the recorded timeline
+    assert r.steps[0] <= r.notes[0][0] and r.notes[-1][0] < r.end_step  # within the recorded steps
+    dt_ns = round(r.dt * 1e9)
+    assert timeline_notes(rec.path) == [(at * dt_ns, t) for at, _, t in r.notes]  # and as text on the timeline
+
+
+def timeline_notes(path) -> list[tuple[float, str]]:
+    """(sim_time [ns], text) of the TextLog rows on /events/notes, read with rerun's RrdReader."""
+    from rerun.chunk import RrdReader
+
+    out = []
+    for chunk in RrdReader(path).stream().to_chunks():
+        if str(chunk.entity_path) != NOTES:
+            continue
+        b = chunk.to_record_batch()
+        ns = b.column("sim_time").to_numpy(zero_copy_only=False).astype("timedelta64[ns]").astype(np.int64)
+        col = next(n for n in b.schema.names if n.endswith("text"))
+        texts = [v[0] if isinstance(v, list) else v for v in b.column(col).to_pylist()]
+        out += [(int(t), x) for t, x in zip(ns, texts)]
+    return sorted(out)
