@@ -28,6 +28,7 @@ from wvc_sim.structures import LABELS
 from .analysis import AnalysisPanel
 from .compare import ComparePanel
 from .guard import Guard, quote
+from .lesson import LessonPanel
 from .network import NetworkPanel
 from .plots import Plots
 from .record import RecordPanel
@@ -72,6 +73,7 @@ class Ui:
         self.drag_time = 0.0
         gui = server.gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
+        self.lesson = LessonPanel(gui, runner)  # its caption first: at the top for every viewer
         with gui.add_folder("Session"):
             self.status = gui.add_markdown("")
             self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
@@ -129,6 +131,8 @@ class Ui:
             self.analysis = AnalysisPanel(gui, self)
         with tabs.add_tab("Compare", viser.Icon.LAYOUT_COLUMNS):
             self.compare = ComparePanel(gui, runner)
+        with tabs.add_tab("Lesson", viser.Icon.SCHOOL):
+            self.lesson.add_controls(gui)
 
         ms = (lambda v: _num(v) / 1e3, lambda v: v * 1e3)
         for handle, field, conv in (
