@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from tests.browser import ARGS, CHROMIUM, PlaywrightTimeout, by_id, require_browser, sync_playwright, wait_for
-from tests.test_demo_headless import ENV, ROOT
+from tests.test_demo_headless import ENV
 from wvc_sim.lessons import load_lesson, plan_log
 from wvc_sim.realtime import replay_session
 from wvc_sim.recording import write_recording
@@ -71,7 +71,7 @@ def test_wvc_sim_view_serves_the_recording_in_reruns_web_viewer(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "wvc_sim.cli", "view", str(path), "--no-open"],
         env=ENV,
-        cwd=ROOT,
+        cwd=tmp_path,
         stdout=subprocess.PIPE,
         text=True,
     )

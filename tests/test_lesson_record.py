@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from tests.browser import wait_for
-from tests.test_demo_headless import ENV, ROOT
+from tests.test_demo_headless import ENV
 from wvc_sim.cli import main as cli
 from wvc_sim.lessons import load_lesson
 from wvc_sim.realtime import Note, Reset, SetGhosts, SetParams
@@ -48,7 +48,7 @@ def test_headless_lesson_recording_has_captions_in_place_and_replays_exactly(tmp
     out = tmp_path / "lesson.rrd"
     cmd = [sys.executable, "-m", "wvc_demo.main", "--port", "0", "--headless", "--rate", "2"]
     cmd += ["--lesson", str(lesson_file), "--next-after", "1.2", "--record", str(out)]
-    proc = subprocess.run(cmd, env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(cmd, env=ENV, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     L = load_lesson(str(lesson_file))
     rec = read_recording(out)
