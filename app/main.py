@@ -241,7 +241,7 @@ class Demo:
         r.restart(snap.params, snap.rate, snap.ghosts)
         self._score_pos = self._epoch = 0
         self.scores.reset()
-        self.window = PlotWindow()
+        self.window = PlotWindow(MAIN_COLS, GHOST_COLS)
         self._notified = None
         for client in self.server.get_clients().values():
             client.add_notification(
