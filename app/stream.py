@@ -15,6 +15,10 @@ called once for the client's own buffer and once for the broadcast buffer) and h
 ``send`` counts bytes and pings, and a broadcast buffer whose window generator waits at the gate. It wraps
 whatever producer is installed, so another wrapper (e.g. a server guard) can chain with it in either order.
 A client that stops reading altogether stays held (dropping it is the server guard's job).
+
+One more fix of viser's buffers (``_LoopOnlyEvent``): ``push()`` sets their asyncio event from the publisher's
+thread, which races the event loop's list of waiters; with 30 viewers waiting it raised "deque mutated during
+iteration" in the publisher within a minute and the demo stopped.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import asyncio
 import collections
 import contextlib
 import dataclasses
+import threading
 import time
 import weakref
 from collections.abc import Iterator
@@ -37,6 +42,26 @@ MAX_LAG_S = 0.25
 """Age of the oldest unanswered ping beyond which a client's next window waits."""
 WAIT_POLL_S = 0.1
 """A held window rechecks the connection's end this often."""
+
+
+class _LoopOnlyEvent(asyncio.Event):
+    """An asyncio.Event whose ``set()`` from another thread does nothing. viser's ``push()`` calls ``set()`` in
+    the caller's thread (asyncio is not thread-safe) and also has it called on the loop (at once outside
+    ``atomic()``, else at ``atomic_end``): that second call is the one that wakes the producers."""
+
+    def __init__(self, loop_thread: int):
+        super().__init__()
+        self._loop_thread = loop_thread
+
+    def set(self) -> None:
+        if threading.get_ident() == self._loop_thread:
+            super().set()
+
+
+def _loop_only(buffer, loop_thread: int) -> None:
+    """Give a viser message buffer a _LoopOnlyEvent (before any producer waits on its event)."""
+    if not isinstance(buffer.message_event, _LoopOnlyEvent):
+        buffer.message_event = _LoopOnlyEvent(loop_thread)
 
 
 @dataclasses.dataclass
@@ -136,7 +161,9 @@ class Stream:
         self.clients: dict[int, ClientStream] = {}
         self.frames = 0
         install()
-        _STREAMS[id(server._websock_server)] = self
+        ws = server._websock_server
+        _loop_only(ws._broadcast_buffer, ws._server_thread.ident)  # no client yet: nobody waits on it
+        _STREAMS[id(ws)] = self
 
     @contextlib.contextmanager
     def frame(self) -> Iterator[None]:
@@ -161,6 +188,8 @@ class Stream:
         sock = _CountingSocket(websocket, stats)
         if buffer is self.server._websock_server._broadcast_buffer:
             buffer = _GatedBuffer(buffer, stats, self)
+        else:  # the client's own buffer, new with the connection: this runs on the loop's thread
+            _loop_only(buffer, threading.get_ident())
         return sock, buffer
 
     def summary(self) -> dict[int, dict]:

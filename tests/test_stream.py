@@ -11,7 +11,7 @@ import pytest
 from tests.browser import running_demo
 from tests.viewers import RawViewer, StalledViewer, wait_for
 from wvc_demo.main import FRAME_HZ, WINDOW_S, Demo
-from wvc_demo.stream import MAX_IN_FLIGHT
+from wvc_demo.stream import MAX_IN_FLIGHT, _LoopOnlyEvent
 
 pytestmark = pytest.mark.slow
 BUDGET = 300e3
@@ -84,7 +84,21 @@ def test_a_client_that_stops_reading_gets_frames_skipped_and_a_bounded_queue(tmp
             transport = demo.server._websock_server._live_connections[sid].transport
             assert transport.get_write_buffer_size() <= s.queued
             assert reader.counts()[0] - r1 >= 15  # the other viewer kept getting frames
+            ws = demo.server._websock_server
+            buffers = [ws._broadcast_buffer, *(c.message_buffer for c in ws._client_state_from_id.values())]
+            assert all(isinstance(b.message_event, _LoopOnlyEvent) for b in buffers)
         finally:
             stalled.close()
             if reader is not None:
                 reader.close()
+
+
+def test_a_buffer_event_is_set_only_on_the_loop_thread():
+    """viser's push() also sets its buffer's asyncio event from the publisher's thread (racing the loop's
+    waiters: it crashed the publisher with 30 viewers); off the loop's thread that set does nothing."""
+    import threading
+
+    off, on = _LoopOnlyEvent(loop_thread=-1), _LoopOnlyEvent(loop_thread=threading.get_ident())
+    off.set()
+    on.set()
+    assert not off.is_set() and on.is_set()

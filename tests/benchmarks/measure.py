@@ -292,10 +292,11 @@ class DemoProcess:
         import subprocess
 
         self.stats_path = stats_path
+        self.err_path = stats_path + ".stderr"
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "wvc_demo.main", "--port", "0", "--stats-json", stats_path],
             stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
+            stderr=open(self.err_path, "w"),  # noqa: SIM115 - the child owns it
             text=True,
         )
         for line in self.proc.stdout:
@@ -320,12 +321,19 @@ class DemoProcess:
         return round(psutil.Process(self.proc.pid).memory_info().rss / 2**20, 1)
 
     def stop(self) -> dict:
+        """Its stats; ``exited_early`` (with the tail of its stderr) if it had ended before this."""
         import signal
 
-        self.proc.send_signal(signal.SIGTERM)
+        early = self.proc.poll() is not None
+        if not early:
+            self.proc.send_signal(signal.SIGTERM)
         self.proc.wait(30)
         with open(self.stats_path) as fh:
-            return json.load(fh)
+            stats = json.load(fh)
+        if early:
+            with open(self.err_path) as fh:
+                stats["exited_early"] = {"returncode": self.proc.returncode, "stderr_tail": fh.read()[-2000:]}
+        return stats
 
 
 def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: float | None, tmp: str) -> dict:
@@ -406,6 +414,8 @@ def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: f
             viewers.kill()
             viewers.wait(10)
         stats = demo.stop()
+    if "exited_early" in stats:
+        out["demo_exited_early"] = stats["exited_early"]
     out["lateness_p99_ms"] = stats["lateness_p99_ms"]
     out["lateness_max_ms"] = stats["lateness_max_ms"]
     out["overruns"] = stats["overruns"]
