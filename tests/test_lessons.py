@@ -207,3 +207,11 @@ def test_wvc_demo_refuses_a_malformed_lesson_before_starting(tmp_path, capsys):
     assert main(["--headless", "--port", "0", "--lesson", bad]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("wvc-demo: --lesson refused: lesson file") and "step 1: advance=0 refused" in err
+
+
+def test_wvc_sim_view_refuses_what_is_not_a_recording(tmp_path, capsys):
+    from wvc_sim.cli import main as cli
+
+    assert cli(["view", str(tmp_path / "missing.rrd"), "--no-open"]) == 2
+    assert cli(["view", write(tmp_path, GOOD), "--no-open"]) == 2
+    assert capsys.readouterr().err.count("not an existing .rrd file") == 2
