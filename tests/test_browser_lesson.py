@@ -26,6 +26,10 @@ require_browser()
 
 OFFLINE = ["--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost, EXCLUDE 127.0.0.1"]  # no network but loopback
 NO_CANVAS = "canvas { display: none !important; }"  # two software-WebGL pages starve a loaded machine
+HIDE_CANVAS = (
+    "document.addEventListener('DOMContentLoaded', () => {"
+    f" const s = document.createElement('style'); s.textContent = '{NO_CANVAS}'; document.head.appendChild(s); }});"
+)
 ORANGE = np.array([220, 90, 40])  # E_s, x_s, f_s in the recording's plots (recording._COLORS)
 
 
@@ -116,7 +120,9 @@ def test_a_viewer_page_follows_the_presenters_lesson_and_play_back_links(demo):
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         pages = []
         for _ in range(2):  # presenter, viewer: two browser contexts (separate sessions)
-            pg = browser.new_context(viewport={"width": 1400, "height": 850}).new_page()
+            ctx = browser.new_context(viewport={"width": 1400, "height": 850})
+            ctx.add_init_script(HIDE_CANVAS)  # from the first paint: a second rendering page starves the first
+            pg = ctx.new_page()
             pg.set_default_navigation_timeout(120000)
             n = len(demo.server.get_clients())
             pg.goto(f"http://127.0.0.1:{demo.port}/")
@@ -126,7 +132,6 @@ def test_a_viewer_page_follows_the_presenters_lesson_and_play_back_links(demo):
                 assert attempt < 2, "a page never connected"
                 pg.reload()
             by_id(pg, demo.ui.reset).wait_for(timeout=120000)  # the panel is there
-            pg.add_style_tag(content=NO_CANVAS)
             pages.append(pg)
         presenter, viewer = pages
         lesson = load_lesson(panel.choice.value)
