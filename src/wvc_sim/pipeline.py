@@ -1,16 +1,26 @@
 """One simulation step in signal-flow order (paper Figs. 6-7, 10; spec §1), shared by both backends.
 
-Order within tick k: operator -> tissue force f_s(k) from the current slave position -> master law (uses the
-packet sent at k-N) solved with the master's implicit port -> slave law -> send -> channel energy -> slave
-(Eq. 44 with a PD local controller, or ideal) and tissue (exact zero-order hold, spec §6) integrated.
+Order within tick k: operator -> master law (uses the packet sent at k-N) solved with the master's implicit
+port -> tissue internal state -> slave law solved with the slave's implicit port and the tissue -> send ->
+channel energy -> master, slave (Eq. 44 with a PD local controller, or ideal) and x_sd integrated.
 
-Master (Eq. 43, typo fixed: M_m xddot_m + B_m xdot_m = f_h - f'_md) steps by backward Euler,
+Both ports step by backward Euler, so both are passive in discrete time (``docs/passivity.md``).
+Master (Eq. 43, typo fixed: M_m xddot_m + B_m xdot_m = f_h - f'_md):
     (M_m + dt (B_m + B_h)) xdot_m+ = M_m xdot_m + dt (f_h0 - k_f f_md),   x'_m_dot = k_p xdot_m+  (Eqs. 27-28)
 and the channel sees that new velocity: x'_m_dot = X - G f_md with X = k_p (M_m xdot_m + dt f_h0)/(...) and
-G = k_p k_f dt/(...). Backward Euler keeps the master port passive in discrete time; evaluating the port
-damping b at the old velocity (forward) makes the master reflect waves with gain > 1 near the Nyquist rate,
-and WVT then grows a ~80 Hz oscillation. The slave is implicit in its damping (B_s and the PD's K_d),
-explicit in its springs: (M_s + dt (B_s + K_d)) xdot_s+ = M_s xdot_s + dt (K_d xdot_sd + K_p (x_sd - x_s) - f_s).
+G = k_p k_f dt/(...). Evaluating the port damping b at the old velocity (forward) makes the master reflect
+waves with gain > 1 near the Nyquist rate, and WVT then grows a ~80 Hz oscillation.
+Slave (Eq. 44, typo fixed: M_s xddot_s + B_s xdot_s = f'_s - f_s, PD f'_s = K_d (xdot_sd - xdot_s) +
+K_p (x_sd - x_s)), all of it implicit, the tissue force taken at the step's end position x_s+ = x_s + dt xdot_s+:
+    (M_s + dt (B_s + K_d) + dt^2 K_p) xdot_s+ = M_s xdot_s + dt (K_d xdot_sd + K_p (x_sd+ - x_s) - f_s),
+    f_s = k_i (x_s+ - surface) + w+  (spec §6; unilateral: floored at 0),   x_sd+ = x_sd + dt xdot_sd.
+With the contact linear, f_s = F + H xdot_sd: F the force the tissue would push with at xdot_sd = 0 and
+H = k_i dt (ideal slave: x_s+ = x_sd+) or k_i dt^2 (K_d + dt K_p)/(M_s + dt (B_s + K_d) + dt^2 (K_p + k_i)) (PD).
+Each slave law solves f_s = max(F + H xdot_sd, floor) with its own xdot_sd(f_s) in closed form. Reading f_s
+at the step's start instead (explicit) makes the sampled tissue a negative resistance -k_i dt/2 at the Nyquist
+rate, reflection |R_s| = (b + k_i dt/2)/(b - k_i dt/2) > 1, and WVT with an ideal slave diverges for small b.
+Tissue internal state, exact zero-order hold over the step from its start: w+ = e^{-dt/g} w + (1 - e^{-dt/g})
+(beta_1 - k_i) delta (spec §6), so a held indentation d0 gives f_s(k) = d0 (beta_1 + (k_i - beta_1) e^{-k dt/g}).
 """
 
 from __future__ import annotations
@@ -35,6 +45,7 @@ def initial_state(p: Params) -> tuple[float, ...]:
 def _coeff_values(p: Params) -> dict[str, float]:
     k_i = p.kb_alpha1 / p.kb_gamma1
     decay = math.exp(-p.dt / p.kb_gamma1)
+    d_slave = p.Ms + p.dt * (p.Bs + p.slave_kd) + p.dt * p.dt * p.slave_kp
     return {
         "dt": p.dt,
         "b": p.b,
@@ -48,8 +59,11 @@ def _coeff_values(p: Params) -> dict[str, float]:
         "M_i": p.Mm / (p.Mm + p.dt * (p.Bm + p.hand_b)),  # backward-Euler master, see module doc
         "dt_i": p.dt / (p.Mm + p.dt * (p.Bm + p.hand_b)),
         "G": p.k_p * p.k_f * p.dt / (p.Mm + p.dt * (p.Bm + p.hand_b)),
-        "S_i": p.Ms / (p.Ms + p.dt * (p.Bs + p.slave_kd)),  # slave velocity implicit in its damping
-        "dtS_i": p.dt / (p.Ms + p.dt * (p.Bs + p.slave_kd)),
+        "S_i": p.Ms / d_slave,  # implicit slave, see module doc
+        "dtS_i": p.dt / d_slave,
+        "Ms": p.Ms,
+        "F_k": k_i * p.dt / (d_slave + p.dt * p.dt * k_i),  # F = f_0 + F_k (M_s xdot_s + dt (K_p (x_sd - x_s) - f_0))
+        "H": k_i * p.dt if p.ideal_slave else k_i * p.dt**2 * (p.slave_kd + p.dt * p.slave_kp) / (d_slave + p.dt**2 * k_i),
         "slave_kp": p.slave_kp,
         "slave_kd": p.slave_kd,
         "ideal": p.ideal_slave,
@@ -101,7 +115,8 @@ def make_tick(c, o, master, slave, waves: bool = True):
     sin, maximum = o.sin, o.maximum
     dt, b, sq2b, k_p, k_f = c.dt, c.b, c.sq2b, c.k_p, c.k_f
     M_i, dt_i, S_i, dtS_i, Kp, Kd, ideal = c.M_i, c.dt_i, c.S_i, c.dtS_i, c.slave_kp, c.slave_kd, c.ideal
-    k_i, w_decay, w_gain, surface, d_floor, f_floor = c.k_i, c.w_decay, c.w_gain, c.surface, c.d_floor, c.f_floor
+    Ms, F_k, H = c.Ms, c.F_k, c.H
+    k_i, w_decay, w_gain, surface, d_floor = c.k_i, c.w_decay, c.w_gain, c.surface, c.d_floor
     A, omega, f_bias, hand_k, hand_b, hand_x, hand_lp = (
         c.amplitude,
         c.omega,
@@ -124,18 +139,22 @@ def make_tick(c, o, master, slave, waves: bool = True):
         if hand:
             fh = fh + hand_k * (xh - xm)
         X = k_p * (M_i * xm_dot + dt_i * fh)
-        # Tissue (spec §6): f = k_i delta + w. Unilateral: delta, f >= 0 (floors 0; bonded: -inf), w = 0 out of contact.
+        fmd, xmp, tf1, tf2, h_m, E_m, Ein_m, Eout_m, k_m = master(X, rb1, rb2, h_m, E_m, Ein_m, Eout_m)
+        # Tissue (spec §6): w over the step by exact ZOH from the start's indentation; f_0 = k_i (x_s - surface) + w+.
+        # Unilateral: indentation floored at 0 (d_floor; bonded: -inf), w = 0 out of contact, f_s floored in the law.
         if unilateral:
             d_raw = xs - surface
-            touching = d_raw > d_floor
-            delta = maximum(d_raw, d_floor)
-            fs = maximum(k_i * delta + w, f_floor)
+            w = (w_decay * w + w_gain * maximum(d_raw, d_floor)) * (d_raw > d_floor)
+            f0 = k_i * d_raw + w
         else:
-            delta = xs
-            fs = k_i * xs + w
-        # Structure laws on each side of the channel.
-        fmd, xmp, tf1, tf2, h_m, E_m, Ein_m, Eout_m, k_m = master(X, rb1, rb2, h_m, E_m, Ein_m, Eout_m)
-        xsd_dot, tb1, tb2, h_s, E_s, Ein_s, Eout_s, k_s = slave(fs, rf1, rf2, h_s, E_s, Ein_s, Eout_s)
+            w = w_decay * w + w_gain * xs
+            f0 = k_i * xs + w
+        # Slave law with the implicit slave port: f_s = F + H xsd_dot (module doc), solved by the law.
+        if ideal:
+            F = f0
+        else:
+            F = f0 + F_k * (Ms * xs_dot + dt * (Kp * (xsd - xs) - f0))
+        fs, xsd_dot, tb1, tb2, h_s, E_s, Ein_s, Eout_s, k_s = slave(F, H, rf1, rf2, h_s, E_s, Ein_s, Eout_s)
         E_ch = E_ch + dt * (fmd * xmp - fs * xsd_dot)  # Eq. 11 integrand
         fmd_p = k_f * fmd  # Eq. 28
         xm_dot = M_i * xm_dot + dt_i * (fh - fmd_p)  # the master's new velocity (k_p xm_dot = x'_m_dot)
@@ -143,6 +162,12 @@ def make_tick(c, o, master, slave, waves: bool = True):
         if hand:
             fh = fh - hand_b * xm_dot
         xsd = xsd + dt * xsd_dot
+        # Slave (Eq. 44, typo fixed) under PD f'_s = K_d (xsd_dot - xs_dot) + K_p (x_sd - x_s), or ideal.
+        if ideal:
+            xs_dot, xs = xsd_dot, xsd
+        else:
+            xs_dot = S_i * xs_dot + dtS_i * (Kd * xsd_dot + Kp * (xsd - xs) - fs)
+            xs = xs + dt * xs_dot
         # Port waves (Eqs. 1-4) for display; for the wave structures these are the transmitted ones.
         if waves:
             bx = b * xmp
@@ -151,16 +176,6 @@ def make_tick(c, o, master, slave, waves: bool = True):
         else:
             um = vm = us = vs = None
         row = (t, fh, xm, xm_dot, fmd, fmd_p, xsd_dot, xsd, xs, xs_dot, fs, um, vm, us, vs, E_m, E_s, k_m, k_s, E_ch)
-        # Slave (Eq. 44, typo fixed) under PD f'_s = K_d (xsd_dot - xs_dot) + K_p (x_sd - x_s), or ideal.
-        if ideal:
-            xs_dot, xs = xsd_dot, xsd
-        else:
-            xs_dot = S_i * xs_dot + dtS_i * (Kd * xsd_dot + Kp * (xsd - xs) - fs)
-            xs = xs + dt * xs_dot
-        # Tissue internal state, exact ZOH: w+ = e^{-dt/g} w + (1 - e^{-dt/g})(beta_1 - k_i) delta.
-        w = w_decay * w + w_gain * delta
-        if unilateral:
-            w = w * touching
         return (
             (xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch),
             (tf1, tf2, tb1, tb2, h_m, h_s),

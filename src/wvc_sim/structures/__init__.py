@@ -2,11 +2,14 @@
 over lanes) and the math namespace ``o`` (``wvc_sim.ops``) and returns the two side laws:
 
     master(X, r1, r2, h, E, E_in, E_out) -> (f_md, xmp_dot, t1, t2, h, E, E_in, E_out, gain)
-    slave(f_s, r1, r2, h, E, E_in, E_out) -> (xsd_dot, t1, t2, h, E, E_in, E_out, gain)
+    slave(F, H, r1, r2, h, E, E_in, E_out) -> (f_s, xsd_dot, t1, t2, h, E, E_in, E_out, gain)
 
-The master's port is implicit (backward Euler, see ``pipeline``): its velocity x'_m_dot = X - G f_md solves
-together with the law, X being the scaled velocity the master would reach without f_md and G = c.G. Each law
-solves that linear loop in closed form, as WVC's own same-instant loops (spec §3.2).
+Both ports are implicit (backward Euler, see ``pipeline``). The master's velocity x'_m_dot = X - G f_md solves
+together with the law, X being the scaled velocity the master would reach without f_md and G = c.G. The
+tissue's force at the step's end f_s = max(F + H xsd_dot, c.f_floor) solves together with the slave law, F
+being the force at xsd_dot = 0 and H >= 0 the tissue's stiffness through the slave (c.f_floor: 0 for
+unilateral contact, -inf bonded). Each law solves its linear loop in closed form, as WVC's own same-instant
+loops (spec §3.2); the floor is exact for a law whose xsd_dot falls as f_s rises (``docs/passivity.md``).
 
 (r1, r2): the packet received this tick (sent one delay ago); (t1, t2): the packet sent; h: a side-local
 history value one round trip old, returned updated; E, E_in, E_out: the side's energy states. FORWARD/BACKWARD

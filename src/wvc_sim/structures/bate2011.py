@@ -15,7 +15,7 @@ WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) do
 
 
 def laws(c, o):
-    b, inv_b, G = c.b, c.inv_b, c.G
+    b, inv_b, G, f_floor, maximum = c.b, c.inv_b, c.G, c.f_floor, o.maximum
 
     def master(X, r1, r2, h, E, Ein, Eout):
         """f_md = f_s(t-T) + b x'_m_dot; sends f_md."""
@@ -23,8 +23,9 @@ def laws(c, o):
         fmd = r1 + b * xmp
         return fmd, xmp, fmd, 0.0, h, E, Ein, Eout, 0.0
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """x_sd_dot = (f_md(t-T) - f_s)/b; sends f_s."""
-        return (r1 - fs) * inv_b, fs, 0.0, h, E, Ein, Eout, 0.0
+    def slave(F, H, r1, r2, h, E, Ein, Eout):
+        """x_sd_dot = (f_md(t-T) - f_s)/b with f_s = F + H x_sd_dot; sends f_s."""
+        fs = maximum((b * F + H * r1) / (b + H), f_floor)
+        return fs, (r1 - fs) * inv_b, fs, 0.0, h, E, Ein, Eout, 0.0
 
     return master, slave

@@ -12,15 +12,16 @@ WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) do
 
 
 def laws(c, o):
-    G = c.G
+    G, f_floor, maximum = c.G, c.f_floor, o.maximum
 
     def master(X, r1, r2, h, E, Ein, Eout):
         """f_md = f_s(t-T); sends x'_m_dot."""
         xmp = X - G * r1
         return r1, xmp, xmp, 0.0, h, E, Ein, Eout, 0.0
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """x_sd_dot = x'_m_dot(t-T); sends f_s."""
-        return r1, fs, 0.0, h, E, Ein, Eout, 0.0
+    def slave(F, H, r1, r2, h, E, Ein, Eout):
+        """x_sd_dot = x'_m_dot(t-T); sends f_s = F + H x_sd_dot."""
+        fs = maximum(F + H * r1, f_floor)
+        return fs, r1, fs, 0.0, h, E, Ein, Eout, 0.0
 
     return master, slave

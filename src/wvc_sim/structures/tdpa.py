@@ -3,7 +3,7 @@
 Power variables travel (forward x'_m_dot, backward f_s), each side also sends the energy that entered the
 channel at its port, E_in. Port power into the channel: master P_M = f_md x'_m_dot, slave P_S = -f_s x_sd_dot.
 Slave (admittance, series):  W_S = E_in^M(t-T) - E_out^S;  if W_S < 0 and |f_s| > eps:
-    beta = -W_S/(dt f_s^2),  x_sd_dot = x'_m_dot(t-T) - beta f_s
+    x_sd_dot = x'_m_dot(t-T) - beta f_s, beta such that the port lets out exactly the energy left
 Master (impedance, parallel): W_M = E_in^S(t-T) - E_out^M;  if W_M < 0 and |x'_m_dot| > eps:
     alpha = -W_M/(dt x'_m_dot^2),  f_md = f_s(t-T) + alpha x'_m_dot
 E_out is recomputed with the modified signal, so each observer is brought back to 0. Logged: E = W after the
@@ -19,8 +19,7 @@ WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) do
 
 
 def laws(c, o):
-    dt, eps, G = c.dt, c.tdpa_eps, c.G
-    eps2 = eps * eps
+    dt, eps, G, f_floor = c.dt, c.tdpa_eps, c.G, c.f_floor
     maximum, where, absolute, sqrt = o.maximum, o.where, o.abs, o.sqrt
 
     def master(X, r1, r2, h, E, Ein, Eout):
@@ -42,14 +41,25 @@ def laws(c, o):
         Eout = Eout + dt * maximum(-p, 0.0)
         return fmd, xmp, xmp, Ein, h, r2 - Eout, Ein, Eout, alpha
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """r1 = x'_m_dot(t-T), r2 = E_in^M(t-T)."""
-        w = r2 - (Eout + dt * maximum(fs * r1, 0.0))
-        beta = where((w < 0.0) & (absolute(fs) > eps), -w / (dt * maximum(fs * fs, eps2)), 0.0)
-        xsd = r1 - beta * fs
+    def slave(F, H, r1, r2, h, E, Ein, Eout):
+        """r1 = x'_m_dot(t-T), r2 = E_in^M(t-T). Without the controller x_sd_dot = r1 and f_s = f0 = F + H r1 (the
+        implicit slave port). When active, x_sd_dot = y lets out exactly the energy left, A = E_in^M(t-T) - E_out:
+        f_s y dt = A with f_s = F + H y, i.e. the root with the sign of r1 (between 0 and r1) of H y^2 + F y - A/dt = 0,
+        taken in the form without cancellation; beta = (r1 - y)/f_s."""
+        f0 = maximum(F + H * r1, f_floor)
+        w = r2 - (Eout + dt * maximum(f0 * r1, 0.0))
+        act = (w < 0.0) & (absolute(f0) > eps)
+        a = maximum(r2 - Eout, 0.0) / dt
+        s = where(r1 < 0.0, -1.0, 1.0)
+        disc = sqrt(F * F + 4.0 * H * a)
+        den = F + s * disc
+        y = where(s * F >= 0.0, 2.0 * a / where(den != 0.0, den, 1.0), (s * disc - F) / (2.0 * where(H > 0.0, H, 1.0)))
+        xsd = where(act, y, r1)
+        fs = maximum(F + H * xsd, f_floor)
+        beta = where(act, (r1 - xsd) / where(fs != 0.0, fs, 1.0), 0.0)
         p = -fs * xsd
         Ein = Ein + dt * maximum(p, 0.0)
         Eout = Eout + dt * maximum(-p, 0.0)
-        return xsd, fs, Ein, h, r2 - Eout, Ein, Eout, beta
+        return fs, xsd, fs, Ein, h, r2 - Eout, Ein, Eout, beta
 
     return master, slave

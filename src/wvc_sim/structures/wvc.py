@@ -26,7 +26,7 @@ WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter ap
 
 def laws(c, o):
     b, sq2b, sq2ob, inv_b, dt, alpha, beta, G = c.b, c.sq2b, c.sq2ob, c.inv_b, c.dt, c.reg_alpha, c.reg_beta, c.G
-    exp, maximum = o.exp, o.maximum
+    exp, maximum, f_floor = o.exp, o.maximum, c.f_floor
 
     def master(X, r1, r2, h, E, Ein, Eout):
         """d = v_s(t-T), e = u_s(t-T):  v_m = (d - k_m e + k_m sqrt(2b) x'_m_dot)/(1 + k_m) (spec §3.2),
@@ -39,11 +39,14 @@ def laws(c, o):
         um = sq2b * xmp - vm
         return b * xmp - sq2b * vm, xmp, um, vm, h, E + dt * (r1 * r1 - um * um), Ein, Eout, km  # Eq. 24
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """a = u_m(t-T), c = v_m(t-T):  v_s = (a + k_s c - sqrt(2/b) f_s)/(1 + k_s) (spec §3.2)."""
+    def slave(F, H, r1, r2, h, E, Ein, Eout):
+        """a = u_m(t-T), c = v_m(t-T):  v_s = (a + k_s c - sqrt(2/b) f_s)/(1 + k_s) (spec §3.2), so
+        x_sd_dot = sqrt(2b)(a + k_s c)/((1 + k_s) b) - rho_s f_s/b, solved with f_s = F + H x_sd_dot."""
         ks = alpha * (1.0 - exp(-beta * maximum(E, 0.0)))  # Eq. 25
-        vs = (r1 + ks * r2 - sq2ob * fs) / (1.0 + ks)
+        inv = 1.0 / (1.0 + ks)
+        fs = maximum((b * F + H * sq2b * (r1 + ks * r2) * inv) / (b + H * (1.0 - ks) * inv), f_floor)
+        vs = (r1 + ks * r2 - sq2ob * fs) * inv
         us = vs + sq2ob * fs
-        return (sq2b * us - fs) * inv_b, vs, us, h, E + dt * (r1 * r1 - vs * vs), Ein, Eout, ks  # Eq. 23
+        return fs, (sq2b * us - fs) * inv_b, vs, us, h, E + dt * (r1 * r1 - vs * vs), Ein, Eout, ks  # Eq. 23
 
     return master, slave

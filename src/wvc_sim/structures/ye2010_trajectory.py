@@ -18,12 +18,14 @@ WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter ap
 
 
 def laws(c, o):
-    sq2b, sq2ob, inv_b = c.sq2b, c.sq2ob, c.inv_b
+    sq2b, sq2ob, inv_b, f_floor, maximum = c.sq2b, c.sq2ob, c.inv_b, c.f_floor, o.maximum
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """r1 = u_m(t-T), h = v_s(t-2T); returns the new history entry v_s."""
+    def slave(F, H, r1, r2, h, E, Ein, Eout):
+        """r1 = u_m(t-T), h = v_s(t-2T); returns the new history entry v_s. With u_s = v_s + sqrt(2/b) f_s,
+        x_sd_dot = (sqrt(2b) u_s - f_s)/b = sqrt(b/2)(u_m(t-T) + v_s(t-2T))/b does not depend on f_s = F + H x_sd_dot."""
+        xsd = 0.5 * sq2b * (r1 + h) * inv_b
+        fs = maximum(F + H * xsd, f_floor)
         vs = 0.5 * (r1 + h - sq2ob * fs)
-        us = vs + sq2ob * fs
-        return (sq2b * us - fs) * inv_b, vs, 0.0, vs, E, Ein, Eout, 0.0
+        return fs, xsd, vs, 0.0, vs, E, Ein, Eout, 0.0
 
     return wvt.laws(c, o)[0], slave
