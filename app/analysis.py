@@ -98,7 +98,7 @@ def impedance_summary(res: dict) -> str:
     if p.structure == "direct":
         why = (
             "Eq. 41 is exact for this ideal case (direct, ideal slave) while T < T* = "
-            f"{t_star * 1e3:.0f} ms; what is left is half a step of discretisation lag"
+            f"{t_star * 1e3:.0f} ms; what is left is half a step of discretisation lead"
             if p.ideal_slave
             else "the PD slave's dynamics enter the felt impedance (Eq. 41 assumes an ideal slave); the exact "
             "linear theory includes them"

@@ -43,7 +43,9 @@ def _tissue_lane(**kw):
 
 
 def test_tissue_step_response_matches_closed_form():
-    """f + g1 f' = b1 d + a1 d': a step d0 gives f(t) = d0 (b1 + (a1/g1 - b1) e^{-t/g1}) (spec §6), exact ZOH."""
+    """f + g1 f' = b1 d + a1 d': a step d0 gives f(t) = d0 (b1 + (a1/g1 - b1) e^{-t/g1}) (spec §6), exact ZOH.
+
+    The slave port is implicit: the step taken in tick 0 is felt in tick 0 (the force at the step's end)."""
     p, tick = _tissue_lane()
     d0 = 0.01
     x = pipeline.initial_state(p)
@@ -52,12 +54,11 @@ def test_tissue_step_response_matches_closed_form():
         v = d0 / p.dt if k == 0 else 0.0
         x, _, row = tick(x, (v, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
         fs.append(row[10])
-    t = (np.arange(1, 400) - 1) * p.dt
+    t = np.arange(400) * p.dt
     k_i = p.kb_alpha1 / p.kb_gamma1
     expected = d0 * (p.kb_beta1 + (k_i - p.kb_beta1) * np.exp(-t / p.kb_gamma1))
-    assert fs[0] == 0.0
-    np.testing.assert_allclose(fs[1:], expected, rtol=1e-12)
-    assert math.isclose(fs[1], d0 * 512.6666666666667, rel_tol=1e-12)  # instantaneous stiffness a1/g1
+    np.testing.assert_allclose(fs, expected, rtol=1e-12)
+    assert math.isclose(fs[0], d0 * 512.6666666666667, rel_tol=1e-12)  # instantaneous stiffness a1/g1
 
 
 def test_unilateral_contact_pushes_never_pulls_and_relaxes():

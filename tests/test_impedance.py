@@ -19,8 +19,9 @@ from wvc_sim.params import ParamError
 OMEGAS = np.geomspace(1.0, 60.0, 10)
 IDEAL = Params(structure="direct", ideal_slave=True, delay_s=0.05)  # T = 50 ms: well inside T* = 0.132 s
 MAG_TOL = 0.01  # |Z_m|/|Z_t| - 1
-# phase: the discrete slave (forward-Euler position, ZOH tissue) lags about half a step, -w dt/2 rad
-PHASE_TOL_DEG = np.degrees(0.6 * OMEGAS * IDEAL.dt) + 0.1
+# phase: the implicit slave (the tissue force at the step's end) leads about half a step, +w dt/2 rad, and the
+# ZOH tissue adds up to ~0.17 deg at the lowest frequencies; both first order in dt (they halve with dt)
+PHASE_TOL_DEG = np.degrees(0.6 * OMEGAS * IDEAL.dt) + 0.2
 
 
 def _phase_err_deg(zm, zt):
@@ -106,7 +107,8 @@ def test_ideal_delay_margin_matches_simulation():
     ps = [IDEAL.replace(delay_s=round(f * T, 3), duration_s=40.0, force_limit=20.0) for f in (0.93, 1.1)]
     below, above = (run_batch([p]).metrics for p in ps)
     assert not below["diverged"][0] and below["peak_contact_force"][0] < 1.5
-    assert above["diverged"][0] or above["peak_contact_force"][0] > 10.0
+    assert above["diverged"][0] or above["peak_contact_force"][0] > 5.0  # growing (the implicit slave's lead
+    # of about half a step moves the sampled loop's margin a little above the continuous T*)
 
 
 def test_refusals():

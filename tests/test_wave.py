@@ -43,7 +43,8 @@ def test_wvt_master_returns_wave_pair_of_its_port(X, vs_d, b):
     X=real,
     d=real,
     e=real,
-    fs=real,
+    F=real,
+    H=st.floats(0.0, 2.0),
     a=real,
     cm=real,
     E_m=st.floats(-5, 50),
@@ -51,8 +52,9 @@ def test_wvt_master_returns_wave_pair_of_its_port(X, vs_d, b):
     b=imp,
     beta=st.floats(0, 2),
 )
-def test_wvc_closed_form_solves_the_compensated_waves(X, d, e, fs, a, cm, E_m, E_s, b, beta):
-    """v_m = v_s(t-T) + k_m (u_m - u_s(t-T)) and u_s = u_m(t-T) + k_s (v_m(t-T) - v_s) hold (Eqs. 21-22, 25-26)."""
+def test_wvc_closed_form_solves_the_compensated_waves(X, d, e, F, H, a, cm, E_m, E_s, b, beta):
+    """v_m = v_s(t-T) + k_m (u_m - u_s(t-T)) and u_s = u_m(t-T) + k_s (v_m(t-T) - v_s) hold (Eqs. 21-22, 25-26),
+    each with its implicit port: x'_m_dot = X - G f_md at the master, f_s = F + H x_sd_dot at the slave."""
     c, (master, slave) = _laws(wvc, structure="wvc", b=b, reg_beta=beta)
     fmd, xmp, um, vm, _, E_m1, _, _, km = master(X, d, e, 0.0, E_m, 0.0, 0.0)
     assert abs(xmp - (X - c.G * fmd)) <= 1e-12 * (1 + abs(X) + c.G * abs(fmd))  # the implicit master port
@@ -61,7 +63,8 @@ def test_wvc_closed_form_solves_the_compensated_waves(X, d, e, fs, a, cm, E_m, E
     assert abs(vm - (d + km * (um - e))) <= 1e-12 * scale
     assert abs(um - (fmd + b * xmp) / math.sqrt(2 * b)) <= 1e-12 * scale * (1 + math.sqrt(b))
     assert math.isclose(E_m1, E_m + c.dt * (d * d - um * um), rel_tol=1e-12, abs_tol=1e-12)  # Eq. 24
-    xsd, vs, us, _, E_s1, _, _, ks = slave(fs, a, cm, 0.0, E_s, 0.0, 0.0)
+    fs, xsd, vs, us, _, E_s1, _, _, ks = slave(F, H, a, cm, 0.0, E_s, 0.0, 0.0)
+    assert abs(fs - (F + H * xsd)) <= 1e-12 * (1 + abs(F) + H * abs(xsd))  # the implicit slave port
     scale = 1 + abs(a) + abs(cm) + abs(vs) + abs(fs) / math.sqrt(b)
     assert abs(us - (a + ks * (cm - vs))) <= 1e-12 * scale
     assert abs(vs - (-fs + b * xsd) / math.sqrt(2 * b)) <= 1e-12 * scale * (1 + math.sqrt(b))  # Eq. 2
@@ -73,4 +76,4 @@ def test_empty_reservoir_chokes_the_gain_off():
     _, (master, slave) = _laws(wvc, structure="wvc")
     for E in (0.0, -3.0):
         assert master(0.1, 0.2, 0.3, 0.0, E, 0.0, 0.0)[-1] == 0.0
-        assert slave(0.1, 0.2, 0.3, 0.0, E, 0.0, 0.0)[-1] == 0.0
+        assert slave(0.1, 0.5, 0.2, 0.3, 0.0, E, 0.0, 0.0)[-1] == 0.0

@@ -17,8 +17,9 @@ Where measurement and theory part, and why:
   e.g. reg_beta = 1, E_m0 = E_s0 = 1e9) with ``ideal_slave=True``: then f_md(t) = f_s(t - T), xdot_s(t) =
   k_p xdot_m(t - T) and f_s = Z_e xdot_s are algebraic identities (spec §3.3), so the master's own dynamics
   (M_m, B_m, in the loop) do not enter a ratio measured at its port. What is left is discretisation: the
-  slave position is integrated by forward Euler and the tissue by a zero-order hold, a lag of about half a
-  step (phase about -w dt/2, -1.7 deg at 60 rad/s) and a magnitude error below 1 % up to 60 rad/s.
+  slave port is implicit (the tissue force at the step's end, ``pipeline``) and the tissue a zero-order hold,
+  a lead of about half a step (phase about +w dt/2, +1.7 deg at 60 rad/s; at most ~0.3 deg below 10 rad/s)
+  and a magnitude error below 1 % up to 60 rad/s, both first order in dt.
   Measurement requires the closed loop to be stable: ``ideal_delay_margin`` gives the delay past which the
   ideal loop M_m s + B_m + k_p k_f e^{-2sT} Z_e(s) = 0 has a root in the right half-plane (0.132 s for the
   paper's plant and tissue at k_p k_f = 1, crossover 8.0 rad/s), so the paper's T = 200 ms cannot be measured
