@@ -98,6 +98,17 @@ def slave_port_impedance(p: Params, omega) -> np.ndarray:
     return ze * c / (p.Ms * s + p.Bs + c + ze)
 
 
+def slave_port_resistance(p: Params, f_lo: float = 0.01, f_hi: float = 1e3) -> tuple[float, float]:
+    """(min Re Z, its frequency in Hz) of the continuous slave port ``slave_port_impedance`` over [f_lo, f_hi] Hz.
+
+    Negative: the port is not passive in continuous time (the default PD slave on the tissue: about
+    -0.9 N s/m at 30 Hz), so a wave channel with b small against it can diverge at any dt (docs/passivity.md)."""
+    f = np.geomspace(f_lo, f_hi, 4000)
+    re = slave_port_impedance(p, 2 * np.pi * f).real
+    i = int(np.argmin(re))
+    return float(re[i]), float(f[i])
+
+
 def theory_linear(p: Params, omega) -> np.ndarray:
     """Exact linear Z_felt for direct / WVT / WVC with constant gains (see the module docstring)."""
     w = np.asarray(omega, dtype=float)

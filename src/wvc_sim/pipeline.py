@@ -63,7 +63,9 @@ def _coeff_values(p: Params) -> dict[str, float]:
         "dtS_i": p.dt / d_slave,
         "Ms": p.Ms,
         "F_k": k_i * p.dt / (d_slave + p.dt * p.dt * k_i),  # F = f_0 + F_k (M_s xdot_s + dt (K_p (x_sd - x_s) - f_0))
-        "H": k_i * p.dt if p.ideal_slave else k_i * p.dt**2 * (p.slave_kd + p.dt * p.slave_kp) / (d_slave + p.dt**2 * k_i),
+        "H": k_i * p.dt
+        if p.ideal_slave
+        else k_i * p.dt**2 * (p.slave_kd + p.dt * p.slave_kp) / (d_slave + p.dt**2 * k_i),
         "slave_kp": p.slave_kp,
         "slave_kd": p.slave_kd,
         "ideal": p.ideal_slave,
