@@ -22,7 +22,8 @@ def laws(c, o):
 
     def slave(F, H, r1, r2, h, E, Ein, Eout):
         """r1 = u_m(t-T), h = v_s(t-2T); returns the new history entry v_s. With u_s = v_s + sqrt(2/b) f_s,
-        x_sd_dot = (sqrt(2b) u_s - f_s)/b = sqrt(b/2)(u_m(t-T) + v_s(t-2T))/b does not depend on f_s = F + H x_sd_dot."""
+        x_sd_dot = (sqrt(2b) u_s - f_s)/b = sqrt(b/2)(u_m(t-T) + v_s(t-2T))/b does not depend on f_s,
+        so f_s = F + H x_sd_dot follows directly."""
         xsd = 0.5 * sq2b * (r1 + h) * inv_b
         fs = maximum(F + H * xsd, f_floor)
         vs = 0.5 * (r1 + h - sq2ob * fs)
