@@ -62,6 +62,7 @@ work on the newest received energy, the Ryu-Preusche scheme itself. The side-loc
 
 from __future__ import annotations
 
+import array
 import csv
 import math
 from functools import lru_cache
@@ -127,11 +128,20 @@ def hash64_np(keys: np.ndarray, k: int) -> np.ndarray:
 # --- delay traces ------------------------------------------------------------------------------------------
 
 
+MAX_DELAY_S = 5.0
+"""The longest one-way delay a trace may hold (the range of ``delay_s``)."""
+
+
 def _trace_text(path: str) -> str:
     """The text of a delay trace: a file path as given, else a shipped trace by name (``wvc_sim.resources``)."""
     file = Path(path)
+    if file.is_dir():
+        raise ParamError(f"delay_trace={path!r} refused: it is a folder; allowed a CSV file or a shipped trace name")
     if file.is_file():
-        return file.read_text()
+        try:
+            return file.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ParamError(f"delay_trace={path!r} refused: cannot read it ({e}); allowed a readable CSV file") from None
     shipped = resources.find("delay_traces", path)
     if shipped is None:
         names = ", ".join(resources.names("delay_traces"))
@@ -163,23 +173,42 @@ def load_delay_trace(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t, f, b = np.asarray(rows).T
     if not (np.all(np.isfinite(rows)) and np.all(np.diff(t) > 0) and f.min() >= 0 and b.min() >= 0):
         raise ParamError(f"delay_trace {path}: t must increase strictly and delays be finite and >= 0")
+    if max(f.max(), b.max()) > MAX_DELAY_S:
+        raise ParamError(
+            f"delay_trace {path}: a delay of {max(f.max(), b.max()):.4g} s refused; allowed [0, {MAX_DELAY_S:g}] s "
+            "one way (the delay_s range)"
+        )
+    t.flags.writeable = f.flags.writeable = b.flags.writeable = False
     return t, f, b
 
 
+def trace_period_steps(path: str, dt: float) -> int:
+    """Steps in one period of a delay trace at step dt: the length of its tables (``trace_steps``)."""
+    t = load_delay_trace(path)[0]
+    return max(1, round((t[-1] - t[0] + (t[-1] - t[0]) / (len(t) - 1)) / dt))
+
+
+TRACE_TABLE_BYTES = 8
+"""Bytes per period step of ``trace_steps``'s two tables (4 each way), for the memory estimate."""
+
+
 @lru_cache(maxsize=32)
-def trace_steps(path: str, dt: float) -> tuple[tuple[int, ...], tuple[int, ...]]:
-    """The trace's base delay of the packet sent at step k (index k mod period), in steps >= 1, both ways.
+def trace_steps(path: str, dt: float) -> tuple[array.array, array.array]:
+    """The trace's base delay of the packet sent at step k (index k mod period), in steps >= 1, both ways
+    (compact int arrays: 4 bytes a step each way).
 
     The trace repeats with period t_last - t_first + (mean sample spacing); delays are linearly interpolated
     at k dt and rounded to whole steps."""
     t, f, b = load_delay_trace(path)
-    span = t[-1] - t[0] + (t[-1] - t[0]) / (len(t) - 1)
-    n = max(1, round(span / dt))
-    tk = t[0] + np.arange(n) * dt
+    n = trace_period_steps(path, dt)
     out = []
     for d in (f, b):
-        s = np.floor(np.interp(tk, t, d) / dt + 0.5)
-        out.append(tuple(int(v) for v in np.maximum(s, 1)))
+        tab = array.array("i", bytes(4 * n))
+        for a in range(0, n, 1 << 16):  # in blocks: the float temporaries stay small for a long trace
+            tk = t[0] + np.arange(a, min(n, a + (1 << 16))) * dt
+            s = np.maximum(np.floor(np.interp(tk, t, d) / dt + 0.5), 1).astype(np.int32)
+            tab[a : a + s.size] = array.array("i", s.tobytes())
+        out.append(tab)
     return out[0], out[1]
 
 

@@ -8,8 +8,12 @@ weights den^2 so that zero crossings of the denominator do not dominate (the pap
 treats them): mean = sum(num den)/sum(den^2), std^2 = sum((num - mean den)^2)/sum(den^2), computed about the
 nominal scale k as sum((num - k den)^2)/sum(den^2) - (mean - k)^2 (the first sum is the RMSE's, no cancellation).
 
-Both the trace path (arrays over time) and the batch path (running sums over lanes) produce the same SUMS,
-and ``finish`` turns sums into figures once.
+Scaling block energy (paper Eq. 30): E_sc = int (xdot_m f'_md - x'_m_dot f_md) dt = (1 - k_p/k_f) int xdot_m f'_md
+dt, the energy the scaling block absorbed; Eq. 33 (k_f >= k_p) makes it >= 0 only under Eq. 31 (int xdot_m f'_md
+>= 0), which an operator driving the master need not satisfy (docs/passivity.md). Reported final and minimum.
+
+The trace path (arrays over time), the streaming path (``Stream``: chunks of one lane's rows, constant memory)
+and the batch path (running sums over lanes) produce the same SUMS, and ``finish`` turns sums into figures once.
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ SUMS = (
     "E_m",
     "E_s",
     "E_ch",
+    "E_sc",
+    "min_esc",
     "steps",
 )
 
@@ -66,7 +72,9 @@ def finish(s: dict, k_p, k_f, diverged, scalar: bool) -> dict:
             "E_s_final": s["E_s"],
             "channel_energy_final": s["E_ch"],
             "channel_energy_min": s["min_ech"],
-            "energy_generated": np.maximum(0.0, -np.asarray(s["min_ech"])),
+            "energy_generated": np.maximum(0.0, -np.asarray(s["min_ech"])) + 0.0,  # + 0.0: never -0.0
+            "scaling_energy_final": s["E_sc"],
+            "scaling_energy_min": s["min_esc"],
             "achieved_k_p_mean": mv,
             "achieved_k_p_std": np.sqrt(np.maximum(var_v, 0.0)),
             "achieved_k_f_mean": mf,
@@ -95,12 +103,18 @@ def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
     """Figures of one lane from its full trace (rows up to and including a divergence)."""
     (nf, nb), n = shift_steps(p), data.shape[0]
     v, x, xsdd, xsd, fs, fmd, fpmd = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD))
+    with np.errstate(all="ignore"):  # a diverged run's last rows may overflow the sums: the figures say so
+        return _trace_figures(p, data, diverged, nf, nb, n, v, x, xsdd, xsd, fs, fmd, fpmd)
+
+
+def _trace_figures(p, data, diverged, nf, nb, n, v, x, xsdd, xsd, fs, fmd, fpmd) -> dict:
     dv = v[: max(n - nf, 0)]
     df = fs[: max(n - nb, 0)]
     nv_, nf_ = xsdd[nf:], fpmd[nb:]
     ev = nv_ - p.k_p * dv
     ex = xsd[nf:] - p.k_p * x[: max(n - nf, 0)]
     ef = fmd[nb:] - df
+    esc = np.cumsum(scaling_power(p.dt, p.k_p, v, fmd, fpmd))
     s = {
         "n_v": ev.size,
         "n_f": ef.size,
@@ -116,9 +130,77 @@ def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
         "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,
         "E_s": data[-1, INDEX["E_s"]] if n else p.E_s0,
         "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
+        "E_sc": float(esc[-1]) if n else 0.0,
+        "min_esc": float(esc.min()) if n else 0.0,
         "steps": n,
     }
     return finish(s, p.k_p, p.k_f, diverged, scalar=True)
+
+
+def scaling_power(p_dt: float, k_p, v, fmd, fpmd):
+    """dt (xdot_m f'_md - x'_m_dot f_md): one step of the scaling block's absorbed energy (Eq. 30)."""
+    return p_dt * v * (fpmd - k_p * fmd)
+
+
+class Stream:
+    """``from_trace``'s sums over one lane's rows fed in chunks (constant memory: the last max(N_f, N_b) rows of
+    the shifted signals are kept, nothing else); ``finish`` gives the same figures."""
+
+    def __init__(self, p: Params):
+        self.p = p
+        self.nf, self.nb = shift_steps(p)
+        self.h = max(self.nf, self.nb)
+        self.tail = np.zeros((0, 3))  # (xm_dot, x_m, f_s) of the last rows
+        self.k = 0
+        self.s = dict.fromkeys(SUMS, 0.0)
+        self.s.update(peak_fs=0.0, min_ech=math.inf, min_esc=math.inf, E_m=p.E_m0, E_s=p.E_s0)
+
+    def update(self, rows: np.ndarray) -> None:
+        """Add the next rows (m, len(SIGNALS))."""
+        m = rows.shape[0]
+        if m == 0:
+            return
+        p, s, nf, nb = self.p, self.s, self.nf, self.nb
+        back = np.concatenate([self.tail, rows[:, [_V, _X, _FS]]])
+        h = self.tail.shape[0]
+        off = self.k - h  # step of back[0]
+        with np.errstate(all="ignore"):
+            j = max(h, nf - off)  # first row (in back) with a shifted partner
+            if j < h + m:
+                cur = rows[j - h :]
+                dv, dx = back[j - nf : h + m - nf, 0], back[j - nf : h + m - nf, 1]
+                ev = cur[:, _XSDD] - p.k_p * dv
+                ex = cur[:, _XSD] - p.k_p * dx
+                s["n_v"] += ev.size
+                s["s_ev"] += float(np.dot(ev, ev))
+                s["s_ex"] += float(np.dot(ex, ex))
+                s["s_vnd"] += float(np.dot(cur[:, _XSDD], dv))
+                s["s_vdd"] += float(np.dot(dv, dv))
+            j = max(h, nb - off)
+            if j < h + m:
+                cur = rows[j - h :]
+                df = back[j - nb : h + m - nb, 2]
+                ef = cur[:, _FMD] - df
+                s["n_f"] += ef.size
+                s["s_ef"] += float(np.dot(ef, ef))
+                s["s_fnd"] += float(np.dot(cur[:, _FPMD], df))
+                s["s_fdd"] += float(np.dot(df, df))
+            esc = s["E_sc"] + np.cumsum(scaling_power(p.dt, p.k_p, rows[:, _V], rows[:, _FMD], rows[:, _FPMD]))
+            s["peak_fs"] = float(np.maximum(s["peak_fs"], np.max(np.abs(rows[:, _FS]))))  # NaN stays, as from_trace
+            s["min_ech"] = float(np.minimum(s["min_ech"], np.min(rows[:, INDEX["E_ch"]])))
+            s["min_esc"] = float(np.minimum(s["min_esc"], esc.min()))
+        s["E_sc"] = float(esc[-1])
+        s["E_m"], s["E_s"], s["E_ch"] = (float(rows[-1, INDEX[k]]) for k in ("E_m", "E_s", "E_ch"))
+        self.k += m
+        s["steps"] = self.k
+        self.tail = back[-self.h :] if self.h else back[:0]
+
+    def finish(self, diverged: str | None) -> dict:
+        s = dict(self.s)
+        if not self.k:
+            s.update(min_ech=0.0, min_esc=0.0)
+        with np.errstate(all="ignore"):
+            return finish(s, self.p.k_p, self.p.k_f, diverged, scalar=True)
 
 
 class Accumulator:
@@ -140,6 +222,8 @@ class Accumulator:
         self.hf = np.zeros((self.hn_f, lanes))
         self.s = {k: np.zeros(lanes) for k in SUMS}
         self.s["min_ech"][:] = np.inf
+        self.s["min_esc"][:] = np.inf
+        self.dt = ps[0].dt
         self.frozen: dict[str, np.ndarray] = {k: np.zeros(lanes) for k in SUMS}
         self.dead = np.zeros(lanes, dtype=bool)
 
@@ -181,6 +265,8 @@ class Accumulator:
         self.hf[k % self.hn_f] = fs
         np.maximum(s["peak_fs"], np.abs(fs), out=s["peak_fs"])
         np.minimum(s["min_ech"], row[INDEX["E_ch"]], out=s["min_ech"])
+        s["E_sc"] += scaling_power(self.dt, kp, v, row[_FMD], fpmd)
+        np.minimum(s["min_esc"], s["E_sc"], out=s["min_esc"])
         s["steps"] += 1.0
         s["E_m"], s["E_s"], s["E_ch"] = row[INDEX["E_m"]], row[INDEX["E_s"]], row[INDEX["E_ch"]]
 

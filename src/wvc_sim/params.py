@@ -172,10 +172,20 @@ class Params:
                     f"loss_burst={self.loss_burst!r} refused: allowed 0 (independent losses) or "
                     f"[{lo:g}, 10000] packets (>= max(1, loss/(1-loss)) at loss={self.loss:g})"
                 )
+        if self.kb_alpha1 < self.kb_beta1 * self.kb_gamma1:
+            raise ParamError(
+                f"kb_alpha1={self.kb_alpha1:g} refused: the tissue f + gamma_1 f' = beta_1 delta + alpha_1 delta' is "
+                f"realisable (passive) only for kb_alpha1 >= kb_beta1*kb_gamma1 = {self.kb_beta1 * self.kb_gamma1:g} "
+                "N s/m (its Maxwell arm's damper alpha_1 - beta_1 gamma_1 must not be negative)"
+            )
         if self.delay_trace:
             from .channel import load_delay_trace
 
             load_delay_trace(self.delay_trace)
+        if self.trace_file:
+            from .simulate import load_trace
+
+            load_trace(self.trace_file)
 
     @property
     def network(self) -> bool:
@@ -257,12 +267,26 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
     return out
 
 
+GOVERNS = (
+    "What governs stability in this model is the loop gain k_p*k_f (the master feels k_p*k_f times the "
+    "slave side: for a linear structure (k_p, k_f) = (0.5, 2) and (2, 0.5) give the same master motion), "
+    "not the ratio k_f/k_p; "
+    "and Eq. 33 makes the scaling block passive only under Eq. 31's assumption that the operator and master "
+    "absorb energy (int xdot_m f'_md dt >= 0), which an operator driving the master breaks: the scaling "
+    "block's energy E_sc = (1 - k_p/k_f) int xdot_m f'_md dt is measured (scaling_energy_min) and can be "
+    "negative with k_f >= k_p"
+)
+"""Said next to the Eq. 33 and Eq. 42 indicators (CLI warning, UI, docs/passivity.md)."""
+
+
 def condition_notes(p: Params) -> list[str]:
-    """Warnings about the scaled-WVC conditions (Eq. 33 passivity, Eq. 42 transparency) and rounding."""
+    """Warnings about the scaled-WVC conditions (Eq. 33 passivity, Eq. 42 transparency), what governs
+    stability in this model instead (docs/passivity.md), the delay's one-step minimum and rounding."""
     notes = []
     if p.k_f < p.k_p:
         notes.append(
-            f"warning: k_f={p.k_f:g} < k_p={p.k_p:g}: the scaling block's passivity condition k_f >= k_p (Eq. 33) fails"
+            f"warning: k_f={p.k_f:g} < k_p={p.k_p:g}: the scaling block's passivity condition k_f >= k_p (Eq. 33) "
+            f"fails. {GOVERNS}"
         )
     if abs(p.k_p * p.k_f - 1.0) > 1e-9:
         notes.append(
@@ -272,7 +296,12 @@ def condition_notes(p: Params) -> list[str]:
     for label, t, n in (("delay_s", p.delay_s, p.n_fwd), ("delay_back_s", p.delay_back_s, p.n_back)):
         if label == "delay_back_s" and t < 0:
             continue
-        if abs(n * p.dt - t) > 1e-12:
+        if round(t / p.dt) < 1:
+            notes.append(
+                f"note: {label}={t:g} s is below the one-step minimum (a packet sent at step k arrives at step k+1 "
+                f"at the earliest); simulated as 1 step = {p.dt:g} s"
+            )
+        elif abs(n * p.dt - t) > 1e-12:
             notes.append(
                 f"note: {label}={t:g} s is not a whole number of {p.dt:g} s steps; "
                 f"rounded to {n} steps = {n * p.dt:g} s"

@@ -15,6 +15,7 @@ import operator
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -30,23 +31,35 @@ _BLOWUP = fused.BLOWUP
 _WAVES = ("u_m", "v_m", "u_s", "v_s")
 
 
+@lru_cache(maxsize=16)
 def load_trace(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """A tabulated operator input: CSV rows of (t [s], f_h [N]), increasing t, optional header."""
+    """A tabulated operator input: CSV rows of (t [s], f_h [N]), increasing t, optional header (read-only arrays).
+
+    A missing file, a folder or an unreadable file is refused with one line (``ParamError``)."""
     rows = []
-    with open(path, newline="") as fh:
-        for rec in csv.reader(fh):
-            if not rec or rec[0].strip().startswith("#"):
-                continue
-            try:
-                rows.append((float(rec[0]), float(rec[1])))
-            except (ValueError, IndexError):
-                if rows:
-                    raise ParamError(f"trace_file {path}: bad row {rec!r}; expected t,f_h numbers") from None
+    allowed = "allowed a readable CSV file of t [s], f_h [N] rows"
+    try:
+        with open(path, newline="") as fh:
+            for rec in csv.reader(fh):
+                if not rec or rec[0].strip().startswith("#"):
+                    continue
+                try:
+                    rows.append((float(rec[0]), float(rec[1])))
+                except (ValueError, IndexError):
+                    if rows:
+                        raise ParamError(f"trace_file {path}: bad row {rec!r}; expected t,f_h numbers") from None
+    except FileNotFoundError:
+        raise ParamError(f"trace_file={str(path)!r} refused: no such file; {allowed}") from None
+    except IsADirectoryError:
+        raise ParamError(f"trace_file={str(path)!r} refused: it is a folder; {allowed}") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise ParamError(f"trace_file={str(path)!r} refused: cannot read it ({e}); {allowed}") from None
     if len(rows) < 2:
         raise ParamError(f"trace_file {path}: needs at least two rows of t,f_h")
     t, f = np.asarray(rows).T
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(f)) and np.all(np.diff(t) > 0)):
         raise ParamError(f"trace_file {path}: t must increase strictly and values be finite")
+    t.flags.writeable = f.flags.writeable = False
     return t, f
 
 
@@ -65,7 +78,7 @@ def divergence_reason(fs: float, fmd: float, limit: float) -> str | None:
     if not (np.isfinite(fs) and np.isfinite(fmd) and abs(fmd) < _BLOWUP):
         return "a signal became non-finite (the loop is unstable)"
     if abs(fs) > limit:
-        return f"contact force |f_s| = {abs(fs):.1f} N passed the safety limit {limit:g} N"
+        return f"contact force |f_s| = {abs(fs):.4g} N passed the safety limit {limit:g} N"
     return None
 
 
@@ -264,7 +277,15 @@ class Trace:
         return self.data.shape[0]
 
     def to_csv(self, path: str | Path) -> None:
-        np.savetxt(path, self.data, delimiter=",", header=",".join(NAMES), comments="", fmt="%.10g")
+        with open(path, "w") as fh:
+            write_csv_rows(fh, self.data, header=True)
+
+
+def write_csv_rows(fh, data: np.ndarray, header: bool = False) -> None:
+    """Rows of every signal as CSV (``%.10g``), with the header of signal names first if asked."""
+    if header:
+        fh.write(",".join(NAMES) + "\n")
+    np.savetxt(fh, data, delimiter=",", fmt="%.10g")
 
 
 def run(p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None) -> Trace:
@@ -274,6 +295,29 @@ def run(p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None) -> Trace:
     lane.advance(p.steps, rows)
     data = np.frombuffer(rows).reshape(-1, len(NAMES))
     return Trace(p, data, lane.diverged, metrics.from_trace(p, data, lane.diverged))
+
+
+CHUNK = 4096
+"""Steps per chunk of a streamed run (``run_streaming``): 4096 rows of every signal, 655 kB."""
+
+
+def run_streaming(p: Params, csv_file=None, chunk: int = CHUNK) -> tuple[dict, str | None]:
+    """Simulate one lane keeping only what the metrics need (``metrics.Stream``): constant memory for any
+    duration. ``csv_file``: an open text file that gets every signal at every step, chunk by chunk
+    (as ``Trace.to_csv``). Returns (metrics as ``run``'s, divergence reason)."""
+    lane, acc = Lane(p), metrics.Stream(p)
+    rows = array.array("d")
+    if csv_file is not None:
+        csv_file.write(",".join(NAMES) + "\n")
+    while lane.k < p.steps and not lane.diverged:
+        del rows[:]
+        lane.advance(min(chunk, p.steps - lane.k), rows)
+        data = np.frombuffer(rows).reshape(-1, len(NAMES))
+        acc.update(data)
+        if csv_file is not None:
+            write_csv_rows(csv_file, data)
+        del data
+    return acc.finish(lane.diverged), lane.diverged
 
 
 @dataclass
