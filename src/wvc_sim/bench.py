@@ -11,11 +11,16 @@ from .params import Params
 from .simulate import run, run_batch
 
 
+def bench_params(batch_seconds: float, reg_beta: float = 1.0) -> Params:
+    """One lane of the benchmark's batch."""
+    return Params(structure="wvc", reg_beta=reg_beta, duration_s=batch_seconds)
+
+
 def measure(lanes: int = 10_000, batch_seconds: float = 2.0, repeats: int = 3, workers: int = 1) -> dict:
     """Best-of-``repeats`` wall time of a 40 s single-lane run, and one batch of ``lanes`` lanes."""
     p = Params(structure="wvc")
     best = min(_timed(lambda: run(p)) for _ in range(repeats))
-    ps = [Params(structure="wvc", reg_beta=b, duration_s=batch_seconds) for b in np.linspace(0.05, 1.0, lanes)]
+    ps = [bench_params(batch_seconds, b) for b in np.linspace(0.05, 1.0, lanes)]
     t0 = time.perf_counter()
     res = run_batch(ps, workers=workers)
     batch_wall = time.perf_counter() - t0

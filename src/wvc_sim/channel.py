@@ -141,7 +141,9 @@ def _trace_text(path: str) -> str:
         try:
             return file.read_text()
         except (OSError, UnicodeDecodeError) as e:
-            raise ParamError(f"delay_trace={path!r} refused: cannot read it ({e}); allowed a readable CSV file") from None
+            raise ParamError(
+                f"delay_trace={path!r} refused: cannot read it ({e}); allowed a readable CSV file"
+            ) from None
     shipped = resources.find("delay_traces", path)
     if shipped is None:
         names = ", ".join(resources.names("delay_traces"))

@@ -1,7 +1,8 @@
 """`wvc-sim`: one run, every structure compared, the paper's study reproduced, benchmarks.
 
-Bad input (unknown key, non-number, NaN/inf, out of range) is refused with one line naming the key and its
-allowed range, exit status 2, and nothing written.
+Bad input (unknown key, non-number, NaN/inf, out of range, a missing or unreadable file, an output path that
+cannot be written, a run or map that would not fit under --max-memory) is refused with one line naming the key
+or file and what is allowed, exit status 2, and nothing written; all of it is checked before a run starts.
 """
 
 from __future__ import annotations
@@ -9,10 +10,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
+from . import memory
 from .params import (
     FIELDS,
     NOT_IMPLEMENTED,
@@ -24,7 +27,7 @@ from .params import (
     parse_overrides,
 )
 from .presets import make_params, preset_names
-from .simulate import run
+from .simulate import run_streaming
 from .structures import LABELS
 
 SUMMARY_KEYS = (
@@ -39,6 +42,8 @@ SUMMARY_KEYS = (
     "channel_energy_final",
     "channel_energy_min",
     "energy_generated",
+    "scaling_energy_final",
+    "scaling_energy_min",
     "achieved_k_p_mean",
     "achieved_k_p_std",
     "achieved_k_f_mean",
@@ -64,18 +69,53 @@ def _summary(p: Params, m: dict) -> dict[str, Any]:
 
 def _params(args) -> Params:
     over = parse_overrides([kv for group in (args.set or []) for kv in group])
-    p = make_params(args.preset, over)
+    return make_params(args.preset, over)
+
+
+def _notes(p: Params) -> None:
     for note in condition_notes(p):
         print(note, file=sys.stderr)
-    return p
+
+
+def check_out_file(path: str, flag: str = "--out") -> None:
+    """Refuse an output file that cannot be written (a folder, a missing or read-only folder), before any run."""
+    f = os.path.abspath(path)
+    parent = os.path.dirname(f)
+    allowed = "allowed a file in an existing, writable folder"
+    if os.path.isdir(f):
+        raise ParamError(f"{flag} {path!r} refused: it is a folder; {allowed}")
+    if not os.path.isdir(parent):
+        raise ParamError(f"{flag} {path!r} refused: folder {parent!r} does not exist; {allowed}")
+    if not os.access(parent, os.W_OK) or (os.path.exists(f) and not os.access(f, os.W_OK)):
+        raise ParamError(f"{flag} {path!r} refused: not writable; {allowed}")
+
+
+def prepare_out_dir(path: str, flag: str) -> Path:
+    """Create an output folder (and its parents) or refuse it with one line, before any run."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ParamError(
+            f"{flag} {path!r} refused: cannot create the folder ({e.strerror}); allowed a writable folder"
+        ) from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ParamError(f"{flag} {path!r} refused: the folder is not writable; allowed a writable folder")
+    return out
 
 
 def cmd_run(args) -> int:
     p = _params(args)
-    tr = run(p)
-    s = _summary(p, tr.metrics)
     if args.out:
-        tr.to_csv(args.out)
+        check_out_file(args.out)
+    memory.check(memory.run_estimate(p, keep=False), args.max_memory, "run")
+    _notes(p)
+    if args.out:
+        with open(args.out, "w") as fh:
+            m, _ = run_streaming(p, fh)
+    else:
+        m, _ = run_streaming(p)
+    s = _summary(p, m)
     if args.json:
         print(json.dumps(s, allow_nan=False, default=_finite))
     else:
@@ -95,7 +135,7 @@ def compare_rows(p: Params, b_given: bool) -> list[dict[str, Any]]:
         q = p.replace(structure=structure)
         if structure in PAPER_B and not b_given:
             q = q.replace(b=PAPER_B[structure])
-        s = _summary(q, run(q).metrics)
+        s = _summary(q, run_streaming(q)[0])
         s["b"] = q.b
         rows.append(s)
     for name, why in NOT_IMPLEMENTED.items():
@@ -105,6 +145,8 @@ def compare_rows(p: Params, b_given: bool) -> list[dict[str, Any]]:
 
 def cmd_compare(args) -> int:
     p = _params(args)
+    memory.check(memory.run_estimate(p, keep=False), args.max_memory, "compare")
+    _notes(p)
     over_keys = {kv.split("=", 1)[0].strip() for group in (args.set or []) for kv in group}
     rows = compare_rows(p, "b" in over_keys)
     if args.json:
@@ -127,14 +169,25 @@ def cmd_compare(args) -> int:
 def cmd_paper(args) -> int:
     from .paper import reproduce
 
-    for path in reproduce(Path(args.out_dir)):
+    out = prepare_out_dir(args.out_dir, "OUT_DIR")
+    for path in reproduce(out):
         print(path)
     return 0
 
 
 def cmd_bench(args) -> int:
-    from .bench import measure
+    from .bench import bench_params, measure
 
+    if args.lanes < 1:
+        raise ParamError(f"--lanes={args.lanes} refused: allowed a whole number >= 1")
+    if args.workers < 1:
+        raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
+    if not (math.isfinite(args.batch_seconds) and args.batch_seconds > 0):
+        raise ParamError(f"--batch-seconds={args.batch_seconds:g} refused: allowed a number of seconds > 0")
+    from .params import check_value
+
+    check_value("duration_s", args.batch_seconds)
+    memory.check(memory.batch_estimate([bench_params(args.batch_seconds)] * args.lanes), args.max_memory, "bench")
     r = measure(lanes=args.lanes, batch_seconds=args.batch_seconds, workers=args.workers)
     if args.json:
         print(json.dumps(r))
@@ -148,10 +201,15 @@ def cmd_replay(args) -> int:
     from . import recording as recmod
 
     over = parse_overrides([kv for group in (args.set or []) for kv in group])
+    if args.out:
+        check_out_file(args.out)
     try:
         rec = recmod.read_recording(args.file)
-    except (OSError, ValueError) as e:  # missing file, not an .rrd, not one of ours
-        print(f"wvc-sim: error: cannot read {args.file!r}: {e}", file=sys.stderr)
+    except (OSError, ValueError, RuntimeError) as e:  # missing file, a folder, not an .rrd, not one of ours
+        why = " ".join(str(e).split())
+        print(
+            f"wvc-sim: error: cannot read {args.file!r}: {why}; allowed a .rrd recording of wvc-demo", file=sys.stderr
+        )
         return 2
     orig, new, p_new, ghost_rows = recmod.replay_recording(rec, over or None, ghost_rows=True)
     before = recmod.session_figures(rec.initial_params, rec.commands, rec.steps, orig)
@@ -229,12 +287,13 @@ def cmd_map(args) -> int:
             raise ParamError(f"--metric {key!r} refused: allowed {', '.join(maps.METRIC_CHOICES)}")
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
+    memory.check(
+        memory.map_estimate(base, ax, ay, args.duration), args.max_memory, "map", "fewer cells or shorter delays"
+    )
     maps.cell_params(base, ax, ay, args.duration)  # validates every cell before anything runs or is written
-    for note in condition_notes(base):
-        print(note, file=sys.stderr)
+    out = prepare_out_dir(args.out, "--out")
+    _notes(base)
     m = maps.compute_map(base, ax, ay, args.duration, workers=args.workers, metric_keys=metric_keys)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     stem = f"map_{base.structure}_{ax.key}_{ay.key}"
     maps.write_csv(m, out / f"{stem}.csv")
     maps.plot_map(m, out / f"{stem}.png")
@@ -287,7 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--set", nargs="+", action="append", metavar="KEY=VALUE", help=f"override; keys: {keys}")
         sp.add_argument("--json", action="store_true", help="print one JSON document")
         if name == "run":
-            sp.add_argument("--out", metavar="FILE.csv", help="write every signal at every step")
+            sp.add_argument("--out", metavar="FILE.csv", help="write every signal at every step (streamed)")
+        _max_memory(sp)
         sp.set_defaults(fn=fn)
     sp = sub.add_parser("replay", help="re-simulate a recorded session (.rrd) exactly, or with changed parameters")
     sp.add_argument("file", metavar="FILE.rrd")
@@ -306,6 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--lanes", type=int, default=10_000)
     sp.add_argument("--batch-seconds", type=float, default=2.0)
     sp.add_argument("--workers", type=int, default=1)
+    _max_memory(sp)
     sp.set_defaults(fn=cmd_bench)
     sp = sub.add_parser("map", help="stability/transparency map: sweep two parameters, write PNG and CSV")
     sp.add_argument("--x", required=True, metavar="KEY:LO:HI:N", help="x axis: a numeric field (or E0 = E_m0 and E_s0)")
@@ -323,8 +384,26 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--log-y", action="store_true", help="log-spaced y values (lo > 0)")
     sp.add_argument("--workers", type=int, default=1, help="threads per batch")
     sp.add_argument("--json", action="store_true", help="print a JSON summary")
+    _max_memory(sp)
     sp.set_defaults(fn=cmd_map)
     return ap
+
+
+def _size(text: str) -> int:
+    try:
+        return memory.parse_size(text)
+    except ParamError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _max_memory(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument(
+        "--max-memory",
+        type=_size,
+        default=memory.DEFAULT_LIMIT,
+        metavar="SIZE",
+        help=f"refuse what would hold more (e.g. 512M, 8G; default {memory.fmt(memory.DEFAULT_LIMIT)})",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -333,6 +412,9 @@ def main(argv: list[str] | None = None) -> int:
         return args.fn(args)
     except ParamError as e:
         print(f"wvc-sim: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the disk or a file failed mid-way (full, removed): one line, no traceback
+        print(f"wvc-sim: error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), file=sys.stderr)
         return 2
 
 
