@@ -187,7 +187,7 @@ def cmd_bench(args) -> int:
     from .params import check_value
 
     check_value("duration_s", args.batch_seconds)
-    memory.check(memory.batch_estimate([bench_params(args.batch_seconds)] * args.lanes), args.max_memory, "bench")
+    memory.check(memory.batch_estimate([bench_params(args.batch_seconds)], lanes=args.lanes), args.max_memory, "bench")
     r = measure(lanes=args.lanes, batch_seconds=args.batch_seconds, workers=args.workers)
     if args.json:
         print(json.dumps(r))

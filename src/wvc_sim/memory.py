@@ -100,11 +100,12 @@ def lane_bytes(p: Params, n_fwd: int | None = None, n_back: int | None = None) -
     return b
 
 
-def batch_estimate(ps: list[Params], keep: int = 0, decimate: int = 10) -> Estimate:
-    """Lanes stepped in lockstep (``run_batch``, ``maps``), ``keep`` signals kept every ``decimate`` steps."""
+def batch_estimate(ps: list[Params], keep: int = 0, decimate: int = 10, lanes: int | None = None) -> Estimate:
+    """Lanes stepped in lockstep (``run_batch``, ``maps``), ``keep`` signals kept every ``decimate`` steps;
+    ``lanes`` lanes like those of ``ps`` (default: ``len(ps)``)."""
     nf, nb = max(p.n_fwd for p in ps), max(p.n_back for p in ps)
     worst = max(ps, key=lambda p: (p.steps, p.network))
-    L = len(ps)
+    L = len(ps) if lanes is None else lanes
     total = L * lane_bytes(worst, nf, nb) + L * keep * 8 * (-(-worst.steps // decimate))
     extra, more = _traces(worst, L)
     what = [f"{L} lanes x {fmt(lane_bytes(worst, nf, nb))} (delays up to {nf}/{nb} steps)"]

@@ -1,0 +1,144 @@
+"""Every bad input of issue 12 is one line naming the field or file and what is allowed, exit status 2, no
+traceback, nothing written, and it is refused before a run starts; runs and maps that cannot fit in memory are
+refused with their estimate (--max-memory); a streamed run holds constant memory."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from wvc_sim import Params, memory, run
+from wvc_sim.params import ParamError
+from wvc_sim.simulate import run_streaming
+
+HANG = 120  # s: a hang guard, >= 10x the ~2 s a refusal takes (interpreter and imports)
+
+
+def _cli(*args: str, cwd) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "wvc_sim.cli", *args], capture_output=True, text=True, timeout=HANG, cwd=cwd
+    )
+
+
+def _refused(r: subprocess.CompletedProcess, *needles: str) -> None:
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert r.stdout == ""
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+@pytest.fixture
+def files(tmp_path):
+    (tmp_path / "some.csv").write_text("a,b\n1,2\n")
+    (tmp_path / "huge_delay.csv").write_text("t,fwd,back\n0,1e9,1e9\n1,1e9,1e9\n")
+    (tmp_path / "long_delay.csv").write_text("t,rtt\n0,0.1\n10000,0.1\n")  # a 2e7-step table at 1 ms
+    (tmp_path / "ramp.csv").write_text("0,0\n1,1\n")
+    (tmp_path / "work").mkdir()
+    return tmp_path
+
+
+CASES = [
+    (["run", "--set", "trace_file=missing.csv"], ("trace_file", "no such file", "allowed")),
+    (["run", "--set", "trace_file=work"], ("trace_file", "folder", "allowed")),
+    (["run", "--set", "duration_s=3600", "--out", "/nonexistent/x.csv"], ("--out", "does not exist", "allowed")),
+    (["run", "--out", "work"], ("--out", "folder")),
+    (["paper", "/proc/cannot/create"], ("OUT_DIR", "cannot create", "allowed")),
+    (["map", "--x", "b:1:50:3", "--y", "E0:1:5:3", "--out", "/proc/nope"], ("--out", "cannot create")),
+    (["replay", "some.csv"], ("some.csv", "allowed a .rrd")),
+    (["replay", "work"], ("work", "allowed a .rrd")),
+    (["bench", "--lanes", "-1"], ("--lanes", "allowed a whole number >= 1")),
+    (["bench", "--workers", "0"], ("--workers", "allowed a whole number >= 1")),
+    (["bench", "--batch-seconds", "0"], ("--batch-seconds", "allowed")),
+    (["run", "--set", "delay_trace=huge_delay.csv"], ("delay_trace", "1e+09 s", "allowed [0, 5] s")),
+    (["run", "--set", "delay_trace=work"], ("delay_trace", "folder")),
+    (["run", "--set", "kb_alpha1=5"], ("kb_alpha1", "kb_alpha1 >= kb_beta1*kb_gamma1 = 6.0258")),
+    (["compare", "--set", "kb_beta1=600"], ("kb_alpha1", "realisable")),
+    (["run", "--max-memory", "lots"], ("--max-memory", "allowed a size")),
+    (
+        ["map", "--x", "b:1:50:1000", "--y", "E0:1:50:1000", "--duration", "1"],
+        ("map refused", "19.6 GB", "1000000 cells", "--max-memory"),
+    ),
+    (
+        ["run", "--json", "--set", "dt=2e-5", "duration_s=3600", "trace_file=ramp.csv"],
+        ("run refused", "5.76 GB", "180000000 operator-trace samples"),
+    ),
+    (
+        ["run", "--json", "--set", "delay_trace=long_delay.csv", "--max-memory", "50M"],
+        ("run refused", "163 MB", "delay-trace table of 20000000 steps", "50 MB"),
+    ),
+    (["bench", "--lanes", "100000000"], ("bench refused", "--max-memory")),
+]
+
+
+@pytest.mark.parametrize("args,needles", CASES, ids=[" ".join(a)[:60] for a, _ in CASES])
+def test_bad_input_is_one_line_exit_2_nothing_written(files, args, needles):
+    before = sorted(os.listdir(files))
+    _refused(_cli(*args, cwd=files), *needles)
+    assert sorted(os.listdir(files)) == before and os.listdir(files / "work") == []
+
+
+def test_non_realisable_tissue_refused_in_the_library_too():
+    """f + g1 f' = b1 d + a1 d' is F/V = (a1 s + b1)/(s (g1 s + 1)), Re = (a1 - b1 g1)/(1 + g1^2 w^2): passive
+    only for a1 >= b1 g1 (equality: a plain spring b1, accepted)."""
+    with pytest.raises(ParamError, match="kb_alpha1"):
+        Params(kb_alpha1=6.0)
+    Params(kb_alpha1=100.43 * 0.06)  # the lossless boundary
+    tr = run(Params(contact="unilateral", duration_s=8.0))
+    out = tr["x_s"] <= 0.0
+    assert out.any() and np.all(tr["f_s"][out] == 0.0)  # no force once the tool has left the tissue
+
+
+def test_delay_below_one_step_names_the_one_step_minimum(files):
+    r = _cli("run", "--set", "delay_s=0", "duration_s=0.1", "--json", cwd=files)
+    assert r.returncode == 0
+    assert "below the one-step minimum" in r.stderr and "1 step = 0.001 s" in r.stderr
+    assert "not a whole number" not in r.stderr
+
+
+@pytest.mark.slow
+def test_memory_estimates_are_close_to_what_a_run_holds():
+    """The per-step figure of a kept run and the constant of a streamed one, against tracemalloc's peak."""
+    p = Params(duration_s=4.0)
+    for keep, fn in ((True, lambda: run(p)), (False, lambda: run_streaming(p))):
+        tracemalloc.start()
+        fn()
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        est = memory.run_estimate(p, keep).bytes
+        assert 0.5 * est < peak < 1.5 * est, (keep, peak, est)
+
+
+def test_parse_size():
+    assert memory.parse_size("512M") == 512 * 10**6 and memory.parse_size("1.5GB") == 1.5e9
+    assert memory.parse_size("2e9") == 2 * 10**9
+    for bad in ("", "-1G", "0", "1X", "nan"):
+        with pytest.raises(ParamError, match="--max-memory"):
+            memory.parse_size(bad)
+
+
+def _peak(duration_s: float) -> int:
+    p = Params(duration_s=duration_s)
+    tracemalloc.start()
+    run_streaming(p, chunk=256)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak
+
+
+@pytest.mark.slow
+def test_streamed_run_allocates_nothing_per_step():
+    """An hour at 1 kHz in constant memory, measured on short runs (after a warm-up that compiles the fused loop;
+    chunks of 256 steps, so both runs hold many): the peak of an 8 s run is that of a 2 s one, less than 1 byte a
+    step more (3.6 MB over the hour), and all of it stays well under a MB."""
+    _peak(0.5)
+    short, long = _peak(2.0), _peak(8.0)
+    per_step = (long - short) / 6_000
+    assert per_step < 1.0, per_step
+    assert long < 1e6
