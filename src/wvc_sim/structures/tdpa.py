@@ -48,7 +48,7 @@ def laws(c, o):
         taken in the form without cancellation; beta = (r1 - y)/f_s."""
         f0 = maximum(F + H * r1, f_floor)
         w = r2 - (Eout + dt * maximum(f0 * r1, 0.0))
-        act = (w < 0.0) & (absolute(f0) > eps)
+        act = (w < 0.0) & (absolute(f0) > eps) & (f0 * r1 > 0.0)  # only a port letting energy out is damped
         a = maximum(r2 - Eout, 0.0) / dt
         s = where(r1 < 0.0, -1.0, 1.0)
         disc = sqrt(F * F + 4.0 * H * a)
