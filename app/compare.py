@@ -40,7 +40,7 @@ COLORS = {
     "tdpa": "#2ca02c",
 }
 _MAIN_COLS = np.array([INDEX[n] for n in GHOST_SIGNALS])
-_XMD, _XSD, _FS, _FMD, _ECH = (GHOST_INDEX[n] for n in ("xm_dot", "xsd_dot", "f_s", "f_md", "E_ch"))
+_XMD, _XSD, _FS, _FMD, _FPMD, _ECH = (GHOST_INDEX[n] for n in ("xm_dot", "xsd_dot", "f_s", "f_md", "fp_md", "E_ch"))
 
 
 class LaneScores:
@@ -64,11 +64,13 @@ class LaneScores:
             self.sv, self.sf, self.peak = np.zeros(L), np.zeros(L), np.zeros(L)
             self.nv, self.nf, self.rows = (np.zeros(L, dtype=np.int64) for _ in range(3))
             self.e_min = np.full(L, np.inf)
+            self.e_sc = np.zeros(L)  # the scaling block's energy, Eq. 30 (wvc_sim.metrics)
             return
         self._tail[:, lane] = np.nan
         self.sv[lane] = self.sf[lane] = self.peak[lane] = 0.0
         self.nv[lane] = self.nf[lane] = self.rows[lane] = 0
         self.e_min[lane] = np.inf
+        self.e_sc[lane] = 0.0
 
     def update(self, rows: np.ndarray, p) -> None:
         new = rows.shape[0]
@@ -96,6 +98,8 @@ class LaneScores:
             good = ok[m - new :]
             self.peak = np.maximum(self.peak, np.where(good, np.abs(rows[:, :, _FS]), 0.0).max(axis=0))
             self.e_min = np.minimum(self.e_min, np.where(good, rows[:, :, _ECH], np.inf).min(axis=0))
+            p_sc = rows[:, :, _XMD] * (rows[:, :, _FPMD] - p.k_p * rows[:, :, _FMD])
+            self.e_sc += p.dt * np.where(good, p_sc, 0.0).sum(axis=0)
         self.rows += good.sum(axis=0)
         self._tail = hist[-max(nf, nb, 1) :]
 
@@ -126,6 +130,11 @@ class LaneScore:
     def force(self) -> float | None:
         s, i = self._s, self._i
         return float(s.sf[i] / s.nf[i]) ** 0.5 if s.nf[i] else None
+
+    @property
+    def scaling_energy(self) -> float:
+        """E_sc = int (xdot_m f'_md - x'_m_dot f_md) dt since the reset (Eq. 30), k_p as now."""
+        return float(self._s.e_sc[self._i])
 
     @property
     def generated(self) -> float | None:

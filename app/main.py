@@ -20,6 +20,7 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
+from wvc_sim.impedance import divergence_hint
 from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
 from wvc_sim.process_runner import ProcessRunner
 from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, Runner, read_with_ghosts, set_ghosts_command
@@ -53,6 +54,9 @@ def divergence_message(snap, row) -> str:
         if p.structure == "direct"
         else f"{LABELS[p.structure]} became unstable with these settings; {made}."
     )
+    hint = divergence_hint(p)
+    if hint:
+        why += f" Note: {hint}."
     return f"{why} Stopped because {snap.diverged}. The simulation paused itself; press Reset to recover."
 
 
@@ -154,7 +158,7 @@ class Demo:
                 self.ui.plots.update(window, p, series, COLORS, SHORT)
             if text_due:
                 self.ui.compare.refresh(self.scores, snap)
-                self.ui.refresh(snap, row)
+                self.ui.refresh(snap, row, self.scores.main.scaling_energy)
                 self.ui.plots.set_readout(self.scores.main, self.runner.stats())
                 self.ui.record.refresh(self.server.get_clients().values())
         if snap.diverged and self._notified != snap.diverged:

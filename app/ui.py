@@ -271,8 +271,9 @@ class Ui:
             self.mode.value = mode
         self.shown = p
 
-    def refresh(self, snap, row) -> None:
-        """Status, indicators and labels (a few Hz). ``row``: the newest finite signal row, or None."""
+    def refresh(self, snap, row, e_sc: float | None = None) -> None:
+        """Status, indicators and labels (a few Hz). ``row``: the newest finite signal row, or None; ``e_sc``: the
+        scaling block's energy since the reset."""
         p = snap.params
         state = "paused" if snap.paused else f"running at {snap.rate:g}×"
         if snap.diverged:
@@ -285,17 +286,21 @@ class Ui:
             if p.structure in RECONSTRUCTED
             else ""
         )
-        self.indicators.content = indicators(p, row)
+        self.indicators.content = indicators(p, row, e_sc)
         self.network.refresh(snap, row)
 
 
-def indicators(p: Params, row) -> str:
-    """Markdown: the scaling conditions (Eqs. 33, 42), each reservoir and its regulator, channel energy sign."""
+def indicators(p: Params, row, e_sc: float | None = None) -> str:
+    """Markdown: the scaling conditions (Eqs. 33, 42) and what governs stability in the model (the loop gain,
+    the scaling block's energy measured live: docs/passivity.md), each reservoir and its regulator, E_ch's sign."""
     ok, bad = "✅", "⚠️"
     lines = [
         f"{ok if p.k_f >= p.k_p else bad} passivity k_f ≥ k_p (Eq. 33): k_f = {p.k_f:g}, k_p = {p.k_p:g}",
         f"{ok if abs(p.k_p * p.k_f - 1) < 1e-9 else bad} transparency k_p·k_f = 1 (Eq. 42): "
         f"k_p·k_f = {p.k_p * p.k_f:.3g}",
+        f"ℹ️ stability is set by the loop gain k_p·k_f = {p.k_p * p.k_f:.3g}, not by k_f/k_p; Eq. 33 holds only if "
+        "the operator absorbs energy (Eq. 31): scaling block energy E_sc = "
+        + ("–" if e_sc is None else f"{e_sc:.3g} J{' (**< 0: it generated energy**)' if e_sc < 0 else ''}"),
     ]
     if row is not None:
         E_m, E_s, k_m, k_s, E_ch = row[15], row[16], row[17], row[18], row[19]

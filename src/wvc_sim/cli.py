@@ -116,6 +116,12 @@ def cmd_run(args) -> int:
     else:
         m, _ = run_streaming(p)
     s = _summary(p, m)
+    if s["diverged"]:
+        from .impedance import divergence_hint
+
+        hint = divergence_hint(p)
+        if hint:
+            print(f"note: {hint}", file=sys.stderr)
     if args.json:
         print(json.dumps(s, allow_nan=False, default=_finite))
     else:

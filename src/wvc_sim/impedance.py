@@ -109,6 +109,23 @@ def slave_port_resistance(p: Params, f_lo: float = 0.01, f_hi: float = 1e3) -> t
     return float(re[i]), float(f[i])
 
 
+_WAVE = ("wvt", "wvc", "ye2009_force", "ye2010_trajectory")
+
+
+def divergence_hint(p: Params) -> str | None:
+    """Why a wave structure with the PD slave may diverge at any dt: its slave port is not passive (or None)."""
+    if p.ideal_slave or p.structure not in _WAVE:
+        return None
+    r, f = slave_port_resistance(p)
+    if r >= 0.0:
+        return None
+    return (
+        f"the PD slave's port is not passive in continuous time (Re Z = {r:.2g} N s/m near {f:.0f} Hz, set by the "
+        "slave mass and its PD gains on this tissue): physics, not the time step; the wave channel reflects it with "
+        "gain > 1 there (an ideal slave's port is passive)"
+    )
+
+
 def theory_linear(p: Params, omega) -> np.ndarray:
     """Exact linear Z_felt for direct / WVT / WVC with constant gains (see the module docstring)."""
     w = np.asarray(omega, dtype=float)

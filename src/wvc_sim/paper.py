@@ -189,7 +189,7 @@ def _plot_tracking(spec: RunSpec, tr: Trace, out_dir: Path) -> Path:
     )
     if tr.diverged:
         extra = (
-            "unstable: the run stopped when |f_s| passed the 100 N limit; min channel energy "
+            f"unstable: the run stopped when |f_s| passed the {p.force_limit:g} N limit; min channel energy "
             f"{_fmt(m['channel_energy_min'])} J\nshifted RMSE is 0 by construction (the signals are only delayed)"
         )
     if p.structure == "tdpa":
@@ -534,8 +534,8 @@ def _table(traces: dict[str, Trace]) -> str:
         "The paper's Eqs. 45\u201347 print (i\u22121); that is a typo for the delay shift.",
         "- **Direct force feedback** only delays the signals, so its shifted RMSE is 0 by construction "
         "(xsd_dot(t) = xm_dot(t\u2212T), f_md(t) = f_s(t\u2212T)) over the part that was simulated; it is not a good "
-        "result: the loop is unstable and the run stopped when |f_s| passed 100 N. Its peak force and generated "
-        "energy are those at the stop.",
+        "result: the loop is unstable and the run stopped when |f_s| passed "
+        f"{traces['fig12_direct'].params.force_limit:g} N. Its peak force and generated energy are those at the stop.",
         "- **Energy generated** = max(0, \u2212min_t E_ch(t)) with "
         "E_ch = \u222b(f_md k_p xm_dot \u2212 f_s xsd_dot) dt, "
         "the energy the channel put out beyond what entered it (0 for a passive channel).",
