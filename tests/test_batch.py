@@ -1,4 +1,4 @@
-"""Batch lanes (numpy over lanes, optionally in threads) equal single-lane runs to 1e-9."""
+"""Batch lanes (compiled, in parallel over the cores) equal single-lane runs to 1e-9."""
 
 from __future__ import annotations
 
@@ -72,8 +72,8 @@ def test_batch_memory_is_metrics_only_by_default():
     assert all(v.shape == (50,) for v in res.metrics.values() if isinstance(v, np.ndarray))
 
 
-def test_batch_refuses_lanes_that_cannot_step_together():
-    with pytest.raises(ParamError, match="delay"):
-        run_batch([Params(delay_s=0.2), Params(delay_s=0.1)])
-    with pytest.raises(ParamError, match="structure"):
-        run_batch([Params(structure="wvt"), Params(structure="wvc")])
+def test_batch_refuses_lanes_without_one_time_axis():
+    with pytest.raises(ParamError, match="duration"):
+        run_batch([Params(duration_s=1.0), Params(duration_s=2.0)])
+    with pytest.raises(ParamError, match="dt"):
+        run_batch([Params(dt=0.001), Params(dt=0.002)])

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 import pytest
 
-from wvc_sim import Params, ops, pipeline, run
-from wvc_sim.structures import direct
+from wvc_sim import Params, pipeline, run
 
 from .conftest import shifted
 
@@ -37,16 +37,14 @@ def test_wvt_waves_arrive_one_delay_later():
 def _tissue_lane(**kw):
     """Ideal slave behind a direct channel, driven tick by tick with a chosen received velocity."""
     p = Params(structure="direct", ideal_slave=True, **kw)
-    c = pipeline.coefficients(p)
-    tick = pipeline.make_tick(c, ops.SCALAR, *direct.laws(c, ops.SCALAR))
-    return p, tick
+    return p, functools.partial(pipeline.bound_tick("direct"), pipeline.coefficients(p))
 
 
 def test_tissue_step_response_matches_closed_form():
     """f + g1 f' = b1 d + a1 d': a step d0 gives f(t) = d0 (b1 + (a1/g1 - b1) e^{-t/g1}) (spec §6), exact ZOH."""
     p, tick = _tissue_lane()
     d0 = 0.01
-    x = pipeline.initial_state(p)
+    x = pipeline.initial_state(pipeline.coefficients(p))
     fs = []
     for k in range(400):
         v = d0 / p.dt if k == 0 else 0.0
@@ -62,7 +60,7 @@ def test_tissue_step_response_matches_closed_form():
 
 def test_unilateral_contact_pushes_never_pulls_and_relaxes():
     p, tick = _tissue_lane(contact="unilateral", surface=0.005)
-    x = pipeline.initial_state(p)
+    x = pipeline.initial_state(pipeline.coefficients(p))
     fs, xs = [], []
     v = 0.05  # in at 5 cm/s for 0.2 s, then out again
     for k in range(800):

@@ -7,32 +7,30 @@ import csv
 import numpy as np
 import pytest
 
-from wvc_sim import Params, run_batch
+from wvc_sim import Params, run
 from wvc_sim.cli import main
-from wvc_sim.maps import MAP_METRICS, compute_map, make_axis, map_keys, run_mixed_delays
+from wvc_sim.maps import MAP_METRICS, batch_metrics, compute_map, make_axis, map_keys
 from wvc_sim.params import ParamError
 
 
 @pytest.mark.parametrize("structure", ["wvc", "direct", "wvt", "ye2009_force", "tdpa"])
-def test_mixed_delay_batch_equals_run_batch_per_delay(structure):
+def test_mixed_delay_batch_equals_single_runs(structure):
     ps = [
         Params(structure=structure, delay_s=d, E_m0=e, E_s0=e, reg_beta=1.0, duration_s=2.0)
         for e in (1.0, 20.0)
         for d in (0.2, 0.005, 0.05)
     ]
-    ps.append(Params(structure=structure, delay_s=0.05, delay_back_s=0.12, duration_s=2.0))
-    mixed = run_mixed_delays(ps, workers=2)
+    ps.append(Params(structure=structure, delay_s=0.05, delay_back_s=0.12, duration_s=1.0))
+    ps.append(Params(structure="wvt", delay_s=0.1, duration_s=1.5))  # structures and durations mix too
+    mixed = batch_metrics(ps, workers=2)
     for i, p in enumerate(ps):
-        ref = run_batch([p]).metrics
-        for key, v in ref.items():
-            np.testing.assert_array_equal(np.asarray(mixed[key][i]), np.asarray(v[0]), err_msg=f"{key} lane {i}")
-
-
-def test_mixed_delay_batch_refuses_lanes_that_cannot_share():
-    with pytest.raises(ParamError, match="structure"):
-        run_mixed_delays([Params(structure="wvc"), Params(structure="wvt")])
-    with pytest.raises(ParamError, match="steps"):
-        run_mixed_delays([Params(duration_s=1), Params(duration_s=2)])
+        ref = run(p)
+        assert mixed["diverged_step"][i] == (ref.steps - 1 if ref.diverged else -1)
+        for key, v in ref.metrics.items():
+            if key != "diverged":
+                want = np.nan if v is None else v
+                atol = 1e-9 if key.endswith("_std") else 0.0
+                np.testing.assert_allclose(mixed[key][i], want, rtol=1e-9, atol=atol, err_msg=f"{key} lane {i}")
 
 
 def test_direct_feedback_stable_at_short_delay_diverged_at_long():

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wvc_sim import ops, pipeline
+from wvc_sim import pipeline
 from wvc_sim.params import Params
 from wvc_sim.structures import wvc, wvt
 
@@ -26,7 +27,7 @@ def test_power_is_half_difference_of_wave_squares(F, v, b):
 
 def _laws(module, **kw):
     c = pipeline.coefficients(Params(**kw))
-    return c, module.laws(c, ops.SCALAR)
+    return c, (functools.partial(module.master, c), functools.partial(module.slave, c))
 
 
 @given(X=real, vs_d=real, b=imp)

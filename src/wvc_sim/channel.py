@@ -83,17 +83,16 @@ FORWARD, BACKWARD = 0, 1
 _IH_SPREAD = 2.0 * _SQRT3  # |e| bound of the standardised Irwin-Hall(4)
 
 
-def limit_wave(o, w, released, sent, dt, on=True):
+def limit_wave(w, released, sent, dt):
     """The wave energy limiter (module doc): release at most the wave energy sent so far.
 
     With e = 1/2 w^2 dt: if released + e > sent, release sign(w) sqrt(2 (sent - released)/dt) (0 if none is
-    left) and set released = sent; else pass w and add e. ``o`` is ``ops.SCALAR`` or ``ops.BATCH``; ``on`` a
-    per-lane flag. Returns (wave released, energy released so far)."""
+    left) and set released = sent; else pass w and add e. Returns (wave released, energy released so far)."""
     e = 0.5 * dt * w * w
-    clip = on & (released + e > sent)
-    a = sent - released
-    w = o.where(clip, o.where(a > 0.0, o.copysign(o.sqrt(2.0 * o.maximum(a, 0.0) / dt), w), 0.0), w)
-    return w, o.where(clip, sent, released + e)
+    if released + e > sent:
+        a = sent - released
+        return (math.copysign(math.sqrt(2.0 * a / dt), w) if a > 0.0 else 0.0), sent
+    return w, released + e
 
 
 def _mix(z: int) -> int:

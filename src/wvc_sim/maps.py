@@ -7,15 +7,9 @@ diverged mask; it does no plotting (the CLI's ``wvc-sim map`` and a web "Analysi
 Keys: any numeric (float) field of ``wvc_sim.params.FIELDS``, and ``E0``, an alias that sets both reservoirs
 ``E_m0`` and ``E_s0``. Every cell's Params is built (and so validated) before anything runs.
 
-Batching. ``run_batch`` needs its lanes to share the delay; a map over ``delay_s`` would then be one small batch
-per delay value, and a 100-lane batch costs ~70 us of Python per step (about 70 s for 100 x 100 cells of
-10 s). So lanes that differ *only* in their delays run here in one batch, ``run_mixed_delays``: the same
-``pipeline.make_tick`` and structure laws as ``run_batch``, with one ring per channel of the longest delay
-and each lane reading its own packet ``k - N_lane`` back (gathered per step), and the shifted-RMSE sums kept
-with per-lane shifts (``metrics.Accumulator``). Lanes are still grouped by (structure, dt, step count,
-ideal_slave), one batch per group. Only constant-delay channels mix; lanes with a network channel (jitter, loss,
-a delay trace: ``Params.network``) or a trace_file run through ``run_batch``, one batch per delay value.
-``tests/test_maps.py`` checks that every lane equals ``run_batch`` of its own delay group.
+Every cell is one lane of the compiled batch (``simulate.lane_metrics``, ``wvc_sim.kernel``): each lane has its
+own delay rings, so a map over ``delay_s`` is one batch like any other. ``tests/test_maps.py`` checks that every
+lane equals its own single run.
 """
 
 from __future__ import annotations
@@ -27,11 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from . import metrics, ops, pipeline
 from .params import FIELDS, ParamError, Params, check_value
-from .signals import INDEX
-from .simulate import _BLOWUP, run_batch
-from .structures import REGISTRY
+from .simulate import lane_metrics
 
 ALIASES: dict[str, tuple[str, ...]] = {"E0": ("E_m0", "E_s0")}
 MAP_METRICS = ("peak_contact_force", "rmse_velocity", "rmse_force", "energy_generated")
@@ -60,8 +51,6 @@ METRIC_CHOICES = (
     "achieved_k_f_mean",
 )
 MAX_CELLS = 1_000_000
-_FS, _FMD = INDEX["f_s"], INDEX["f_md"]
-_GROUP = ("structure", "dt", "steps", "ideal_slave")  # what lanes of one batch must share (delays may differ)
 
 
 def map_keys() -> list[str]:
@@ -151,145 +140,12 @@ def cell_params(base: Params, x: Axis, y: Axis, duration_s: float | None = None)
     return grid
 
 
-# ------------------------------------------------------------------------------------- batch over delays
-
-
-def _check_group(ps: Sequence[Params]) -> None:
-    first = ps[0]
-    for p in ps[1:]:
-        for key in _GROUP:
-            if getattr(p, key) != getattr(first, key):
-                raise ParamError(
-                    f"mixed-delay batch lanes must share {key}: {getattr(p, key)!r} != {getattr(first, key)!r}"
-                )
-    if any(p.trace_file or _network(p) for p in ps):
-        raise ParamError(
-            "mixed-delay batches take constant-delay channels without a trace_file (use run_batch per delay)"
-        )
-
-
-def _network(p: Params) -> bool:
-    """A lane whose channel is not the constant-delay FIFO (jitter, loss, a delay trace: ``Params.network``)."""
-    return bool(getattr(p, "network", False))
-
-
-class _Reader:
-    """Flat read index (k - N_l) R_len... of a step-major ring of ``size`` slots: lane l's packet from N_l steps
-    before step k sits at ((k - N_l) mod size) L + l; advanced by L per step, wrapped without a modulo."""
-
-    def __init__(self, n: np.ndarray, size: int):
-        L = n.size
-        self.L, self.total = L, size * L
-        self.idx = (((-n) % size) * L + np.arange(L)).astype(np.intp)
-
-    def advance(self) -> None:
-        idx = self.idx
-        idx += self.L
-        np.subtract(idx, self.total, out=idx, where=idx >= self.total)
-
-
-def _run_mixed_group(ps: list[Params]) -> tuple[dict, np.ndarray]:
-    p0, L = ps[0], len(ps)
-    c = pipeline.batch_coefficients(ps)
-    tick = pipeline.make_tick(c, ops.BATCH, *REGISTRY[p0.structure].laws(c, ops.BATCH), waves=False)
-    nf = np.array([p.n_fwd for p in ps])
-    nb = np.array([p.n_back for p in ps])
-    same = np.array_equal(nf, nb)
-    rf, rb, rr = _Reader(nf, int(nf.max())), None, _Reader(nf + nb, int((nf + nb).max()))
-    rb = rf if same else _Reader(nb, int(nb.max()))
-    readers = (rf, rf, rb, rb, rr, rr)
-    sizes = (int(nf.max()),) * 2 + (int(nb.max()),) * 2 + (int((nf + nb).max()),) * 2
-    rings = [np.zeros(m * L) for m in sizes]  # flat, step-major: slot j holds lanes j*L .. j*L+L-1
-    uniq = list({id(r): r for r in readers}.values())
-    steps, dt = p0.steps, p0.dt
-    init = np.array([pipeline.initial_state(p) for p in ps], dtype=float).T
-    x = tuple(init[i].copy() for i in range(len(pipeline.STATE)))
-    acc = metrics.Accumulator(ps, L)  # per-lane shifts
-    limit = np.array([p.force_limit for p in ps])
-    alive = np.ones(L, dtype=bool)
-    diverged_step = np.full(L, -1)
-    with np.errstate(all="ignore"):
-        for k in range(steps):
-            # Read the packet each lane sent N_lane steps ago (zero before the first arrives), then write slot k.
-            rx = tuple(r.take(rd.idx, mode="clip") for r, rd in zip(rings, readers))
-            x, tx, row = tick(x, rx, k * dt, 0.0)
-            for r, m, v in zip(rings, sizes, tx):
-                j = (k % m) * L
-                r[j : j + L] = v
-            acc.update(k, row)
-            for rd in uniq:
-                rd.advance()
-            bad = ~((np.abs(row[_FS]) <= limit) & (np.abs(row[_FMD]) < _BLOWUP)) & alive
-            if bad.any():
-                diverged_step[bad] = k
-                acc.freeze(bad)
-                alive &= ~bad
-    return acc.finish(diverged_step), diverged_step
-
-
-def run_mixed_delays(ps: Sequence[Params], workers: int = 1) -> dict[str, np.ndarray]:
-    """Metrics of lanes that may differ in their delays (and anything run_batch lets differ) in one batch.
-
-    Lanes must share structure, dt, step count and ideal_slave. Equals ``run_batch(...).metrics`` lane by lane.
-    ``workers`` > 1 splits the lanes into groups stepped in threads."""
-    ps = list(ps)
-    _check_group(ps)
-    # Lanes sorted by delay: lanes of one delay read one contiguous stretch of the ring (fast gathers).
-    order = np.lexsort((np.array([p.n_back for p in ps]), np.array([p.n_fwd for p in ps])))
-    groups = [g for g in np.array_split(order, max(1, min(workers, len(ps)))) if g.size]
-    if len(groups) == 1:
-        parts = [_run_mixed_group([ps[i] for i in groups[0]])]
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(len(groups)) as pool:
-            parts = list(pool.map(lambda g: _run_mixed_group([ps[i] for i in g]), groups))
-    where = np.concatenate(groups)
-    met: dict[str, np.ndarray] = {}
-    for key in parts[0][0]:
-        vals = np.concatenate([np.asarray(m[key]) for m, _ in parts])
-        met[key] = np.empty_like(vals)
-        met[key][where] = vals
-    ds = np.concatenate([d for _, d in parts])
-    met["diverged_step"] = np.empty_like(ds)
-    met["diverged_step"][where] = ds
-    return met
-
-
 def batch_metrics(ps: Sequence[Params], workers: int = 1) -> dict[str, np.ndarray]:
-    """Metrics of any list of lanes: grouped by (structure, dt, steps, ideal_slave), delays mixed within a group
-    (``run_mixed_delays``); a group whose lanes share one delay, or any with a network channel (jitter, loss,
-    delay trace) or a trace_file, goes to ``run_batch``, one batch per delay. Returned in the order of ``ps``."""
-    ps = list(ps)
-    groups: dict[tuple, list[int]] = {}
-    for i, p in enumerate(ps):
-        groups.setdefault(tuple(getattr(p, k) for k in _GROUP), []).append(i)
-    out: dict[str, np.ndarray] = {}
-    for idx in groups.values():
-        sub = [ps[i] for i in idx]
-        if len({(p.n_fwd, p.n_back) for p in sub}) == 1 or any(p.trace_file or _network(p) for p in sub):
-            met = _per_delay(sub, workers)  # run_batch per delay (its own channel: network, trace files)
-        else:
-            met = run_mixed_delays(sub, workers=workers)
-        for key, arr in met.items():
-            if key not in out:
-                out[key] = np.zeros(len(ps), dtype=np.asarray(arr).dtype)
-            out[key][idx] = arr
-    return out
-
-
-def _per_delay(ps: list[Params], workers: int) -> dict[str, np.ndarray]:
-    by: dict[tuple, list[int]] = {}
-    for i, p in enumerate(ps):
-        by.setdefault((p.n_fwd, p.n_back), []).append(i)
-    out: dict[str, np.ndarray] = {}
-    for idx in by.values():
-        res = run_batch([ps[i] for i in idx], workers=workers)
-        met = dict(res.metrics)
-        met["diverged_step"] = res.diverged_step
-        for key, arr in met.items():
-            out.setdefault(key, np.zeros(len(ps), dtype=np.asarray(arr).dtype))[idx] = arr
-    return out
+    """Metrics of any list of lanes (``simulate.lane_metrics``: one compiled batch per structure, delays, dt and
+    durations mixed), plus ``diverged_step``; in the order of ``ps``."""
+    met, dstep = lane_metrics(ps, workers)
+    met["diverged_step"] = dstep
+    return met
 
 
 # ------------------------------------------------------------------------------------------------- maps

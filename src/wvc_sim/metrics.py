@@ -8,14 +8,13 @@ weights den^2 so that zero crossings of the denominator do not dominate (the pap
 treats them): mean = sum(num den)/sum(den^2), std^2 = sum((num - mean den)^2)/sum(den^2), computed about the
 nominal scale k as sum((num - k den)^2)/sum(den^2) - (mean - k)^2 (the first sum is the RMSE's, no cancellation).
 
-Both the trace path (arrays over time) and the batch path (running sums over lanes) produce the same SUMS,
-and ``finish`` turns sums into figures once.
+Both the trace path (arrays over time, ``trace_sums``) and the compiled batch (running sums per lane,
+``kernel``) produce the same SUMS, and ``finish`` turns sums into figures once.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
@@ -93,6 +92,11 @@ def shift_steps(p: Params) -> tuple[int, int]:
 
 def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
     """Figures of one lane from its full trace (rows up to and including a divergence)."""
+    return finish(trace_sums(p, data), p.k_p, p.k_f, diverged, scalar=True)
+
+
+def trace_sums(p: Params, data: np.ndarray) -> dict:
+    """The SUMS of one lane's full trace."""
     (nf, nb), n = shift_steps(p), data.shape[0]
     v, x, xsdd, xsd, fs, fmd, fpmd = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD))
     dv = v[: max(n - nf, 0)]
@@ -118,79 +122,4 @@ def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
         "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
         "steps": n,
     }
-    return finish(s, p.k_p, p.k_f, diverged, scalar=True)
-
-
-class Accumulator:
-    """The same sums as ``from_trace``, kept running over lanes; a lane's sums freeze when it diverges.
-
-    Lanes may have different shifts (a delay trace in some lanes only): then each reads its own history slot."""
-
-    def __init__(self, ps: Sequence[Params], lanes: int):
-        nfs, nbs = np.array([shift_steps(p) for p in ps]).T
-        self.uniform = bool((nfs == nfs[0]).all() and (nbs == nbs[0]).all())
-        self.nf, self.nb = (int(nfs[0]), int(nbs[0])) if self.uniform else (nfs, nbs)
-        self.hn_v, self.hn_f = int(nfs.max()), int(nbs.max())  # history lengths
-        self.first_v, self.first_f = int(nfs.min()), int(nbs.min())  # the first step any lane has a sample
-        self.lanes = np.arange(lanes)
-        self.k_p = np.array([p.k_p for p in ps])
-        self.k_f = np.array([p.k_f for p in ps])
-        self.hv = np.zeros((self.hn_v, lanes))
-        self.hx = np.zeros((self.hn_v, lanes))
-        self.hf = np.zeros((self.hn_f, lanes))
-        self.s = {k: np.zeros(lanes) for k in SUMS}
-        self.s["min_ech"][:] = np.inf
-        self.frozen: dict[str, np.ndarray] = {k: np.zeros(lanes) for k in SUMS}
-        self.dead = np.zeros(lanes, dtype=bool)
-
-    def _back(self, h: np.ndarray, k: int, n):
-        """h at step k - n of each lane (its history ring holds the last len(h) steps); mixed shifts gather
-        from the flat ring at (k - n_l mod len) L + l."""
-        H = h.shape[0]
-        if self.uniform:
-            return h[(k - n) % H]
-        return h.reshape(-1).take(((k - n) % H) * h.shape[1] + self.lanes)
-
-    def _ready(self, k: int, n, last: int):
-        """Weight of step k's shifted sample: 1 once every lane has one (k >= last), else 1.0/0.0 per lane."""
-        return 1.0 if self.uniform or k >= last else (k >= n).astype(float)
-
-    def update(self, k: int, row) -> None:
-        s, kp = self.s, self.k_p
-        v, x, xsdd, fs, fpmd = row[_V], row[_X], row[_XSDD], row[_FS], row[_FPMD]
-        if k >= self.first_v:
-            dv, dx = self._back(self.hv, k, self.nf), self._back(self.hx, k, self.nf)
-            w = self._ready(k, self.nf, self.hn_v)
-            ev = (xsdd - kp * dv) * w
-            ex = (row[_XSD] - kp * dx) * w
-            s["s_ev"] += ev * ev
-            s["s_ex"] += ex * ex
-            s["s_vnd"] += xsdd * dv * w
-            s["s_vdd"] += dv * dv * w
-            s["n_v"] += w
-        if k >= self.first_f:
-            df = self._back(self.hf, k, self.nb)
-            w = self._ready(k, self.nb, self.hn_f)
-            ef = (row[_FMD] - df) * w
-            s["s_ef"] += ef * ef
-            s["s_fnd"] += fpmd * df * w
-            s["s_fdd"] += df * df * w
-            s["n_f"] += w
-        self.hv[k % self.hn_v] = v
-        self.hx[k % self.hn_v] = x
-        self.hf[k % self.hn_f] = fs
-        np.maximum(s["peak_fs"], np.abs(fs), out=s["peak_fs"])
-        np.minimum(s["min_ech"], row[INDEX["E_ch"]], out=s["min_ech"])
-        s["steps"] += 1.0
-        s["E_m"], s["E_s"], s["E_ch"] = row[INDEX["E_m"]], row[INDEX["E_s"]], row[INDEX["E_ch"]]
-
-    def freeze(self, lanes: np.ndarray) -> None:
-        """Keep the sums of lanes that just diverged (after their last counted step)."""
-        for key, arr in self.s.items():
-            self.frozen[key][lanes] = arr[lanes]
-        self.dead |= lanes
-
-    def finish(self, diverged_step: np.ndarray) -> dict:
-        s = {key: np.where(self.dead, self.frozen[key], self.s[key]) for key in SUMS}
-        s["steps"] = s["steps"].astype(int)
-        return finish(s, self.k_p, self.k_f, diverged_step >= 0, scalar=False)
+    return s

@@ -1,4 +1,5 @@
-"""One simulation step in signal-flow order (paper Figs. 6-7, 10; spec §1), shared by both backends.
+"""One simulation step in signal-flow order (paper Figs. 6-7, 10; spec §1): plain Python on floats, the one
+source ``wvc_sim.kernel`` compiles (so it calls only ``math`` functions, builtins and the structure laws).
 
 Order within tick k: operator -> tissue force f_s(k) from the current slave position -> master law (uses the
 packet sent at k-N) solved with the master's implicit port -> slave law -> send -> channel energy -> slave
@@ -16,20 +17,46 @@ explicit in its springs: (M_s + dt (B_s + K_d)) xdot_s+ = M_s xdot_s + dt (K_d x
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from types import SimpleNamespace
+import types
+from typing import NamedTuple
 
 import numpy as np
 
 from .params import Params
-
-STATE = ("xm", "xm_dot", "xs", "xs_dot", "xsd", "w", "xh", "E_m", "Ein_m", "Eout_m", "E_s", "Ein_s", "Eout_s", "E_ch")
-"""Plant, operator and energy states carried from tick to tick (channel and histories live in rings)."""
+from .signals import Row
 
 
-def initial_state(p: Params) -> tuple[float, ...]:
-    """At rest at x = 0 (the tissue surface in bonded contact), hand filter on its target, reservoirs full."""
-    return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, p.hand_x, p.E_m0, 0.0, 0.0, p.E_s0, 0.0, 0.0, 0.0)
+class State(NamedTuple):
+    """Plant, operator and energy states carried from tick to tick (channel and histories live in rings)."""
+
+    xm: float
+    xm_dot: float
+    xs: float
+    xs_dot: float
+    xsd: float
+    w: float
+    xh: float
+    E_m: float
+    Ein_m: float
+    Eout_m: float
+    E_s: float
+    Ein_s: float
+    Eout_s: float
+    E_ch: float
+
+
+STATE = State._fields
+
+
+class Packets(NamedTuple):
+    """What one tick receives or sends: forward slots 1-2, backward slots 1-2, the two side-local histories."""
+
+    f1: float
+    f2: float
+    b1: float
+    b2: float
+    h_m: float
+    h_s: float
 
 
 def _coeff_values(p: Params) -> dict[str, float]:
@@ -52,119 +79,131 @@ def _coeff_values(p: Params) -> dict[str, float]:
         "dtS_i": p.dt / (p.Ms + p.dt * (p.Bs + p.slave_kd)),
         "slave_kp": p.slave_kp,
         "slave_kd": p.slave_kd,
-        "ideal": p.ideal_slave,
+        "ideal": float(p.ideal_slave),
         "k_i": k_i,  # instantaneous stiffness alpha_1/gamma_1
         "w_decay": decay,  # exp(-dt/gamma_1)
         "w_gain": (1.0 - decay) * (p.kb_beta1 - k_i),
+        "unilateral": float(p.contact == "unilateral"),
         "surface": p.surface if p.contact == "unilateral" else 0.0,
-        "d_floor": 0.0 if p.contact == "unilateral" else -math.inf,  # unilateral: no negative indentation
-        "f_floor": 0.0 if p.contact == "unilateral" else -math.inf,  # unilateral: pushes, never pulls
         "amplitude": p.amplitude,
         "omega": p.omega,
         "f_bias": p.f_bias,
+        "hand": float(p.hand_k != 0.0 or p.hand_b != 0.0),
         "hand_k": p.hand_k,
         "hand_b": p.hand_b,
         "hand_x": p.hand_x,
         "hand_lp": 1.0 if p.hand_tau == 0.0 else 1.0 - math.exp(-p.dt / p.hand_tau),
         "tdpa_eps": p.tdpa_eps,
+        "E_m0": p.E_m0,
+        "E_s0": p.E_s0,
     }
 
 
-def coefficients(p: Params) -> SimpleNamespace:
-    """Per-step constants of one lane, as plain floats (and bools)."""
-    return SimpleNamespace(**_coeff_values(p))
+Coefficients = NamedTuple("Coefficients", [(k, float) for k in _coeff_values(Params())])
+Coefficients.__doc__ = "Per-step constants of one lane, all floats (switches 0.0/1.0: ideal, unilateral, hand)."
+COEFF_DTYPE = np.dtype([(k, np.float64) for k in Coefficients._fields])
+"""The same constants as a numpy record, one row per lane (what ``wvc_sim.kernel`` reads)."""
 
 
-def batch_coefficients(ps: Sequence[Params]) -> SimpleNamespace:
-    """Per-step constants of many lanes: a float where all lanes agree (cheap broadcast), else an array."""
-    rows = [_coeff_values(p) for p in ps]
-    out = {}
-    for key in rows[0]:
-        vals = [r[key] for r in rows]
-        out[key] = vals[0] if all(v == vals[0] for v in vals) else np.asarray(vals)
-    return SimpleNamespace(**out)
+def coefficients(p: Params) -> Coefficients:
+    """Per-step constants of one lane."""
+    return Coefficients(**{k: float(v) for k, v in _coeff_values(p).items()})
 
 
-def _is(value, const) -> bool:
-    """A coefficient that is the same plain constant on every lane (so its term can be left out)."""
-    return isinstance(value, (bool, float, int)) and value == const
+def coefficient_array(ps) -> np.ndarray:
+    """Per-step constants of many lanes: a record array of ``COEFF_DTYPE``, one row per lane."""
+    return np.array([tuple(_coeff_values(p).values()) for p in ps], dtype=COEFF_DTYPE)
 
 
-def make_tick(c, o, master, slave, waves: bool = True):
-    """Build the step function of one set-up, its constants bound once (floats, or arrays over lanes).
+def initial_state(c) -> State:
+    """At rest at x = 0 (the tissue surface in bonded contact), hand filter on its target, reservoirs full."""
+    return State(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(c.hand_x), float(c.E_m0), 0.0, 0.0, float(c.E_s0), 0.0, 0.0, 0.0)
 
-    tick(x, rx, t, f_ext) -> (new state, packets sent (tf1, tf2, tb1, tb2, h_m, h_s), row of SIGNALS)
-    with x: STATE and rx: (rf1, rf2, rb1, rb2, h_m, h_s), the packets received this tick. Terms whose
-    coefficient is zero on every lane (the hand, unilateral contact) are left out when the tick is built,
-    and ``waves=False`` leaves the display-only port waves out of the row (None), for batches.
+
+def with_globals(fn, tag: str, **names):
+    """A copy of function ``fn`` (same code) whose global ``names`` are bound to the given values, named
+    ``<qualname>_<tag>``: how a structure's laws are bound into ``tick`` (here and in ``wvc_sim.kernel``)."""
+    out = types.FunctionType(fn.__code__, {**fn.__globals__, **names}, f"{fn.__name__}_{tag}", fn.__defaults__)
+    out.__qualname__ = f"{fn.__qualname__}_{tag}"
+    out.__module__ = fn.__module__
+    return out
+
+
+def bound_tick(structure: str):
+    """``tick`` with the laws of ``structure`` (plain Python: the reference the compiled kernel must equal)."""
+    from .structures import REGISTRY
+
+    law = REGISTRY[structure]
+    return with_globals(tick, structure, master=law.master, slave=law.slave)
+
+
+def tick(c, x, rx, t, f_ext):
+    """One step of one lane: (new State, Packets sent, Row of SIGNALS).
+
+    c: the lane's coefficients; x: State; rx: the Packets received this tick (sent one delay ago; histories
+    one round trip ago); t: sim time; f_ext: the tabulated operator force. ``master`` and ``slave`` are the
+    structure's laws, bound as globals of a copy of this function (``bound_tick``, ``kernel``), so that the
+    compiled copy calls them directly.
     """
-    sin, maximum = o.sin, o.maximum
     dt, b, sq2b, k_p, k_f = c.dt, c.b, c.sq2b, c.k_p, c.k_f
     M_i, dt_i, S_i, dtS_i, Kp, Kd, ideal = c.M_i, c.dt_i, c.S_i, c.dtS_i, c.slave_kp, c.slave_kd, c.ideal
-    k_i, w_decay, w_gain, surface, d_floor, f_floor = c.k_i, c.w_decay, c.w_gain, c.surface, c.d_floor, c.f_floor
-    A, omega, f_bias, hand_k, hand_b, hand_x, hand_lp = (
+    k_i, w_decay, w_gain, surface, unilateral = c.k_i, c.w_decay, c.w_gain, c.surface, c.unilateral
+    A, omega, f_bias, hand, hand_k, hand_b, hand_x, hand_lp = (
         c.amplitude,
         c.omega,
         c.f_bias,
+        c.hand,
         c.hand_k,
         c.hand_b,
         c.hand_x,
         c.hand_lp,
     )
-    hand = not (_is(hand_k, 0.0) and _is(hand_b, 0.0))
-    unilateral = not _is(d_floor, -math.inf)
-
-    def tick(x, rx, t, f_ext):
-        xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch = x
-        rf1, rf2, rb1, rb2, h_m, h_s = rx
-        # Operator: sinusoid (§5.2), constant force, hand impedance to a low-passed target, tabulated trace.
-        # Hand damping B_h sits in the master's implicit step; f_h0 is the rest of the operator force.
-        xh = xh + hand_lp * (hand_x - xh)
-        fh = A * sin(omega * t) + f_bias + f_ext
-        if hand:
-            fh = fh + hand_k * (xh - xm)
-        X = k_p * (M_i * xm_dot + dt_i * fh)
-        # Tissue (spec §6): f = k_i delta + w. Unilateral: delta, f >= 0 (floors 0; bonded: -inf), w = 0 out of contact.
-        if unilateral:
-            d_raw = xs - surface
-            touching = d_raw > d_floor
-            delta = maximum(d_raw, d_floor)
-            fs = maximum(k_i * delta + w, f_floor)
-        else:
-            delta = xs
-            fs = k_i * xs + w
-        # Structure laws on each side of the channel.
-        fmd, xmp, tf1, tf2, h_m, E_m, Ein_m, Eout_m, k_m = master(X, rb1, rb2, h_m, E_m, Ein_m, Eout_m)
-        xsd_dot, tb1, tb2, h_s, E_s, Ein_s, Eout_s, k_s = slave(fs, rf1, rf2, h_s, E_s, Ein_s, Eout_s)
-        E_ch = E_ch + dt * (fmd * xmp - fs * xsd_dot)  # Eq. 11 integrand
-        fmd_p = k_f * fmd  # Eq. 28
-        xm_dot = M_i * xm_dot + dt_i * (fh - fmd_p)  # the master's new velocity (k_p xm_dot = x'_m_dot)
-        xm = xm + dt * xm_dot
-        if hand:
-            fh = fh - hand_b * xm_dot
-        xsd = xsd + dt * xsd_dot
-        # Port waves (Eqs. 1-4) for display; for the wave structures these are the transmitted ones.
-        if waves:
-            bx = b * xmp
-            bs = b * xsd_dot
-            um, vm, us, vs = (fmd + bx) / sq2b, (bx - fmd) / sq2b, (fs + bs) / sq2b, (bs - fs) / sq2b
-        else:
-            um = vm = us = vs = None
-        row = (t, fh, xm, xm_dot, fmd, fmd_p, xsd_dot, xsd, xs, xs_dot, fs, um, vm, us, vs, E_m, E_s, k_m, k_s, E_ch)
-        # Slave (Eq. 44, typo fixed) under PD f'_s = K_d (xsd_dot - xs_dot) + K_p (x_sd - x_s), or ideal.
-        if ideal:
-            xs_dot, xs = xsd_dot, xsd
-        else:
-            xs_dot = S_i * xs_dot + dtS_i * (Kd * xsd_dot + Kp * (xsd - xs) - fs)
-            xs = xs + dt * xs_dot
-        # Tissue internal state, exact ZOH: w+ = e^{-dt/g} w + (1 - e^{-dt/g})(beta_1 - k_i) delta.
-        w = w_decay * w + w_gain * delta
-        if unilateral:
-            w = w * touching
-        return (
-            (xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch),
-            (tf1, tf2, tb1, tb2, h_m, h_s),
-            row,
-        )
-
-    return tick
+    xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch = x
+    rf1, rf2, rb1, rb2, h_m, h_s = rx
+    # Operator: sinusoid (§5.2), constant force, hand impedance to a low-passed target, tabulated trace.
+    # Hand damping B_h sits in the master's implicit step; f_h0 is the rest of the operator force.
+    xh = xh + hand_lp * (hand_x - xh)
+    fh = A * math.sin(omega * t) + f_bias + f_ext
+    if hand:
+        fh = fh + hand_k * (xh - xm)
+    X = k_p * (M_i * xm_dot + dt_i * fh)
+    # Tissue (spec §6): f = k_i delta + w. Unilateral: delta, f >= 0, w = 0 out of contact; bonded: unbounded.
+    touching = True
+    if unilateral:
+        d_raw = xs - surface
+        touching = d_raw > 0.0
+        delta = max(d_raw, 0.0)
+        fs = max(k_i * delta + w, 0.0)
+    else:
+        delta = xs
+        fs = k_i * xs + w
+    # Structure laws on each side of the channel.
+    fmd, xmp, tf1, tf2, h_m, E_m, Ein_m, Eout_m, k_m = master(c, X, rb1, rb2, h_m, E_m, Ein_m, Eout_m)  # noqa: F821
+    xsd_dot, tb1, tb2, h_s, E_s, Ein_s, Eout_s, k_s = slave(c, fs, rf1, rf2, h_s, E_s, Ein_s, Eout_s)  # noqa: F821
+    E_ch = E_ch + dt * (fmd * xmp - fs * xsd_dot)  # Eq. 11 integrand
+    fmd_p = k_f * fmd  # Eq. 28
+    xm_dot = M_i * xm_dot + dt_i * (fh - fmd_p)  # the master's new velocity (k_p xm_dot = x'_m_dot)
+    xm = xm + dt * xm_dot
+    if hand:
+        fh = fh - hand_b * xm_dot
+    xsd = xsd + dt * xsd_dot
+    # Port waves (Eqs. 1-4) for display; for the wave structures these are the transmitted ones.
+    bx = b * xmp
+    bs = b * xsd_dot
+    um, vm, us, vs = (fmd + bx) / sq2b, (bx - fmd) / sq2b, (fs + bs) / sq2b, (bs - fs) / sq2b
+    row = Row(t, fh, xm, xm_dot, fmd, fmd_p, xsd_dot, xsd, xs, xs_dot, fs, um, vm, us, vs, E_m, E_s, k_m, k_s, E_ch)
+    # Slave (Eq. 44, typo fixed) under PD f'_s = K_d (xsd_dot - xs_dot) + K_p (x_sd - x_s), or ideal.
+    if ideal:
+        xs_dot, xs = xsd_dot, xsd
+    else:
+        xs_dot = S_i * xs_dot + dtS_i * (Kd * xsd_dot + Kp * (xsd - xs) - fs)
+        xs = xs + dt * xs_dot
+    # Tissue internal state, exact ZOH: w+ = e^{-dt/g} w + (1 - e^{-dt/g})(beta_1 - k_i) delta.
+    w = w_decay * w + w_gain * delta
+    if unilateral and not touching:
+        w = 0.0
+    return (
+        State(xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch),
+        Packets(tf1, tf2, tb1, tb2, h_m, h_s),
+        row,
+    )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 SIGNALS: tuple[tuple[str, str, str], ...] = (
     ("t", "s", "sim time of the step"),
     ("f_h", "N", "operator force f_h"),
@@ -27,3 +29,5 @@ SIGNALS: tuple[tuple[str, str, str], ...] = (
 NAMES: tuple[str, ...] = tuple(s[0] for s in SIGNALS)
 INDEX: dict[str, int] = {name: i for i, name in enumerate(NAMES)}
 UNITS: dict[str, str] = {s[0]: s[1] for s in SIGNALS}
+Row = NamedTuple("Row", [(name, float) for name in NAMES])
+Row.__doc__ = "One step's signals, by name (a tuple in SIGNALS order)."

@@ -19,15 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import channel, fused, metrics, ops, pipeline
+from . import channel, kernel, metrics, pipeline
 from .params import ParamError, Params
 from .signals import INDEX, NAMES
 from .structures import REGISTRY
 
 _FS = INDEX["f_s"]
 _FMD = INDEX["f_md"]
-_BLOWUP = fused.BLOWUP
-_WAVES = ("u_m", "v_m", "u_s", "v_s")
+_BLOWUP = kernel.BLOWUP
 
 
 def load_trace(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -70,50 +69,51 @@ def divergence_reason(fs: float, fmd: float, limit: float) -> str | None:
 
 
 class Lane:
-    """One simulated set-up stepped in plain Python floats; the offline run and the 1 kHz runner both use it.
+    """One simulated set-up stepped from tick to tick; the offline run, the 1 kHz runner and its ghosts use it.
 
-    Its rows hold ``signals`` (default: all of SIGNALS; they must include f_s and f_md). Over the constant
-    channel it steps with the fused kernel (``wvc_sim.fused``), over the network channel with the tick itself."""
+    Its rows hold ``signals`` (default: all of SIGNALS). Over the constant channel it steps with the compiled
+    loop (``kernel.loops(structure).advance_lane``), over the network channel with the tick itself."""
 
     def __init__(
         self,
         p: Params,
         trace: tuple[np.ndarray, np.ndarray] | None = None,
-        f_ext: list | None = None,
+        f_ext: Sequence[float] | None = None,
         signals: Sequence[str] = NAMES,
     ):
         self._set_signals(signals)
-        self.f_ext = f_ext if f_ext is not None else trace_samples(p, p.steps, trace)
+        f_ext = f_ext if f_ext is not None else trace_samples(p, p.steps, trace)
+        self.f_ext = np.zeros(0) if f_ext is None else np.asarray(f_ext, dtype=float)
+        self._buf = np.zeros((0, len(NAMES)))
         self._build(p)
         self.reset()
 
     def _set_signals(self, signals: Sequence[str]) -> None:
         self.signals = tuple(signals)
-        self._pick = None if self.signals == NAMES else operator.itemgetter(*(INDEX[s] for s in self.signals))
-        self._i_fs, self._i_fmd = self.signals.index("f_s"), self.signals.index("f_md")
-        self._pack = struct.Struct(f"={len(self.signals)}d").pack
+        self._cols = None if self.signals == NAMES else np.array([INDEX[s] for s in self.signals])
+        self._pick = None if self._cols is None else operator.itemgetter(*self._cols.tolist())
 
     def fork(self, p: Params, signals: Sequence[str] | None = None) -> Lane:
         """A new lane from this one's plant state and step, switched to p with its channel restarted (what a
         structure switch does to a lane); rows of ``signals`` (default: this lane's)."""
-        g = copy.copy(self)  # shares only the read-only f_ext; rings and network are made anew below
+        g = copy.copy(self)  # shares only the read-only f_ext; rings, buffer and network are made anew
         g._set_signals(self.signals if signals is None else signals)
+        g._buf = np.zeros((0, len(NAMES)))
         g.diverged = None
         g.set_params(p, restart_channel=True)
         return g
 
     def _build(self, p: Params) -> None:
-        """The step function of p (waves only if a row holds them) and its fused loop."""
+        """The coefficients of p and its structure's compiled loops."""
         self.p = p
-        c = pipeline.coefficients(p)
-        waves = any(s in self.signals for s in _WAVES)
-        self.tick = pipeline.make_tick(c, ops.SCALAR, *REGISTRY[p.structure].laws(c, ops.SCALAR), waves=waves)
-        self._fused = fused.build(self.tick, p.dt, p.force_limit, self.signals, self.f_ext is not None)
+        self.c = pipeline.coefficients(p)
+        self._rec = pipeline.coefficient_array([p])[0]
+        self._loops = kernel.loops(p.structure)
+        self.tick = pipeline.bound_tick(p.structure)
 
     def reset(self) -> None:
-        p = self.p
         self.k = 0
-        self.x = pipeline.initial_state(p)
+        self.x = pipeline.initial_state(self.c)
         self.reset_channel()
         self.diverged: str | None = None
         self.last_row: tuple[float, ...] | None = None
@@ -121,11 +121,16 @@ class Lane:
     def reset_channel(self) -> None:
         """Empty delay lines and histories (a new delay or structure restarts the channel)."""
         p = self.p
-        nf, nb = p.n_fwd, p.n_back
-        self.rings = ([0.0] * nf, [0.0] * nf, [0.0] * nb, [0.0] * nb, [0.0] * (nf + nb), [0.0] * (nf + nb))
+        self.rings = np.zeros((6, p.n_fwd + p.n_back))  # slots: forward 1-2, backward 1-2, histories h_m, h_s
         self.k0 = self.k  # ring index origin
         self.net = channel.Net(p, self.k) if p.network else None
         self._limit = p.wave_energy_limit and REGISTRY[p.structure].WAVE_CHANNEL
+
+    def _fifo(self) -> tuple[np.ndarray, ...]:
+        """The six FIFO rings as views of their lengths (forward 1-2, backward 1-2, histories)."""
+        nf, nb = self.p.n_fwd, self.p.n_back
+        r = self.rings
+        return r[0, :nf], r[1, :nf], r[2, :nb], r[3, :nb], r[4, : nf + nb], r[5, : nf + nb]
 
     def set_params(self, p: Params, restart_channel: bool = False) -> None:
         """Change parameters between steps; the plant state is kept.
@@ -137,42 +142,64 @@ class Lane:
         self._build(p)
         if restart_channel or (old.n_fwd, old.n_back, old.structure) != (p.n_fwd, p.n_back, p.structure):
             self.reset_channel()
-            x = list(self.x)
-            x[7:13] = [p.E_m0, 0.0, 0.0, p.E_s0, 0.0, 0.0]
-            self.x = tuple(x)
+            self.x = self.x._replace(E_m=float(p.E_m0), Ein_m=0.0, Eout_m=0.0, E_s=float(p.E_s0), Ein_s=0.0, Eout_s=0.0)
             return
         self._limit = p.wave_energy_limit and REGISTRY[p.structure].WAVE_CHANNEL
         if p.network and self.net is None:
-            self.net = channel.Net(p, self.k, self.rings, self.k0)
+            self.net = channel.Net(p, self.k, self._fifo(), self.k0)
         elif p.network:
             self.net.configure(p, self.k)
         elif self.net is not None:
-            self.net.to_rings(self.k, self.k0, self.rings)
+            self.net.to_rings(self.k, self.k0, self._fifo())
             self.net = None
 
     def advance(self, n: int, rows: list | array.array | None = None) -> int:
         """Run up to n steps, adding each step's row (of ``signals``) to ``rows``; stops at divergence.
 
-        ``rows``: a list (gets one tuple per step) or an ``array.array('d')`` (gets the values, row after row:
-        no tuple outlives its step, and ``np.frombuffer`` reads the lot without a copy). Returns the steps run."""
-        if self.diverged:
+        ``rows``: a list (gets one tuple per step) or an ``array.array('d')`` (gets the values, row after row,
+        and ``np.frombuffer`` reads the lot without a copy). Returns the steps run."""
+        if self.diverged or n <= 0:
             return 0
-        packed = isinstance(rows, array.array)
-        chunks: list[bytes] = []  # an array sink gets each row packed as doubles (~3x cheaper than array.extend)
-        sink = None if rows is None else chunks.append if packed else rows.append
-        pack = self._pack if packed else None
-        done = self._advance_net(n, sink, pack) if self.net is not None else self._advance_fifo(n, sink, pack)
-        if chunks:
-            rows.frombytes(b"".join(chunks))
+        if self.net is not None:
+            append = None if rows is None else rows.append
+            pack = struct.Struct(f"={len(self.signals)}d").pack if isinstance(rows, array.array) else None
+            if pack is not None:
+                chunks: list[bytes] = []
+                done = self._advance_net(n, chunks.append, pack)
+                rows.frombytes(b"".join(chunks))
+                return done
+            return self._advance_net(n, append, None)
+        if self._buf.shape[0] < n:
+            self._buf = np.zeros((n, len(NAMES)))
+        done = self.step_into(n, self._buf)
+        out = self._buf[:done] if self._cols is None else self._buf[:done, self._cols]
+        if isinstance(rows, array.array):
+            rows.frombytes(out.tobytes())
+        elif rows is not None:
+            rows.extend(map(tuple, out.tolist()))
         return done
 
-    def _advance_fifo(self, n: int, append, pack) -> int:
-        """``advance`` over the constant-delay channel: the fused loop (``wvc_sim.fused``)."""
-        done, self.k, self.x, row, bad = self._fused(n, self.k, self.x, self.rings, self.k0, self.f_ext, append, pack)
+    def step_into(self, n: int, out: np.ndarray) -> int:
+        """``advance`` over the constant channel, row i of ``out`` (every signal) <- step i. Returns steps run."""
+        p = self.p
+        done, self.k, self.x, bad = self._loops.advance_lane(
+            self._rec,
+            self.x,
+            self.rings,
+            p.n_fwd,
+            p.n_back,
+            self.k,
+            self.k - self.k0,
+            n,
+            self.f_ext,
+            out,
+            p.force_limit,
+        )
         if done:
-            self.last_row = row
+            row = out[done - 1]
+            self.last_row = tuple(row.tolist()) if self._pick is None else self._pick(row.tolist())
         if bad:
-            self.diverged = divergence_reason(row[self._i_fs], row[self._i_fmd], self.p.force_limit) or "diverged"
+            self.diverged = divergence_reason(row[_FS], row[_FMD], p.force_limit) or "diverged"
         return done
 
     def _advance_net(self, n: int, append, pack) -> int:
@@ -180,7 +207,7 @@ class Lane:
         packet kept, hold when nothing new, and the wave energy limiter on the primary waves."""
         tick = self.tick
         net = self.net
-        hm, hs = self.rings[4], self.rings[5]
+        hm, hs = self._fifo()[4:]
         nr, cap = len(hm), net.cap
         F, B = net.fwd, net.bwd
         fh1, fh2, fhS, farr, fdraw = F.h1, F.h2, F.hS, F.arr, F.link.draw
@@ -190,7 +217,7 @@ class Lane:
         k, x, dt, f_ext, limit = self.k, self.x, self.p.dt, self.f_ext, self.p.force_limit
         lim = self._limit
         hdt = 0.5 * dt
-        o, limit_wave = ops.SCALAR, channel.limit_wave  # the limiter: channel.limit_wave, one source for both paths
+        limit_wave = channel.limit_wave
         n_ext = len(f_ext) if f_ext is not None else 0
         i_r = (k - self.k0) % nr
         pick = self._pick
@@ -212,9 +239,9 @@ class Lane:
             barr[slot] = channel.EMPTY
             rf1, rb1 = fv1, bv1
             if lim:
-                rf1, frel = limit_wave(o, rf1, frel, fvS, dt)
-                rb1, brel = limit_wave(o, rb1, brel, bvS, dt)
-            x, tx, row = tick(x, (rf1, fv2, rb1, bv2, hm[i_r], hs[i_r]), k * dt, fe)
+                rf1, frel = limit_wave(rf1, frel, fvS, dt)
+                rb1, brel = limit_wave(rb1, brel, bvS, dt)
+            x, tx, row = tick(self.c, x, pipeline.Packets(rf1, fv2, rb1, bv2, hm[i_r], hs[i_r]), k * dt, fe)
             tf1, tf2, tb1, tb2, hm[i_r], hs[i_r] = tx
             # Send: history by send index, cumulative primary-wave energy, arrival slot of this packet.
             fsent = fsent + hdt * tf1 * tf1
@@ -270,9 +297,13 @@ class Trace:
 def run(p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None) -> Trace:
     """Simulate one lane for ``p.duration_s`` (or until it diverges) keeping every signal."""
     lane = Lane(p, trace)
-    rows = array.array("d")
-    lane.advance(p.steps, rows)
-    data = np.frombuffer(rows).reshape(-1, len(NAMES))
+    if lane.net is None:
+        data = np.empty((p.steps, len(NAMES)))
+        data = data[: lane.step_into(p.steps, data)]
+    else:
+        rows = array.array("d")
+        lane.advance(p.steps, rows)
+        data = np.frombuffer(rows).reshape(-1, len(NAMES))
     return Trace(p, data, lane.diverged, metrics.from_trace(p, data, lane.diverged))
 
 
@@ -290,14 +321,7 @@ class BatchResult:
         return {k: (v[i].item() if hasattr(v[i], "item") else v[i]) for k, v in self.metrics.items()}
 
 
-_LOCKSTEP = {
-    "structure": "structure",
-    "dt": "step dt",
-    "n_fwd": "forward delay (steps)",
-    "n_back": "backward delay (steps)",
-    "steps": "duration (steps)",
-    "ideal_slave": "ideal_slave setting",
-}
+_LOCKSTEP = {"dt": "step dt", "steps": "duration (steps)"}
 
 
 def _check_lockstep(ps: Sequence[Params]) -> None:
@@ -315,129 +339,85 @@ def run_batch(
     trace: tuple[np.ndarray, np.ndarray] | None = None,
     workers: int = 1,
 ) -> BatchResult:
-    """Simulate many parameter sets in lockstep (numpy over lanes). Every lane equals ``run`` of its params.
+    """Simulate many parameter sets, lanes in parallel over ``workers`` cores (``kernel.run_lanes``); every
+    lane equals ``run`` of its params.
 
-    Lanes must share structure, dt, delays, duration and ideal_slave. A lane that diverges stops counting in
-    its metrics at the step it diverged (its physics keeps going, masked). ``workers`` > 1 splits the lanes
-    into groups stepped in threads (numpy releases the GIL inside each array operation)."""
+    Lanes must share dt and duration (the kept signals' time axis); structures, delays and everything else
+    may differ. A lane that diverges stops at the step it diverged: its metrics count up to that step, its
+    kept signals are NaN after it."""
     ps = list(ps)
     _check_lockstep(ps)
     p0 = ps[0]
     f_ext = trace_samples(p0, p0.steps, trace)
-    keep_idx = [INDEX[k] for k in keep]
-    groups = [g for g in np.array_split(np.arange(len(ps)), max(1, min(workers, len(ps)))) if g.size]
-    if len(groups) == 1:
-        parts = [_run_group(ps, keep_idx, decimate, f_ext)]
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(len(groups)) as pool:
-            parts = list(pool.map(lambda g: _run_group([ps[i] for i in g], keep_idx, decimate, f_ext), groups))
-    met = {k: np.concatenate([m[k] for m, _, _ in parts]) for k in parts[0][0]}
-    kept = {k: np.concatenate([kp[j] for _, kp, _ in parts]) for j, k in enumerate(keep)}
+    keep_idx = np.array([INDEX[k] for k in keep], dtype=np.int64)
     n_keep = (p0.steps + decimate - 1) // decimate
-    return BatchResult(ps, met, kept, np.arange(n_keep) * decimate * p0.dt, np.concatenate([d for _, _, d in parts]))
+    kept = np.zeros((len(keep_idx), len(ps), n_keep))
+    met, dstep = lane_metrics(ps, workers, f_ext, keep_idx, decimate, kept)
+    kept_d = {k: kept[j] for j, k in enumerate(keep)}
+    return BatchResult(ps, met, kept_d, np.arange(n_keep) * decimate * p0.dt, dstep)
 
 
-def _run_group(ps: list[Params], keep_idx: list[int], decimate: int, f_ext: list | None):
-    p0, L = ps[0], len(ps)
-    c = pipeline.batch_coefficients(ps)
-    tick = pipeline.make_tick(
-        c,
-        ops.BATCH,
-        *REGISTRY[p0.structure].laws(c, ops.BATCH),
-        waves=any(i in keep_idx for i in (INDEX["u_m"], INDEX["v_m"], INDEX["u_s"], INDEX["v_s"])),
-    )
-    nf, nb, steps, dt = p0.n_fwd, p0.n_back, p0.steps, p0.dt
-    nr = nf + nb
-    init = np.array([pipeline.initial_state(p) for p in ps], dtype=float).T
-    x = tuple(init[i].copy() for i in range(len(pipeline.STATE)))
-    rings = [np.zeros((n, L)) for n in (nf, nf, nb, nb, nr, nr)]
-    acc = metrics.Accumulator(ps, L)
-    limit = np.array([p.force_limit for p in ps])
-    alive = np.ones(L, dtype=bool)
-    diverged_step = np.full(L, -1)
-    kept = np.zeros((len(keep_idx), L, (steps + decimate - 1) // decimate))
-    net = _BatchNet(ps) if any(p.network for p in ps) else None
-    with np.errstate(all="ignore"):
-        for k in range(steps):
-            if net is None:
-                idx = (k % nf, k % nf, k % nb, k % nb, k % nr, k % nr)
-                rx = tuple(r[i].copy() for r, i in zip(rings, idx))
-                x, tx, row = tick(x, rx, k * dt, f_ext[k] if f_ext is not None else 0.0)
-                for r, i, v in zip(rings, idx, tx):
-                    r[i] = v
-            else:  # the network channel, as Lane._advance_net; histories stay nominal-round-trip rings
-                i = k % nr
-                rf1, rf2, rb1, rb2 = net.receive(k)
-                x, tx, row = tick(
-                    x,
-                    (rf1, rf2, rb1, rb2, rings[4][i].copy(), rings[5][i].copy()),
-                    k * dt,
-                    f_ext[k] if f_ext is not None else 0.0,
-                )
-                net.send(k, tx)
-                rings[4][i], rings[5][i] = tx[4], tx[5]
-            acc.update(k, row)
-            if keep_idx and k % decimate == 0:
-                for j, i in enumerate(keep_idx):
-                    kept[j, :, k // decimate] = row[i]
-            bad = ~((np.abs(row[_FS]) <= limit) & (np.abs(row[_FMD]) < _BLOWUP)) & alive
-            if bad.any():
-                diverged_step[bad] = k
-                acc.freeze(bad)
-                alive &= ~bad
-    return acc.finish(diverged_step), kept, diverged_step
+def lane_metrics(
+    ps: Sequence[Params],
+    workers: int = 1,
+    f_ext: Sequence[float] | None = None,
+    keep_idx: np.ndarray | None = None,
+    decimate: int = 10,
+    kept: np.ndarray | None = None,
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The metrics and diverging steps (-1: never) of any lanes, in the order of ``ps``: one compiled batch per
+    structure over the constant channel, network lanes one by one. With ``keep_idx``, the signals of those
+    indices every ``decimate``-th step into ``kept`` (signals, lanes, samples)."""
+    ps = list(ps)
+    f_ext = np.zeros(0) if f_ext is None else np.asarray(f_ext, dtype=float)
+    keep_idx = np.zeros(0, dtype=np.int64) if keep_idx is None else keep_idx
+    if kept is None:
+        kept = np.zeros((len(keep_idx), len(ps), 1))
+    sums = np.zeros(len(ps), kernel.SUMS_DTYPE)
+    dstep = np.full(len(ps), -1, dtype=np.int64)
+    groups: dict[str, list[int]] = {}
+    for i, p in enumerate(ps):
+        if p.network:
+            _network_lane(p, f_ext, keep_idx, decimate, kept[:, i], sums[i : i + 1], dstep[i : i + 1])
+        else:
+            groups.setdefault(p.structure, []).append(i)
+    kernel.set_threads(workers)
+    for structure, idx in groups.items():
+        sub = [ps[i] for i in idx]
+        shifts = np.array([metrics.shift_steps(p) for p in sub], dtype=np.int64).reshape(-1, 2)
+        k_sub, s_sub, d_sub = kept[:, idx], sums[idx], dstep[idx]
+        kernel.loops(structure).run_lanes(
+            pipeline.coefficient_array(sub),
+            np.array([p.n_fwd for p in sub], dtype=np.int64),
+            np.array([p.n_back for p in sub], dtype=np.int64),
+            np.ascontiguousarray(shifts[:, 0]),
+            np.ascontiguousarray(shifts[:, 1]),
+            np.array([p.steps for p in sub], dtype=np.int64),
+            f_ext,
+            np.array([p.force_limit for p in sub]),
+            keep_idx,
+            decimate,
+            k_sub,
+            s_sub,
+            d_sub,
+        )
+        kept[:, idx], sums[idx], dstep[idx] = k_sub, s_sub, d_sub
+    s = {key: sums[key] for key in metrics.SUMS}
+    s["steps"] = s["steps"].astype(int)
+    k_p, k_f = np.array([p.k_p for p in ps]), np.array([p.k_f for p in ps])
+    return metrics.finish(s, k_p, k_f, dstep >= 0, scalar=False), dstep
 
 
-class _BatchSide:
-    """``channel.Side`` over lanes: rows are ring slots, columns lanes."""
-
-    def __init__(self, cap: int, L: int, link: channel.BatchLink):
-        self.h = np.zeros((3, cap, L))  # sent value 1, value 2, cumulative primary-wave energy S
-        self.arr = np.full((cap, L), channel.EMPTY, dtype=np.int64)
-        self.last = np.full(L, channel.EMPTY, dtype=np.int64)
-        self.v = np.zeros((3, L))  # held packet (v1, v2, S)
-        self.rel = np.zeros(L)
-        self.sent = np.zeros(L)
-        self.link = link
-
-
-class _BatchNet:
-    """The network channel of a batch (``channel`` module doc); equals ``Lane._advance_net`` lane by lane."""
-
-    def __init__(self, ps: list[Params]):
-        L = len(ps)
-        self.cap = max(channel.max_delay_steps(p) for p in ps)
-        self.dt = ps[0].dt
-        self.lanes = np.arange(L)
-        self.lim = np.array([p.wave_energy_limit for p in ps]) & bool(REGISTRY[ps[0].structure].WAVE_CHANNEL)
-        self.any_lim = bool(self.lim.any())
-        self.sides = [
-            _BatchSide(self.cap, L, channel.BatchLink(ps, d, self.cap - 1)) for d in (channel.FORWARD, channel.BACKWARD)
-        ]
-
-    def receive(self, k: int):
-        slot = k % self.cap
-        out = []
-        for sd in self.sides:
-            s = sd.arr[slot]
-            new = s > sd.last
-            if new.any():
-                sd.last = np.where(new, s, sd.last)
-                sd.v = np.where(new, sd.h[:, s % self.cap, self.lanes], sd.v)
-            sd.arr[slot] = channel.EMPTY
-            r1 = sd.v[0]
-            if self.any_lim:
-                r1, sd.rel = channel.limit_wave(ops.BATCH, r1, sd.rel, sd.v[2], self.dt, self.lim)
-            out += [r1, sd.v[1].copy()]
-        return out
-
-    def send(self, k: int, tx) -> None:
-        slot = k % self.cap
-        for sd, v1, v2 in ((self.sides[0], tx[0], tx[1]), (self.sides[1], tx[2], tx[3])):
-            sd.sent = sd.sent + 0.5 * self.dt * v1 * v1
-            sd.h[0, slot], sd.h[1, slot], sd.h[2, slot] = v1, v2, sd.sent
-            a = sd.link.draw(k)
-            ok = a >= 0
-            sd.arr[a[ok] % self.cap, self.lanes[ok]] = k
+def _network_lane(p: Params, f_ext, keep_idx, decimate, kept, sums, dstep) -> None:
+    """One network-channel lane of a batch: its full run, reduced to the batch's sums and kept signals."""
+    lane = Lane(p, f_ext=f_ext if f_ext.size else None)
+    rows = array.array("d")
+    lane.advance(p.steps, rows)
+    data = np.frombuffer(rows).reshape(-1, len(NAMES))
+    for key, v in metrics.trace_sums(p, data).items():
+        sums[key] = v
+    dstep[0] = data.shape[0] - 1 if lane.diverged else -1
+    for q, i in enumerate(keep_idx):
+        col = data[::decimate, i]
+        kept[q, : col.size] = col
+        kept[q, col.size :] = np.nan

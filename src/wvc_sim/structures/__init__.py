@@ -1,8 +1,10 @@
-"""The teleoperation structures. Each module's ``laws(c, o)`` binds the coefficients ``c`` (floats, or arrays
-over lanes) and the math namespace ``o`` (``wvc_sim.ops``) and returns the two side laws:
+"""The teleoperation structures. Each module defines the two side laws, plain Python on floats that
+``wvc_sim.kernel`` also compiles (so a law calls only ``math`` functions, ``max``/``min``/``abs`` and
+conditional expressions), with ``c`` the lane's coefficients (``pipeline.Coefficients`` or a record of
+``pipeline.COEFF_DTYPE``):
 
-    master(X, r1, r2, h, E, E_in, E_out) -> (f_md, xmp_dot, t1, t2, h, E, E_in, E_out, gain)
-    slave(f_s, r1, r2, h, E, E_in, E_out) -> (xsd_dot, t1, t2, h, E, E_in, E_out, gain)
+    master(c, X, r1, r2, h, E, E_in, E_out) -> (f_md, xmp_dot, t1, t2, h, E, E_in, E_out, gain)
+    slave(c, f_s, r1, r2, h, E, E_in, E_out) -> (xsd_dot, t1, t2, h, E, E_in, E_out, gain)
 
 The master's port is implicit (backward Euler, see ``pipeline``): its velocity x'_m_dot = X - G f_md solves
 together with the law, X being the scaled velocity the master would reach without f_md and G = c.G. Each law

@@ -14,17 +14,14 @@ RECONSTRUCTED = True
 WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) does not apply
 
 
-def laws(c, o):
-    b, inv_b, G = c.b, c.inv_b, c.G
+def master(c, X, r1, r2, h, E, Ein, Eout):
+    """f_md = f_s(t-T) + b x'_m_dot; sends f_md."""
+    b, G = c.b, c.G
+    xmp = (X - G * r1) / (1.0 + G * b)
+    fmd = r1 + b * xmp
+    return fmd, xmp, fmd, 0.0, h, E, Ein, Eout, 0.0
 
-    def master(X, r1, r2, h, E, Ein, Eout):
-        """f_md = f_s(t-T) + b x'_m_dot; sends f_md."""
-        xmp = (X - G * r1) / (1.0 + G * b)
-        fmd = r1 + b * xmp
-        return fmd, xmp, fmd, 0.0, h, E, Ein, Eout, 0.0
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """x_sd_dot = (f_md(t-T) - f_s)/b; sends f_s."""
-        return (r1 - fs) * inv_b, fs, 0.0, h, E, Ein, Eout, 0.0
-
-    return master, slave
+def slave(c, fs, r1, r2, h, E, Ein, Eout):
+    """x_sd_dot = (f_md(t-T) - f_s)/b; sends f_s."""
+    return (r1 - fs) * c.inv_b, fs, 0.0, h, E, Ein, Eout, 0.0

@@ -11,16 +11,12 @@ RECONSTRUCTED = False
 WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) does not apply
 
 
-def laws(c, o):
-    G = c.G
+def master(c, X, r1, r2, h, E, Ein, Eout):
+    """f_md = f_s(t-T); sends x'_m_dot."""
+    xmp = X - c.G * r1
+    return r1, xmp, xmp, 0.0, h, E, Ein, Eout, 0.0
 
-    def master(X, r1, r2, h, E, Ein, Eout):
-        """f_md = f_s(t-T); sends x'_m_dot."""
-        xmp = X - G * r1
-        return r1, xmp, xmp, 0.0, h, E, Ein, Eout, 0.0
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """x_sd_dot = x'_m_dot(t-T); sends f_s."""
-        return r1, fs, 0.0, h, E, Ein, Eout, 0.0
-
-    return master, slave
+def slave(c, fs, r1, r2, h, E, Ein, Eout):
+    """x_sd_dot = x'_m_dot(t-T); sends f_s."""
+    return r1, fs, 0.0, h, E, Ein, Eout, 0.0

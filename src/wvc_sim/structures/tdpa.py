@@ -12,44 +12,42 @@ correction, gain = alpha (master, N s/m) or beta (slave, m/(N s)).
 
 from __future__ import annotations
 
+import math
+
 FORWARD = ("xmp_dot", "E_in_master")
 BACKWARD = ("f_s", "E_in_slave")
 RECONSTRUCTED = False
 WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) does not apply
 
 
-def laws(c, o):
+def master(c, X, r1, r2, h, E, Ein, Eout):
+    """r1 = f_s(t-T), r2 = E_in^S(t-T). Without the controller x'_m_dot = x0 = X - G f_s(t-T). When active, alpha
+    is the damping for which the implicit port x'_m_dot = y = x0/(1 + G alpha) lets out exactly the energy left,
+    A = E_in^S(t-T) - E_out:  -f_md y dt = A with f_md = f_s(t-T) + (x0 - y)/G, i.e. the root between 0 and x0 of
+    y^2 - (G f_s(t-T) + x0) y - G A/dt = 0."""
     dt, eps, G = c.dt, c.tdpa_eps, c.G
-    eps2 = eps * eps
-    maximum, where, absolute, sqrt = o.maximum, o.where, o.abs, o.sqrt
+    x0 = X - G * r1
+    w = r2 - (Eout + dt * max(-r1 * x0, 0.0))
+    act = (w < 0.0) & (abs(x0) > eps)
+    B = G * r1 + x0
+    root = 0.5 * (B + (-1.0 if x0 < 0.0 else 1.0) * math.sqrt(B * B + 4.0 * G * max(r2 - Eout, 0.0) / dt))
+    xmp = root if act else x0
+    fmd = r1 + (x0 - xmp) / G
+    big = abs(xmp) > eps
+    alpha = (x0 - xmp) / (G * xmp) if act & big else 0.0
+    p = fmd * xmp
+    Ein = Ein + dt * max(p, 0.0)
+    Eout = Eout + dt * max(-p, 0.0)
+    return fmd, xmp, xmp, Ein, h, r2 - Eout, Ein, Eout, alpha
 
-    def master(X, r1, r2, h, E, Ein, Eout):
-        """r1 = f_s(t-T), r2 = E_in^S(t-T). Without the controller x'_m_dot = x0 = X - G f_s(t-T). When active, alpha
-        is the damping for which the implicit port x'_m_dot = y = x0/(1 + G alpha) lets out exactly the energy left,
-        A = E_in^S(t-T) - E_out:  -f_md y dt = A with f_md = f_s(t-T) + (x0 - y)/G, i.e. the root between 0 and x0 of
-        y^2 - (G f_s(t-T) + x0) y - G A/dt = 0."""
-        x0 = X - G * r1
-        w = r2 - (Eout + dt * maximum(-r1 * x0, 0.0))
-        act = (w < 0.0) & (absolute(x0) > eps)
-        B = G * r1 + x0
-        root = 0.5 * (B + where(x0 < 0.0, -1.0, 1.0) * sqrt(B * B + 4.0 * G * maximum(r2 - Eout, 0.0) / dt))
-        xmp = where(act, root, x0)
-        fmd = r1 + (x0 - xmp) / G
-        big = absolute(xmp) > eps
-        alpha = where(act & big, (x0 - xmp) / (G * where(big, xmp, 1.0)), 0.0)
-        p = fmd * xmp
-        Ein = Ein + dt * maximum(p, 0.0)
-        Eout = Eout + dt * maximum(-p, 0.0)
-        return fmd, xmp, xmp, Ein, h, r2 - Eout, Ein, Eout, alpha
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """r1 = x'_m_dot(t-T), r2 = E_in^M(t-T)."""
-        w = r2 - (Eout + dt * maximum(fs * r1, 0.0))
-        beta = where((w < 0.0) & (absolute(fs) > eps), -w / (dt * maximum(fs * fs, eps2)), 0.0)
-        xsd = r1 - beta * fs
-        p = -fs * xsd
-        Ein = Ein + dt * maximum(p, 0.0)
-        Eout = Eout + dt * maximum(-p, 0.0)
-        return xsd, fs, Ein, h, r2 - Eout, Ein, Eout, beta
-
-    return master, slave
+def slave(c, fs, r1, r2, h, E, Ein, Eout):
+    """r1 = x'_m_dot(t-T), r2 = E_in^M(t-T)."""
+    dt, eps = c.dt, c.tdpa_eps
+    w = r2 - (Eout + dt * max(fs * r1, 0.0))
+    beta = -w / (dt * max(fs * fs, eps * eps)) if (w < 0.0) & (abs(fs) > eps) else 0.0
+    xsd = r1 - beta * fs
+    p = -fs * xsd
+    Ein = Ein + dt * max(p, 0.0)
+    Eout = Eout + dt * max(-p, 0.0)
+    return xsd, fs, Ein, h, r2 - Eout, Ein, Eout, beta

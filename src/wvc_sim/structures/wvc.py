@@ -18,32 +18,31 @@ reached -2.6 J with the limiter and -3.8 J without, against (E'_m(0) + E'_s(0))/
 
 from __future__ import annotations
 
+import math
+
 FORWARD = ("u_m", "v_m")
 BACKWARD = ("v_s", "u_s")
 RECONSTRUCTED = False
 WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter applies (channel.py)
 
 
-def laws(c, o):
-    b, sq2b, sq2ob, inv_b, dt, alpha, beta, G = c.b, c.sq2b, c.sq2ob, c.inv_b, c.dt, c.reg_alpha, c.reg_beta, c.G
-    exp, maximum = o.exp, o.maximum
+def master(c, X, r1, r2, h, E, Ein, Eout):
+    """d = v_s(t-T), e = u_s(t-T):  v_m = (d - k_m e + k_m sqrt(2b) x'_m_dot)/(1 + k_m) (spec §3.2),
+    so f_md = b rho_m x'_m_dot - sqrt(2b)(d - k_m e)/(1 + k_m), rho_m = (1 - k_m)/(1 + k_m)."""
+    b, sq2b, dt, alpha, beta, G = c.b, c.sq2b, c.dt, c.reg_alpha, c.reg_beta, c.G
+    km = alpha * (1.0 - math.exp(-beta * max(E, 0.0)))  # Eq. 26; E' < 0 reads as empty (spec §3.6)
+    inv = 1.0 / (1.0 + km)
+    q = sq2b * (r1 - km * r2) * inv
+    xmp = (X + G * q) / (1.0 + G * b * (1.0 - km) * inv)
+    vm = (r1 - km * r2 + km * sq2b * xmp) * inv
+    um = sq2b * xmp - vm
+    return b * xmp - sq2b * vm, xmp, um, vm, h, E + dt * (r1 * r1 - um * um), Ein, Eout, km  # Eq. 24
 
-    def master(X, r1, r2, h, E, Ein, Eout):
-        """d = v_s(t-T), e = u_s(t-T):  v_m = (d - k_m e + k_m sqrt(2b) x'_m_dot)/(1 + k_m) (spec §3.2),
-        so f_md = b rho_m x'_m_dot - sqrt(2b)(d - k_m e)/(1 + k_m), rho_m = (1 - k_m)/(1 + k_m)."""
-        km = alpha * (1.0 - exp(-beta * maximum(E, 0.0)))  # Eq. 26; E' < 0 reads as empty (spec §3.6)
-        inv = 1.0 / (1.0 + km)
-        q = sq2b * (r1 - km * r2) * inv
-        xmp = (X + G * q) / (1.0 + G * b * (1.0 - km) * inv)
-        vm = (r1 - km * r2 + km * sq2b * xmp) * inv
-        um = sq2b * xmp - vm
-        return b * xmp - sq2b * vm, xmp, um, vm, h, E + dt * (r1 * r1 - um * um), Ein, Eout, km  # Eq. 24
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """a = u_m(t-T), c = v_m(t-T):  v_s = (a + k_s c - sqrt(2/b) f_s)/(1 + k_s) (spec §3.2)."""
-        ks = alpha * (1.0 - exp(-beta * maximum(E, 0.0)))  # Eq. 25
-        vs = (r1 + ks * r2 - sq2ob * fs) / (1.0 + ks)
-        us = vs + sq2ob * fs
-        return (sq2b * us - fs) * inv_b, vs, us, h, E + dt * (r1 * r1 - vs * vs), Ein, Eout, ks  # Eq. 23
-
-    return master, slave
+def slave(c, fs, r1, r2, h, E, Ein, Eout):
+    """a = u_m(t-T), c = v_m(t-T):  v_s = (a + k_s c - sqrt(2/b) f_s)/(1 + k_s) (spec §3.2)."""
+    sq2b, sq2ob, inv_b, dt, alpha, beta = c.sq2b, c.sq2ob, c.inv_b, c.dt, c.reg_alpha, c.reg_beta
+    ks = alpha * (1.0 - math.exp(-beta * max(E, 0.0)))  # Eq. 25
+    vs = (r1 + ks * r2 - sq2ob * fs) / (1.0 + ks)
+    us = vs + sq2ob * fs
+    return (sq2b * us - fs) * inv_b, vs, us, h, E + dt * (r1 * r1 - vs * vs), Ein, Eout, ks  # Eq. 23

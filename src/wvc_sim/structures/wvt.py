@@ -13,16 +13,14 @@ RECONSTRUCTED = False
 WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter applies (channel.py)
 
 
-def laws(c, o):
-    b, sq2b, sq2ob, inv_b, G = c.b, c.sq2b, c.sq2ob, c.inv_b, c.G
+def master(c, X, r1, r2, h, E, Ein, Eout):
+    """Receives v_m = v_s(t-T), sends u_m."""
+    b, sq2b, G = c.b, c.sq2b, c.G
+    xmp = (X + G * sq2b * r1) / (1.0 + G * b)
+    return b * xmp - sq2b * r1, xmp, sq2b * xmp - r1, 0.0, h, E, Ein, Eout, 0.0
 
-    def master(X, r1, r2, h, E, Ein, Eout):
-        """Receives v_m = v_s(t-T), sends u_m."""
-        xmp = (X + G * sq2b * r1) / (1.0 + G * b)
-        return b * xmp - sq2b * r1, xmp, sq2b * xmp - r1, 0.0, h, E, Ein, Eout, 0.0
 
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """Receives u_s = u_m(t-T), sends v_s."""
-        return (sq2b * r1 - fs) * inv_b, r1 - sq2ob * fs, 0.0, h, E, Ein, Eout, 0.0
-
-    return master, slave
+def slave(c, fs, r1, r2, h, E, Ein, Eout):
+    """Receives u_s = u_m(t-T), sends v_s."""
+    sq2b, sq2ob, inv_b = c.sq2b, c.sq2ob, c.inv_b
+    return (sq2b * r1 - fs) * inv_b, r1 - sq2ob * fs, 0.0, h, E, Ein, Eout, 0.0

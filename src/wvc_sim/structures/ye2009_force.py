@@ -17,15 +17,14 @@ RECONSTRUCTED = True
 WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter applies (channel.py)
 
 
-def laws(c, o):
+def master(c, X, r1, r2, h, E, Ein, Eout):
+    """r1 = v_s(t-T), h = u_m(t-2T); f_md = b x'_m_dot - sqrt(2b) v_m = sqrt(b/2)(h - r1); new history u_m."""
     sq2b, G = c.sq2b, c.G
+    fmd = 0.5 * sq2b * (h - r1)
+    xmp = X - G * fmd
+    vm = 0.5 * (r1 + sq2b * xmp - h)
+    um = sq2b * xmp - vm
+    return fmd, xmp, um, 0.0, um, E, Ein, Eout, 0.0
 
-    def master(X, r1, r2, h, E, Ein, Eout):
-        """r1 = v_s(t-T), h = u_m(t-2T); f_md = b x'_m_dot - sqrt(2b) v_m = sqrt(b/2)(h - r1); new history u_m."""
-        fmd = 0.5 * sq2b * (h - r1)
-        xmp = X - G * fmd
-        vm = 0.5 * (r1 + sq2b * xmp - h)
-        um = sq2b * xmp - vm
-        return fmd, xmp, um, 0.0, um, E, Ein, Eout, 0.0
 
-    return master, wvt.laws(c, o)[1]
+slave = wvt.slave

@@ -17,13 +17,12 @@ RECONSTRUCTED = True
 WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter applies (channel.py)
 
 
-def laws(c, o):
+master = wvt.master
+
+
+def slave(c, fs, r1, r2, h, E, Ein, Eout):
+    """r1 = u_m(t-T), h = v_s(t-2T); returns the new history entry v_s."""
     sq2b, sq2ob, inv_b = c.sq2b, c.sq2ob, c.inv_b
-
-    def slave(fs, r1, r2, h, E, Ein, Eout):
-        """r1 = u_m(t-T), h = v_s(t-2T); returns the new history entry v_s."""
-        vs = 0.5 * (r1 + h - sq2ob * fs)
-        us = vs + sq2ob * fs
-        return (sq2b * us - fs) * inv_b, vs, 0.0, vs, E, Ein, Eout, 0.0
-
-    return wvt.laws(c, o)[0], slave
+    vs = 0.5 * (r1 + h - sq2ob * fs)
+    us = vs + sq2ob * fs
+    return (sq2b * us - fs) * inv_b, vs, 0.0, vs, E, Ein, Eout, 0.0

@@ -1,0 +1,202 @@
+"""The compiled stepping loops: ``pipeline.tick`` and the structure laws, compiled by numba into the one loop
+every run steps through (single runs, batches, maps with mixed delays, ghosts and the live 1 kHz lane).
+
+The equations have one source, the plain Python of ``pipeline`` and ``structures``; this module only compiles
+those same functions (``numba.njit`` of each) and writes the loops around them: FIFO rings of each lane's own
+delays (so lanes of one batch may differ in their delays, structure and duration), the divergence test, and
+the metrics' running sums (``metrics.SUMS``, the sums ``metrics.from_trace`` takes from a full trace).
+
+The structure is a run-time number (``SID``), the coefficients a run-time record (``pipeline.COEFF_DTYPE``),
+so each loop is compiled once for every structure and parameter value: a live structure or parameter switch
+never compiles. Compiled code is cached on disk (``cache=True``, next to the package's bytecode, or in
+``NUMBA_CACHE_DIR``), so a fresh process loads it instead of compiling; ``warm()`` loads (or compiles) every
+loop before a real-time loop starts. Batches run their lanes in parallel over the cores (``prange``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from types import SimpleNamespace
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from . import pipeline
+from .metrics import SUMS
+from .signals import NAMES
+from .structures import REGISTRY
+
+BLOWUP = 1e12
+"""|f_md| past this counts as non-finite: the run has blown up (``simulate.divergence_reason``)."""
+SID = {name: i for i, name in enumerate(REGISTRY)}
+"""The run-time structure number of each structure (REGISTRY order)."""
+N_SIG = len(NAMES)
+SUMS_DTYPE = np.dtype([(k, np.float64) for k in SUMS])
+"""One lane's running metric sums (``metrics.SUMS``) as a numpy record."""
+
+_FILES = ("pipeline.py", "kernel.py", "signals.py", *(f"structures/{n}.py" for n in REGISTRY))
+_SOURCE = hashlib.sha1(b"".join((Path(__file__).parent / f).read_bytes() for f in _FILES)).hexdigest()[:10]
+"""A hash of the equations' and loops' sources: in the compiled functions' names, so that the disk cache (which
+watches only this file) never serves a loop compiled from other equations."""
+
+
+_initial_state = njit(pipeline.initial_state)
+
+
+@njit
+def _force(f_ext, k):
+    """The tabulated operator force at step k (held after its end; 0 without a table)."""
+    n = f_ext.shape[0]
+    if k < n:
+        return f_ext[k]
+    return f_ext[n - 1] if n else 0.0
+
+
+@njit
+def _ok(row, limit):
+    return -limit <= row.f_s <= limit and -BLOWUP < row.f_md < BLOWUP
+
+
+def _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext):
+    """Step k over the FIFO rings: read the packets of slots (i_f, i_b, i_r), tick, write the sent ones there.
+
+    rings: (6, >= nf + nb) slots: forward 1-2 (nf long), backward 1-2 (nb), histories h_m, h_s (nf + nb)."""
+    rx = pipeline.Packets(rings[0, i_f], rings[1, i_f], rings[2, i_b], rings[3, i_b], rings[4, i_r], rings[5, i_r])
+    x, tx, row = tick(c, x, rx, k * c.dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
+    rings[0, i_f], rings[1, i_f], rings[2, i_b], rings[3, i_b] = tx.f1, tx.f2, tx.b1, tx.b2
+    rings[4, i_r], rings[5, i_r] = tx.h_m, tx.h_s
+    return x, row
+
+
+def advance_lane(c, x, rings, nf, nb, k, j, n, f_ext, rows, limit):
+    """One lane (the offline run, the live lane, a ghost): up to n steps from step k, state x, over the FIFO
+    rings (``_fifo_step``) at phase j = k - k0; row i of ``rows`` <- step k + i. Stops after a step whose |f_s|
+    passes ``limit`` or whose f_md is not finite. Returns (steps done, next k, state, diverged)."""
+    nr = nf + nb
+    i_f, i_b, i_r = j % nf, j % nb, j % nr
+    for i in range(n):
+        x, row = _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext)
+        for q in range(N_SIG):
+            rows[i, q] = row[q]
+        k += 1
+        i_f = 0 if i_f + 1 == nf else i_f + 1
+        i_b = 0 if i_b + 1 == nb else i_b + 1
+        i_r = 0 if i_r + 1 == nr else i_r + 1
+        if not _ok(row, limit):
+            return i + 1, k, x, True
+    return n, k, x, False
+
+
+@njit
+def _add_sample(s, row, k, k_p, hv, hx, hf):
+    """Step k's row into the running sums s (``metrics`` module doc), with the histories of the last len(hv)
+    = N_fwd steps of xm_dot and x_m, and of the last len(hf) = N_back steps of f_s (the shifts)."""
+    nf, nb = hv.shape[0], hf.shape[0]
+    iv, jf = k % nf, k % nb
+    xsdd = row.xsd_dot
+    if k >= nf:
+        dv = hv[iv]
+        ev = xsdd - k_p * dv
+        ex = row.x_sd - k_p * hx[iv]
+        s.s_ev += ev * ev
+        s.s_ex += ex * ex
+        s.s_vnd += xsdd * dv
+        s.s_vdd += dv * dv
+        s.n_v += 1.0
+    if k >= nb:
+        df = hf[jf]
+        ef = row.f_md - df
+        s.s_ef += ef * ef
+        s.s_fnd += row.fp_md * df
+        s.s_fdd += df * df
+        s.n_f += 1.0
+    hv[iv], hx[iv], hf[jf] = row.xm_dot, row.x_m, row.f_s
+    s.peak_fs = max(s.peak_fs, abs(row.f_s))
+    s.min_ech = min(s.min_ech, row.E_ch)
+    s.steps += 1.0
+    s.E_m, s.E_s, s.E_ch = row.E_m, row.E_s, row.E_ch
+
+
+def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, s):
+    """One batch lane from rest for ``steps`` steps: metric sums (shifts sf, sb) into the record s, kept
+    signals (every ``decimate``-th step; NaN after a divergence) into kept (signals x samples). Returns the
+    diverging step, or -1."""
+    rings = np.zeros((6, nf + nb))
+    hv, hx, hf = np.zeros(sf), np.zeros(sf), np.zeros(sb)
+    x = _initial_state(c)
+    s.min_ech = np.inf
+    nk = keep.shape[0]
+    nr = nf + nb
+    i_f = i_b = i_r = 0
+    for k in range(steps):
+        x, row = _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext)
+        _add_sample(s, row, k, c.k_p, hv, hx, hf)
+        if nk and k % decimate == 0:
+            for q in range(nk):
+                kept[q, k // decimate] = row[keep[q]]
+        if not _ok(row, limit):
+            kept[:, k // decimate + 1 :] = np.nan
+            return k
+        i_f = 0 if i_f + 1 == nf else i_f + 1
+        i_b = 0 if i_b + 1 == nb else i_b + 1
+        i_r = 0 if i_r + 1 == nr else i_r + 1
+    return -1
+
+
+def run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, dstep):
+    """Many lanes from rest, in parallel over the cores: lane l has coefficients cs[l],
+    delays nf[l], nb[l], metric shifts sf[l], sb[l], steps[l] steps and force limit limit[l] (``_lane_run``);
+    sums: SUMS_DTYPE records, dstep: the diverging steps (-1: never), kept: (signals, lanes, samples)."""
+    for l in prange(cs.shape[0]):
+        dstep[l] = _lane_run(
+            cs[l], nf[l], nb[l], sf[l], sb[l], steps[l], f_ext, limit[l], keep, decimate, kept[:, l], sums[l]
+        )
+
+
+def set_threads(workers: int) -> None:
+    """Use up to ``workers`` threads (at most the cores numba found) for ``run_lanes``."""
+    numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))
+
+
+_LOOPS = (  # (function, njit options), each bound to the ones before it
+    (_fifo_step, {}),
+    (advance_lane, {"cache": True}),
+    (_lane_run, {}),
+    (run_lanes, {"cache": True, "parallel": True}),
+)
+_BUILT: dict[str, SimpleNamespace] = {}
+
+
+def loops(structure: str) -> SimpleNamespace:
+    """The compiled loops of one structure: ``tick`` with its laws bound, ``advance_lane`` and ``run_lanes``
+    (each compiled on its first call, or loaded from the disk cache)."""
+    ns = _BUILT.get(structure)
+    if ns is None:
+        law = REGISTRY[structure]
+        tag = f"{structure}_{_SOURCE}"
+        g = {"master": njit(law.master), "slave": njit(law.slave)}
+        g["tick"] = njit(pipeline.with_globals(pipeline.tick, tag, **g))
+        for fn, opts in _LOOPS:
+            g[fn.__name__] = njit(**opts)(pipeline.with_globals(fn, tag, **g))
+        ns = _BUILT[structure] = SimpleNamespace(**g)
+    return ns
+
+
+def warm(structures=tuple(REGISTRY)) -> None:
+    """Load (or, the first time on this machine, compile) every loop of ``structures`` with the argument types
+    the runs use, so no run compiles afterwards: called before a real-time loop starts."""
+    from .params import Params
+    from .simulate import Lane, run_batch
+
+    for structure in structures:
+        p = Params(structure=structure, duration_s=0.01)
+        Lane(p).advance(2)
+        run_batch([p], keep=("f_s",))
+
+
+def signatures() -> int:
+    """How many compiled specialisations the loops of this process hold (grows by one per compilation or
+    cache load): a test that nothing compiles on the real-time path compares it before and after."""
+    return sum(len(getattr(ns, fn.__name__).signatures) for ns in _BUILT.values() for fn, opts in _LOOPS if opts)

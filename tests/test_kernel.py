@@ -1,0 +1,124 @@
+"""The compiled loops (wvc_sim.kernel) against the plain-Python tick they are compiled from: every structure in
+the oracle set-ups, batch lanes against single runs, and the disk cache across processes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from wvc_sim import Params, kernel, pipeline, run, run_batch
+from wvc_sim.params import STRUCTURES
+from wvc_sim.realtime import GHOST_SIGNALS
+from wvc_sim.signals import INDEX
+from wvc_sim.simulate import Lane, divergence_reason
+
+SETUPS = {
+    "paper": dict(k_p=0.5, k_f=2.0),
+    "hand+unilateral+asymmetric": dict(
+        hand_k=300.0,
+        hand_b=5.0,
+        hand_x=0.02,
+        hand_tau=0.05,
+        contact="unilateral",
+        surface=0.004,
+        f_bias=0.5,
+        delay_back_s=0.15,
+    ),
+    "ideal slave": dict(ideal_slave=True, delay_s=0.05, amplitude=0.5),
+}
+
+
+def reference(p: Params, steps: int, f_ext: list | None = None):
+    """The plain-Python tick stepped over six FIFO lists: its rows (array) and the divergence reason."""
+    c = pipeline.coefficients(p)
+    tick = pipeline.bound_tick(p.structure)
+    nf, nb = p.n_fwd, p.n_back
+    rings = [[0.0] * n for n in (nf, nf, nb, nb, nf + nb, nf + nb)]
+    x, rows = pipeline.initial_state(c), []
+    for k in range(steps):
+        idx = (k % nf, k % nf, k % nb, k % nb, k % (nf + nb), k % (nf + nb))
+        fe = 0.0 if f_ext is None else f_ext[min(k, len(f_ext) - 1)]
+        x, tx, row = tick(c, x, pipeline.Packets(*(r[i] for r, i in zip(rings, idx))), k * p.dt, fe)
+        for r, i, v in zip(rings, idx, tx):
+            r[i] = v
+        rows.append(row)
+        why = divergence_reason(row.f_s, row.f_md, p.force_limit)
+        if why:
+            return np.array(rows), why
+    return np.array(rows), None
+
+
+def close(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal to 1e-12 relative (of each signal's scale over the run), NaN where NaN."""
+    scale = np.nanmax(np.abs(b), axis=0, initial=0.0) + 1e-300
+    return a.shape == b.shape and bool(np.all((np.abs(a - b) <= 1e-12 * scale) | (np.isnan(a) & np.isnan(b))))
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_compiled_lane_equals_the_plain_tick(structure, setup):
+    p = Params(structure=structure, duration_s=3.0, **SETUPS[setup])
+    ref, why = reference(p, p.steps)
+    lane, rows = Lane(p), []
+    while lane.k < p.steps and lane.advance(min(317, p.steps - lane.k), rows):  # chunks carry state and rings
+        pass
+    assert lane.diverged == why
+    assert close(np.array(rows), ref)
+    ghost, grows = Lane(p, signals=GHOST_SIGNALS), []
+    ghost.advance(p.steps, grows)
+    cols = [INDEX[s] for s in GHOST_SIGNALS]
+    assert np.array_equal(np.array(grows), np.array(rows)[:, cols], equal_nan=True)
+    assert ghost.x == lane.x and ghost.last_row == tuple(lane.last_row[c] for c in cols)
+
+
+@pytest.mark.parametrize("structure", ["wvc", "ye2010_trajectory"])
+def test_compiled_lane_with_a_tabulated_force(structure):
+    """A lane with an operator trace reads it (held at its last value past the end); one without reads 0."""
+    p = Params(structure=structure, duration_s=2.0, amplitude=0.0)
+    f_ext = list(np.sin(np.arange(1500) * 0.01) * 2.0)
+    ref, _ = reference(p, p.steps, f_ext)
+    lane, rows = Lane(p, f_ext=f_ext), []
+    lane.advance(p.steps, rows)
+    assert close(np.array(rows), ref)
+    assert np.any(np.array(rows)[:, INDEX["f_h"]] != 0.0)
+
+
+def test_compiled_lane_stops_at_the_diverging_step():
+    p = Params(structure="direct", duration_s=40.0)
+    ref, why = reference(p, p.steps)
+    lane, rows = Lane(p), []
+    assert lane.advance(p.steps, rows) == len(ref) < p.steps
+    assert lane.diverged == why and why is not None
+    assert lane.advance(10, rows) == 0
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_batch_lanes_equal_single_runs_in_every_setup(structure):
+    """One batch of every set-up (their delays differ), in parallel: each lane's kept signals equal its own single
+    run to 1e-12, its metrics to 1e-9 (running sums against the trace's dot products: another summation order)."""
+    ps = [Params(structure=structure, duration_s=3.0, **kw) for kw in SETUPS.values()]
+    res = run_batch(ps, keep=("f_s", "x_m"), decimate=3, workers=2)
+    for i, p in enumerate(ps):
+        tr = run(p)
+        for key, v in tr.metrics.items():
+            if key != "diverged":
+                want = np.nan if v is None else v
+                atol = 1e-9 if key.endswith("_std") else 0.0
+                np.testing.assert_allclose(res.metrics[key][i], want, rtol=1e-9, atol=atol, err_msg=key)
+        np.testing.assert_allclose(res.kept["f_s"][i][: (tr.steps + 2) // 3], tr["f_s"][::3], rtol=1e-12, atol=0)
+
+
+def test_compiled_loops_load_from_the_disk_cache_in_a_fresh_process():
+    """After one process compiled the loops, a fresh one loads them: cache hits and no cache miss."""
+    code = (
+        "from wvc_sim import kernel; kernel.warm(('wvc',)); L = kernel.loops('wvc');"
+        "print(sum(L.advance_lane.stats.cache_hits.values()), len(L.advance_lane.stats.cache_misses),"
+        "sum(L.run_lanes.stats.cache_hits.values()), len(L.run_lanes.stats.cache_misses))"
+    )
+    kernel.warm(("wvc",))  # this process compiled or loaded them, so the cache holds them
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    hits, misses, bhits, bmisses = map(int, out.stdout.split())
+    assert (hits, misses, bhits, bmisses) == (1, 0, 1, 0)
