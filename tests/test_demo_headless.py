@@ -23,6 +23,7 @@ KEYS = {
     "lateness_max_ms",
     "overruns",
     "cpu_percent",
+    "compiled_loops",
     "sim_cpu_percent",
     "ui_cpu_percent",
 }

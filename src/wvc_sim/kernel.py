@@ -16,6 +16,7 @@ loop before a real-time loop starts. Batches run their lanes in parallel over th
 from __future__ import annotations
 
 import hashlib
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -184,16 +185,31 @@ def loops(structure: str) -> SimpleNamespace:
     return ns
 
 
-def warm(structures=tuple(REGISTRY)) -> None:
-    """Load (or, the first time on this machine, compile) every loop of ``structures`` with the argument types
-    the runs use, so no run compiles afterwards: called before a real-time loop starts."""
+def warm(structures=tuple(REGISTRY), batch: bool = True, say=None) -> float:
+    """Load (or, the first time on this machine, compile) the loops of ``structures`` with the argument types
+    the runs use, so that no run compiles afterwards; ``batch=False``: the one-lane loop only (what the live
+    lane and its ghosts use). ``say(text)`` hears what is happening when something has to be compiled.
+    Returns the seconds it took."""
     from .params import Params
     from .simulate import Lane, run_batch
 
+    t0 = time.perf_counter()
+    told = False
     for structure in structures:
         p = Params(structure=structure, duration_s=0.01)
+        ns = loops(structure)
+        misses = len(ns.advance_lane.stats.cache_misses) + len(ns.run_lanes.stats.cache_misses)
         Lane(p).advance(2)
-        run_batch([p], keep=("f_s",))
+        if batch:
+            run_batch([p], keep=("f_s",))
+        compiled = len(ns.advance_lane.stats.cache_misses) + len(ns.run_lanes.stats.cache_misses) > misses
+        if compiled and say is not None and not told:
+            say("compiling the simulation loops for this machine (once; cached on disk for later starts) ...")
+            told = True
+    wall = time.perf_counter() - t0
+    if told:
+        say(f"compiled loops ready in {wall:.1f} s")
+    return wall
 
 
 def signatures() -> int:

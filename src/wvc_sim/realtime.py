@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from . import kernel
 from .params import STRUCTURES, ParamError, Params, check_value
 from .signals import NAMES
 from .simulate import Lane
@@ -332,6 +333,10 @@ class CommandSender:
         self.submit(set_ghosts_command(structures))
 
 
+def _say(text: str) -> None:
+    print(f"wvc-sim: {text}", file=sys.stderr, flush=True)
+
+
 class Runner(CommandSender):
     """Steps one ``Lane`` at fixed ``dt`` paced to the wall clock; see the module docstring."""
 
@@ -354,6 +359,7 @@ class Runner(CommandSender):
         ghost_ring: SignalRing | None = None,
     ):
         self.initial_params = params
+        kernel.warm(batch=False, say=_say)  # every structure's loop loaded now: a live switch never compiles
         self.lane = Lane(params)
         self.ghosts = Ghosts()
         self.dt = params.dt
@@ -418,6 +424,7 @@ class Runner(CommandSender):
             "lateness_max_ms": self._late_max * 1e3,
             "overruns": self.overruns,
             "cpu_percent": 100.0 * cpu / wall if wall > 0 else 0.0,
+            "compiled_loops": kernel.signatures(),  # constant after the start: nothing compiles while it runs
         }
 
     # --- the sim thread ---------------------------------------------------------------------------------

@@ -1,0 +1,42 @@
+"""Nothing compiles on the 1 kHz path: the runner loads every structure's loop before the sim starts, so live
+structure switches and ghosts add no compiled specialisation (counted, not timed)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from wvc_sim import Params
+from wvc_sim.params import STRUCTURES
+from wvc_sim.process_runner import ProcessRunner
+
+pytestmark = pytest.mark.slow
+
+
+def _stats_after(r: ProcessRunner, steps: int, timeout: float = 60.0) -> dict:
+    """The child's stats once it has stepped past ``steps`` (stats arrive every STATS_EVERY_S)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        s = r.stats()
+        if s["steps"] > steps and "compiled_loops" in s:
+            return s
+        time.sleep(0.05)
+    raise AssertionError(f"the sim did not pass step {steps} in {timeout} s")
+
+
+def test_live_structure_switches_and_ghosts_compile_nothing():
+    r = ProcessRunner(Params(structure="wvc"))
+    try:
+        r.start(timeout=600)
+        before = _stats_after(r, 0)
+        assert before["compiled_loops"] == len(STRUCTURES)  # every structure's lane loop, loaded before stepping
+        for structure in (*STRUCTURES, "wvc"):
+            r.set_params(structure=structure)
+            time.sleep(0.1)
+        r.set_ghosts(("wvt", "tdpa", "direct"))
+        after = _stats_after(r, before["steps"] + 1500)
+        assert r.snapshot.params.structure == "wvc" and r.snapshot.diverged is None
+        assert after["compiled_loops"] == before["compiled_loops"]
+    finally:
+        r.close()
