@@ -43,10 +43,24 @@ _SOURCE = hashlib.sha1(b"".join((Path(__file__).parent / f).read_bytes() for f i
 watches only this file) never serves a loop compiled from other equations."""
 
 
+_OPTS = {"error_model": "numpy", "inline": "always"}
+_INLINE = {**_OPTS, "inline": "always"}
+"""Compiled as numpy arithmetic (a division by zero gives inf/NaN, no exception check per division), and every
+step's functions inlined into the loop."""
 _initial_state = njit(pipeline.initial_state)
 
 
-@njit
+def _store_source() -> str:
+    targets = ", ".join(f"rows[i, {q}]" for q in range(N_SIG))
+    return f"def _store(rows, i, row):\n    {targets} = row\n"
+
+
+exec(compile(_store_source(), f"<{__name__}._store>", "exec"))
+_store = njit(**_OPTS)(_store)  # noqa: F821 (defined by the exec above)
+"""rows[i, :] = row as one unpacking assignment (straight stores; a loop over a tuple's index is ~3x slower)."""
+
+
+@njit(**_OPTS)
 def _force(f_ext, k):
     """The tabulated operator force at step k (held after its end; 0 without a table)."""
     n = f_ext.shape[0]
@@ -55,7 +69,7 @@ def _force(f_ext, k):
     return f_ext[n - 1] if n else 0.0
 
 
-@njit
+@njit(**_OPTS)
 def _ok(row, limit):
     return -limit <= row.f_s <= limit and -BLOWUP < row.f_md < BLOWUP
 
@@ -79,8 +93,7 @@ def advance_lane(c, x, rings, nf, nb, k, j, n, f_ext, rows, limit):
     i_f, i_b, i_r = j % nf, j % nb, j % nr
     for i in range(n):
         x, row = _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext)
-        for q in range(N_SIG):
-            rows[i, q] = row[q]
+        _store(rows, i, row)
         k += 1
         i_f = 0 if i_f + 1 == nf else i_f + 1
         i_b = 0 if i_b + 1 == nb else i_b + 1
@@ -90,12 +103,12 @@ def advance_lane(c, x, rings, nf, nb, k, j, n, f_ext, rows, limit):
     return n, k, x, False
 
 
-@njit
-def _add_sample(s, row, k, k_p, hv, hx, hf):
+@njit(**_OPTS)
+def _add_sample(s, row, k, k_p, hv, hx, hf, iv, jf):
     """Step k's row into the running sums s (``metrics`` module doc), with the histories of the last len(hv)
-    = N_fwd steps of xm_dot and x_m, and of the last len(hf) = N_back steps of f_s (the shifts)."""
+    = N_fwd steps of xm_dot and x_m, and of the last len(hf) = N_back steps of f_s (the shifts); slot iv of
+    hv, hx and jf of hf hold step k - N_fwd and k - N_back (k mod the lengths)."""
     nf, nb = hv.shape[0], hf.shape[0]
-    iv, jf = k % nf, k % nb
     xsdd = row.xsd_dot
     if k >= nf:
         dv = hv[iv]
@@ -130,10 +143,10 @@ def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, s):
     s.min_ech = np.inf
     nk = keep.shape[0]
     nr = nf + nb
-    i_f = i_b = i_r = 0
+    i_f = i_b = i_r = iv = jf = 0
     for k in range(steps):
         x, row = _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext)
-        _add_sample(s, row, k, c.k_p, hv, hx, hf)
+        _add_sample(s, row, k, c.k_p, hv, hx, hf, iv, jf)
         if nk and k % decimate == 0:
             for q in range(nk):
                 kept[q, k // decimate] = row[keep[q]]
@@ -143,6 +156,8 @@ def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, s):
         i_f = 0 if i_f + 1 == nf else i_f + 1
         i_b = 0 if i_b + 1 == nb else i_b + 1
         i_r = 0 if i_r + 1 == nr else i_r + 1
+        iv = 0 if iv + 1 == sf else iv + 1
+        jf = 0 if jf + 1 == sb else jf + 1
     return -1
 
 
@@ -162,10 +177,10 @@ def set_threads(workers: int) -> None:
 
 
 _LOOPS = (  # (function, njit options), each bound to the ones before it
-    (_fifo_step, {}),
-    (advance_lane, {"cache": True}),
-    (_lane_run, {}),
-    (run_lanes, {"cache": True, "parallel": True}),
+    (_fifo_step, _OPTS),
+    (advance_lane, {"error_model": "numpy", "cache": True}),
+    (_lane_run, {"error_model": "numpy"}),  # a call of the parallel loop (inlined, it defeats numba's parfors)
+    (run_lanes, {"error_model": "numpy", "cache": True, "parallel": True}),
 )
 _BUILT: dict[str, SimpleNamespace] = {}
 
@@ -177,8 +192,8 @@ def loops(structure: str) -> SimpleNamespace:
     if ns is None:
         law = REGISTRY[structure]
         tag = f"{structure}_{_SOURCE}"
-        g = {"master": njit(law.master), "slave": njit(law.slave)}
-        g["tick"] = njit(pipeline.with_globals(pipeline.tick, tag, **g))
+        g = {"master": njit(**_INLINE)(law.master), "slave": njit(**_INLINE)(law.slave)}
+        g["tick"] = njit(**_INLINE)(pipeline.with_globals(pipeline.tick, tag, **g))
         for fn, opts in _LOOPS:
             g[fn.__name__] = njit(**opts)(pipeline.with_globals(fn, tag, **g))
         ns = _BUILT[structure] = SimpleNamespace(**g)

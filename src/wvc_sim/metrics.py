@@ -98,7 +98,8 @@ def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
 def trace_sums(p: Params, data: np.ndarray) -> dict:
     """The SUMS of one lane's full trace."""
     (nf, nb), n = shift_steps(p), data.shape[0]
-    v, x, xsdd, xsd, fs, fmd, fpmd = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD))
+    cols = np.ascontiguousarray(data[:, [_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD, INDEX["E_ch"]]].T)  # one gather
+    v, x, xsdd, xsd, fs, fmd, fpmd, ech = cols
     dv = v[: max(n - nf, 0)]
     df = fs[: max(n - nb, 0)]
     nv_, nf_ = xsdd[nf:], fpmd[nb:]
@@ -116,7 +117,7 @@ def trace_sums(p: Params, data: np.ndarray) -> dict:
         "s_fnd": np.dot(nf_, df),
         "s_fdd": np.dot(df, df),
         "peak_fs": float(np.max(np.abs(fs))) if n else 0.0,
-        "min_ech": float(np.min(data[:, INDEX["E_ch"]])) if n else 0.0,
+        "min_ech": float(np.min(ech)) if n else 0.0,
         "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,
         "E_s": data[-1, INDEX["E_s"]] if n else p.E_s0,
         "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
