@@ -1,39 +1,94 @@
-"""`wvc-sim bench`: throughput of the paper's WVC set-up, one lane (every signal kept) and a batch (metrics only)."""
+"""`wvc-sim bench`: throughput of the paper's WVC set-up, one lane (every signal kept) and a batch (metrics only),
+each against the plain C loop of the same set-up (``bench_c/wvc_c_loop.c``, built with ``cc -O2`` when a C
+compiler exists) measured in the same run, phases alternated so that a loaded machine slows all alike."""
 
 from __future__ import annotations
 
+import os
 import resource
+import shutil
+import subprocess
+import tempfile
 import time
+from importlib import resources
 
 import numpy as np
 
+from . import kernel
 from .params import Params
 from .simulate import run, run_batch
 
+C_STEPS = 5_000_000
+
+
+def c_loop() -> str | None:
+    """Build the C reference loop into a temporary folder; its path, or None without a compiler."""
+    cc = shutil.which(os.environ.get("CC", "cc"))
+    if cc is None:
+        return None
+    src = resources.files("wvc_sim") / "bench_c" / "wvc_c_loop.c"
+    exe = os.path.join(tempfile.mkdtemp(prefix="wvc-c-loop-"), "wvc_c_loop")
+    with resources.as_file(src) as path:
+        done = subprocess.run([cc, "-O2", "-o", exe, str(path), "-lm"], capture_output=True, timeout=120)
+    return exe if done.returncode == 0 else None
+
+
+def c_steps_per_s(exe: str, steps: int = C_STEPS) -> float:
+    """One run of the C loop: its own timing of ``steps`` steps (it prints "... <M> Msteps/s ...")."""
+    out = subprocess.run([exe, str(steps)], capture_output=True, text=True, timeout=600, check=True).stdout.split()
+    return float(out[out.index("Msteps/s") - 1]) * 1e6
+
 
 def measure(lanes: int = 10_000, batch_seconds: float = 2.0, repeats: int = 3, workers: int = 1) -> dict:
-    """Best-of-``repeats`` wall time of a 40 s single-lane run, and one batch of ``lanes`` lanes."""
+    """Best-of-``repeats`` wall time of a 40 s single-lane run and of one batch of ``lanes`` lanes on
+    ``workers`` cores, on one core and on all cores, and of the C loop, alternated."""
+    warm_s = kernel.warm(("wvc",))
+    exe = c_loop()
+    cores = numba_cores()
     p = Params(structure="wvc")
-    best = min(_timed(lambda: run(p)) for _ in range(repeats))
     ps = [Params(structure="wvc", reg_beta=b, duration_s=batch_seconds) for b in np.linspace(0.05, 1.0, lanes)]
-    t0 = time.perf_counter()
-    res = run_batch(ps, workers=workers)
-    batch_wall = time.perf_counter() - t0
-    result_bytes = sum(v.nbytes for v in res.metrics.values() if isinstance(v, np.ndarray))
-    return {
+    best = {"single": np.inf, "batch": np.inf, "batch_1": np.inf, "batch_all": np.inf}
+    c_rate = 0.0
+    for _ in range(repeats):
+        if exe is not None:
+            c_rate = max(c_rate, c_steps_per_s(exe))
+        best["single"] = min(best["single"], _timed(lambda: run(p)))
+        for key, w in (("batch", workers), ("batch_1", 1), ("batch_all", cores)):
+            best[key] = min(best[key], _timed(lambda w=w: run_batch(ps, workers=w)))
+    per_lane = sum(v.nbytes for v in run_batch(ps[:1]).metrics.values() if isinstance(v, np.ndarray))
+    lane_steps = lanes * ps[0].steps
+    out = {
         "setup": "paper WVC (T = 0.2 s, b = 40, alpha = 1, E(0) = 10 J, stiff slave, bonded tissue), dt = 1 ms",
         "single_lane_steps": p.steps,
-        "single_lane_wall_s": best,
-        "single_lane_steps_per_s": p.steps / best,
-        "single_lane_realtime_factor": p.steps * p.dt / best,
+        "single_lane_wall_s": best["single"],
+        "single_lane_steps_per_s": p.steps / best["single"],
+        "single_lane_realtime_factor": p.steps * p.dt / best["single"],
         "batch_lanes": lanes,
         "batch_steps": ps[0].steps,
         "batch_workers": workers,
-        "batch_wall_s": batch_wall,
-        "batch_lane_steps_per_s": lanes * ps[0].steps / batch_wall,
-        "batch_result_bytes": result_bytes,
+        "batch_wall_s": best["batch"],
+        "batch_lane_steps_per_s": lane_steps / best["batch"],
+        "batch_result_bytes": per_lane * lanes,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "warm_s": warm_s,
+        "cores": cores,
+        "batch_1core_lane_steps_per_s": lane_steps / best["batch_1"],
+        "batch_all_cores_lane_steps_per_s": lane_steps / best["batch_all"],
+        "c_loop_steps_per_s": c_rate or None,
     }
+    if c_rate:
+        out["single_lane_vs_c"] = out["single_lane_steps_per_s"] / c_rate
+        out["batch_vs_c"] = out["batch_lane_steps_per_s"] / c_rate
+        out["batch_1core_vs_c"] = out["batch_1core_lane_steps_per_s"] / c_rate
+        out["batch_all_cores_vs_c"] = out["batch_all_cores_lane_steps_per_s"] / c_rate
+    return out
+
+
+def numba_cores() -> int:
+    """The cores the compiled batch may use."""
+    import numba
+
+    return int(numba.config.NUMBA_NUM_THREADS)
 
 
 def _timed(fn) -> float:

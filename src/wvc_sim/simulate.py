@@ -326,10 +326,14 @@ _LOCKSTEP = {"dt": "step dt", "steps": "duration (steps)"}
 
 def _check_lockstep(ps: Sequence[Params]) -> None:
     first = ps[0]
+    want = (first.dt, first.steps)
     for p in ps[1:]:
-        for key, label in _LOCKSTEP.items():
-            if getattr(p, key) != getattr(first, key):
-                raise ParamError(f"batch lanes must share the {label}: {getattr(p, key)!r} != {getattr(first, key)!r}")
+        if (p.dt, p.steps) != want:
+            for key, label in _LOCKSTEP.items():
+                if getattr(p, key) != getattr(first, key):
+                    raise ParamError(
+                        f"batch lanes must share the {label}: {getattr(p, key)!r} != {getattr(first, key)!r}"
+                    )
 
 
 def run_batch(
@@ -384,23 +388,13 @@ def lane_metrics(
     kernel.set_threads(workers)
     for structure, idx in groups.items():
         sub = [ps[i] for i in idx]
-        shifts = np.array([metrics.shift_steps(p) for p in sub], dtype=np.int64).reshape(-1, 2)
+        lanes = np.array([(p.n_fwd, p.n_back, *metrics.shift_steps(p), p.steps) for p in sub], dtype=np.int64)
+        nf, nb, sf, sb, steps = (np.ascontiguousarray(col) for col in lanes.T)
         k_sub, s_sub, d_sub = kept[:, idx], sums[idx], dstep[idx]
-        kernel.loops(structure).run_lanes(
-            pipeline.coefficient_array(sub),
-            np.array([p.n_fwd for p in sub], dtype=np.int64),
-            np.array([p.n_back for p in sub], dtype=np.int64),
-            np.ascontiguousarray(shifts[:, 0]),
-            np.ascontiguousarray(shifts[:, 1]),
-            np.array([p.steps for p in sub], dtype=np.int64),
-            f_ext,
-            np.array([p.force_limit for p in sub]),
-            keep_idx,
-            decimate,
-            k_sub,
-            s_sub,
-            d_sub,
-        )
+        limit = np.array([p.force_limit for p in sub], dtype=float)
+        loops = kernel.loops(structure)
+        cs = pipeline.coefficient_array(sub)
+        loops.run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep_idx, decimate, k_sub, s_sub, d_sub)
         kept[:, idx], sums[idx], dstep[idx] = k_sub, s_sub, d_sub
     s = {key: sums[key] for key in metrics.SUMS}
     s["steps"] = s["steps"].astype(int)
