@@ -12,7 +12,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from wvc_sim import Params, memory, run
+from wvc_sim import Params, memory, run, run_batch
 from wvc_sim.params import ParamError
 from wvc_sim.simulate import run_streaming
 
@@ -62,16 +62,16 @@ CASES = [
     (["compare", "--set", "kb_beta1=600"], ("kb_alpha1", "realisable")),
     (["run", "--max-memory", "lots"], ("--max-memory", "allowed a size")),
     (
-        ["map", "--x", "b:1:50:1000", "--y", "E0:1:50:1000", "--duration", "1"],
-        ("map refused", "19.6 GB", "1000000 cells", "--max-memory"),
+        ["map", "--x", "b:1:50:1000", "--y", "E0:1:50:1000", "--duration", "1", "--max-memory", "1G"],
+        ("map refused", "2 GB", "1000000 cells", "--max-memory"),
     ),
     (
-        ["run", "--json", "--set", "dt=2e-5", "duration_s=3600", "trace_file=ramp.csv"],
-        ("run refused", "5.76 GB", "180000000 operator-trace samples"),
+        ["run", "--json", "--set", "dt=2e-5", "duration_s=3600", "trace_file=ramp.csv", "--max-memory", "2G"],
+        ("run refused", "2.88 GB", "180000000 operator-trace samples"),
     ),
     (
         ["run", "--json", "--set", "delay_trace=long_delay.csv", "--max-memory", "50M"],
-        ("run refused", "163 MB", "delay-trace table of 20000000 steps", "50 MB"),
+        ("run refused", "162 MB", "delay-trace table of 20000000 steps", "50 MB"),
     ),
     (["bench", "--lanes", "100000000"], ("bench refused", "--max-memory")),
 ]
@@ -104,15 +104,22 @@ def test_delay_below_one_step_names_the_one_step_minimum(files):
 
 @pytest.mark.slow
 def test_memory_estimates_are_close_to_what_a_run_holds():
-    """The per-step figure of a kept run and the constant of a streamed one, against tracemalloc's peak."""
+    """The per-step figure of a kept run, the constant of a streamed one and the per-lane figure of a batch
+    (its Params built inside, as a map builds its cells), against tracemalloc's peak."""
     p = Params(duration_s=4.0)
-    for keep, fn in ((True, lambda: run(p)), (False, lambda: run_streaming(p))):
+    lanes = 4000
+    cases = (
+        (memory.run_estimate(p, True), lambda: run(p)),
+        (memory.run_estimate(p, False), lambda: run_streaming(p)),
+        (memory.batch_estimate([p], lanes=lanes), lambda: run_batch([p.replace(b=1.0 + i) for i in range(lanes)])),
+    )
+    run_batch([p])  # compiled or loaded before measuring
+    for est, fn in cases:
         tracemalloc.start()
         fn()
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-        est = memory.run_estimate(p, keep).bytes
-        assert 0.5 * est < peak < 1.5 * est, (keep, peak, est)
+        assert 0.5 * est.bytes < peak < 1.5 * est.bytes, (est, peak)
 
 
 def test_parse_size():
@@ -134,10 +141,11 @@ def _peak(duration_s: float) -> int:
 
 @pytest.mark.slow
 def test_streamed_run_allocates_nothing_per_step():
-    """An hour at 1 kHz in constant memory, measured on short runs (after a warm-up that compiles the fused loop;
-    chunks of 256 steps, so both runs hold many): the peak of an 8 s run is that of a 2 s one, less than 1 byte a
-    step more (3.6 MB over the hour), and all of it stays well under a MB."""
-    _peak(0.5)
+    """An hour at 1 kHz in constant memory, measured on short runs (chunks of 256 steps, so both runs hold many):
+    the peak of an 8 s run is that of a 2 s one, less than 1 byte a step more (3.6 MB over the hour), and all of
+    it stays well under a MB. The warm-up loads the compiled loop and, in 2500 chunks, fills CPython's free
+    lists of small tuples (2000 a size), which would otherwise keep growing by a few objects a chunk at first."""
+    run_streaming(Params(duration_s=40.0), chunk=16)
     short, long = _peak(2.0), _peak(8.0)
     per_step = (long - short) / 6_000
     assert per_step < 1.0, per_step

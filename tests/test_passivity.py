@@ -11,11 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wvc_sim import Params, ops, pipeline, run
+from wvc_sim import Params, pipeline, run
 from wvc_sim.impedance import slave_port_resistance
 from wvc_sim.signals import INDEX, NAMES
 from wvc_sim.simulate import Lane
-from wvc_sim.structures import wvt
 
 
 def _rows(p: Params, f_ext: list[float]) -> tuple[np.ndarray, str | None]:
@@ -46,12 +45,12 @@ def test_sampled_tissue_reflects_less_than_it_receives_at_nyquist(b):
     The explicit port had |R_s| = (b + k_i dt/2)/(b - k_i dt/2) > 1 here (k_i dt/2 = 0.256 N s/m)."""
     p = Params(structure="wvt", ideal_slave=True, b=b)
     c = pipeline.coefficients(p)
-    tick = pipeline.make_tick(c, ops.SCALAR, *wvt.laws(c, ops.SCALAR))
-    x, vs, us = pipeline.initial_state(p), [], []
+    tick = pipeline.bound_tick("wvt")
+    x, vs, us = pipeline.initial_state(c), [], []
     for k in range(2000):
         u = (-1.0) ** k
-        x, tx, _ = tick(x, (u, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
-        vs.append(tx[2])
+        x, tx, _ = tick(c, x, pipeline.Packets(u, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
+        vs.append(tx.b1)
         us.append(u)
     ratio = math.sqrt(np.mean(np.square(vs[1000:])) / np.mean(np.square(us[1000:])))
     assert ratio < 1.0

@@ -293,9 +293,7 @@ def cmd_map(args) -> int:
             raise ParamError(f"--metric {key!r} refused: allowed {', '.join(maps.METRIC_CHOICES)}")
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
-    memory.check(
-        memory.map_estimate(base, ax, ay, args.duration), args.max_memory, "map", "fewer cells or shorter delays"
-    )
+    memory.check(memory.map_estimate(base, ax, ay, args.duration), args.max_memory, "map", "fewer cells")
     maps.cell_params(base, ax, ay, args.duration)  # validates every cell before anything runs or is written
     out = prepare_out_dir(args.out, "--out")
     _notes(base)

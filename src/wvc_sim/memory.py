@@ -3,15 +3,18 @@
 The figures are per-step and per-lane costs measured with ``tracemalloc`` on this code (numbers below), so a
 request that cannot fit is refused at once with its estimate instead of failing (or swapping) an hour later:
 
-* one lane keeping every signal (``simulate.run``): ~640 B a step (20 doubles = 160 B, the growing buffer
-  and the metrics' temporaries); streamed (``simulate.run_streaming``): ~2.5 MB whatever the length;
-* an operator trace (``trace_file``): its per-step samples, a Python list, 32 B a step;
+* one lane keeping every signal (``simulate.run``): ~280 B a step (the 20 doubles of the compiled loop's
+  output, 160 B, and the metrics' column gather and temporaries, ``metrics.trace_sums``); streamed
+  (``simulate.run_streaming``): ~1 MB whatever the length (one 4096-step chunk and its metric temporaries);
+* an operator trace (``trace_file``): its per-step samples, 8 B a step, and the time axis they are
+  interpolated at while they are built, 16 B a step in all;
 * a delay trace: its two per-step delay tables, ``channel.TRACE_TABLE_BYTES`` a period step, plus ~0.5 MB of
-  temporaries (it is built in blocks); a batch lane holds its own table, 16 B a period step;
-* a batch or map lane: its six channel rings and the shifted-RMSE histories, 8 (2 N_f + 2 N_b + 2 (N_f + N_b))
-  + 8 (2 N_f + N_b) bytes, plus ~2 kB (its Params, its state and the step's temporaries); 19.4 kB at
-  N = 200 (measured 19.4 kB). A network channel adds 64 B per ring slot of its capacity, kept signals
-  8 B per kept sample.
+  temporaries (it is built in blocks); the lanes of a batch share one table;
+* a batch or map lane (``kernel.run_lanes``): ~2 kB whatever its delays (its Params, ~0.4 kB, its
+  coefficient record and the tuple it is built from, its sums and figures; measured 1.9-2.0 kB); the channel
+  rings and metric histories live only while a lane runs, one set per worker thread,
+  8 (6 (N_f + N_b) + 2 N_f + N_b) bytes. A network-channel lane of a batch runs as a single kept run
+  (above), one at a time, plus 64 B per slot of its channel's capacity; kept signals 8 B per kept sample.
 """
 
 from __future__ import annotations
@@ -25,10 +28,10 @@ from . import channel
 from .params import ParamError, Params
 from .signals import NAMES
 
-RUN_KEPT_BYTES_PER_STEP = 640
-STREAM_BYTES = 2_500_000
-F_EXT_BYTES_PER_STEP = 32
-LANE_OVERHEAD_BYTES = 2_000
+RUN_KEPT_BYTES_PER_STEP = 280
+STREAM_BYTES = 1_000_000
+F_EXT_BYTES_PER_STEP = 16
+LANE_BYTES = 2_000
 
 
 def _default_limit() -> int:
@@ -67,17 +70,16 @@ class Estimate:
     what: str  # what it is made of, e.g. "180000000 steps x 20 signals kept"
 
 
-def _traces(p: Params, lanes: int = 1) -> tuple[int, list[str]]:
-    """Bytes and description of the operator trace samples and the delay trace tables of ``lanes`` lanes."""
+def _traces(p: Params) -> tuple[int, list[str]]:
+    """Bytes and description of the operator trace samples and the delay trace tables (shared by all lanes)."""
     total, what = 0, []
     if p.trace_file:
         total += p.steps * F_EXT_BYTES_PER_STEP
         what.append(f"{p.steps} operator-trace samples")
     if p.delay_trace:
         period = channel.trace_period_steps(p.delay_trace, p.dt)
-        per = channel.TRACE_TABLE_BYTES if lanes == 1 else 16 * lanes
-        total += period * per + 500_000
-        what.append(f"a delay-trace table of {period} steps" + (f" per lane ({lanes} lanes)" if lanes > 1 else ""))
+        total += period * channel.TRACE_TABLE_BYTES + 500_000
+        what.append(f"a delay-trace table of {period} steps")
     return total, what
 
 
@@ -87,31 +89,37 @@ def run_estimate(p: Params, keep: bool) -> Estimate:
         total, what = p.steps * RUN_KEPT_BYTES_PER_STEP, [f"{p.steps} steps x {len(NAMES)} signals kept"]
     else:
         total, what = STREAM_BYTES, ["streamed metrics"]
+    if p.network:
+        total += 64 * channel.max_delay_steps(p)
     extra, more = _traces(p)
     return Estimate(total + extra, ", ".join(what + more))
 
 
-def lane_bytes(p: Params, n_fwd: int | None = None, n_back: int | None = None) -> int:
-    """One batch lane (module doc); ring sizes from the given (largest) delays in steps."""
-    nf, nb = n_fwd or p.n_fwd, n_back or p.n_back
-    b = 8 * (2 * nf + 2 * nb + 2 * (nf + nb)) + 8 * (2 * nf + nb) + LANE_OVERHEAD_BYTES
-    if p.network:
-        b += 64 * channel.max_delay_steps(p)
-    return b
+def _lanes(ps: list[Params], L: int, per_lane: int, unit: str) -> tuple[int, list[str]]:
+    """L lanes of ``per_lane`` bytes each, the worker threads' rings and one network lane's run at a time."""
+    nf, nb = max(p.n_fwd for p in ps), max(p.n_back for p in ps)
+    rings = (os.cpu_count() or 1) * 8 * (6 * (nf + nb) + 2 * nf + nb)
+    total = L * per_lane + rings
+    what = [f"{L} {unit} x {fmt(per_lane)} a lane"]
+    net = [p for p in ps if p.network]
+    if net:
+        worst = max(net, key=lambda p: p.steps)
+        total += worst.steps * RUN_KEPT_BYTES_PER_STEP + 64 * channel.max_delay_steps(worst)
+        what.append(f"network lanes run one at a time ({worst.steps} steps kept)")
+    extra, more = _traces(max(ps, key=lambda p: p.steps))
+    return total + extra, what + more
 
 
 def batch_estimate(ps: list[Params], keep: int = 0, decimate: int = 10, lanes: int | None = None) -> Estimate:
-    """Lanes stepped in lockstep (``run_batch``, ``maps``), ``keep`` signals kept every ``decimate`` steps;
+    """Lanes of the compiled batch (``run_batch``), ``keep`` signals kept every ``decimate`` steps;
     ``lanes`` lanes like those of ``ps`` (default: ``len(ps)``)."""
-    nf, nb = max(p.n_fwd for p in ps), max(p.n_back for p in ps)
-    worst = max(ps, key=lambda p: (p.steps, p.network))
     L = len(ps) if lanes is None else lanes
-    total = L * lane_bytes(worst, nf, nb) + L * keep * 8 * (-(-worst.steps // decimate))
-    extra, more = _traces(worst, L)
-    what = [f"{L} lanes x {fmt(lane_bytes(worst, nf, nb))} (delays up to {nf}/{nb} steps)"]
+    steps = max(p.steps for p in ps)
+    per = LANE_BYTES + keep * 8 * (-(-steps // decimate))
+    total, what = _lanes(ps, L, per, "lanes")
     if keep:
-        what.append(f"{keep} signals kept every {decimate} steps")
-    return Estimate(total + extra, ", ".join(what + more))
+        what.insert(1, f"{keep} signals kept every {decimate} steps")
+    return Estimate(total, ", ".join(what))
 
 
 def map_estimate(base: Params, x, y, duration_s: float | None = None) -> Estimate:
@@ -129,14 +137,8 @@ def map_estimate(base: Params, x, y, duration_s: float | None = None) -> Estimat
         )
         for p in row
     ]
-    nf, nb = max(p.n_fwd for p in corners), max(p.n_back for p in corners)
-    worst = max(corners, key=lambda p: (lane_bytes(p, nf, nb), p.steps))
-    cells = x.n * y.n
-    per = lane_bytes(worst, nf, nb)
-    extra, more = _traces(worst, cells)
-    return Estimate(
-        cells * per + extra, ", ".join([f"{cells} cells x {fmt(per)} a lane (delays up to {nf}/{nb} steps)"] + more)
-    )
+    total, what = _lanes(corners, x.n * y.n, LANE_BYTES, "cells")
+    return Estimate(total, ", ".join(what))
 
 
 def check(est: Estimate, limit: int, what: str, hint: str = "") -> None:

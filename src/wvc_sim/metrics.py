@@ -12,14 +12,14 @@ Scaling block energy (paper Eq. 30): E_sc = int (xdot_m f'_md - x'_m_dot f_md) d
 dt, the energy the scaling block absorbed; Eq. 33 (k_f >= k_p) makes it >= 0 only under Eq. 31 (int xdot_m f'_md
 >= 0), which an operator driving the master need not satisfy (docs/passivity.md). Reported final and minimum.
 
-The trace path (arrays over time), the streaming path (``Stream``: chunks of one lane's rows, constant memory)
-and the batch path (running sums over lanes) produce the same SUMS, and ``finish`` turns sums into figures once.
+The trace path (arrays over time, ``trace_sums``), the streaming path (``Stream``: chunks of one lane's rows,
+constant memory) and the compiled batch (running sums per lane, ``kernel``) produce the same SUMS, and ``finish``
+turns sums into figures once.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
@@ -101,40 +101,42 @@ def shift_steps(p: Params) -> tuple[int, int]:
 
 def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
     """Figures of one lane from its full trace (rows up to and including a divergence)."""
+    return finish(trace_sums(p, data), p.k_p, p.k_f, diverged, scalar=True)
+
+
+def trace_sums(p: Params, data: np.ndarray) -> dict:
+    """The SUMS of one lane's full trace."""
     (nf, nb), n = shift_steps(p), data.shape[0]
-    v, x, xsdd, xsd, fs, fmd, fpmd = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD))
+    cols = np.ascontiguousarray(data[:, [_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD, INDEX["E_ch"]]].T)  # one gather
+    v, x, xsdd, xsd, fs, fmd, fpmd, ech = cols
     with np.errstate(all="ignore"):  # a diverged run's last rows may overflow the sums: the figures say so
-        return _trace_figures(p, data, diverged, nf, nb, n, v, x, xsdd, xsd, fs, fmd, fpmd)
-
-
-def _trace_figures(p, data, diverged, nf, nb, n, v, x, xsdd, xsd, fs, fmd, fpmd) -> dict:
-    dv = v[: max(n - nf, 0)]
-    df = fs[: max(n - nb, 0)]
-    nv_, nf_ = xsdd[nf:], fpmd[nb:]
-    ev = nv_ - p.k_p * dv
-    ex = xsd[nf:] - p.k_p * x[: max(n - nf, 0)]
-    ef = fmd[nb:] - df
-    esc = np.cumsum(scaling_power(p.dt, p.k_p, v, fmd, fpmd))
-    s = {
-        "n_v": ev.size,
-        "n_f": ef.size,
-        "s_ev": np.dot(ev, ev),
-        "s_ex": np.dot(ex, ex),
-        "s_ef": np.dot(ef, ef),
-        "s_vnd": np.dot(nv_, dv),
-        "s_vdd": np.dot(dv, dv),
-        "s_fnd": np.dot(nf_, df),
-        "s_fdd": np.dot(df, df),
-        "peak_fs": float(np.max(np.abs(fs))) if n else 0.0,
-        "min_ech": float(np.min(data[:, INDEX["E_ch"]])) if n else 0.0,
-        "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,
-        "E_s": data[-1, INDEX["E_s"]] if n else p.E_s0,
-        "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
-        "E_sc": float(esc[-1]) if n else 0.0,
-        "min_esc": float(esc.min()) if n else 0.0,
-        "steps": n,
-    }
-    return finish(s, p.k_p, p.k_f, diverged, scalar=True)
+        dv = v[: max(n - nf, 0)]
+        df = fs[: max(n - nb, 0)]
+        nv_, nf_ = xsdd[nf:], fpmd[nb:]
+        ev = nv_ - p.k_p * dv
+        ex = xsd[nf:] - p.k_p * x[: max(n - nf, 0)]
+        ef = fmd[nb:] - df
+        esc = np.cumsum(scaling_power(p.dt, p.k_p, v, fmd, fpmd))
+        s = {
+            "n_v": ev.size,
+            "n_f": ef.size,
+            "s_ev": np.dot(ev, ev),
+            "s_ex": np.dot(ex, ex),
+            "s_ef": np.dot(ef, ef),
+            "s_vnd": np.dot(nv_, dv),
+            "s_vdd": np.dot(dv, dv),
+            "s_fnd": np.dot(nf_, df),
+            "s_fdd": np.dot(df, df),
+            "peak_fs": float(np.max(np.abs(fs))) if n else 0.0,
+            "min_ech": float(np.min(ech)) if n else 0.0,
+            "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,
+            "E_s": data[-1, INDEX["E_s"]] if n else p.E_s0,
+            "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
+            "E_sc": float(esc[-1]) if n else 0.0,
+            "min_esc": float(esc.min()) if n else 0.0,
+            "steps": n,
+        }
+    return s
 
 
 def scaling_power(p_dt: float, k_p, v, fmd, fpmd):
@@ -201,82 +203,3 @@ class Stream:
             s.update(min_ech=0.0, min_esc=0.0)
         with np.errstate(all="ignore"):
             return finish(s, self.p.k_p, self.p.k_f, diverged, scalar=True)
-
-
-class Accumulator:
-    """The same sums as ``from_trace``, kept running over lanes; a lane's sums freeze when it diverges.
-
-    Lanes may have different shifts (a delay trace in some lanes only): then each reads its own history slot."""
-
-    def __init__(self, ps: Sequence[Params], lanes: int):
-        nfs, nbs = np.array([shift_steps(p) for p in ps]).T
-        self.uniform = bool((nfs == nfs[0]).all() and (nbs == nbs[0]).all())
-        self.nf, self.nb = (int(nfs[0]), int(nbs[0])) if self.uniform else (nfs, nbs)
-        self.hn_v, self.hn_f = int(nfs.max()), int(nbs.max())  # history lengths
-        self.first_v, self.first_f = int(nfs.min()), int(nbs.min())  # the first step any lane has a sample
-        self.lanes = np.arange(lanes)
-        self.k_p = np.array([p.k_p for p in ps])
-        self.k_f = np.array([p.k_f for p in ps])
-        self.hv = np.zeros((self.hn_v, lanes))
-        self.hx = np.zeros((self.hn_v, lanes))
-        self.hf = np.zeros((self.hn_f, lanes))
-        self.s = {k: np.zeros(lanes) for k in SUMS}
-        self.s["min_ech"][:] = np.inf
-        self.s["min_esc"][:] = np.inf
-        self.dt = ps[0].dt
-        self.frozen: dict[str, np.ndarray] = {k: np.zeros(lanes) for k in SUMS}
-        self.dead = np.zeros(lanes, dtype=bool)
-
-    def _back(self, h: np.ndarray, k: int, n):
-        """h at step k - n of each lane (its history ring holds the last len(h) steps); mixed shifts gather
-        from the flat ring at (k - n_l mod len) L + l."""
-        H = h.shape[0]
-        if self.uniform:
-            return h[(k - n) % H]
-        return h.reshape(-1).take(((k - n) % H) * h.shape[1] + self.lanes)
-
-    def _ready(self, k: int, n, last: int):
-        """Weight of step k's shifted sample: 1 once every lane has one (k >= last), else 1.0/0.0 per lane."""
-        return 1.0 if self.uniform or k >= last else (k >= n).astype(float)
-
-    def update(self, k: int, row) -> None:
-        s, kp = self.s, self.k_p
-        v, x, xsdd, fs, fpmd = row[_V], row[_X], row[_XSDD], row[_FS], row[_FPMD]
-        if k >= self.first_v:
-            dv, dx = self._back(self.hv, k, self.nf), self._back(self.hx, k, self.nf)
-            w = self._ready(k, self.nf, self.hn_v)
-            ev = (xsdd - kp * dv) * w
-            ex = (row[_XSD] - kp * dx) * w
-            s["s_ev"] += ev * ev
-            s["s_ex"] += ex * ex
-            s["s_vnd"] += xsdd * dv * w
-            s["s_vdd"] += dv * dv * w
-            s["n_v"] += w
-        if k >= self.first_f:
-            df = self._back(self.hf, k, self.nb)
-            w = self._ready(k, self.nb, self.hn_f)
-            ef = (row[_FMD] - df) * w
-            s["s_ef"] += ef * ef
-            s["s_fnd"] += fpmd * df * w
-            s["s_fdd"] += df * df * w
-            s["n_f"] += w
-        self.hv[k % self.hn_v] = v
-        self.hx[k % self.hn_v] = x
-        self.hf[k % self.hn_f] = fs
-        np.maximum(s["peak_fs"], np.abs(fs), out=s["peak_fs"])
-        np.minimum(s["min_ech"], row[INDEX["E_ch"]], out=s["min_ech"])
-        s["E_sc"] += scaling_power(self.dt, kp, v, row[_FMD], fpmd)
-        np.minimum(s["min_esc"], s["E_sc"], out=s["min_esc"])
-        s["steps"] += 1.0
-        s["E_m"], s["E_s"], s["E_ch"] = row[INDEX["E_m"]], row[INDEX["E_s"]], row[INDEX["E_ch"]]
-
-    def freeze(self, lanes: np.ndarray) -> None:
-        """Keep the sums of lanes that just diverged (after their last counted step)."""
-        for key, arr in self.s.items():
-            self.frozen[key][lanes] = arr[lanes]
-        self.dead |= lanes
-
-    def finish(self, diverged_step: np.ndarray) -> dict:
-        s = {key: np.where(self.dead, self.frozen[key], self.s[key]) for key in SUMS}
-        s["steps"] = s["steps"].astype(int)
-        return finish(s, self.k_p, self.k_f, diverged_step >= 0, scalar=False)

@@ -1,4 +1,4 @@
-"""[38] Ye & Liu (IEEE/ASME TMECH 2010), augmented wave for trajectory tracking -- RECONSTRUCTED (docs/model.md §5).
+"""[38] Ye & Liu (IEEE/ASME TMECH 2010), augmented wave for trajectory tracking -- RECONSTRUCTED (spec §5).
 
 The primary text was not available. Reconstruction: slave-only compensation, nothing extra sent:
     u_s = u_m(t-T) + v_s(t-2T) - v_s(t)
@@ -17,16 +17,15 @@ RECONSTRUCTED = True
 WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter applies (channel.py)
 
 
-def laws(c, o):
-    sq2b, sq2ob, inv_b, f_floor, maximum = c.sq2b, c.sq2ob, c.inv_b, c.f_floor, o.maximum
+master = wvt.master
 
-    def slave(F, H, r1, r2, h, E, Ein, Eout):
-        """r1 = u_m(t-T), h = v_s(t-2T); returns the new history entry v_s. With u_s = v_s + sqrt(2/b) f_s,
-        x_sd_dot = (sqrt(2b) u_s - f_s)/b = sqrt(b/2)(u_m(t-T) + v_s(t-2T))/b does not depend on f_s,
-        so f_s = F + H x_sd_dot follows directly."""
-        xsd = 0.5 * sq2b * (r1 + h) * inv_b
-        fs = maximum(F + H * xsd, f_floor)
-        vs = 0.5 * (r1 + h - sq2ob * fs)
-        return fs, xsd, vs, 0.0, vs, E, Ein, Eout, 0.0
 
-    return wvt.laws(c, o)[0], slave
+def slave(c, F, H, r1, r2, h, E, Ein, Eout):
+    """r1 = u_m(t-T), h = v_s(t-2T); returns the new history entry v_s. With u_s = v_s + sqrt(2/b) f_s,
+    x_sd_dot = (sqrt(2b) u_s - f_s)/b = sqrt(b/2)(u_m(t-T) + v_s(t-2T))/b does not depend on f_s,
+    so f_s = F + H x_sd_dot follows directly."""
+    sq2b, sq2ob, inv_b = c.sq2b, c.sq2ob, c.inv_b
+    xsd = 0.5 * sq2b * (r1 + h) * inv_b
+    fs = max(F + H * xsd, c.f_floor)
+    vs = 0.5 * (r1 + h - sq2ob * fs)
+    return fs, xsd, vs, 0.0, vs, E, Ein, Eout, 0.0
