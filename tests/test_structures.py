@@ -64,8 +64,8 @@ def test_rho_bias_law_on_logged_signals(beta, E0, kp):
 def test_wvt_channel_energy_never_negative(amplitude, omega, f_bias, delay_ms, back_ms, b, hand_k, hand_x, contact):
     """Eq. 11: E_ch = 1/2 of the wave energy in flight >= 0, for any operator input and any constant delays.
 
-    The channel stays passive even where the loop does not: sampled at 1 kHz a stiff contact is a negative
-    resistance -K dt/2 (Colgate), so WVT with b of a few N s/m against the 513 N/m tissue can diverge."""
+    The channel stays passive whatever its terminations do; that both ports are passive in discrete time too
+    (the tissue read at the step's end, not its start) is tests/test_passivity.py's job."""
     p = Params(
         structure="wvt",
         amplitude=amplitude,
