@@ -14,7 +14,7 @@ import pytest
 
 from wvc_sim import Params, memory, run
 from wvc_sim.params import ParamError
-from wvc_sim.simulate import run_streaming
+from wvc_sim.simulate import divergence_reason, run_streaming
 
 HANG = 120  # s: a hang guard, >= 10x the ~2 s a refusal takes (interpreter and imports)
 
@@ -142,3 +142,13 @@ def test_streamed_run_allocates_nothing_per_step():
     per_step = (long - short) / 6_000
     assert per_step < 1.0, per_step
     assert long < 1e6
+
+
+def test_small_slips():
+    """|f_s| in a bounded format; energy generated never -0.0; no numpy warning from a blown-up run's figures."""
+    why = divergence_reason(1e300, 0.0, 100.0)
+    assert "1e+300 N" in why and len(why) < 80
+    m = run(Params(structure="wvt", duration_s=1.0)).metrics
+    assert m["energy_generated"] == 0.0 and not np.signbit(m["energy_generated"])
+    with np.errstate(all="raise"):  # a warning would raise here
+        run(Params(structure="direct", force_limit=1e6, duration_s=60.0))

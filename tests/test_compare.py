@@ -35,6 +35,7 @@ def test_scores_chunk_by_chunk_equal_the_run_metrics():
         assert lane.force == pytest.approx(m["rmse_force"], rel=1e-9)
         assert lane.peak == pytest.approx(np.abs(tr["f_s"]).max(), rel=1e-12)
         assert lane.generated == pytest.approx(max(0.0, -tr["E_ch"].min()), abs=1e-12)
+        assert lane.scaling_energy == pytest.approx(m["scaling_energy_final"], rel=1e-9, abs=1e-15)  # Eq. 30
         assert lane.rows == tr.steps
     assert ghosts["direct"].diverged and sc.ghosts["direct"].rows < n  # frozen: its NaN rows do not count
     assert sc.ghosts["wvc"].velocity is None and sc.ghosts["wvc"].generated is None  # never a ghost here

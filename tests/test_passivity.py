@@ -105,3 +105,12 @@ def test_pd_slave_port_is_not_passive_in_continuous_time():
     r, f = slave_port_resistance(Params())
     assert r == pytest.approx(-0.91, abs=0.02) and f == pytest.approx(30.5, abs=1.0)
     assert slave_port_resistance(Params(ideal_slave=True))[0] > 0.0
+
+
+def test_the_demo_says_what_governs_stability_next_to_eq33():
+    from wvc_demo.ui import indicators
+
+    text = indicators(Params(k_p=0.5, k_f=2.0), None, -0.0236)
+    assert "Eq. 33" in text and "Eq. 42" in text
+    assert "loop gain k_p·k_f = 1" in text and "E_sc = -0.0236 J" in text and "generated energy" in text
+    assert "E_sc = –" in indicators(Params(), None)
