@@ -9,11 +9,12 @@ import sys
 import numpy as np
 import pytest
 
-from wvc_sim import Params, kernel, pipeline, run, run_batch
+from wvc_sim import Params, channel, kernel, pipeline, run, run_batch
 from wvc_sim.params import STRUCTURES
 from wvc_sim.realtime import GHOST_SIGNALS
 from wvc_sim.signals import INDEX
 from wvc_sim.simulate import Lane, divergence_reason
+from wvc_sim.structures import REGISTRY
 
 SETUPS = {
     "paper": dict(k_p=0.5, k_f=2.0),
@@ -49,6 +50,62 @@ def reference(p: Params, steps: int, f_ext: list | None = None):
         if why:
             return np.array(rows), why
     return np.array(rows), None
+
+
+def reference_net(p: Params, steps: int):
+    """The plain-Python tick over the network channel (``channel`` module doc), stepped packet by packet: newest
+    arrival kept, held otherwise, the wave energy limiter on slot 1; its rows and the divergence reason."""
+    c, tick = pipeline.coefficients(p), pipeline.bound_tick(p.structure)
+    net = channel.Net(p, 0)
+    cap, nr = net.cap, p.n_fwd + p.n_back
+    lim = p.wave_energy_limit and REGISTRY[p.structure].WAVE_CHANNEL
+    hm, hs = [0.0] * nr, [0.0] * nr
+    x, rows = pipeline.initial_state(c), []
+    for k in range(steps):
+        got = []
+        for side in (net.fwd, net.bwd):
+            held, s = side.held[0], int(side.arr[k % cap])
+            if s > held["last"]:
+                held["last"], held["v1"], held["v2"], held["vS"] = s, *side.h[:, s % cap]
+            side.arr[k % cap] = channel.EMPTY
+            v1 = float(held["v1"])
+            if lim:
+                v1, held["rel"] = channel.limit_wave(v1, float(held["rel"]), float(held["vS"]), p.dt)
+            got += [v1, float(held["v2"])]
+        x, tx, row = tick(c, x, pipeline.Packets(*got, hm[k % nr], hs[k % nr]), k * p.dt, 0.0)
+        hm[k % nr], hs[k % nr] = tx.h_m, tx.h_s
+        for side, v1, v2 in ((net.fwd, tx.f1, tx.f2), (net.bwd, tx.b1, tx.b2)):
+            held = side.held[0]
+            held["sent"] = float(held["sent"]) + 0.5 * p.dt * v1 * v1
+            side.h[:, k % cap] = v1, v2, held["sent"]
+            a = side.link.draw(k)
+            if a >= 0:
+                side.arr[a % cap] = k
+        rows.append(row)
+        why = divergence_reason(row.f_s, row.f_md, p.force_limit)
+        if why:
+            return np.array(rows), why
+    return np.array(rows), None
+
+
+NETWORKS = {
+    "uniform jitter + loss": dict(jitter_model="uniform", jitter_s=0.01, loss=0.2, seed=3),
+    "walk + bursts": dict(jitter_model="walk", jitter_s=0.008, jitter_rate_hz=300.0, loss=0.3, loss_burst=8.0),
+    "gaussian, no limiter": dict(jitter_model="gaussian", jitter_s=0.005, wave_energy_limit=False, seed=5),
+    "delay trace": dict(delay_trace="zigbee_rtt135.csv", delay_s=0.0675),
+}
+
+
+@pytest.mark.parametrize("net", NETWORKS)
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_compiled_network_lane_equals_the_plain_tick(structure, net):
+    p = Params(structure=structure, duration_s=1.5, **NETWORKS[net])
+    ref, why = reference_net(p, p.steps)
+    lane, rows = Lane(p), []
+    while lane.k < p.steps and lane.advance(min(211, p.steps - lane.k), rows):
+        pass
+    assert lane.diverged == why
+    assert close(np.array(rows), ref)
 
 
 def close(a: np.ndarray, b: np.ndarray) -> bool:

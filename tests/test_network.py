@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from wvc_sim import ParamError, Params, run, run_batch
-from wvc_sim.channel import BACKWARD, FORWARD, BatchLink, Link, load_delay_trace, max_delay_steps
+from wvc_sim.channel import BACKWARD, FORWARD, Link, load_delay_trace, max_delay_steps
 from wvc_sim.simulate import Lane
 
 # A setting where WVT over a lossy, drifting channel generates energy without the remedy (found by a search).
@@ -90,14 +90,10 @@ def test_delay_and_loss_models(net):
             assert lost.mean() == pytest.approx(p.loss, abs=0.03)
             runs = np.diff(np.flatnonzero(np.diff(np.r_[0, lost.astype(int), 0])))[::2]  # lengths of loss bursts
             assert runs.mean() == pytest.approx(p.loss_burst or 1 / (1 - p.loss), rel=0.15)
-        # The batch draws are the same numbers, lane by lane (each lane its own seed).
-        ps = [p, p.replace(seed=12), p.replace(seed=11)]
-        bl = BatchLink(ps, d, max_delay_steps(p) - 1)
-        got = np.array([bl.draw(k) for k in range(3000)])
-        np.testing.assert_array_equal(got[:, 0], arr[:3000])
-        np.testing.assert_array_equal(got[:, 2], arr[:3000])
+        # Counter-based: the same seed draws the same numbers again, another seed others.
+        np.testing.assert_array_equal(_packet_fate(p, d, 3000), arr[:3000])
         if p.loss or p.jitter_model != "none":
-            assert not np.array_equal(got[:, 1], arr[:3000])
+            assert not np.array_equal(_packet_fate(p.replace(seed=12), d, 3000), arr[:3000])
 
 
 def test_shipped_zigbee_trace_has_rtt_135ms_below_1ms_variation():

@@ -30,13 +30,15 @@ def test_live_structure_switches_and_ghosts_compile_nothing():
     try:
         r.start(timeout=600)
         before = _stats_after(r, 0)
-        assert before["compiled_loops"] == len(STRUCTURES)  # every structure's lane loop, loaded before stepping
+        assert before["compiled_loops"] == 2 * len(STRUCTURES)  # constant and network lane loops, all structures
         for structure in (*STRUCTURES, "wvc"):
             r.set_params(structure=structure)
             time.sleep(0.1)
+        r.set_params(jitter_model="uniform", jitter_s=0.005, loss=0.1)  # the network channel, live
+        time.sleep(0.3)
         r.set_ghosts(("wvt", "tdpa", "direct"))
         after = _stats_after(r, before["steps"] + 1500)
-        assert r.snapshot.params.structure == "wvc" and r.snapshot.diverged is None
+        assert r.snapshot.params.structure == "wvc" and r.snapshot.params.network and r.snapshot.diverged is None
         assert after["compiled_loops"] == before["compiled_loops"]
     finally:
         r.close()

@@ -68,6 +68,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from . import resources
 from .params import ParamError, Params
@@ -87,7 +88,8 @@ def limit_wave(w, released, sent, dt):
     """The wave energy limiter (module doc): release at most the wave energy sent so far.
 
     With e = 1/2 w^2 dt: if released + e > sent, release sign(w) sqrt(2 (sent - released)/dt) (0 if none is
-    left) and set released = sent; else pass w and add e. Returns (wave released, energy released so far)."""
+    left) and set released = sent; else pass w and add e. Returns (wave released, energy released so far).
+    Plain Python that ``wvc_sim.kernel`` compiles."""
     e = 0.5 * dt * w * w
     if released + e > sent:
         a = sent - released
@@ -95,32 +97,29 @@ def limit_wave(w, released, sent, dt):
     return w, released + e
 
 
-def _mix(z: int) -> int:
-    """SplitMix64 finaliser (a bijection of 64-bit integers), plain Python ints."""
-    z = ((z ^ (z >> 30)) * _C1) & M64
-    z = ((z ^ (z >> 27)) * _C2) & M64
-    return z ^ (z >> 31)
+_U30, _U27, _U31, _U32, _U16, _U48 = (np.uint64(n) for n in (30, 27, 31, 32, 16, 48))
+_UC1, _UC2, _UGOLDEN = np.uint64(_C1), np.uint64(_C2), np.uint64(_GOLDEN)
+_U_LO32, _U_LO16 = np.uint64(0xFFFFFFFF), np.uint64(0xFFFF)
 
 
-def _mix_np(z: np.ndarray) -> np.ndarray:
-    """The same finaliser on uint64 arrays (multiplication wraps mod 2^64, as the masked Python ints)."""
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(_C1)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(_C2)
-    return z ^ (z >> np.uint64(31))
+@njit(cache=True)
+def _mix(z):
+    """SplitMix64 finaliser (a bijection of 64-bit words; uint64 multiplication wraps mod 2^64)."""
+    z = (z ^ (z >> _U30)) * _UC1
+    z = (z ^ (z >> _U27)) * _UC2
+    return z ^ (z >> _U31)
 
 
 def seed_key(seed: int, stream: int) -> int:
     """The per-(seed, stream) key; stream 0..3: forward/backward x (delay+loss word, Gaussian word)."""
-    return _mix((_mix(int(seed) & M64) + (stream + 1) * _C2) & M64)
+    with np.errstate(over="ignore"):
+        return int(_mix(_mix(np.uint64(int(seed) & M64)) + np.uint64(((stream + 1) * _C2) & M64)))
 
 
-def hash64(key: int, k: int) -> int:
-    """The random 64-bit word of packet k of a stream."""
-    return _mix((key + (k + 1) * _GOLDEN) & M64)
-
-
-def hash64_np(keys: np.ndarray, k: int) -> np.ndarray:
-    return _mix_np(keys + np.uint64(((k + 1) * _GOLDEN) & M64))
+@njit(cache=True)
+def hash64(key, k):
+    """The random 64-bit word of packet k of a stream (key: uint64)."""
+    return _mix(key + np.uint64(k + 1) * _UGOLDEN)
 
 
 # --- delay traces ------------------------------------------------------------------------------------------
@@ -207,177 +206,110 @@ def max_delay_steps(p: Params) -> int:
     return int(base + math.ceil(J * spread)) + 2
 
 
-class Link:
-    """One direction of the channel, one lane, plain Python: ``draw(k)`` -> arrival tick of packet k, or -1."""
+MODELS = ("none", "uniform", "gaussian", "walk")
+LINK_DTYPE = np.dtype(
+    [
+        ("base", np.int64),  # nominal delay (steps), without a trace
+        ("period", np.int64),  # length of the trace's delay table (0: no trace)
+        ("cap", np.int64),  # largest delay (steps)
+        ("model", np.int64),  # index in MODELS
+        ("J", np.float64),  # jitter size (steps)
+        ("q", np.float64),  # walk: probability of a step down (= of a step up) per tick
+        ("off_max", np.int64),  # walk: offset bound (steps)
+        ("off", np.int64),  # walk: offset now (state)
+        ("loss", np.float64),
+        ("burst", np.int64),  # 1: Gilbert losses
+        ("bad", np.int64),  # Gilbert: 1 in the bad state (state)
+        ("p_enter", np.float64),
+        ("r_leave", np.float64),
+        ("key", np.uint64),  # delay+loss stream
+        ("key_g", np.uint64),  # Gaussian stream
+    ]
+)
+"""One direction's delay and loss model (``Link``), and its two state values, as a record the kernel reads."""
 
-    __slots__ = (
-        "J",
-        "bad",
-        "base",
-        "burst",
-        "cap",
-        "direction",
-        "draw",
-        "key",
-        "key_g",
-        "loss",
-        "model",
-        "off",
-        "off_max",
-        "p_enter",
-        "period",
-        "q",
-        "r_leave",
-        "tab",
-    )
+
+@njit(cache=True)
+def draw(L, tab, k):
+    """Arrival tick of packet k on link L (a LINK_DTYPE record; its walk offset and Gilbert state advance), or
+    -1 if it is lost (module doc). ``tab``: the delay trace's table (steps), empty without a trace."""
+    z = hash64(L.key, k) if (L.loss > 0.0 or L.J > 0.0) else np.uint64(0)
+    lost = False
+    if L.loss > 0.0:
+        u = float(z & _U_LO32) * _2M32
+        if L.burst:
+            L.bad = (u >= L.r_leave) if L.bad else (u < L.p_enter)
+            lost = L.bad != 0
+        else:
+            lost = u < L.loss
+    base = tab[k % L.period] if L.period > 0 else L.base
+    if L.model == 0 or L.J == 0.0:
+        d = base
+    elif L.model == 3:  # walk
+        u = float(z >> _U32) * _2M32
+        off = L.off
+        if u < L.q:
+            off -= 1
+        elif u >= 1.0 - L.q:
+            off += 1
+        m = L.off_max
+        if off > m:  # reflect at the bounds (clamped: a zero-width band stays at 0)
+            off = max(-m, 2 * m - off)
+        elif off < -m:
+            off = min(m, -2 * m - off)
+        L.off = off
+        d = base + off
+    else:
+        if L.model == 1:  # uniform
+            e = 2.0 * (float(z >> _U32) * _2M32) - 1.0
+        else:  # gaussian: standardised sum of four 16-bit uniforms
+            g = hash64(L.key_g, k)
+            w = (g & _U_LO16) + ((g >> _U16) & _U_LO16) + ((g >> _U32) & _U_LO16) + (g >> _U48)
+            e = ((float(w) + 2.0) * _2M16 - 2.0) * _SQRT3
+        d = math.floor(base + L.J * e + 0.5)
+    if d < 1:
+        d = 1
+    elif d > L.cap:
+        d = L.cap
+    return -1 if lost else k + d
+
+
+class Link:
+    """One direction of the channel, one lane: its model as a LINK_DTYPE record (``rec``) and trace table."""
 
     def __init__(self, p: Params, direction: int, cap: int):
         self.direction = direction
-        self.off = 0  # walk offset (steps)
-        self.bad = False  # Gilbert state
+        self.rec = np.zeros(1, LINK_DTYPE)
         self.configure(p, cap)
 
     def configure(self, p: Params, cap: int) -> None:
         """New parameters between ticks; the walk offset and the Gilbert state are kept (clamped)."""
-        d = self.direction
-        self.cap = cap
-        self.base = p.n_fwd if d == FORWARD else p.n_back
-        self.tab = trace_steps(p.delay_trace, p.dt)[d] if p.delay_trace else None
-        self.period = len(self.tab) if self.tab else 1
-        self.J = _jitter_steps(p)
-        self.model = p.jitter_model
-        self.q = min(1.0, p.jitter_rate_hz * p.dt) * 0.5
-        self.off_max = math.floor(self.J) if self.model == "walk" else 0
-        self.off = max(-self.off_max, min(self.off_max, self.off))
-        self.loss = p.loss
-        self.burst = p.loss_burst > 0.0 and p.loss > 0.0
-        self.p_enter, self.r_leave = _gilbert(p) if self.burst else (0.0, 1.0)
-        if not self.burst:
-            self.bad = False
-        self.key = seed_key(p.seed, d)
-        self.key_g = seed_key(p.seed, d + 2)
-        self.draw = self._draw
+        d, r = self.direction, self.rec
+        self.tab = np.array(trace_steps(p.delay_trace, p.dt)[d] if p.delay_trace else (), dtype=np.int64)
+        J = _jitter_steps(p)
+        walk = p.jitter_model == "walk"
+        off_max = math.floor(J) if walk else 0
+        burst = p.loss_burst > 0.0 and p.loss > 0.0
+        p_enter, r_leave = _gilbert(p) if burst else (0.0, 1.0)
+        r["base"] = p.n_fwd if d == FORWARD else p.n_back
+        r["period"] = self.tab.size
+        r["cap"] = cap
+        r["model"] = MODELS.index(p.jitter_model)
+        r["J"] = J
+        r["q"] = min(1.0, p.jitter_rate_hz * p.dt) * 0.5
+        r["off_max"] = off_max
+        r["off"] = max(-off_max, min(off_max, int(r["off"][0])))
+        r["loss"] = p.loss
+        r["burst"] = burst
+        if not burst:
+            r["bad"] = 0
+        r["p_enter"], r["r_leave"] = p_enter, r_leave
+        r["key"] = seed_key(p.seed, d)
+        r["key_g"] = seed_key(p.seed, d + 2)
 
-    def _draw(self, k: int) -> int:
-        z = hash64(self.key, k) if (self.loss > 0.0 or self.J > 0.0) else 0
-        if self.loss > 0.0:
-            u = (z & 0xFFFFFFFF) * _2M32
-            if self.burst:
-                self.bad = (u >= self.r_leave) if self.bad else (u < self.p_enter)
-                lost = self.bad
-            else:
-                lost = u < self.loss
-        else:
-            lost = False
-        base = self.tab[k % self.period] if self.tab is not None else self.base
-        model = self.model
-        if model == "none" or self.J == 0.0:
-            d = base
-        elif model == "walk":
-            u = (z >> 32) * _2M32
-            q = self.q
-            off = self.off
-            if u < q:
-                off -= 1
-            elif u >= 1.0 - q:
-                off += 1
-            m = self.off_max
-            if off > m:  # reflect at the bounds (clamped: a zero-width band stays at 0)
-                off = max(-m, 2 * m - off)
-            elif off < -m:
-                off = min(m, -2 * m - off)
-            self.off = off
-            d = base + off
-        else:
-            if model == "uniform":
-                e = 2.0 * ((z >> 32) * _2M32) - 1.0
-            else:  # gaussian: standardised sum of four 16-bit uniforms
-                g = hash64(self.key_g, k)
-                s = (g & 0xFFFF) + ((g >> 16) & 0xFFFF) + ((g >> 32) & 0xFFFF) + (g >> 48)
-                e = ((s + 2) * _2M16 - 2.0) * _SQRT3
-            d = math.floor(base + self.J * e + 0.5)
-        if d < 1:
-            d = 1
-        elif d > self.cap:
-            d = self.cap
-        return -1 if lost else k + d
-
-
-class BatchLink:
-    """One direction for many lanes (numpy over lanes); ``draw(k)`` equals ``Link.draw`` lane by lane."""
-
-    def __init__(self, ps: list[Params], direction: int, cap: int):
-        d = direction
-        L = len(ps)
-        self.cap = cap
-        self.L = L
-        base = np.array([p.n_fwd if d == FORWARD else p.n_back for p in ps], dtype=np.int64)
-        tabs = [trace_steps(p.delay_trace, p.dt)[d] if p.delay_trace else None for p in ps]
-        self.has_tab = np.array([t is not None for t in tabs])
-        if self.has_tab.any():
-            width = max(len(t) for t in tabs if t is not None)
-            self.tab = np.zeros((L, width), dtype=np.int64)
-            self.period = np.ones(L, dtype=np.int64)
-            for i, t in enumerate(tabs):
-                if t is not None:
-                    self.tab[i, : len(t)] = t
-                    self.period[i] = len(t)
-        self.base = base
-        self.J = np.array([_jitter_steps(p) for p in ps])
-        models = np.array([p.jitter_model for p in ps])
-        on = self.J > 0.0
-        self.uniform = (models == "uniform") & on
-        self.gauss = (models == "gaussian") & on
-        self.walk = (models == "walk") & on
-        self.q = np.array([min(1.0, p.jitter_rate_hz * p.dt) * 0.5 for p in ps])
-        self.off_max = np.where(self.walk, np.floor(self.J), 0.0).astype(np.int64)
-        self.off = np.zeros(L, dtype=np.int64)
-        self.loss = np.array([p.loss for p in ps])
-        self.burst = np.array([p.loss_burst > 0.0 and p.loss > 0.0 for p in ps])
-        pr = [(_gilbert(p) if b else (0.0, 1.0)) for p, b in zip(ps, self.burst)]
-        self.p_enter = np.array([a for a, _ in pr])
-        self.r_leave = np.array([b for _, b in pr])
-        self.bad = np.zeros(L, dtype=bool)
-        self.key = np.array([seed_key(p.seed, d) for p in ps], dtype=np.uint64)
-        self.key_g = np.array([seed_key(p.seed, d + 2) for p in ps], dtype=np.uint64)
-        self.any_loss = bool((self.loss > 0).any())
-        self.any_jit = bool(on.any())
-        self.lanes = np.arange(L)
-
-    def draw(self, k: int) -> np.ndarray:
-        L = self.L
-        z = hash64_np(self.key, k) if (self.any_loss or self.any_jit) else None
-        if self.any_loss:
-            u = (z & np.uint64(0xFFFFFFFF)).astype(np.float64) * _2M32
-            self.bad = np.where(self.burst, np.where(self.bad, u >= self.r_leave, u < self.p_enter), False)
-            lost = np.where(self.burst, self.bad, u < self.loss)
-        else:
-            lost = np.zeros(L, dtype=bool)
-        if self.has_tab.any():
-            base = np.where(self.has_tab, self.tab[self.lanes, k % self.period], self.base)
-        else:
-            base = self.base
-        d = base
-        if self.any_jit:
-            uh = (z >> np.uint64(32)).astype(np.float64) * _2M32
-            e = np.where(self.uniform, 2.0 * uh - 1.0, 0.0)
-            if self.gauss.any():
-                g = hash64_np(self.key_g, k)
-                m = np.uint64(0xFFFF)
-                s = (g & m) + ((g >> np.uint64(16)) & m) + ((g >> np.uint64(32)) & m) + (g >> np.uint64(48))
-                e = np.where(self.gauss, ((s.astype(np.float64) + 2) * _2M16 - 2.0) * _SQRT3, e)
-            jit = np.floor(base + self.J * e + 0.5).astype(np.int64)
-            if self.walk.any():
-                off = self.off - (uh < self.q) + (uh >= 1.0 - self.q)
-                m = self.off_max
-                off = np.where(
-                    off > m, np.maximum(-m, 2 * m - off), np.where(off < -m, np.minimum(m, -2 * m - off), off)
-                )
-                self.off = np.where(self.walk, off, 0)
-                jit = np.where(self.walk, base + self.off, jit)
-            d = np.where(self.uniform | self.gauss | self.walk, jit, base)
-        d = np.clip(d, 1, self.cap)
-        return np.where(lost, -1, k + d)
+    def draw(self, k: int) -> int:
+        """Arrival tick of packet k, or -1 (``draw``)."""
+        return int(draw(self.rec[0], self.tab, k))
 
 
 # --- channel state of one lane (plain Python) ---------------------------------------------------------------
@@ -386,29 +318,40 @@ EMPTY = -(1 << 62)
 """Arrival slot with no packet (below any send index, also the negative ones of a converted constant ring)."""
 
 
-class Side:
-    """One direction of one lane: the sender's history (by send index mod cap) with its cumulative primary-wave
-    energy, the arrival slots (by arrival tick mod cap: newest send index arriving then), and the receiver's
-    held packet and released energy."""
+HELD_DTYPE = np.dtype(
+    [
+        ("last", np.int64),
+        ("v1", np.float64),
+        ("v2", np.float64),
+        ("vS", np.float64),
+        ("rel", np.float64),
+        ("sent", np.float64),
+    ]
+)
+"""A receiver's held packet (send index ``last``, values v1, v2, the sender's energy vS), the wave energy it has
+released (``rel``), and the sender's cumulative primary-wave energy (``sent``)."""
 
-    __slots__ = ("arr", "h1", "h2", "hS", "last", "link", "rel", "sent", "v1", "v2", "vS")
+
+class Side:
+    """One direction of one lane: the sender's history ``h`` (rows v1, v2, cumulative primary-wave energy S; by
+    send index mod cap), the arrival slots ``arr`` (by arrival tick mod cap: newest send index arriving then),
+    and the receiver's ``held`` record (HELD_DTYPE)."""
 
     def __init__(self, cap: int, link: Link):
-        self.h1, self.h2, self.hS = [0.0] * cap, [0.0] * cap, [0.0] * cap
-        self.arr = [EMPTY] * cap
-        self.last = EMPTY
-        self.v1 = self.v2 = self.vS = 0.0
-        self.rel = self.sent = 0.0
+        self.h = np.zeros((3, cap))
+        self.arr = np.full(cap, EMPTY, dtype=np.int64)
+        self.held = np.zeros(1, HELD_DTYPE)
+        self.held["last"] = EMPTY
         self.link = link
 
     def resize(self, k: int, old: int, new: int) -> None:
         """Grow the rings from ``old`` to ``new`` slots between ticks (the next tick is k), keeping everything."""
-        h1, h2, hS, arr = [0.0] * new, [0.0] * new, [0.0] * new, [EMPTY] * new
+        h, arr = np.zeros((3, new)), np.full(new, EMPTY, dtype=np.int64)
         for s in range(k - old + 1, k):
-            h1[s % new], h2[s % new], hS[s % new] = self.h1[s % old], self.h2[s % old], self.hS[s % old]
+            h[:, s % new] = self.h[:, s % old]
         for a in range(k, k + old):
             arr[a % new] = self.arr[a % old]
-        self.h1, self.h2, self.hS, self.arr = h1, h2, hS, arr
+        self.h, self.arr = h, arr
 
 
 class Net:
@@ -424,13 +367,13 @@ class Net:
                 i0 = (k - k0) % n
                 S = 0.0
                 for m in range(n):
-                    s, v1 = k - n + m, r1[(i0 + m) % n]
+                    s, v1 = k - n + m, float(r1[(i0 + m) % n])
                     j = s % self.cap
                     S = S + 0.5 * p.dt * v1 * v1
-                    side.h1[j], side.h2[j], side.hS[j] = v1, r2[(i0 + m) % n], S
+                    side.h[:, j] = v1, r2[(i0 + m) % n], S
                     side.arr[(k + m) % self.cap] = s
-                side.sent = S
-                side.last = k - n - 1
+                side.held["sent"] = S
+                side.held["last"] = k - n - 1
 
     def configure(self, p: Params, k: int) -> None:
         """New jitter/loss/trace/seed between ticks: links re-read, rings grown if delays can now be longer."""
@@ -450,4 +393,4 @@ class Net:
             i0 = (k - k0) % n
             for m in range(n):
                 j = (k - n + m) % self.cap
-                r1[(i0 + m) % n], r2[(i0 + m) % n] = side.h1[j], side.h2[j]
+                r1[(i0 + m) % n], r2[(i0 + m) % n] = side.h[0, j], side.h[1, j]

@@ -24,7 +24,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from . import pipeline
+from . import channel, pipeline
 from .metrics import SUMS
 from .signals import NAMES
 from .structures import REGISTRY
@@ -37,7 +37,7 @@ N_SIG = len(NAMES)
 SUMS_DTYPE = np.dtype([(k, np.float64) for k in SUMS])
 """One lane's running metric sums (``metrics.SUMS``) as a numpy record."""
 
-_FILES = ("pipeline.py", "kernel.py", "signals.py", *(f"structures/{n}.py" for n in REGISTRY))
+_FILES = ("pipeline.py", "kernel.py", "channel.py", "signals.py", *(f"structures/{n}.py" for n in REGISTRY))
 _SOURCE = hashlib.sha1(b"".join((Path(__file__).parent / f).read_bytes() for f in _FILES)).hexdigest()[:10]
 """A hash of the equations' and loops' sources: in the compiled functions' names, so that the disk cache (which
 watches only this file) never serves a loop compiled from other equations."""
@@ -97,6 +97,66 @@ def advance_lane(c, x, rings, nf, nb, k, j, n, f_ext, rows, limit):
         k += 1
         i_f = 0 if i_f + 1 == nf else i_f + 1
         i_b = 0 if i_b + 1 == nb else i_b + 1
+        i_r = 0 if i_r + 1 == nr else i_r + 1
+        if not _ok(row, limit):
+            return i + 1, k, x, True
+    return n, k, x, False
+
+
+_limit_wave = njit(**_OPTS)(channel.limit_wave)
+_draw = channel.draw
+
+
+@njit(**_OPTS)
+def _receive(h, arr, held, slot, lim, dt):
+    """The newest packet that arrived at ``slot``, if newer than the one held, becomes the held one; the slot
+    empties. Returns (value 1, through the wave energy limiter if ``lim``, value 2)."""
+    s = arr[slot]
+    if s > held.last:
+        cap = arr.shape[0]
+        j = s % cap
+        held.last, held.v1, held.v2, held.vS = s, h[0, j], h[1, j], h[2, j]
+    arr[slot] = channel.EMPTY
+    v1 = held.v1
+    if lim:
+        v1, held.rel = _limit_wave(v1, held.rel, held.vS, dt)
+    return v1, held.v2
+
+
+@njit(**_OPTS)
+def _send(h, arr, held, link, tab, slot, k, v1, v2, dt):
+    """Packet k (v1, v2, the cumulative primary-wave energy) into the sender's history; its arrival slot."""
+    held.sent = held.sent + 0.5 * dt * v1 * v1
+    h[0, slot], h[1, slot], h[2, slot] = v1, v2, held.sent
+    a = _draw(link, tab, k)
+    if a >= 0:
+        arr[a % arr.shape[0]] = k
+
+
+def advance_net(
+    c, x, rings, nf, nb, k, j, n, f_ext, rows, limit, lim, fh, farr, fheld, flink, ftab, bh, barr, bheld, blink, btab
+):
+    """``advance_lane`` over the network channel (``channel`` module doc): per-packet delay and loss, newest
+    packet kept, hold when nothing new, the wave energy limiter on the primary waves if ``lim``. Each direction:
+    the sender's history h, arrival slots arr, the receiver's held record, the link record and its trace table
+    (``channel.Side``, ``channel.Link``); histories h_m, h_s stay rings 4-5 of one nominal round trip."""
+    nr = nf + nb
+    i_r = j % nr
+    cap = farr.shape[0]
+    dt = c.dt
+    F, B = fheld[0], bheld[0]
+    FL, BL = flink[0], blink[0]
+    for i in range(n):
+        slot = k % cap
+        rf1, rf2 = _receive(fh, farr, F, slot, lim, dt)
+        rb1, rb2 = _receive(bh, barr, B, slot, lim, dt)
+        rx = pipeline.Packets(rf1, rf2, rb1, rb2, rings[4, i_r], rings[5, i_r])
+        x, tx, row = tick(c, x, rx, k * dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
+        rings[4, i_r], rings[5, i_r] = tx.h_m, tx.h_s
+        _send(fh, farr, F, FL, ftab, slot, k, tx.f1, tx.f2, dt)
+        _send(bh, barr, B, BL, btab, slot, k, tx.b1, tx.b2, dt)
+        _store(rows, i, row)
+        k += 1
         i_r = 0 if i_r + 1 == nr else i_r + 1
         if not _ok(row, limit):
             return i + 1, k, x, True
@@ -179,6 +239,7 @@ def set_threads(workers: int) -> None:
 _LOOPS = (  # (function, njit options), each bound to the ones before it
     (_fifo_step, _OPTS),
     (advance_lane, {"error_model": "numpy", "cache": True}),
+    (advance_net, {"error_model": "numpy", "cache": True}),
     (_lane_run, {"error_model": "numpy"}),  # a call of the parallel loop (inlined, it defeats numba's parfors)
     (run_lanes, {"error_model": "numpy", "cache": True, "parallel": True}),
 )
@@ -202,9 +263,9 @@ def loops(structure: str) -> SimpleNamespace:
 
 def warm(structures=tuple(REGISTRY), batch: bool = True, say=None) -> float:
     """Load (or, the first time on this machine, compile) the loops of ``structures`` with the argument types
-    the runs use, so that no run compiles afterwards; ``batch=False``: the one-lane loop only (what the live
-    lane and its ghosts use). ``say(text)`` hears what is happening when something has to be compiled.
-    Returns the seconds it took."""
+    the runs use, so that no run compiles afterwards; ``batch=False``: the one-lane loops only, constant and
+    network channel (what the live lane and its ghosts use). ``say(text)`` hears what is happening when
+    something has to be compiled. Returns the seconds it took."""
     from .params import Params
     from .simulate import Lane, run_batch
 
@@ -213,11 +274,12 @@ def warm(structures=tuple(REGISTRY), batch: bool = True, say=None) -> float:
     for structure in structures:
         p = Params(structure=structure, duration_s=0.01)
         ns = loops(structure)
-        misses = len(ns.advance_lane.stats.cache_misses) + len(ns.run_lanes.stats.cache_misses)
+        misses = _misses(ns)
         Lane(p).advance(2)
+        Lane(p.replace(jitter_model="uniform")).advance(2)
         if batch:
             run_batch([p], keep=("f_s",))
-        compiled = len(ns.advance_lane.stats.cache_misses) + len(ns.run_lanes.stats.cache_misses) > misses
+        compiled = _misses(ns) > misses
         if compiled and say is not None and not told:
             say("compiling the simulation loops for this machine (once; cached on disk for later starts) ...")
             told = True
@@ -227,7 +289,13 @@ def warm(structures=tuple(REGISTRY), batch: bool = True, say=None) -> float:
     return wall
 
 
+def _misses(ns: SimpleNamespace) -> int:
+    return sum(len(getattr(ns, fn.__name__).stats.cache_misses) for fn, opts in _LOOPS if opts.get("cache"))
+
+
 def signatures() -> int:
     """How many compiled specialisations the loops of this process hold (grows by one per compilation or
     cache load): a test that nothing compiles on the real-time path compares it before and after."""
-    return sum(len(getattr(ns, fn.__name__).signatures) for ns in _BUILT.values() for fn, opts in _LOOPS if opts)
+    return sum(
+        len(getattr(ns, fn.__name__).signatures) for ns in _BUILT.values() for fn, opts in _LOOPS if opts.get("cache")
+    )

@@ -1,9 +1,9 @@
-"""Offline runs: one lane (plain Python floats, every signal kept) and a batch (numpy, vectorised over lanes).
+"""Offline runs: one lane (every signal kept) and a batch (metrics and a few decimated signals per lane).
 
-Both drive the same ``pipeline.tick`` with the same structure laws; only the math namespace differs.
+Both step through the compiled loops of ``wvc_sim.kernel`` (``pipeline.tick`` and the structure laws, compiled).
 The channel is the constant FIFO rings by default; with jitter, loss or a delay trace (``Params.network``)
-both paths use the packet network of ``wvc_sim.channel`` (same random draws, same keep-newest/hold rules,
-same wave energy limiter), which at zero jitter and loss gives bit-for-bit the constant channel's results.
+the lane uses the packet network of ``wvc_sim.channel`` (counter-based random draws, keep-newest/hold rules,
+the wave energy limiter), which at zero jitter and loss gives bit-for-bit the constant channel's results.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ import array
 import copy
 import csv
 import operator
-import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,8 +70,8 @@ def divergence_reason(fs: float, fmd: float, limit: float) -> str | None:
 class Lane:
     """One simulated set-up stepped from tick to tick; the offline run, the 1 kHz runner and its ghosts use it.
 
-    Its rows hold ``signals`` (default: all of SIGNALS). Over the constant channel it steps with the compiled
-    loop (``kernel.loops(structure).advance_lane``), over the network channel with the tick itself."""
+    Its rows hold ``signals`` (default: all of SIGNALS). It steps with its structure's compiled loops
+    (``kernel.loops``): ``advance_lane`` over the constant channel, ``advance_net`` over the network channel."""
 
     def __init__(
         self,
@@ -109,7 +108,6 @@ class Lane:
         self.c = pipeline.coefficients(p)
         self._rec = pipeline.coefficient_array([p])[0]
         self._loops = kernel.loops(p.structure)
-        self.tick = pipeline.bound_tick(p.structure)
 
     def reset(self) -> None:
         self.k = 0
@@ -160,15 +158,6 @@ class Lane:
         and ``np.frombuffer`` reads the lot without a copy). Returns the steps run."""
         if self.diverged or n <= 0:
             return 0
-        if self.net is not None:
-            append = None if rows is None else rows.append
-            pack = struct.Struct(f"={len(self.signals)}d").pack if isinstance(rows, array.array) else None
-            if pack is not None:
-                chunks: list[bytes] = []
-                done = self._advance_net(n, chunks.append, pack)
-                rows.frombytes(b"".join(chunks))
-                return done
-            return self._advance_net(n, append, None)
         if self._buf.shape[0] < n:
             self._buf = np.zeros((n, len(NAMES)))
         done = self.step_into(n, self._buf)
@@ -180,97 +169,33 @@ class Lane:
         return done
 
     def step_into(self, n: int, out: np.ndarray) -> int:
-        """``advance`` over the constant channel, row i of ``out`` (every signal) <- step i. Returns steps run."""
-        p = self.p
-        done, self.k, self.x, bad = self._loops.advance_lane(
-            self._rec,
-            self.x,
-            self.rings,
-            p.n_fwd,
-            p.n_back,
-            self.k,
-            self.k - self.k0,
-            n,
-            self.f_ext,
-            out,
-            p.force_limit,
-        )
+        """``advance``, row i of ``out`` (every signal) <- step i. Returns the steps run."""
+        p, net = self.p, self.net
+        args = (self._rec, self.x, self.rings, p.n_fwd, p.n_back, self.k, self.k - self.k0, n, self.f_ext, out)
+        if net is None:
+            done, self.k, self.x, bad = self._loops.advance_lane(*args, float(p.force_limit))
+        else:
+            F, B = net.fwd, net.bwd
+            done, self.k, self.x, bad = self._loops.advance_net(
+                *args,
+                float(p.force_limit),
+                bool(self._limit),
+                F.h,
+                F.arr,
+                F.held,
+                F.link.rec,
+                F.link.tab,
+                B.h,
+                B.arr,
+                B.held,
+                B.link.rec,
+                B.link.tab,
+            )
         if done:
             row = out[done - 1]
             self.last_row = tuple(row.tolist()) if self._pick is None else self._pick(row.tolist())
         if bad:
             self.diverged = divergence_reason(row[_FS], row[_FMD], p.force_limit) or "diverged"
-        return done
-
-    def _advance_net(self, n: int, append, pack) -> int:
-        """``advance`` over the network channel (``channel`` module doc): per-packet delay and loss, newest
-        packet kept, hold when nothing new, and the wave energy limiter on the primary waves."""
-        tick = self.tick
-        net = self.net
-        hm, hs = self._fifo()[4:]
-        nr, cap = len(hm), net.cap
-        F, B = net.fwd, net.bwd
-        fh1, fh2, fhS, farr, fdraw = F.h1, F.h2, F.hS, F.arr, F.link.draw
-        bh1, bh2, bhS, barr, bdraw = B.h1, B.h2, B.hS, B.arr, B.link.draw
-        flast, fv1, fv2, fvS, frel, fsent = F.last, F.v1, F.v2, F.vS, F.rel, F.sent
-        blast, bv1, bv2, bvS, brel, bsent = B.last, B.v1, B.v2, B.vS, B.rel, B.sent
-        k, x, dt, f_ext, limit = self.k, self.x, self.p.dt, self.f_ext, self.p.force_limit
-        lim = self._limit
-        hdt = 0.5 * dt
-        limit_wave = channel.limit_wave
-        n_ext = len(f_ext) if f_ext is not None else 0
-        i_r = (k - self.k0) % nr
-        pick = self._pick
-        row = None
-        done = 0
-        while done < n:
-            fe = f_ext[k] if k < n_ext else (f_ext[-1] if n_ext else 0.0)
-            slot = k % cap
-            # Receive: the newest packet that arrived this tick, if newer than the one held.
-            s = farr[slot]
-            if s > flast:
-                flast, j = s, s % cap
-                fv1, fv2, fvS = fh1[j], fh2[j], fhS[j]
-            farr[slot] = channel.EMPTY
-            s = barr[slot]
-            if s > blast:
-                blast, j = s, s % cap
-                bv1, bv2, bvS = bh1[j], bh2[j], bhS[j]
-            barr[slot] = channel.EMPTY
-            rf1, rb1 = fv1, bv1
-            if lim:
-                rf1, frel = limit_wave(rf1, frel, fvS, dt)
-                rb1, brel = limit_wave(rb1, brel, bvS, dt)
-            x, tx, row = tick(self.c, x, pipeline.Packets(rf1, fv2, rb1, bv2, hm[i_r], hs[i_r]), k * dt, fe)
-            tf1, tf2, tb1, tb2, hm[i_r], hs[i_r] = tx
-            # Send: history by send index, cumulative primary-wave energy, arrival slot of this packet.
-            fsent = fsent + hdt * tf1 * tf1
-            fh1[slot], fh2[slot], fhS[slot] = tf1, tf2, fsent
-            bsent = bsent + hdt * tb1 * tb1
-            bh1[slot], bh2[slot], bhS[slot] = tb1, tb2, bsent
-            a = fdraw(k)
-            if a >= 0:
-                farr[a % cap] = k
-            a = bdraw(k)
-            if a >= 0:
-                barr[a % cap] = k
-            if append is not None:
-                out = row if pick is None else pick(row)
-                append(out if pack is None else pack(*out))
-            k += 1
-            done += 1
-            i_r += 1
-            if i_r == nr:
-                i_r = 0
-            fs, fmd = row[_FS], row[_FMD]
-            if not (-limit <= fs <= limit and -_BLOWUP < fmd < _BLOWUP):
-                self.diverged = divergence_reason(fs, fmd, limit) or "diverged"
-                break
-        F.last, F.v1, F.v2, F.vS, F.rel, F.sent = flast, fv1, fv2, fvS, frel, fsent
-        B.last, B.v1, B.v2, B.vS, B.rel, B.sent = blast, bv1, bv2, bvS, brel, bsent
-        self.k, self.x = k, x
-        if row is not None:
-            self.last_row = row if pick is None else pick(row)
         return done
 
 
@@ -297,13 +222,8 @@ class Trace:
 def run(p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None) -> Trace:
     """Simulate one lane for ``p.duration_s`` (or until it diverges) keeping every signal."""
     lane = Lane(p, trace)
-    if lane.net is None:
-        data = np.empty((p.steps, len(NAMES)))
-        data = data[: lane.step_into(p.steps, data)]
-    else:
-        rows = array.array("d")
-        lane.advance(p.steps, rows)
-        data = np.frombuffer(rows).reshape(-1, len(NAMES))
+    data = np.empty((p.steps, len(NAMES)))
+    data = data[: lane.step_into(p.steps, data)]
     return Trace(p, data, lane.diverged, metrics.from_trace(p, data, lane.diverged))
 
 
@@ -405,9 +325,8 @@ def lane_metrics(
 def _network_lane(p: Params, f_ext, keep_idx, decimate, kept, sums, dstep) -> None:
     """One network-channel lane of a batch: its full run, reduced to the batch's sums and kept signals."""
     lane = Lane(p, f_ext=f_ext if f_ext.size else None)
-    rows = array.array("d")
-    lane.advance(p.steps, rows)
-    data = np.frombuffer(rows).reshape(-1, len(NAMES))
+    data = np.empty((p.steps, len(NAMES)))
+    data = data[: lane.step_into(p.steps, data)]
     for key, v in metrics.trace_sums(p, data).items():
         sums[key] = v
     dstep[0] = data.shape[0] - 1 if lane.diverged else -1
