@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -227,6 +228,8 @@ def cmd_map(args) -> int:
     for key in metric_keys:
         if key not in maps.METRIC_CHOICES:
             raise ParamError(f"--metric {key!r} refused: allowed {', '.join(maps.METRIC_CHOICES)}")
+    if args.workers is None:
+        args.workers = os.cpu_count() or 1
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
     maps.cell_params(base, ax, ay, args.duration)  # validates every cell before anything runs or is written
@@ -321,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--log-x", action="store_true", help="log-spaced x values (lo > 0)")
     sp.add_argument("--log-y", action="store_true", help="log-spaced y values (lo > 0)")
-    sp.add_argument("--workers", type=int, default=1, help="threads per batch")
+    sp.add_argument("--workers", type=int, default=None, help="cores for the batch (default: all)")
     sp.add_argument("--json", action="store_true", help="print a JSON summary")
     sp.set_defaults(fn=cmd_map)
     return ap

@@ -51,13 +51,14 @@ _initial_state = njit(pipeline.initial_state)
 
 
 def _store_source() -> str:
-    targets = ", ".join(f"rows[i, {q}]" for q in range(N_SIG))
+    targets = ", ".join(f"rows[{q}, i]" for q in range(N_SIG))
     return f"def _store(rows, i, row):\n    {targets} = row\n"
 
 
 exec(compile(_store_source(), f"<{__name__}._store>", "exec"))
 _store = njit(**_OPTS)(_store)  # noqa: F821 (defined by the exec above)
-"""rows[i, :] = row as one unpacking assignment (straight stores; a loop over a tuple's index is ~3x slower)."""
+"""rows[:, i] = row as one unpacking assignment (straight stores; a loop over a tuple's index is ~3x slower).
+Rows are stored signal-major, (signals, steps): each signal's trace is contiguous for the metrics and plots."""
 
 
 @njit(**_OPTS)
@@ -87,8 +88,9 @@ def _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext):
 
 def advance_lane(c, x, rings, nf, nb, k, j, n, f_ext, rows, limit):
     """One lane (the offline run, the live lane, a ghost): up to n steps from step k, state x, over the FIFO
-    rings (``_fifo_step``) at phase j = k - k0; row i of ``rows`` <- step k + i. Stops after a step whose |f_s|
-    passes ``limit`` or whose f_md is not finite. Returns (steps done, next k, state, diverged)."""
+    rings (``_fifo_step``) at phase j = k - k0; column i of ``rows`` (signals x steps) <- step k + i. Stops
+    after a step whose |f_s| passes ``limit`` or whose f_md is not finite. Returns (steps done, next k, state,
+    diverged)."""
     nr = nf + nb
     i_f, i_b, i_r = j % nf, j % nb, j % nr
     for i in range(n):

@@ -43,6 +43,11 @@ SUMS = (
 _V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD = (INDEX[k] for k in ("xm_dot", "x_m", "xsd_dot", "x_sd", "f_s", "f_md", "fp_md"))
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """sum(a b) by numpy's pairwise summation (BLAS's dot spins up its threads: ~10x the CPU for these sizes)."""
+    return float(np.multiply(a, b).sum())
+
+
 def _sqrt_ratio(a, n):
     return np.sqrt(np.divide(a, n, out=np.full(np.shape(a), np.nan), where=np.asarray(n) > 0))
 
@@ -98,8 +103,7 @@ def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
 def trace_sums(p: Params, data: np.ndarray) -> dict:
     """The SUMS of one lane's full trace."""
     (nf, nb), n = shift_steps(p), data.shape[0]
-    cols = np.ascontiguousarray(data[:, [_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD, INDEX["E_ch"]]].T)  # one gather
-    v, x, xsdd, xsd, fs, fmd, fpmd, ech = cols
+    v, x, xsdd, xsd, fs, fmd, fpmd, ech = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD, INDEX["E_ch"]))
     dv = v[: max(n - nf, 0)]
     df = fs[: max(n - nb, 0)]
     nv_, nf_ = xsdd[nf:], fpmd[nb:]
@@ -109,13 +113,13 @@ def trace_sums(p: Params, data: np.ndarray) -> dict:
     s = {
         "n_v": ev.size,
         "n_f": ef.size,
-        "s_ev": np.dot(ev, ev),
-        "s_ex": np.dot(ex, ex),
-        "s_ef": np.dot(ef, ef),
-        "s_vnd": np.dot(nv_, dv),
-        "s_vdd": np.dot(dv, dv),
-        "s_fnd": np.dot(nf_, df),
-        "s_fdd": np.dot(df, df),
+        "s_ev": _dot(ev, ev),
+        "s_ex": _dot(ex, ex),
+        "s_ef": _dot(ef, ef),
+        "s_vnd": _dot(nv_, dv),
+        "s_vdd": _dot(dv, dv),
+        "s_fnd": _dot(nf_, df),
+        "s_fdd": _dot(df, df),
         "peak_fs": float(np.max(np.abs(fs))) if n else 0.0,
         "min_ech": float(np.min(ech)) if n else 0.0,
         "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,

@@ -83,7 +83,7 @@ class Lane:
         self._set_signals(signals)
         f_ext = f_ext if f_ext is not None else trace_samples(p, p.steps, trace)
         self.f_ext = np.zeros(0) if f_ext is None else np.asarray(f_ext, dtype=float)
-        self._buf = np.zeros((0, len(NAMES)))
+        self._buf = np.zeros((len(NAMES), 0))
         self._build(p)
         self.reset()
 
@@ -97,7 +97,7 @@ class Lane:
         structure switch does to a lane); rows of ``signals`` (default: this lane's)."""
         g = copy.copy(self)  # shares only the read-only f_ext; rings, buffer and network are made anew
         g._set_signals(self.signals if signals is None else signals)
-        g._buf = np.zeros((0, len(NAMES)))
+        g._buf = np.zeros((len(NAMES), 0))
         g.diverged = None
         g.set_params(p, restart_channel=True)
         return g
@@ -158,10 +158,10 @@ class Lane:
         and ``np.frombuffer`` reads the lot without a copy). Returns the steps run."""
         if self.diverged or n <= 0:
             return 0
-        if self._buf.shape[0] < n:
-            self._buf = np.zeros((n, len(NAMES)))
+        if self._buf.shape[1] < n:
+            self._buf = np.zeros((len(NAMES), n))
         done = self.step_into(n, self._buf)
-        out = self._buf[:done] if self._cols is None else self._buf[:done, self._cols]
+        out = (self._buf[:, :done] if self._cols is None else self._buf[self._cols, :done]).T
         if isinstance(rows, array.array):
             rows.frombytes(out.tobytes())
         elif rows is not None:
@@ -169,7 +169,7 @@ class Lane:
         return done
 
     def step_into(self, n: int, out: np.ndarray) -> int:
-        """``advance``, row i of ``out`` (every signal) <- step i. Returns the steps run."""
+        """``advance``, column i of ``out`` (every signal x steps) <- step i. Returns the steps run."""
         p, net = self.p, self.net
         args = (self._rec, self.x, self.rings, p.n_fwd, p.n_back, self.k, self.k - self.k0, n, self.f_ext, out)
         if net is None:
@@ -192,7 +192,7 @@ class Lane:
                 B.link.tab,
             )
         if done:
-            row = out[done - 1]
+            row = out[:, done - 1]
             self.last_row = tuple(row.tolist()) if self._pick is None else self._pick(row.tolist())
         if bad:
             self.diverged = divergence_reason(row[_FS], row[_FMD], p.force_limit) or "diverged"
@@ -222,8 +222,8 @@ class Trace:
 def run(p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None) -> Trace:
     """Simulate one lane for ``p.duration_s`` (or until it diverges) keeping every signal."""
     lane = Lane(p, trace)
-    data = np.empty((p.steps, len(NAMES)))
-    data = data[: lane.step_into(p.steps, data)]
+    out = np.empty((len(NAMES), p.steps))
+    data = out[:, : lane.step_into(p.steps, out)].T  # (steps, signals), each signal contiguous
     return Trace(p, data, lane.diverged, metrics.from_trace(p, data, lane.diverged))
 
 
@@ -325,8 +325,8 @@ def lane_metrics(
 def _network_lane(p: Params, f_ext, keep_idx, decimate, kept, sums, dstep) -> None:
     """One network-channel lane of a batch: its full run, reduced to the batch's sums and kept signals."""
     lane = Lane(p, f_ext=f_ext if f_ext.size else None)
-    data = np.empty((p.steps, len(NAMES)))
-    data = data[: lane.step_into(p.steps, data)]
+    out = np.empty((len(NAMES), p.steps))
+    data = out[:, : lane.step_into(p.steps, out)].T
     for key, v in metrics.trace_sums(p, data).items():
         sums[key] = v
     dstep[0] = data.shape[0] - 1 if lane.diverged else -1
