@@ -1,6 +1,7 @@
 """`wvc-sim bench`: throughput of the paper's WVC set-up, one lane (every signal kept) and a batch (metrics only),
 each against the plain C loop of the same set-up (``bench_c/wvc_c_loop.c``, built with ``cc -O2`` when a C
-compiler exists) measured in the same run, phases alternated so that a loaded machine slows all alike."""
+compiler exists) measured in the same run, phases alternated so that a loaded machine slows all alike. On a
+shared machine the ``*_per_cpu_s`` figures (steps per CPU second of the process) compare more fairly."""
 
 from __future__ import annotations
 
@@ -33,10 +34,17 @@ def c_loop() -> str | None:
     return exe if done.returncode == 0 else None
 
 
-def c_steps_per_s(exe: str, steps: int = C_STEPS) -> float:
-    """One run of the C loop: its own timing of ``steps`` steps (it prints "... <M> Msteps/s ...")."""
+def c_steps_per_s(exe: str, steps: int = C_STEPS) -> tuple[float, float]:
+    """One run of the C loop: steps per second by its own wall-clock timing (it prints "... <M> Msteps/s ..."),
+    and per CPU second (the child's user + system time)."""
+    before = _child_cpu()
     out = subprocess.run([exe, str(steps)], capture_output=True, text=True, timeout=600, check=True).stdout.split()
-    return float(out[out.index("Msteps/s") - 1]) * 1e6
+    return float(out[out.index("Msteps/s") - 1]) * 1e6, steps / max(_child_cpu() - before, 1e-9)
+
+
+def _child_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def measure(lanes: int = 10_000, batch_seconds: float = 2.0, repeats: int = 3, workers: int = 1) -> dict:
@@ -48,13 +56,19 @@ def measure(lanes: int = 10_000, batch_seconds: float = 2.0, repeats: int = 3, w
     p = Params(structure="wvc")
     ps = [Params(structure="wvc", reg_beta=b, duration_s=batch_seconds) for b in np.linspace(0.05, 1.0, lanes)]
     best = {"single": np.inf, "batch": np.inf, "batch_1": np.inf, "batch_all": np.inf}
-    c_rate = 0.0
+    cpu = {"single": np.inf, "batch_1": np.inf}
+    c_rate = c_cpu_rate = 0.0
     for _ in range(repeats):
         if exe is not None:
-            c_rate = max(c_rate, c_steps_per_s(exe))
-        best["single"] = min(best["single"], _timed(lambda: run(p)))
+            wall, per_cpu = c_steps_per_s(exe)
+            c_rate, c_cpu_rate = max(c_rate, wall), max(c_cpu_rate, per_cpu)
+        t, c = _timed(lambda: run(p))
+        best["single"], cpu["single"] = min(best["single"], t), min(cpu["single"], c)
         for key, w in (("batch", workers), ("batch_1", 1), ("batch_all", cores)):
-            best[key] = min(best[key], _timed(lambda w=w: run_batch(ps, workers=w)))
+            t, c = _timed(lambda w=w: run_batch(ps, workers=w))
+            best[key] = min(best[key], t)
+            if key == "batch_1":
+                cpu[key] = min(cpu[key], c)
     per_lane = sum(v.nbytes for v in run_batch(ps[:1]).metrics.values() if isinstance(v, np.ndarray))
     lane_steps = lanes * ps[0].steps
     out = {
@@ -75,12 +89,17 @@ def measure(lanes: int = 10_000, batch_seconds: float = 2.0, repeats: int = 3, w
         "batch_1core_lane_steps_per_s": lane_steps / best["batch_1"],
         "batch_all_cores_lane_steps_per_s": lane_steps / best["batch_all"],
         "c_loop_steps_per_s": c_rate or None,
+        "single_lane_steps_per_cpu_s": p.steps / cpu["single"],
+        "batch_1core_lane_steps_per_cpu_s": lane_steps / cpu["batch_1"],
+        "c_loop_steps_per_cpu_s": c_cpu_rate or None,
     }
     if c_rate:
         out["single_lane_vs_c"] = out["single_lane_steps_per_s"] / c_rate
         out["batch_vs_c"] = out["batch_lane_steps_per_s"] / c_rate
         out["batch_1core_vs_c"] = out["batch_1core_lane_steps_per_s"] / c_rate
         out["batch_all_cores_vs_c"] = out["batch_all_cores_lane_steps_per_s"] / c_rate
+        out["single_lane_vs_c_per_cpu_s"] = out["single_lane_steps_per_cpu_s"] / c_cpu_rate
+        out["batch_1core_vs_c_per_cpu_s"] = out["batch_1core_lane_steps_per_cpu_s"] / c_cpu_rate
     return out
 
 
@@ -91,7 +110,8 @@ def numba_cores() -> int:
     return int(numba.config.NUMBA_NUM_THREADS)
 
 
-def _timed(fn) -> float:
-    t0 = time.perf_counter()
+def _timed(fn) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of this process) of fn()."""
+    t0, c0 = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
