@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import channel, pipeline
-from .metrics import SUMS
+from .metrics import SUMS, Sums
 from .signals import NAMES
 from .structures import REGISTRY
 
@@ -34,8 +34,6 @@ BLOWUP = 1e12
 SID = {name: i for i, name in enumerate(REGISTRY)}
 """The run-time structure number of each structure (REGISTRY order)."""
 N_SIG = len(NAMES)
-SUMS_DTYPE = np.dtype([(k, np.float64) for k in SUMS])
-"""One lane's running metric sums (``metrics.SUMS``) as a numpy record."""
 
 _FILES = ("pipeline.py", "kernel.py", "channel.py", "signals.py", *(f"structures/{n}.py" for n in REGISTRY))
 _SOURCE = hashlib.sha1(b"".join((Path(__file__).parent / f).read_bytes() for f in _FILES)).hexdigest()[:10]
@@ -50,15 +48,18 @@ step's functions inlined into the loop."""
 _initial_state = njit(pipeline.initial_state)
 
 
-def _store_source() -> str:
-    targets = ", ".join(f"rows[{q}, i]" for q in range(N_SIG))
-    return f"def _store(rows, i, row):\n    {targets} = row\n"
+def _column_store(name: str, n: int):
+    """``name(a, i, t)``: a[:, i] = t for an n-tuple t, as one unpacking assignment (straight stores; a loop
+    over a tuple's index is ~3x slower)."""
+    targets = ", ".join(f"a[{q}, i]" for q in range(n))
+    ns: dict = {}
+    exec(compile(f"def {name}(a, i, t):\n    {targets} = t\n", f"<{__name__}.{name}>", "exec"), ns)
+    return njit(**_OPTS)(ns[name])
 
 
-exec(compile(_store_source(), f"<{__name__}._store>", "exec"))
-_store = njit(**_OPTS)(_store)  # noqa: F821 (defined by the exec above)
-"""rows[:, i] = row as one unpacking assignment (straight stores; a loop over a tuple's index is ~3x slower).
-Rows are stored signal-major, (signals, steps): each signal's trace is contiguous for the metrics and plots."""
+_store = _column_store("_store", N_SIG)
+"""Rows are stored signal-major, (signals, steps): each signal's trace is contiguous for the metrics and plots."""
+_store_sums = _column_store("_store_sums", len(SUMS))
 
 
 @njit(**_OPTS)
@@ -166,70 +167,88 @@ def advance_net(
 
 
 @njit(**_OPTS)
-def _add_sample(s, row, k, k_p, hv, hx, hf, iv, jf):
-    """Step k's row into the running sums s (``metrics`` module doc), with the histories of the last len(hv)
-    = N_fwd steps of xm_dot and x_m, and of the last len(hf) = N_back steps of f_s (the shifts); slot iv of
-    hv, hx and jf of hf hold step k - N_fwd and k - N_back (k mod the lengths)."""
+def _add_sample(a, row, k, k_p, hv, hx, hf, iv, jf):
+    """The running sums a (``metrics.Sums``) with step k's row added (``metrics`` module doc), given the
+    histories of the last len(hv) = N_fwd steps of xm_dot and x_m and of the last len(hf) = N_back steps of f_s
+    (the shifts); slot iv of hv, hx and jf of hf hold step k - N_fwd and k - N_back (k mod the lengths)."""
     nf, nb = hv.shape[0], hf.shape[0]
     xsdd = row.xsd_dot
+    s_ev, s_ex, s_vnd, s_vdd, n_v = a.s_ev, a.s_ex, a.s_vnd, a.s_vdd, a.n_v
+    s_ef, s_fnd, s_fdd, n_f = a.s_ef, a.s_fnd, a.s_fdd, a.n_f
     if k >= nf:
         dv = hv[iv]
         ev = xsdd - k_p * dv
         ex = row.x_sd - k_p * hx[iv]
-        s.s_ev += ev * ev
-        s.s_ex += ex * ex
-        s.s_vnd += xsdd * dv
-        s.s_vdd += dv * dv
-        s.n_v += 1.0
+        s_ev += ev * ev
+        s_ex += ex * ex
+        s_vnd += xsdd * dv
+        s_vdd += dv * dv
+        n_v += 1.0
     if k >= nb:
         df = hf[jf]
         ef = row.f_md - df
-        s.s_ef += ef * ef
-        s.s_fnd += row.fp_md * df
-        s.s_fdd += df * df
-        s.n_f += 1.0
+        s_ef += ef * ef
+        s_fnd += row.fp_md * df
+        s_fdd += df * df
+        n_f += 1.0
     hv[iv], hx[iv], hf[jf] = row.xm_dot, row.x_m, row.f_s
-    s.peak_fs = max(s.peak_fs, abs(row.f_s))
-    s.min_ech = min(s.min_ech, row.E_ch)
-    s.steps += 1.0
-    s.E_m, s.E_s, s.E_ch = row.E_m, row.E_s, row.E_ch
+    return Sums(
+        n_v=n_v,
+        n_f=n_f,
+        s_ev=s_ev,
+        s_ex=s_ex,
+        s_ef=s_ef,
+        s_vnd=s_vnd,
+        s_vdd=s_vdd,
+        s_fnd=s_fnd,
+        s_fdd=s_fdd,
+        peak_fs=max(a.peak_fs, abs(row.f_s)),
+        min_ech=min(a.min_ech, row.E_ch),
+        E_m=row.E_m,
+        E_s=row.E_s,
+        E_ch=row.E_ch,
+        steps=a.steps + 1.0,
+    )
 
 
-def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, s):
-    """One batch lane from rest for ``steps`` steps: metric sums (shifts sf, sb) into the record s, kept
-    signals (every ``decimate``-th step; NaN after a divergence) into kept (signals x samples). Returns the
-    diverging step, or -1."""
+def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, lane):
+    """One batch lane from rest for ``steps`` steps: metric sums (shifts sf, sb) into column ``lane`` of sums
+    (SUMS x lanes), kept signals (every ``decimate``-th step; NaN after a divergence) into kept (signals x
+    samples). Returns the diverging step, or -1. The sums stay in registers (a Sums tuple) while it runs."""
     rings = np.zeros((6, nf + nb))
     hv, hx, hf = np.zeros(sf), np.zeros(sf), np.zeros(sb)
     x = _initial_state(c)
-    s.min_ech = np.inf
+    acc = Sums(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.inf, c.E_m0, c.E_s0, 0.0, 0.0)
     nk = keep.shape[0]
     nr = nf + nb
     i_f = i_b = i_r = iv = jf = 0
+    out = -1
     for k in range(steps):
         x, row = _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext)
-        _add_sample(s, row, k, c.k_p, hv, hx, hf, iv, jf)
+        acc = _add_sample(acc, row, k, c.k_p, hv, hx, hf, iv, jf)
         if nk and k % decimate == 0:
             for q in range(nk):
                 kept[q, k // decimate] = row[keep[q]]
         if not _ok(row, limit):
             kept[:, k // decimate + 1 :] = np.nan
-            return k
+            out = k
+            break
         i_f = 0 if i_f + 1 == nf else i_f + 1
         i_b = 0 if i_b + 1 == nb else i_b + 1
         i_r = 0 if i_r + 1 == nr else i_r + 1
         iv = 0 if iv + 1 == sf else iv + 1
         jf = 0 if jf + 1 == sb else jf + 1
-    return -1
+    _store_sums(sums, lane, acc)
+    return out
 
 
 def run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, dstep):
-    """Many lanes from rest, in parallel over the cores: lane l has coefficients cs[l],
-    delays nf[l], nb[l], metric shifts sf[l], sb[l], steps[l] steps and force limit limit[l] (``_lane_run``);
-    sums: SUMS_DTYPE records, dstep: the diverging steps (-1: never), kept: (signals, lanes, samples)."""
+    """Many lanes from rest, in parallel over the cores: lane l has coefficients cs[l], delays nf[l], nb[l],
+    metric shifts sf[l], sb[l], steps[l] steps and force limit limit[l] (``_lane_run``); sums: (SUMS x lanes),
+    dstep: the diverging steps (-1: never), kept: (signals, lanes, samples)."""
     for l in prange(cs.shape[0]):
         dstep[l] = _lane_run(
-            cs[l], nf[l], nb[l], sf[l], sb[l], steps[l], f_ext, limit[l], keep, decimate, kept[:, l], sums[l]
+            cs[l], nf[l], nb[l], sf[l], sb[l], steps[l], f_ext, limit[l], keep, decimate, kept[:, l], sums, l
         )
 
 

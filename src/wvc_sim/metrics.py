@@ -15,6 +15,7 @@ Both the trace path (arrays over time, ``trace_sums``) and the compiled batch (r
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -39,6 +40,9 @@ SUMS = (
     "E_ch",
     "steps",
 )
+
+Sums = NamedTuple("Sums", [(k, float) for k in SUMS])
+Sums.__doc__ = "One lane's running SUMS (what ``finish`` turns into figures)."
 
 _V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD = (INDEX[k] for k in ("xm_dot", "x_m", "xsd_dot", "x_sd", "f_s", "f_md", "fp_md"))
 

@@ -297,12 +297,12 @@ def lane_metrics(
     keep_idx = np.zeros(0, dtype=np.int64) if keep_idx is None else keep_idx
     if kept is None:
         kept = np.zeros((len(keep_idx), len(ps), 1))
-    sums = np.zeros(len(ps), kernel.SUMS_DTYPE)
+    sums = np.zeros((len(metrics.SUMS), len(ps)))  # one column per lane
     dstep = np.full(len(ps), -1, dtype=np.int64)
     groups: dict[str, list[int]] = {}
     for i, p in enumerate(ps):
         if p.network:
-            _network_lane(p, f_ext, keep_idx, decimate, kept[:, i], sums[i : i + 1], dstep[i : i + 1])
+            _network_lane(p, f_ext, keep_idx, decimate, kept[:, i], sums[:, i], dstep[i : i + 1])
         else:
             groups.setdefault(p.structure, []).append(i)
     kernel.set_threads(workers)
@@ -310,13 +310,13 @@ def lane_metrics(
         sub = [ps[i] for i in idx]
         lanes = np.array([(p.n_fwd, p.n_back, *metrics.shift_steps(p), p.steps) for p in sub], dtype=np.int64)
         nf, nb, sf, sb, steps = (np.ascontiguousarray(col) for col in lanes.T)
-        k_sub, s_sub, d_sub = kept[:, idx], sums[idx], dstep[idx]
+        k_sub, s_sub, d_sub = kept[:, idx], sums[:, idx], dstep[idx]
         limit = np.array([p.force_limit for p in sub], dtype=float)
         loops = kernel.loops(structure)
         cs = pipeline.coefficient_array(sub)
         loops.run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep_idx, decimate, k_sub, s_sub, d_sub)
-        kept[:, idx], sums[idx], dstep[idx] = k_sub, s_sub, d_sub
-    s = {key: sums[key] for key in metrics.SUMS}
+        kept[:, idx], sums[:, idx], dstep[idx] = k_sub, s_sub, d_sub
+    s = dict(zip(metrics.SUMS, sums))
     s["steps"] = s["steps"].astype(int)
     k_p, k_f = np.array([p.k_p for p in ps]), np.array([p.k_f for p in ps])
     return metrics.finish(s, k_p, k_f, dstep >= 0, scalar=False), dstep
@@ -327,8 +327,7 @@ def _network_lane(p: Params, f_ext, keep_idx, decimate, kept, sums, dstep) -> No
     lane = Lane(p, f_ext=f_ext if f_ext.size else None)
     out = np.empty((len(NAMES), p.steps))
     data = out[:, : lane.step_into(p.steps, out)].T
-    for key, v in metrics.trace_sums(p, data).items():
-        sums[key] = v
+    sums[:] = [metrics.trace_sums(p, data)[key] for key in metrics.SUMS]
     dstep[0] = data.shape[0] - 1 if lane.diverged else -1
     for q, i in enumerate(keep_idx):
         col = data[::decimate, i]
