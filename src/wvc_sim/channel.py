@@ -26,9 +26,9 @@ Loss of packet k: ``loss`` = long-run loss fraction. ``loss_burst`` = 0: indepen
 = B >= 1: the Gilbert model (Gilbert-Elliott with a lossless good and an all-lost bad state): leave the bad
 state with r = 1/B per packet (mean burst B packets), enter it with p = loss r/(1 - loss).
 
-Randomness is a counter-based hash (SplitMix64 finaliser) of (seed, stream, k): no generator state, identical
-bits in the plain-Python (single lane, 1 kHz loop) and numpy (batch) paths, so batch lanes equal single runs,
-replay is exact, and a live change of jitter/loss parameters needs no channel restart. Only the walk offset
+Randomness is a counter-based hash (SplitMix64 finaliser) of (seed, stream, k): no generator state, one
+compiled draw (``draw``) for every lane, so batch lanes equal single runs, replay is exact, and a live change of
+jitter/loss parameters needs no channel restart. Only the walk offset
 and the Gilbert state are carried from tick to tick. Lanes of a batch with the same ``seed`` see the same
 random numbers (common random numbers); give each lane its own seed for independent streams.
 
