@@ -291,6 +291,8 @@ def cmd_map(args) -> int:
     for key in metric_keys:
         if key not in maps.METRIC_CHOICES:
             raise ParamError(f"--metric {key!r} refused: allowed {', '.join(maps.METRIC_CHOICES)}")
+    if args.workers is None:
+        args.workers = os.cpu_count() or 1
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
     memory.check(memory.map_estimate(base, ax, ay, args.duration), args.max_memory, "map", "fewer cells")
@@ -386,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--log-x", action="store_true", help="log-spaced x values (lo > 0)")
     sp.add_argument("--log-y", action="store_true", help="log-spaced y values (lo > 0)")
-    sp.add_argument("--workers", type=int, default=1, help="threads per batch")
+    sp.add_argument("--workers", type=int, default=None, help="cores for the batch (default: all)")
     sp.add_argument("--json", action="store_true", help="print a JSON summary")
     _max_memory(sp)
     sp.set_defaults(fn=cmd_map)

@@ -24,8 +24,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from . import pipeline
-from .metrics import SUMS
+from . import channel, pipeline
+from .metrics import SUMS, Sums
 from .signals import NAMES
 from .structures import REGISTRY
 
@@ -34,10 +34,8 @@ BLOWUP = 1e12
 SID = {name: i for i, name in enumerate(REGISTRY)}
 """The run-time structure number of each structure (REGISTRY order)."""
 N_SIG = len(NAMES)
-SUMS_DTYPE = np.dtype([(k, np.float64) for k in SUMS])
-"""One lane's running metric sums (``metrics.SUMS``) as a numpy record."""
 
-_FILES = ("pipeline.py", "kernel.py", "signals.py", *(f"structures/{n}.py" for n in REGISTRY))
+_FILES = ("pipeline.py", "kernel.py", "channel.py", "signals.py", *(f"structures/{n}.py" for n in REGISTRY))
 _SOURCE = hashlib.sha1(b"".join((Path(__file__).parent / f).read_bytes() for f in _FILES)).hexdigest()[:10]
 """A hash of the equations' and loops' sources: in the compiled functions' names, so that the disk cache (which
 watches only this file) never serves a loop compiled from other equations."""
@@ -50,14 +48,18 @@ step's functions inlined into the loop."""
 _initial_state = njit(pipeline.initial_state)
 
 
-def _store_source() -> str:
-    targets = ", ".join(f"rows[i, {q}]" for q in range(N_SIG))
-    return f"def _store(rows, i, row):\n    {targets} = row\n"
+def _column_store(name: str, n: int):
+    """``name(a, i, t)``: a[:, i] = t for an n-tuple t, as one unpacking assignment (straight stores; a loop
+    over a tuple's index is ~3x slower)."""
+    targets = ", ".join(f"a[{q}, i]" for q in range(n))
+    ns: dict = {}
+    exec(compile(f"def {name}(a, i, t):\n    {targets} = t\n", f"<{__name__}.{name}>", "exec"), ns)
+    return njit(**_OPTS)(ns[name])
 
 
-exec(compile(_store_source(), f"<{__name__}._store>", "exec"))
-_store = njit(**_OPTS)(_store)  # noqa: F821 (defined by the exec above)
-"""rows[i, :] = row as one unpacking assignment (straight stores; a loop over a tuple's index is ~3x slower)."""
+_store = _column_store("_store", N_SIG)
+"""Rows are stored signal-major, (signals, steps): each signal's trace is contiguous for the metrics and plots."""
+_store_sums = _column_store("_store_sums", len(SUMS))
 
 
 @njit(**_OPTS)
@@ -87,8 +89,9 @@ def _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext):
 
 def advance_lane(c, x, rings, nf, nb, k, j, n, f_ext, rows, limit):
     """One lane (the offline run, the live lane, a ghost): up to n steps from step k, state x, over the FIFO
-    rings (``_fifo_step``) at phase j = k - k0; row i of ``rows`` <- step k + i. Stops after a step whose |f_s|
-    passes ``limit`` or whose f_md is not finite. Returns (steps done, next k, state, diverged)."""
+    rings (``_fifo_step``) at phase j = k - k0; column i of ``rows`` (signals x steps) <- step k + i. Stops
+    after a step whose |f_s| passes ``limit`` or whose f_md is not finite. Returns (steps done, next k, state,
+    diverged)."""
     nr = nf + nb
     i_f, i_b, i_r = j % nf, j % nb, j % nr
     for i in range(n):
@@ -103,75 +106,171 @@ def advance_lane(c, x, rings, nf, nb, k, j, n, f_ext, rows, limit):
     return n, k, x, False
 
 
+_limit_wave = njit(**_OPTS)(channel.limit_wave)
+_draw = channel.draw
+
+
 @njit(**_OPTS)
-def _add_sample(s, row, k, k_p, dt, hv, hx, hf, iv, jf):
-    """Step k's row into the running sums s (``metrics`` module doc; E_sc by Eq. 30, ``metrics.scaling_power``),
-    with the histories of the last len(hv) = N_fwd steps of xm_dot and x_m, and of the last len(hf) = N_back
-    steps of f_s (the shifts); slot iv of hv, hx and jf of hf hold step k - N_fwd and k - N_back (k mod the
-    lengths)."""
+def _receive(h, arr, held, slot, lim, dt):
+    """The newest packet that arrived at ``slot``, if newer than the one held, becomes the held one; the slot
+    empties. Returns (value 1, through the wave energy limiter if ``lim``, value 2)."""
+    s = arr[slot]
+    if s > held.last:
+        cap = arr.shape[0]
+        j = s % cap
+        held.last, held.v1, held.v2, held.vS = s, h[0, j], h[1, j], h[2, j]
+    arr[slot] = channel.EMPTY
+    v1 = held.v1
+    if lim:
+        v1, held.rel = _limit_wave(v1, held.rel, held.vS, dt)
+    return v1, held.v2
+
+
+@njit(**_OPTS)
+def _send(h, arr, held, link, tab, slot, k, v1, v2, dt):
+    """Packet k (v1, v2, the cumulative primary-wave energy) into the sender's history; its arrival slot."""
+    held.sent = held.sent + 0.5 * dt * v1 * v1
+    h[0, slot], h[1, slot], h[2, slot] = v1, v2, held.sent
+    a = _draw(link, tab, k)
+    if a >= 0:
+        arr[a % arr.shape[0]] = k
+
+
+def advance_net(
+    c, x, rings, nf, nb, k, j, n, f_ext, rows, limit, lim, fh, farr, fheld, flink, ftab, bh, barr, bheld, blink, btab
+):
+    """``advance_lane`` over the network channel (``channel`` module doc): per-packet delay and loss, newest
+    packet kept, hold when nothing new, the wave energy limiter on the primary waves if ``lim``. Each direction:
+    the sender's history h, arrival slots arr, the receiver's held record, the link record and its trace table
+    (``channel.Side``, ``channel.Link``); histories h_m, h_s stay rings 4-5 of one nominal round trip."""
+    nr = nf + nb
+    i_r = j % nr
+    cap = farr.shape[0]
+    dt = c.dt
+    F, B = fheld[0], bheld[0]
+    FL, BL = flink[0], blink[0]
+    for i in range(n):
+        slot = k % cap
+        rf1, rf2 = _receive(fh, farr, F, slot, lim, dt)
+        rb1, rb2 = _receive(bh, barr, B, slot, lim, dt)
+        rx = pipeline.Packets(rf1, rf2, rb1, rb2, rings[4, i_r], rings[5, i_r])
+        x, tx, row = tick(c, x, rx, k * dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
+        rings[4, i_r], rings[5, i_r] = tx.h_m, tx.h_s
+        _send(fh, farr, F, FL, ftab, slot, k, tx.f1, tx.f2, dt)
+        _send(bh, barr, B, BL, btab, slot, k, tx.b1, tx.b2, dt)
+        _store(rows, i, row)
+        k += 1
+        i_r = 0 if i_r + 1 == nr else i_r + 1
+        if not _ok(row, limit):
+            return i + 1, k, x, True
+    return n, k, x, False
+
+
+@njit(**_OPTS)
+def _add_sample(a, row, k, k_p, dt, hv, hx, hf, iv, jf):
+    """The running sums a (``metrics.Sums``) with step k's row added (``metrics`` module doc; E_sc by Eq. 30 as
+    ``metrics.scaling_power``), given the
+    histories of the last len(hv) = N_fwd steps of xm_dot and x_m and of the last len(hf) = N_back steps of f_s
+    (the shifts); slot iv of hv, hx and jf of hf hold step k - N_fwd and k - N_back (k mod the lengths)."""
     nf, nb = hv.shape[0], hf.shape[0]
     xsdd = row.xsd_dot
+    s_ev, s_ex, s_vnd, s_vdd, n_v = a.s_ev, a.s_ex, a.s_vnd, a.s_vdd, a.n_v
+    s_ef, s_fnd, s_fdd, n_f = a.s_ef, a.s_fnd, a.s_fdd, a.n_f
     if k >= nf:
         dv = hv[iv]
         ev = xsdd - k_p * dv
         ex = row.x_sd - k_p * hx[iv]
-        s.s_ev += ev * ev
-        s.s_ex += ex * ex
-        s.s_vnd += xsdd * dv
-        s.s_vdd += dv * dv
-        s.n_v += 1.0
+        s_ev += ev * ev
+        s_ex += ex * ex
+        s_vnd += xsdd * dv
+        s_vdd += dv * dv
+        n_v += 1.0
     if k >= nb:
         df = hf[jf]
         ef = row.f_md - df
-        s.s_ef += ef * ef
-        s.s_fnd += row.fp_md * df
-        s.s_fdd += df * df
-        s.n_f += 1.0
+        s_ef += ef * ef
+        s_fnd += row.fp_md * df
+        s_fdd += df * df
+        n_f += 1.0
     hv[iv], hx[iv], hf[jf] = row.xm_dot, row.x_m, row.f_s
-    s.peak_fs = max(s.peak_fs, abs(row.f_s))
-    s.min_ech = min(s.min_ech, row.E_ch)
-    s.E_sc += dt * row.xm_dot * (row.fp_md - k_p * row.f_md)
-    s.min_esc = min(s.min_esc, s.E_sc)
-    s.steps += 1.0
-    s.E_m, s.E_s, s.E_ch = row.E_m, row.E_s, row.E_ch
+    E_sc = a.E_sc + dt * row.xm_dot * (row.fp_md - k_p * row.f_md)
+    return Sums(
+        n_v=n_v,
+        n_f=n_f,
+        s_ev=s_ev,
+        s_ex=s_ex,
+        s_ef=s_ef,
+        s_vnd=s_vnd,
+        s_vdd=s_vdd,
+        s_fnd=s_fnd,
+        s_fdd=s_fdd,
+        peak_fs=max(a.peak_fs, abs(row.f_s)),
+        min_ech=min(a.min_ech, row.E_ch),
+        E_m=row.E_m,
+        E_s=row.E_s,
+        E_ch=row.E_ch,
+        E_sc=E_sc,
+        min_esc=min(a.min_esc, E_sc),
+        steps=a.steps + 1.0,
+    )
 
 
-def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, s):
-    """One batch lane from rest for ``steps`` steps: metric sums (shifts sf, sb) into the record s, kept
-    signals (every ``decimate``-th step; NaN after a divergence) into kept (signals x samples). Returns the
-    diverging step, or -1."""
+def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, lane):
+    """One batch lane from rest for ``steps`` steps: metric sums (shifts sf, sb) into column ``lane`` of sums
+    (SUMS x lanes), kept signals (every ``decimate``-th step; NaN after a divergence) into kept (signals x
+    samples). Returns the diverging step, or -1. The sums stay in registers (a Sums tuple) while it runs."""
     rings = np.zeros((6, nf + nb))
     hv, hx, hf = np.zeros(sf), np.zeros(sf), np.zeros(sb)
     x = _initial_state(c)
-    s.min_ech = np.inf
-    s.min_esc = np.inf
+    acc = Sums(
+        n_v=0.0,
+        n_f=0.0,
+        s_ev=0.0,
+        s_ex=0.0,
+        s_ef=0.0,
+        s_vnd=0.0,
+        s_vdd=0.0,
+        s_fnd=0.0,
+        s_fdd=0.0,
+        peak_fs=0.0,
+        min_ech=np.inf,
+        E_m=c.E_m0,
+        E_s=c.E_s0,
+        E_ch=0.0,
+        E_sc=0.0,
+        min_esc=np.inf,
+        steps=0.0,
+    )
     nk = keep.shape[0]
     nr = nf + nb
     i_f = i_b = i_r = iv = jf = 0
+    out = -1
     for k in range(steps):
         x, row = _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext)
-        _add_sample(s, row, k, c.k_p, c.dt, hv, hx, hf, iv, jf)
+        acc = _add_sample(acc, row, k, c.k_p, c.dt, hv, hx, hf, iv, jf)
         if nk and k % decimate == 0:
             for q in range(nk):
                 kept[q, k // decimate] = row[keep[q]]
         if not _ok(row, limit):
             kept[:, k // decimate + 1 :] = np.nan
-            return k
+            out = k
+            break
         i_f = 0 if i_f + 1 == nf else i_f + 1
         i_b = 0 if i_b + 1 == nb else i_b + 1
         i_r = 0 if i_r + 1 == nr else i_r + 1
         iv = 0 if iv + 1 == sf else iv + 1
         jf = 0 if jf + 1 == sb else jf + 1
-    return -1
+    _store_sums(sums, lane, acc)
+    return out
 
 
 def run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, dstep):
-    """Many lanes from rest, in parallel over the cores: lane l has coefficients cs[l],
-    delays nf[l], nb[l], metric shifts sf[l], sb[l], steps[l] steps and force limit limit[l] (``_lane_run``);
-    sums: SUMS_DTYPE records, dstep: the diverging steps (-1: never), kept: (signals, lanes, samples)."""
+    """Many lanes from rest, in parallel over the cores: lane l has coefficients cs[l], delays nf[l], nb[l],
+    metric shifts sf[l], sb[l], steps[l] steps and force limit limit[l] (``_lane_run``); sums: (SUMS x lanes),
+    dstep: the diverging steps (-1: never), kept: (signals, lanes, samples)."""
     for l in prange(cs.shape[0]):
         dstep[l] = _lane_run(
-            cs[l], nf[l], nb[l], sf[l], sb[l], steps[l], f_ext, limit[l], keep, decimate, kept[:, l], sums[l]
+            cs[l], nf[l], nb[l], sf[l], sb[l], steps[l], f_ext, limit[l], keep, decimate, kept[:, l], sums, l
         )
 
 
@@ -183,6 +282,7 @@ def set_threads(workers: int) -> None:
 _LOOPS = (  # (function, njit options), each bound to the ones before it
     (_fifo_step, _OPTS),
     (advance_lane, {"error_model": "numpy", "cache": True}),
+    (advance_net, {"error_model": "numpy", "cache": True}),
     (_lane_run, {"error_model": "numpy"}),  # a call of the parallel loop (inlined, it defeats numba's parfors)
     (run_lanes, {"error_model": "numpy", "cache": True, "parallel": True}),
 )
@@ -206,9 +306,9 @@ def loops(structure: str) -> SimpleNamespace:
 
 def warm(structures=tuple(REGISTRY), batch: bool = True, say=None) -> float:
     """Load (or, the first time on this machine, compile) the loops of ``structures`` with the argument types
-    the runs use, so that no run compiles afterwards; ``batch=False``: the one-lane loop only (what the live
-    lane and its ghosts use). ``say(text)`` hears what is happening when something has to be compiled.
-    Returns the seconds it took."""
+    the runs use, so that no run compiles afterwards; ``batch=False``: the one-lane loops only, constant and
+    network channel (what the live lane and its ghosts use). ``say(text)`` hears what is happening when
+    something has to be compiled. Returns the seconds it took."""
     from .params import Params
     from .simulate import Lane, run_batch
 
@@ -217,11 +317,12 @@ def warm(structures=tuple(REGISTRY), batch: bool = True, say=None) -> float:
     for structure in structures:
         p = Params(structure=structure, duration_s=0.01)
         ns = loops(structure)
-        misses = len(ns.advance_lane.stats.cache_misses) + len(ns.run_lanes.stats.cache_misses)
+        misses = _misses(ns)
         Lane(p).advance(2)
+        Lane(p.replace(jitter_model="uniform")).advance(2)
         if batch:
             run_batch([p], keep=("f_s",))
-        compiled = len(ns.advance_lane.stats.cache_misses) + len(ns.run_lanes.stats.cache_misses) > misses
+        compiled = _misses(ns) > misses
         if compiled and say is not None and not told:
             say("compiling the simulation loops for this machine (once; cached on disk for later starts) ...")
             told = True
@@ -231,7 +332,13 @@ def warm(structures=tuple(REGISTRY), batch: bool = True, say=None) -> float:
     return wall
 
 
+def _misses(ns: SimpleNamespace) -> int:
+    return sum(len(getattr(ns, fn.__name__).stats.cache_misses) for fn, opts in _LOOPS if opts.get("cache"))
+
+
 def signatures() -> int:
     """How many compiled specialisations the loops of this process hold (grows by one per compilation or
     cache load): a test that nothing compiles on the real-time path compares it before and after."""
-    return sum(len(getattr(ns, fn.__name__).signatures) for ns in _BUILT.values() for fn, opts in _LOOPS if opts)
+    return sum(
+        len(getattr(ns, fn.__name__).signatures) for ns in _BUILT.values() for fn, opts in _LOOPS if opts.get("cache")
+    )

@@ -20,6 +20,7 @@ turns sums into figures once.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -47,7 +48,15 @@ SUMS = (
     "steps",
 )
 
+Sums = NamedTuple("Sums", [(k, float) for k in SUMS])
+Sums.__doc__ = "One lane's running SUMS (what ``finish`` turns into figures)."
+
 _V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD = (INDEX[k] for k in ("xm_dot", "x_m", "xsd_dot", "x_sd", "f_s", "f_md", "fp_md"))
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """sum(a b) by numpy's pairwise summation (BLAS's dot spins up its threads: ~10x the CPU for these sizes)."""
+    return float(np.multiply(a, b).sum())
 
 
 def _sqrt_ratio(a, n):
@@ -107,8 +116,7 @@ def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
 def trace_sums(p: Params, data: np.ndarray) -> dict:
     """The SUMS of one lane's full trace."""
     (nf, nb), n = shift_steps(p), data.shape[0]
-    cols = np.ascontiguousarray(data[:, [_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD, INDEX["E_ch"]]].T)  # one gather
-    v, x, xsdd, xsd, fs, fmd, fpmd, ech = cols
+    v, x, xsdd, xsd, fs, fmd, fpmd, ech = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD, INDEX["E_ch"]))
     with np.errstate(all="ignore"):  # a diverged run's last rows may overflow the sums: the figures say so
         dv = v[: max(n - nf, 0)]
         df = fs[: max(n - nb, 0)]
@@ -120,13 +128,13 @@ def trace_sums(p: Params, data: np.ndarray) -> dict:
         s = {
             "n_v": ev.size,
             "n_f": ef.size,
-            "s_ev": np.dot(ev, ev),
-            "s_ex": np.dot(ex, ex),
-            "s_ef": np.dot(ef, ef),
-            "s_vnd": np.dot(nv_, dv),
-            "s_vdd": np.dot(dv, dv),
-            "s_fnd": np.dot(nf_, df),
-            "s_fdd": np.dot(df, df),
+            "s_ev": _dot(ev, ev),
+            "s_ex": _dot(ex, ex),
+            "s_ef": _dot(ef, ef),
+            "s_vnd": _dot(nv_, dv),
+            "s_vdd": _dot(dv, dv),
+            "s_fnd": _dot(nf_, df),
+            "s_fdd": _dot(df, df),
             "peak_fs": float(np.max(np.abs(fs))) if n else 0.0,
             "min_ech": float(np.min(ech)) if n else 0.0,
             "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,
@@ -174,19 +182,19 @@ class Stream:
                 ev = cur[:, _XSDD] - p.k_p * dv
                 ex = cur[:, _XSD] - p.k_p * dx
                 s["n_v"] += ev.size
-                s["s_ev"] += float(np.dot(ev, ev))
-                s["s_ex"] += float(np.dot(ex, ex))
-                s["s_vnd"] += float(np.dot(cur[:, _XSDD], dv))
-                s["s_vdd"] += float(np.dot(dv, dv))
+                s["s_ev"] += _dot(ev, ev)
+                s["s_ex"] += _dot(ex, ex)
+                s["s_vnd"] += _dot(cur[:, _XSDD], dv)
+                s["s_vdd"] += _dot(dv, dv)
             j = max(h, nb - off)
             if j < h + m:
                 cur = rows[j - h :]
                 df = back[j - nb : h + m - nb, 2]
                 ef = cur[:, _FMD] - df
                 s["n_f"] += ef.size
-                s["s_ef"] += float(np.dot(ef, ef))
-                s["s_fnd"] += float(np.dot(cur[:, _FPMD], df))
-                s["s_fdd"] += float(np.dot(df, df))
+                s["s_ef"] += _dot(ef, ef)
+                s["s_fnd"] += _dot(cur[:, _FPMD], df)
+                s["s_fdd"] += _dot(df, df)
             esc = s["E_sc"] + np.cumsum(scaling_power(p.dt, p.k_p, rows[:, _V], rows[:, _FMD], rows[:, _FPMD]))
             s["peak_fs"] = float(np.maximum(s["peak_fs"], np.max(np.abs(rows[:, _FS]))))  # NaN stays, as from_trace
             s["min_ech"] = float(np.minimum(s["min_ech"], np.min(rows[:, INDEX["E_ch"]])))
