@@ -305,6 +305,9 @@ def draw(L, tab, k):
     return -1 if lost else k + d
 
 
+_NO_TABLE = np.zeros(0, np.int32)
+
+
 class Link:
     """One direction of the channel, one lane: its model as a LINK_DTYPE record (``rec``) and trace table."""
 
@@ -316,7 +319,8 @@ class Link:
     def configure(self, p: Params, cap: int) -> None:
         """New parameters between ticks; the walk offset and the Gilbert state are kept (clamped)."""
         d, r = self.direction, self.rec
-        self.tab = np.array(trace_steps(p.delay_trace, p.dt)[d] if p.delay_trace else (), dtype=np.int64)
+        # a view of the cached int32 table (no per-lane copy: ``memory``'s estimate counts one table)
+        self.tab = np.frombuffer(trace_steps(p.delay_trace, p.dt)[d], np.int32) if p.delay_trace else _NO_TABLE
         J = _jitter_steps(p)
         walk = p.jitter_model == "walk"
         off_max = math.floor(J) if walk else 0
