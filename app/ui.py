@@ -298,9 +298,9 @@ def indicators(p: Params, row, e_sc: float | None = None) -> str:
         f"{ok if p.k_f >= p.k_p else bad} passivity k_f ≥ k_p (Eq. 33): k_f = {p.k_f:g}, k_p = {p.k_p:g}",
         f"{ok if abs(p.k_p * p.k_f - 1) < 1e-9 else bad} transparency k_p·k_f = 1 (Eq. 42): "
         f"k_p·k_f = {p.k_p * p.k_f:.3g}",
-        f"ℹ️ stability is set by the loop gain k_p·k_f = {p.k_p * p.k_f:.3g}, not by k_f/k_p; Eq. 33 holds only if "
-        "the operator absorbs energy (Eq. 31): scaling block energy E_sc = "
-        + ("–" if e_sc is None else f"{e_sc:.3g} J{' (**< 0: it generated energy**)' if e_sc < 0 else ''}"),
+        f"ℹ️ stability is set by the loop gain k_p·k_f = {p.k_p * p.k_f:.3g}, not k_f/k_p; Eq. 33 needs Eq. 31 "
+        "(the operator absorbing energy)",
+        "scaling block energy E_sc = " + ("–" if e_sc is None else f"{e_sc:+.4f} J (< 0: generated)"),
     ]
     if row is not None:
         E_m, E_s, k_m, k_s, E_ch = row[15], row[16], row[17], row[18], row[19]

@@ -112,5 +112,5 @@ def test_the_demo_says_what_governs_stability_next_to_eq33():
 
     text = indicators(Params(k_p=0.5, k_f=2.0), None, -0.0236)
     assert "Eq. 33" in text and "Eq. 42" in text
-    assert "loop gain k_p·k_f = 1" in text and "E_sc = -0.0236 J" in text and "generated energy" in text
+    assert "loop gain k_p·k_f = 1" in text and "E_sc = -0.0236 J" in text and "Eq. 31" in text
     assert "E_sc = –" in indicators(Params(), None)
