@@ -41,7 +41,7 @@ def _tissue_lane(**kw):
 
 
 def test_tissue_step_response_matches_closed_form():
-    """f + g1 f' = b1 d + a1 d': a step d0 gives f(t) = d0 (b1 + (a1/g1 - b1) e^{-t/g1}) (spec §6), exact ZOH.
+    """f + g1 f' = b1 d + a1 d': a step d0 gives f(t) = d0 (b1 + (a1/g1 - b1) e^{-t/g1}) (docs/model.md §6), exact ZOH.
 
     The slave port is implicit: the step taken in tick 0 is felt in tick 0 (the force at the step's end)."""
     p, tick = _tissue_lane()

@@ -1,4 +1,4 @@
-"""One simulation step in signal-flow order (paper Figs. 6-7, 10; spec §1): plain Python on floats, the one
+"""One simulation step in signal-flow order (paper Figs. 6-7, 10; docs/model.md §1): plain Python on floats, the one
 source ``wvc_sim.kernel`` compiles (so it calls only ``math`` functions, builtins and the structure laws).
 
 Order within tick k: operator -> master law (uses the packet sent at k-N) solved with the master's implicit
@@ -14,14 +14,15 @@ waves with gain > 1 near the Nyquist rate, and WVT then grows a ~80 Hz oscillati
 Slave (Eq. 44, typo fixed: M_s xddot_s + B_s xdot_s = f'_s - f_s, PD f'_s = K_d (xdot_sd - xdot_s) +
 K_p (x_sd - x_s)), all of it implicit, the tissue force taken at the step's end position x_s+ = x_s + dt xdot_s+:
     (M_s + dt (B_s + K_d) + dt^2 K_p) xdot_s+ = M_s xdot_s + dt (K_d xdot_sd + K_p (x_sd+ - x_s) - f_s),
-    f_s = k_i (x_s+ - surface) + w+  (spec §6; unilateral: floored at 0),   x_sd+ = x_sd + dt xdot_sd.
+    f_s = k_i (x_s+ - surface) + w+  (docs/model.md §6; unilateral: floored at 0),   x_sd+ = x_sd + dt xdot_sd.
 With the contact linear, f_s = F + H xdot_sd: F the force the tissue would push with at xdot_sd = 0 and
 H = k_i dt (ideal slave: x_s+ = x_sd+) or k_i dt^2 (K_d + dt K_p)/(M_s + dt (B_s + K_d) + dt^2 (K_p + k_i)) (PD).
 Each slave law solves f_s = max(F + H xdot_sd, floor) with its own xdot_sd(f_s) in closed form. Reading f_s
 at the step's start instead (explicit) makes the sampled tissue a negative resistance -k_i dt/2 at the Nyquist
 rate, reflection |R_s| = (b + k_i dt/2)/(b - k_i dt/2) > 1, and WVT with an ideal slave diverges for small b.
 Tissue internal state, exact zero-order hold over the step from its start: w+ = e^{-dt/g} w + (1 - e^{-dt/g})
-(beta_1 - k_i) delta (spec §6), so a held indentation d0 gives f_s(k) = d0 (beta_1 + (k_i - beta_1) e^{-k dt/g}).
+(beta_1 - k_i) delta (docs/model.md §6), so a held indentation d0 gives
+f_s(k) = d0 (beta_1 + (k_i - beta_1) e^{-k dt/g}).
 """
 
 from __future__ import annotations
@@ -186,7 +187,8 @@ def tick(c, x, rx, t, f_ext):
         fh = fh + hand_k * (xh - xm)
     X = k_p * (M_i * xm_dot + dt_i * fh)
     fmd, xmp, tf1, tf2, h_m, E_m, Ein_m, Eout_m, k_m = master(c, X, rb1, rb2, h_m, E_m, Ein_m, Eout_m)  # noqa: F821
-    # Tissue (spec §6): w over the step by exact ZOH from the start's indentation; f_0 = k_i (x_s - surface) + w+.
+    # Tissue (docs/model.md §6): w over the step by exact ZOH from the start's indentation;
+    # f_0 = k_i (x_s - surface) + w+.
     # Unilateral: indentation floored at 0, w = 0 out of contact, f_s floored at 0 in the law (c.f_floor).
     if unilateral:
         d_raw = xs - surface

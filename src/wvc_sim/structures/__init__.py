@@ -11,7 +11,7 @@ together with the law, X being the scaled velocity the master would reach withou
 tissue's force at the step's end f_s = max(F + H xsd_dot, c.f_floor) solves together with the slave law, F
 being the force at xsd_dot = 0 and H >= 0 the tissue's stiffness through the slave (c.f_floor: 0 for
 unilateral contact, -inf bonded). Each law solves its linear loop in closed form, as WVC's own same-instant
-loops (spec §3.2); the floor is exact for a law whose xsd_dot falls as f_s rises (``docs/passivity.md``).
+loops (docs/model.md §3.2); the floor is exact for a law whose xsd_dot falls as f_s rises (``docs/passivity.md``).
 
 (r1, r2): the packet received this tick (sent one delay ago); (t1, t2): the packet sent; h: a side-local
 history value one round trip old, returned updated; E, E_in, E_out: the side's energy states. FORWARD/BACKWARD

@@ -1,6 +1,6 @@
-"""[36] Bate, Cook, Li (IEEE TIE 2011), "reflection-free" wave teleoperator -- RECONSTRUCTED (spec §5).
+"""[36] Bate, Cook, Li (IEEE TIE 2011), "reflection-free" wave teleoperator -- RECONSTRUCTED (docs/model.md §5).
 
-The primary text was not available. Reconstruction (spec §5, same form as Chen et al. 2018's modified wave
+The primary text was not available. Reconstruction (docs/model.md §5, same form as Chen et al. 2018's modified wave
 channel):  x_sd_dot(t) = x'_m_dot(t-T) + (f_s(t-2T) - f_s(t))/b,   f_md(t) = f_s(t-T) + b x'_m_dot(t).
 Realised with one float each way: the master sends f_md, and since f_md(t-T) = f_s(t-2T) + b x'_m_dot(t-T),
 the slave law is x_sd_dot = (f_md(t-T) - f_s)/b, algebraically the reconstructed law. The paper uses b = 600.

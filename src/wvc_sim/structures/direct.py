@@ -1,4 +1,4 @@
-"""Direct force feedback (paper §5.2.1, spec §4): velocity forward, force back, no passivity protection.
+"""Direct force feedback (paper §5.2.1, docs/model.md §4): velocity forward, force back, no passivity protection.
 
 x_sd_dot(k) = x'_m_dot(k-N),  f_md(k) = f_s(k-N).  Non-passive under delay: E_ch goes negative (Fig. 12).
 """

@@ -1,4 +1,4 @@
-"""Time-domain passivity approach over a delayed channel (spec §7.1; Ryu-Artigas-Preusche two-channel form).
+"""Time-domain passivity approach over a delayed channel (docs/model.md §7.1; Ryu-Artigas-Preusche two-channel form).
 
 Power variables travel (forward x'_m_dot, backward f_s), each side also sends the energy that entered the
 channel at its port, E_in. Port power into the channel: master P_M = f_md x'_m_dot, slave P_S = -f_s x_sd_dot.

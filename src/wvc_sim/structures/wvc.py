@@ -1,11 +1,11 @@
-"""Wave variable compensation with energy-reservoir regulators (paper Eqs. 21-26, spec §3).
+"""Wave variable compensation with energy-reservoir regulators (paper Eqs. 21-26, docs/model.md §3).
 
 Received waves, compensated (Eqs. 21-22, 25-26):
     u_s = u_m(t-T) + k_s (v_m(t-T) - v_s),   v_m = v_s(t-T) + k_m (u_m - u_s(t-T))
-    k = alpha (1 - exp(-beta max(E', 0)))   (spec §3.6: gain 0 when the reservoir is empty; E' is not clamped)
+    k = alpha (1 - exp(-beta max(E', 0)))   (docs/model.md §3.6: gain 0 when the reservoir is empty; E' is not clamped)
 Reservoirs (Eqs. 23-24, the paper's convention: wave power without the 1/2, so "J" is twice physical energy):
     E'_s += dt (u_m(t-T)^2 - v_s^2),   E'_m += dt (v_s(t-T)^2 - u_m^2)
-Each side's same-instant loop (v_s <-> u_s, v_m <-> u_m) is linear and solved in closed form (spec §3.2).
+Each side's same-instant loop (v_s <-> u_s, v_m <-> u_m) is linear and solved in closed form (docs/model.md §3.2).
 Sent per tick: forward {u_m, v_m}, backward {v_s, u_s} (Delta u_1 = v_m, Delta v_1 = u_s).
 
 Over a network channel (jitter, loss; ``wvc_sim.channel``) the wave energy limiter bounds the primary received
@@ -27,10 +27,10 @@ WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter ap
 
 
 def master(c, X, r1, r2, h, E, Ein, Eout):
-    """d = v_s(t-T), e = u_s(t-T):  v_m = (d - k_m e + k_m sqrt(2b) x'_m_dot)/(1 + k_m) (spec §3.2),
+    """d = v_s(t-T), e = u_s(t-T):  v_m = (d - k_m e + k_m sqrt(2b) x'_m_dot)/(1 + k_m) (docs/model.md §3.2),
     so f_md = b rho_m x'_m_dot - sqrt(2b)(d - k_m e)/(1 + k_m), rho_m = (1 - k_m)/(1 + k_m)."""
     b, sq2b, dt, alpha, beta, G = c.b, c.sq2b, c.dt, c.reg_alpha, c.reg_beta, c.G
-    km = alpha * (1.0 - math.exp(-beta * max(E, 0.0)))  # Eq. 26; E' < 0 reads as empty (spec §3.6)
+    km = alpha * (1.0 - math.exp(-beta * max(E, 0.0)))  # Eq. 26; E' < 0 reads as empty (docs/model.md §3.6)
     inv = 1.0 / (1.0 + km)
     q = sq2b * (r1 - km * r2) * inv
     xmp = (X + G * q) / (1.0 + G * b * (1.0 - km) * inv)
@@ -40,7 +40,7 @@ def master(c, X, r1, r2, h, E, Ein, Eout):
 
 
 def slave(c, F, H, r1, r2, h, E, Ein, Eout):
-    """a = u_m(t-T), c = v_m(t-T):  v_s = (a + k_s c - sqrt(2/b) f_s)/(1 + k_s) (spec §3.2), so
+    """a = u_m(t-T), c = v_m(t-T):  v_s = (a + k_s c - sqrt(2/b) f_s)/(1 + k_s) (docs/model.md §3.2), so
     x_sd_dot = sqrt(2b)(a + k_s c)/((1 + k_s) b) - rho_s f_s/b, solved with f_s = F + H x_sd_dot."""
     b, sq2b, sq2ob, inv_b, dt, alpha, beta = c.b, c.sq2b, c.sq2ob, c.inv_b, c.dt, c.reg_alpha, c.reg_beta
     ks = alpha * (1.0 - math.exp(-beta * max(E, 0.0)))  # Eq. 25

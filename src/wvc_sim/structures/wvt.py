@@ -1,4 +1,4 @@
-"""Niemeyer-Slotine wave variable transformation (paper Eqs. 1-13, spec §2.1).
+"""Niemeyer-Slotine wave variable transformation (paper Eqs. 1-13, docs/model.md §2.1).
 
 Master: f_md = b x'_m_dot - sqrt(2b) v_m,  u_m = sqrt(2b) x'_m_dot - v_m   (Eqs. 1, 4, 7, 8)
 Slave:  x_sd_dot = (sqrt(2b) u_s - f_s)/b,  v_s = u_s - sqrt(2/b) f_s       (Eqs. 2, 3, 9, 10)

@@ -1,4 +1,4 @@
-"""[37] Ye & Liu (IEEE TIM 2009), augmented wave for force tracking -- RECONSTRUCTED (spec §5).
+"""[37] Ye & Liu (IEEE TIM 2009), augmented wave for force tracking -- RECONSTRUCTED (docs/model.md §5).
 
 The primary text was not available. Reconstruction: master-only compensation, nothing extra sent:
     v_m = v_s(t-T) + u_m(t) - u_m(t-2T)

@@ -1,4 +1,4 @@
-"""[38] Ye & Liu (IEEE/ASME TMECH 2010), augmented wave for trajectory tracking -- RECONSTRUCTED (spec §5).
+"""[38] Ye & Liu (IEEE/ASME TMECH 2010), augmented wave for trajectory tracking -- RECONSTRUCTED (docs/model.md §5).
 
 The primary text was not available. Reconstruction: slave-only compensation, nothing extra sent:
     u_s = u_m(t-T) + v_s(t-2T) - v_s(t)
