@@ -3,8 +3,8 @@
 The figures are per-step and per-lane costs measured with ``tracemalloc`` on this code (numbers below), so a
 request that cannot fit is refused at once with its estimate instead of failing (or swapping) an hour later:
 
-* one lane keeping every signal (``simulate.run``): ~280 B a step (the 20 doubles of the compiled loop's
-  output, 160 B, and the metrics' column gather and temporaries, ``metrics.trace_sums``); streamed
+* one lane keeping every signal (``simulate.run``): ~210 B a step (the 20 doubles of the compiled loop's
+  output, 160 B, and the metrics' temporaries, ``metrics.trace_sums``); streamed
   (``simulate.run_streaming``): ~1 MB whatever the length (one 4096-step chunk and its metric temporaries);
 * an operator trace (``trace_file``): its per-step samples, 8 B a step, and the time axis they are
   interpolated at while they are built, 16 B a step in all;
@@ -28,7 +28,7 @@ from . import channel
 from .params import ParamError, Params
 from .signals import NAMES
 
-RUN_KEPT_BYTES_PER_STEP = 280
+RUN_KEPT_BYTES_PER_STEP = 210
 STREAM_BYTES = 1_000_000
 F_EXT_BYTES_PER_STEP = 16
 LANE_BYTES = 2_000
