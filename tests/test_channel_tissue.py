@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 import pytest
 
-from wvc_sim import Params, ops, pipeline, run
-from wvc_sim.structures import direct
+from wvc_sim import Params, pipeline, run
 
 from .conftest import shifted
 
@@ -37,33 +37,31 @@ def test_wvt_waves_arrive_one_delay_later():
 def _tissue_lane(**kw):
     """Ideal slave behind a direct channel, driven tick by tick with a chosen received velocity."""
     p = Params(structure="direct", ideal_slave=True, **kw)
-    c = pipeline.coefficients(p)
-    tick = pipeline.make_tick(c, ops.SCALAR, *direct.laws(c, ops.SCALAR))
-    return p, tick
+    return p, functools.partial(pipeline.bound_tick("direct"), pipeline.coefficients(p))
 
 
 def test_tissue_step_response_matches_closed_form():
-    """f + g1 f' = b1 d + a1 d': a step d0 gives f(t) = d0 (b1 + (a1/g1 - b1) e^{-t/g1}) (docs/model.md §6),
-    exact ZOH."""
+    """f + g1 f' = b1 d + a1 d': a step d0 gives f(t) = d0 (b1 + (a1/g1 - b1) e^{-t/g1}) (docs/model.md §6), exact ZOH.
+
+    The slave port is implicit: the step taken in tick 0 is felt in tick 0 (the force at the step's end)."""
     p, tick = _tissue_lane()
     d0 = 0.01
-    x = pipeline.initial_state(p)
+    x = pipeline.initial_state(pipeline.coefficients(p))
     fs = []
     for k in range(400):
         v = d0 / p.dt if k == 0 else 0.0
         x, _, row = tick(x, (v, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
         fs.append(row[10])
-    t = (np.arange(1, 400) - 1) * p.dt
+    t = np.arange(400) * p.dt
     k_i = p.kb_alpha1 / p.kb_gamma1
     expected = d0 * (p.kb_beta1 + (k_i - p.kb_beta1) * np.exp(-t / p.kb_gamma1))
-    assert fs[0] == 0.0
-    np.testing.assert_allclose(fs[1:], expected, rtol=1e-12)
-    assert math.isclose(fs[1], d0 * 512.6666666666667, rel_tol=1e-12)  # instantaneous stiffness a1/g1
+    np.testing.assert_allclose(fs, expected, rtol=1e-12)
+    assert math.isclose(fs[0], d0 * 512.6666666666667, rel_tol=1e-12)  # instantaneous stiffness a1/g1
 
 
 def test_unilateral_contact_pushes_never_pulls_and_relaxes():
     p, tick = _tissue_lane(contact="unilateral", surface=0.005)
-    x = pipeline.initial_state(p)
+    x = pipeline.initial_state(pipeline.coefficients(p))
     fs, xs = [], []
     v = 0.05  # in at 5 cm/s for 0.2 s, then out again
     for k in range(800):

@@ -17,8 +17,9 @@ Where measurement and theory part, and why:
   e.g. reg_beta = 1, E_m0 = E_s0 = 1e9) with ``ideal_slave=True``: then f_md(t) = f_s(t - T), xdot_s(t) =
   k_p xdot_m(t - T) and f_s = Z_e xdot_s are algebraic identities (docs/model.md §3.3), so the master's own dynamics
   (M_m, B_m, in the loop) do not enter a ratio measured at its port. What is left is discretisation: the
-  slave position is integrated by forward Euler and the tissue by a zero-order hold, a lag of about half a
-  step (phase about -w dt/2, -1.7 deg at 60 rad/s) and a magnitude error below 1 % up to 60 rad/s.
+  slave port is implicit (the tissue force at the step's end, ``pipeline``) and the tissue a zero-order hold,
+  a lead of about half a step (phase about +w dt/2, +1.7 deg at 60 rad/s; at most ~0.3 deg below 10 rad/s)
+  and a magnitude error below 1 % up to 60 rad/s, both first order in dt.
   Measurement requires the closed loop to be stable: ``ideal_delay_margin`` gives the delay past which the
   ideal loop M_m s + B_m + k_p k_f e^{-2sT} Z_e(s) = 0 has a root in the right half-plane (0.132 s for the
   paper's plant and tissue at k_p k_f = 1, crossover 8.0 rad/s), so the paper's T = 200 ms cannot be measured
@@ -95,6 +96,34 @@ def slave_port_impedance(p: Params, omega) -> np.ndarray:
     s = 1j * w
     c = p.slave_kd + p.slave_kp / s
     return ze * c / (p.Ms * s + p.Bs + c + ze)
+
+
+def slave_port_resistance(p: Params, f_lo: float = 0.01, f_hi: float = 1e3) -> tuple[float, float]:
+    """(min Re Z, its frequency in Hz) of the continuous slave port ``slave_port_impedance`` over [f_lo, f_hi] Hz.
+
+    Negative: the port is not passive in continuous time (the default PD slave on the tissue: about
+    -0.9 N s/m at 30 Hz), so a wave channel with b small against it can diverge at any dt (docs/passivity.md)."""
+    f = np.geomspace(f_lo, f_hi, 4000)
+    re = slave_port_impedance(p, 2 * np.pi * f).real
+    i = int(np.argmin(re))
+    return float(re[i]), float(f[i])
+
+
+_WAVE = ("wvt", "wvc", "ye2009_force", "ye2010_trajectory")
+
+
+def divergence_hint(p: Params) -> str | None:
+    """Why a wave structure with the PD slave may diverge at any dt: its slave port is not passive (or None)."""
+    if p.ideal_slave or p.structure not in _WAVE:
+        return None
+    r, f = slave_port_resistance(p)
+    if r >= 0.0:
+        return None
+    return (
+        f"the PD slave's port is not passive in continuous time (Re Z = {r:.2g} N s/m near {f:.0f} Hz, set by the "
+        "slave mass and its PD gains on this tissue): physics, not the time step; the wave channel reflects it with "
+        "gain > 1 there (an ideal slave's port is passive)"
+    )
 
 
 def theory_linear(p: Params, omega) -> np.ndarray:

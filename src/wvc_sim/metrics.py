@@ -8,14 +8,19 @@ weights den^2 so that zero crossings of the denominator do not dominate (the pap
 treats them): mean = sum(num den)/sum(den^2), std^2 = sum((num - mean den)^2)/sum(den^2), computed about the
 nominal scale k as sum((num - k den)^2)/sum(den^2) - (mean - k)^2 (the first sum is the RMSE's, no cancellation).
 
-Both the trace path (arrays over time) and the batch path (running sums over lanes) produce the same SUMS,
-and ``finish`` turns sums into figures once.
+Scaling block energy (paper Eq. 30): E_sc = int (xdot_m f'_md - x'_m_dot f_md) dt = (1 - k_p/k_f) int xdot_m f'_md
+dt, the energy the scaling block absorbed; Eq. 33 (k_f >= k_p) makes it >= 0 only under Eq. 31 (int xdot_m f'_md
+>= 0), which an operator driving the master need not satisfy (docs/passivity.md). Reported final and minimum.
+
+The trace path (arrays over time, ``trace_sums``), the streaming path (``Stream``: chunks of one lane's rows,
+constant memory) and the compiled batch (running sums per lane, ``kernel``) produce the same SUMS, and ``finish``
+turns sums into figures once.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -38,10 +43,20 @@ SUMS = (
     "E_m",
     "E_s",
     "E_ch",
+    "E_sc",
+    "min_esc",
     "steps",
 )
 
+Sums = NamedTuple("Sums", [(k, float) for k in SUMS])
+Sums.__doc__ = "One lane's running SUMS (what ``finish`` turns into figures)."
+
 _V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD = (INDEX[k] for k in ("xm_dot", "x_m", "xsd_dot", "x_sd", "f_s", "f_md", "fp_md"))
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """sum(a b) by numpy's pairwise summation (BLAS's dot spins up its threads: ~10x the CPU for these sizes)."""
+    return float(np.multiply(a, b).sum())
 
 
 def _sqrt_ratio(a, n):
@@ -66,7 +81,9 @@ def finish(s: dict, k_p, k_f, diverged, scalar: bool) -> dict:
             "E_s_final": s["E_s"],
             "channel_energy_final": s["E_ch"],
             "channel_energy_min": s["min_ech"],
-            "energy_generated": np.maximum(0.0, -np.asarray(s["min_ech"])),
+            "energy_generated": np.maximum(0.0, -np.asarray(s["min_ech"])) + 0.0,  # + 0.0: never -0.0
+            "scaling_energy_final": s["E_sc"],
+            "scaling_energy_min": s["min_esc"],
             "achieved_k_p_mean": mv,
             "achieved_k_p_std": np.sqrt(np.maximum(var_v, 0.0)),
             "achieved_k_f_mean": mf,
@@ -93,104 +110,104 @@ def shift_steps(p: Params) -> tuple[int, int]:
 
 def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
     """Figures of one lane from its full trace (rows up to and including a divergence)."""
+    return finish(trace_sums(p, data), p.k_p, p.k_f, diverged, scalar=True)
+
+
+def trace_sums(p: Params, data: np.ndarray) -> dict:
+    """The SUMS of one lane's full trace."""
     (nf, nb), n = shift_steps(p), data.shape[0]
-    v, x, xsdd, xsd, fs, fmd, fpmd = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD))
-    dv = v[: max(n - nf, 0)]
-    df = fs[: max(n - nb, 0)]
-    nv_, nf_ = xsdd[nf:], fpmd[nb:]
-    ev = nv_ - p.k_p * dv
-    ex = xsd[nf:] - p.k_p * x[: max(n - nf, 0)]
-    ef = fmd[nb:] - df
-    s = {
-        "n_v": ev.size,
-        "n_f": ef.size,
-        "s_ev": np.dot(ev, ev),
-        "s_ex": np.dot(ex, ex),
-        "s_ef": np.dot(ef, ef),
-        "s_vnd": np.dot(nv_, dv),
-        "s_vdd": np.dot(dv, dv),
-        "s_fnd": np.dot(nf_, df),
-        "s_fdd": np.dot(df, df),
-        "peak_fs": float(np.max(np.abs(fs))) if n else 0.0,
-        "min_ech": float(np.min(data[:, INDEX["E_ch"]])) if n else 0.0,
-        "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,
-        "E_s": data[-1, INDEX["E_s"]] if n else p.E_s0,
-        "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
-        "steps": n,
-    }
-    return finish(s, p.k_p, p.k_f, diverged, scalar=True)
+    v, x, xsdd, xsd, fs, fmd, fpmd, ech = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD, INDEX["E_ch"]))
+    with np.errstate(all="ignore"):  # a diverged run's last rows may overflow the sums: the figures say so
+        dv = v[: max(n - nf, 0)]
+        df = fs[: max(n - nb, 0)]
+        nv_, nf_ = xsdd[nf:], fpmd[nb:]
+        ev = nv_ - p.k_p * dv
+        ex = xsd[nf:] - p.k_p * x[: max(n - nf, 0)]
+        ef = fmd[nb:] - df
+        esc = np.cumsum(scaling_power(p.dt, p.k_p, v, fmd, fpmd))
+        s = {
+            "n_v": ev.size,
+            "n_f": ef.size,
+            "s_ev": _dot(ev, ev),
+            "s_ex": _dot(ex, ex),
+            "s_ef": _dot(ef, ef),
+            "s_vnd": _dot(nv_, dv),
+            "s_vdd": _dot(dv, dv),
+            "s_fnd": _dot(nf_, df),
+            "s_fdd": _dot(df, df),
+            "peak_fs": float(np.max(np.abs(fs))) if n else 0.0,
+            "min_ech": float(np.min(ech)) if n else 0.0,
+            "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,
+            "E_s": data[-1, INDEX["E_s"]] if n else p.E_s0,
+            "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
+            "E_sc": float(esc[-1]) if n else 0.0,
+            "min_esc": float(esc.min()) if n else 0.0,
+            "steps": n,
+        }
+    return s
 
 
-class Accumulator:
-    """The same sums as ``from_trace``, kept running over lanes; a lane's sums freeze when it diverges.
+def scaling_power(p_dt: float, k_p, v, fmd, fpmd):
+    """dt (xdot_m f'_md - x'_m_dot f_md): one step of the scaling block's absorbed energy (Eq. 30)."""
+    return p_dt * v * (fpmd - k_p * fmd)
 
-    Lanes may have different shifts (a delay trace in some lanes only): then each reads its own history slot."""
 
-    def __init__(self, ps: Sequence[Params], lanes: int):
-        nfs, nbs = np.array([shift_steps(p) for p in ps]).T
-        self.uniform = bool((nfs == nfs[0]).all() and (nbs == nbs[0]).all())
-        self.nf, self.nb = (int(nfs[0]), int(nbs[0])) if self.uniform else (nfs, nbs)
-        self.hn_v, self.hn_f = int(nfs.max()), int(nbs.max())  # history lengths
-        self.first_v, self.first_f = int(nfs.min()), int(nbs.min())  # the first step any lane has a sample
-        self.lanes = np.arange(lanes)
-        self.k_p = np.array([p.k_p for p in ps])
-        self.k_f = np.array([p.k_f for p in ps])
-        self.hv = np.zeros((self.hn_v, lanes))
-        self.hx = np.zeros((self.hn_v, lanes))
-        self.hf = np.zeros((self.hn_f, lanes))
-        self.s = {k: np.zeros(lanes) for k in SUMS}
-        self.s["min_ech"][:] = np.inf
-        self.frozen: dict[str, np.ndarray] = {k: np.zeros(lanes) for k in SUMS}
-        self.dead = np.zeros(lanes, dtype=bool)
+class Stream:
+    """``from_trace``'s sums over one lane's rows fed in chunks (constant memory: the last max(N_f, N_b) rows of
+    the shifted signals are kept, nothing else); ``finish`` gives the same figures."""
 
-    def _back(self, h: np.ndarray, k: int, n):
-        """h at step k - n of each lane (its history ring holds the last len(h) steps); mixed shifts gather
-        from the flat ring at (k - n_l mod len) L + l."""
-        H = h.shape[0]
-        if self.uniform:
-            return h[(k - n) % H]
-        return h.reshape(-1).take(((k - n) % H) * h.shape[1] + self.lanes)
+    def __init__(self, p: Params):
+        self.p = p
+        self.nf, self.nb = shift_steps(p)
+        self.h = max(self.nf, self.nb)
+        self.tail = np.zeros((0, 3))  # (xm_dot, x_m, f_s) of the last rows
+        self.k = 0
+        self.s = dict.fromkeys(SUMS, 0.0)
+        self.s.update(peak_fs=0.0, min_ech=math.inf, min_esc=math.inf, E_m=p.E_m0, E_s=p.E_s0)
 
-    def _ready(self, k: int, n, last: int):
-        """Weight of step k's shifted sample: 1 once every lane has one (k >= last), else 1.0/0.0 per lane."""
-        return 1.0 if self.uniform or k >= last else (k >= n).astype(float)
+    def update(self, rows: np.ndarray) -> None:
+        """Add the next rows (m, len(SIGNALS))."""
+        m = rows.shape[0]
+        if m == 0:
+            return
+        p, s, nf, nb = self.p, self.s, self.nf, self.nb
+        back = np.concatenate([self.tail, rows[:, [_V, _X, _FS]]])
+        h = self.tail.shape[0]
+        off = self.k - h  # step of back[0]
+        with np.errstate(all="ignore"):
+            j = max(h, nf - off)  # first row (in back) with a shifted partner
+            if j < h + m:
+                cur = rows[j - h :]
+                dv, dx = back[j - nf : h + m - nf, 0], back[j - nf : h + m - nf, 1]
+                ev = cur[:, _XSDD] - p.k_p * dv
+                ex = cur[:, _XSD] - p.k_p * dx
+                s["n_v"] += ev.size
+                s["s_ev"] += _dot(ev, ev)
+                s["s_ex"] += _dot(ex, ex)
+                s["s_vnd"] += _dot(cur[:, _XSDD], dv)
+                s["s_vdd"] += _dot(dv, dv)
+            j = max(h, nb - off)
+            if j < h + m:
+                cur = rows[j - h :]
+                df = back[j - nb : h + m - nb, 2]
+                ef = cur[:, _FMD] - df
+                s["n_f"] += ef.size
+                s["s_ef"] += _dot(ef, ef)
+                s["s_fnd"] += _dot(cur[:, _FPMD], df)
+                s["s_fdd"] += _dot(df, df)
+            esc = s["E_sc"] + np.cumsum(scaling_power(p.dt, p.k_p, rows[:, _V], rows[:, _FMD], rows[:, _FPMD]))
+            s["peak_fs"] = float(np.maximum(s["peak_fs"], np.max(np.abs(rows[:, _FS]))))  # NaN stays, as from_trace
+            s["min_ech"] = float(np.minimum(s["min_ech"], np.min(rows[:, INDEX["E_ch"]])))
+            s["min_esc"] = float(np.minimum(s["min_esc"], esc.min()))
+        s["E_sc"] = float(esc[-1])
+        s["E_m"], s["E_s"], s["E_ch"] = (float(rows[-1, INDEX[k]]) for k in ("E_m", "E_s", "E_ch"))
+        self.k += m
+        s["steps"] = self.k
+        self.tail = back[-self.h :] if self.h else back[:0]
 
-    def update(self, k: int, row) -> None:
-        s, kp = self.s, self.k_p
-        v, x, xsdd, fs, fpmd = row[_V], row[_X], row[_XSDD], row[_FS], row[_FPMD]
-        if k >= self.first_v:
-            dv, dx = self._back(self.hv, k, self.nf), self._back(self.hx, k, self.nf)
-            w = self._ready(k, self.nf, self.hn_v)
-            ev = (xsdd - kp * dv) * w
-            ex = (row[_XSD] - kp * dx) * w
-            s["s_ev"] += ev * ev
-            s["s_ex"] += ex * ex
-            s["s_vnd"] += xsdd * dv * w
-            s["s_vdd"] += dv * dv * w
-            s["n_v"] += w
-        if k >= self.first_f:
-            df = self._back(self.hf, k, self.nb)
-            w = self._ready(k, self.nb, self.hn_f)
-            ef = (row[_FMD] - df) * w
-            s["s_ef"] += ef * ef
-            s["s_fnd"] += fpmd * df * w
-            s["s_fdd"] += df * df * w
-            s["n_f"] += w
-        self.hv[k % self.hn_v] = v
-        self.hx[k % self.hn_v] = x
-        self.hf[k % self.hn_f] = fs
-        np.maximum(s["peak_fs"], np.abs(fs), out=s["peak_fs"])
-        np.minimum(s["min_ech"], row[INDEX["E_ch"]], out=s["min_ech"])
-        s["steps"] += 1.0
-        s["E_m"], s["E_s"], s["E_ch"] = row[INDEX["E_m"]], row[INDEX["E_s"]], row[INDEX["E_ch"]]
-
-    def freeze(self, lanes: np.ndarray) -> None:
-        """Keep the sums of lanes that just diverged (after their last counted step)."""
-        for key, arr in self.s.items():
-            self.frozen[key][lanes] = arr[lanes]
-        self.dead |= lanes
-
-    def finish(self, diverged_step: np.ndarray) -> dict:
-        s = {key: np.where(self.dead, self.frozen[key], self.s[key]) for key in SUMS}
-        s["steps"] = s["steps"].astype(int)
-        return finish(s, self.k_p, self.k_f, diverged_step >= 0, scalar=False)
+    def finish(self, diverged: str | None) -> dict:
+        s = dict(self.s)
+        if not self.k:
+            s.update(min_ech=0.0, min_esc=0.0)
+        with np.errstate(all="ignore"):
+            return finish(s, self.p.k_p, self.p.k_f, diverged, scalar=True)
