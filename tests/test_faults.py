@@ -70,6 +70,11 @@ FULL_DISK = textwrap.dedent(
     from wvc_sim.recording import Recorder
     r = Runner(Params(structure="wvc", k_p=0.5, k_f=2.0), rate=4.0)
     r.start()
+    # every path runs once before the limit, so nothing (a compiled kernel's disk cache) is written under it
+    warm = Recorder(r, sys.argv[1] + ".warm.rrd", min_free_bytes=0, period_s=0.05).start()
+    while r.steps < 1000:
+        time.sleep(0.05)
+    warm.stop()
     resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[2]), resource.RLIM_INFINITY))
     rec = Recorder(r, sys.argv[1], min_free_bytes=0, period_s=0.05).start()
     end = time.monotonic() + 120
