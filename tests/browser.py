@@ -83,11 +83,11 @@ def require_browser() -> None:
 
 
 @contextmanager
-def running_demo(recordings_dir: str):
-    """A Demo on a free port with its publisher thread, stopped on exit."""
+def running_demo(recordings_dir: str = "recordings", **kw):
+    """A Demo on a free port with its publisher thread, stopped on exit (``kw``: more ``Demo`` arguments)."""
     from wvc_demo.main import Demo
 
-    d = Demo(port=0, recordings_dir=recordings_dir)
+    d = Demo(port=0, recordings_dir=recordings_dir, **kw)
     d.start()
     stop = threading.Event()
     th = threading.Thread(target=d.publish, args=(stop.is_set,), daemon=True)

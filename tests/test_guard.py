@@ -7,7 +7,6 @@ from __future__ import annotations
 import logging
 import os
 import socket
-import threading
 import time
 import urllib.error
 import urllib.request
@@ -19,7 +18,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from wvc_demo.guard import MAX_FRAME_BYTES, MAX_TEXT, Guard
 
-from .browser import wait_for
+from .browser import running_demo, wait_for
 from .wsclient import Client
 
 pytestmark = pytest.mark.slow
@@ -40,24 +39,15 @@ class Records(logging.Handler):
 @contextmanager
 def live(guard: Guard | None = None, **kw):
     """A Demo with its publisher thread; the guard's log collected in ``demo.records``."""
-    from wvc_demo.main import Demo
-
     records = Records()
     logger = logging.getLogger("wvc_demo")
     logger.addHandler(records)
     logger.setLevel(logging.INFO)
-    d = Demo(port=0, guard=guard or Guard("127.0.0.1"), **kw)
-    d.records = records
-    d.start()
-    stop = threading.Event()
-    th = threading.Thread(target=d.publish, args=(stop.is_set,), daemon=True)
-    th.start()
     try:
-        yield d
+        with running_demo(guard=guard or Guard("127.0.0.1"), **kw) as d:
+            d.records = records
+            yield d
     finally:
-        stop.set()
-        th.join(5)
-        d.close()
         logger.removeHandler(records)
 
 
