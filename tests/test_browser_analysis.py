@@ -5,6 +5,7 @@ under CI."""
 from __future__ import annotations
 
 import os
+import re
 import time
 
 import pytest
@@ -107,7 +108,9 @@ def test_analysis_tab_computes_a_map_and_a_felt_impedance_sweep(page, demo, caps
     assert w.size == 12 and an.mag_plot.visible and an.phase_plot.visible
     assert (mag_m > 0).all() and (mag_t > 0).all()
     page.get_by_text("Swept 12 frequencies").first.wait_for(timeout=GUARD_MS)
-    page.get_by_text("part from").first.wait_for(timeout=GUARD_MS)  # where measurement and Eq. 41 part
+    # the line saying where measurement and Eq. 41 part (or that they agree: it depends on the set-up the earlier
+    # tests of this module left behind)
+    page.get_by_text(re.compile("part from|agree within")).first.wait_for(timeout=GUARD_MS)
     if SHOTS:
         page.screenshot(path=os.path.join(SHOTS, "analysis_tab.png"))
         page.locator(".uplot").last.screenshot(path=os.path.join(SHOTS, "analysis_phase.png"))
