@@ -97,11 +97,13 @@ def test_analysis_tab_computes_a_map_and_a_felt_impedance_sweep(page, demo, caps
     page.wait_for_function("(el) => el.complete && el.naturalWidth > 0", arg=img.element_handle(), timeout=GUARD_MS)
     assert img.evaluate("el => el.naturalWidth") == an.map_image.image.shape[1]
 
-    t0 = time.perf_counter()
     sweep = page.get_by_role("button", name="Sweep felt impedance")
+    with an._busy:  # a computation in progress (held here: the compiled sweep is too quick to click into)
+        sweep.click()  # refused while it runs
+        page.get_by_text("Busy").first.wait_for(timeout=GUARD_MS)
+    assert an.last_sweep is None
+    t0 = time.perf_counter()
     sweep.click()
-    sweep.click()  # a second click while it runs is refused
-    page.get_by_text("Busy").first.wait_for(timeout=GUARD_MS)
     assert wait_for(lambda: an.last_sweep is not None and not an.busy)
     t_sweep = time.perf_counter() - t0
     w, mag_m, mag_t, _mag_l = an.mag_plot.data
