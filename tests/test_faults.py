@@ -63,7 +63,8 @@ def test_the_demo_gives_up_with_the_reason_after_repeated_deaths(tmp_path):
 
 FULL_DISK = textwrap.dedent(
     """
-    import resource, signal, sys, time
+    import faulthandler, resource, signal, sys, time
+    faulthandler.dump_traceback_later(200)  # a hang is reported with every thread's stack
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # past the limit a write fails (EFBIG), as on a full disk
     from wvc_sim.params import Params
     from wvc_sim.realtime import Runner
@@ -88,6 +89,9 @@ FULL_DISK = textwrap.dedent(
 
 
 def test_a_recording_cut_by_a_full_disk_is_readable_and_says_what_it_keeps(tmp_path):
+    from wvc_sim import kernel
+
+    kernel.warm()  # every compiled loop on disk first: the child must write nothing but the recording under its limit
     f = tmp_path / "full.rrd"
     proc = subprocess.run(
         [sys.executable, "-c", FULL_DISK, str(f), str(2 << 20)],
