@@ -108,7 +108,7 @@ def test_values_of_the_wrong_type_or_range_are_refused(demo, client):
     client.value(demo.ui.delay, -5.0)  # right type: refused by the demo's own validation (delay_s range)
     client.send({"type": "GuiUpdateMessage", "uuid": "not-an-element", "updates": {"value": 1.0}})
     assert wait_for(lambda: client.wait_note("delay_s", 10) is not None)
-    assert demo.records.has("outside [0.0, 2.0]") and demo.records.has("no such input")
+    assert wait_for(lambda: demo.records.has("outside [0.0, 2.0]") and demo.records.has("no such input"))
     time.sleep(0.3)
     p = demo.runner.snapshot.params
     assert (p.k_p, p.delay_s, p.ideal_slave, p.structure) == (before.k_p, before.delay_s, False, before.structure)
@@ -184,8 +184,9 @@ def test_gizmo_drag_is_checked(demo, client):
     msg = {"type": "TransformControlsUpdateMessage", "name": name, "wxyz": [1.0, 0, 0, 0], "owner": ""}
     client.send({**msg, "position": [0.0, 0.0, float("inf")]})
     client.send({**msg, "name": "/nowhere", "position": [0.0, 0.0, 0.0]})
-    assert wait_for(lambda: demo.records.has("position must be 3 finite numbers"))
-    assert demo.records.has("no such gizmo")
+    assert wait_for(
+        lambda: demo.records.has("position must be 3 finite numbers") and demo.records.has("no such gizmo")
+    )
 
 
 def test_a_foreign_origin_is_refused(demo):
@@ -196,7 +197,7 @@ def test_a_foreign_origin_is_refused(demo):
         Client(demo.port, origin=f"http://attacker.test:{demo.port}")  # DNS rebinding: Host is the page's, too
     own = Client(demo.port, origin=f"http://127.0.0.1:{demo.port}")
     own.close()
-    assert demo.records.has("is not this demo's page")
+    assert wait_for(lambda: demo.records.has("is not this demo's page"))
 
 
 def test_ui_traces_are_names_in_their_folders(demo, client, tmp_path):
