@@ -57,6 +57,16 @@ def _column_store(name: str, n: int):
     return njit(**_OPTS)(ns[name])
 
 
+def _record_reader(name: str):
+    """``name(r)``: the coefficients record r (a row of ``pipeline.COEFF_DTYPE``) as a ``pipeline.Coefficients``
+    tuple, so that a loop holds them as values (loaded once, not re-read from memory at every step)."""
+    fields = ", ".join(f"r.{f}" for f in pipeline.Coefficients._fields)
+    ns: dict = {"Coefficients": pipeline.Coefficients}
+    exec(compile(f"def {name}(r):\n    return Coefficients({fields})\n", f"<{__name__}.{name}>", "exec"), ns)
+    return njit(**_OPTS)(ns[name])
+
+
+_as_values = _record_reader("_as_values")
 _store = _column_store("_store", N_SIG)
 """Rows are stored signal-major, (signals, steps): each signal's trace is contiguous for the metrics and plots."""
 _store_sums = _column_store("_store_sums", len(SUMS))
@@ -219,6 +229,7 @@ def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums
     """One batch lane from rest for ``steps`` steps: metric sums (shifts sf, sb) into column ``lane`` of sums
     (SUMS x lanes), kept signals (every ``decimate``-th step; NaN after a divergence) into kept (signals x
     samples). Returns the diverging step, or -1. The sums stay in registers (a Sums tuple) while it runs."""
+    c = _as_values(c)
     rings = np.zeros((6, nf + nb))
     hv, hx, hf = np.zeros(sf), np.zeros(sf), np.zeros(sb)
     x = _initial_state(c)

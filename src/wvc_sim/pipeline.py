@@ -80,6 +80,7 @@ def _coeff_values(p: Params) -> dict[str, float]:
         "inv_b": 1.0 / p.b,
         "sq2b": math.sqrt(2.0 * p.b),
         "sq2ob": math.sqrt(2.0 / p.b),
+        "inv_sq2b": 1.0 / math.sqrt(2.0 * p.b),
         "reg_alpha": p.reg_alpha,
         "reg_beta": p.reg_beta,
         "k_p": p.k_p,
@@ -219,7 +220,8 @@ def tick(c, x, rx, t, f_ext):
     # Port waves (Eqs. 1-4) for display; for the wave structures these are the transmitted ones.
     bx = b * xmp
     bs = b * xsd_dot
-    um, vm, us, vs = (fmd + bx) / sq2b, (bx - fmd) / sq2b, (fs + bs) / sq2b, (bs - fs) / sq2b
+    isq = c.inv_sq2b
+    um, vm, us, vs = (fmd + bx) * isq, (bx - fmd) * isq, (fs + bs) * isq, (bs - fs) * isq
     row = Row(t, fh, xm, xm_dot, fmd, fmd_p, xsd_dot, xsd, xs, xs_dot, fs, um, vm, us, vs, E_m, E_s, k_m, k_s, E_ch)
     return (
         State(xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch),

@@ -8,7 +8,8 @@
         CPU of the live demo: one lane against all seven ghosts on
     python -m tests.benchmarks.measure page [--phase S] [--pairs N] [--presses N]
         the page while the sim runs and paused (fps, long tasks, websocket kB/s), and k_p key press -> indicator
-        latency against a bare viser page (one slider, one markdown) in the same run
+        latency against a bare viser page (one slider, one markdown) in the same run, and the machine's
+        ceiling for a moving scene: a bare viser page whose one box moves at the demo's frame rate
     python -m tests.benchmarks.measure classroom [--viewers 1,10,30] [--phase S] [--soak-min M] [--slow-kbps K]
         ``wvc-demo`` in a subprocess with N raw websocket viewers (read and discard, in another process) and one
         real tab: sim pacing against no viewer at all, server CPU and RSS, kB/s per viewer, the tab's fps
@@ -21,13 +22,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import threading
 import time
 
 from tests.browser import CHROMIUM, browser_page, by_id
-from wvc_demo.main import DEFAULT, Demo
+from wvc_demo.main import DEFAULT, FRAME_HZ, Demo
 from wvc_sim.params import STRUCTURES
 
 
@@ -216,6 +218,47 @@ def _bare_server():
     return server, slider
 
 
+def _bare_box_fps(browser, phase_s: float, pairs: int) -> dict:
+    """The machine's ceiling for a moving 3-D scene: a bare viser page whose one box moves at the demo's
+    frame rate (``FRAME_HZ``), fps running (box moving) and paused (box still), phases alternated as for the
+    demo's page."""
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    box = server.scene.add_box("/box", dimensions=(0.1, 0.1, 0.1), color=(200, 60, 60))
+    moving, stop = threading.Event(), threading.Event()
+
+    def move() -> None:
+        k = 0
+        while not stop.wait(1.0 / FRAME_HZ):
+            if moving.is_set():
+                box.position = (0.1 * math.sin(k / FRAME_HZ), 0.0, 0.0)
+                k += 1
+
+    th = threading.Thread(target=move, daemon=True)
+    th.start()
+    page = browser.new_page(viewport={"width": 1400, "height": 850})
+    try:
+        meter = PageMeter(page)
+        page.goto(f"http://127.0.0.1:{server.get_port()}/")
+        page.wait_for_function("() => document.querySelector('canvas') !== null", timeout=60000)
+        meter.start()
+        page.wait_for_timeout(3000)
+        phases: dict[str, list[dict]] = {"running": [], "paused": []}
+        for _ in range(pairs):
+            for label in phases:
+                (moving.set if label == "running" else moving.clear)()
+                page.wait_for_timeout(1000)
+                phases[label].append(meter.phase(phase_s))
+    finally:
+        stop.set()
+        th.join(5)
+        page.close()
+        server.stop()
+    fps = {label: round(statistics.mean(x["fps"] for x in phases[label]), 1) for label in phases}
+    return fps | {"running_over_paused": round(fps["running"] / max(fps["paused"], 1e-9), 3)}
+
+
 def _bare_latency(browser, server, slider, presses: int) -> list[float]:
     page = browser.new_page(viewport={"width": 1400, "height": 850})
     page.goto(f"http://127.0.0.1:{server.get_port()}/")
@@ -247,6 +290,7 @@ def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             bare_ms = _bare_latency(browser, bare, bare_slider, presses)
+            out["bare_box_page"] = _bare_box_fps(browser, phase_s, pairs)
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
             _open(page, demo.port)
@@ -278,6 +322,9 @@ def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
     for label in phases:
         out[label] = {k: mean(label, k) for k in phases[label][0]} | {"phases": phases[label]}
     out["fps_running_over_paused"] = round(out["running"]["fps"] / max(out["paused"]["fps"], 1e-9), 3)
+    out["fps_ratio_over_bare_box_ratio"] = round(
+        out["fps_running_over_paused"] / max(out["bare_box_page"]["running_over_paused"], 1e-9), 3
+    )
     out["latency_ms"] = {"demo": _summary(demo_ms), "bare_viser_page": _summary(bare_ms)}
     out["latency_over_bare_ms"] = round(statistics.median(demo_ms) - statistics.median(bare_ms), 1)
     out["stream_per_client"] = stream
