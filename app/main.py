@@ -29,6 +29,7 @@ from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
 from wvc_sim.process_runner import ProcessRunner
 from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, Runner, read_with_ghosts, set_ghosts_command
 from wvc_sim.recording import RecordingError
+from wvc_sim.signals import INDEX
 from wvc_sim.structures import LABELS
 
 from .compare import COLORS, SHORT, Scores
@@ -75,7 +76,7 @@ def finite_rows(rows: np.ndarray) -> np.ndarray:
 
 def divergence_message(snap, row) -> str:
     p = snap.params
-    e_ch = row[19] if row is not None else 0.0
+    e_ch = row[INDEX["E_ch"]] if row is not None else 0.0
     made = f"the channel generated {-e_ch:.3g} J of energy (E_ch < 0)" if e_ch < 0 else f"E_ch = {e_ch:.3g} J"
     why = (
         f"Direct force feedback with a {p.n_fwd * p.dt * 1e3:.0f} ms delay is not passive: {made}, "

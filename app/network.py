@@ -18,6 +18,7 @@ import viser
 
 from wvc_sim.channel import load_delay_trace
 from wvc_sim.params import FIELDS, JITTER_MODELS, ParamError, Params
+from wvc_sim.signals import INDEX
 from wvc_sim.structures import LABELS, REGISTRY
 
 TRACE = "zigbee_rtt135.csv"
@@ -92,7 +93,7 @@ def network_status(p: Params, row) -> str:
     else:
         lines.append(f"wave energy limit **on**: {name}'s channel generates no energy")
     if row is not None:
-        e_ch = row[19]
+        e_ch = row[INDEX["E_ch"]]
         lines.append(
             f"E_ch since the last Reset = {e_ch:.3g} J"
             + (" ≥ 0" if e_ch >= 0 else f" **< 0: {-e_ch:.3g} J generated**")

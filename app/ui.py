@@ -23,6 +23,7 @@ from wvc_sim.params import (
 )
 from wvc_sim.presets import make_params, preset_names
 from wvc_sim.realtime import Pause, Reset, Resume, Runner
+from wvc_sim.signals import INDEX
 from wvc_sim.structures import LABELS
 
 from .analysis import AnalysisPanel
@@ -245,7 +246,7 @@ class Ui:
             return
         if self.mode.value == MODES[1]:
             row = self.runner.snapshot.row
-            x_m = row[2] if row is not None and abs(row[2]) < 0.05 else 0.0
+            x_m = row[INDEX["x_m"]] if row is not None and abs(row[INDEX["x_m"]]) < 0.05 else 0.0
             self._submit(event.client, None, {**SLIDER_MODE, "hand_x": round(x_m, 4)})
         else:
             self._submit(event.client, None, {"amplitude": self._sine_amp, "hand_k": 0.0, "hand_b": 0.0})
@@ -322,7 +323,7 @@ def indicators(p: Params, row, e_sc: float | None = None) -> str:
         "scaling block energy E_sc = " + ("–" if e_sc is None else f"{e_sc:+.4f} J (< 0: generated)"),
     ]
     if row is not None:
-        E_m, E_s, k_m, k_s, E_ch = row[15], row[16], row[17], row[18], row[19]
+        E_m, E_s, k_m, k_s, E_ch = (row[INDEX[k]] for k in ("E_m", "E_s", "k_m", "k_s", "E_ch"))
         if p.structure == "wvc":
             for side, E, k in (("master E'_m", E_m, k_m), ("slave E'_s", E_s, k_s)):
                 state = "compensating" if k > 1e-3 else "**choked off** (reservoir empty)"

@@ -35,7 +35,14 @@ SID = {name: i for i, name in enumerate(REGISTRY)}
 """The run-time structure number of each structure (REGISTRY order)."""
 N_SIG = len(NAMES)
 
-_FILES = ("pipeline.py", "kernel.py", "channel.py", "signals.py", *(f"structures/{n}.py" for n in REGISTRY))
+_FILES = (
+    "pipeline.py",
+    "kernel.py",
+    "channel.py",
+    "signals.py",
+    "structures/outputs.py",
+    *(f"structures/{n}.py" for n in REGISTRY),
+)
 _SOURCE = hashlib.sha1(b"".join((Path(__file__).parent / f).read_bytes() for f in _FILES)).hexdigest()[:10]
 """A hash of the equations' and loops' sources: in the compiled functions' names, so that the disk cache (which
 watches only this file) never serves a loop compiled from other equations."""

@@ -164,7 +164,7 @@ def tick(c, x, rx, t, f_ext):
     structure's laws, bound as globals of a copy of this function (``bound_tick``, ``kernel``), so that the
     compiled copy calls them directly.
     """
-    dt, b, sq2b, k_p, k_f = c.dt, c.b, c.sq2b, c.k_p, c.k_f
+    dt, b, isq, k_p, k_f = c.dt, c.b, c.inv_sq2b, c.k_p, c.k_f
     M_i, dt_i, S_i, dtS_i, Kp, Kd, ideal = c.M_i, c.dt_i, c.S_i, c.dtS_i, c.slave_kp, c.slave_kd, c.ideal
     Ms, F_k, H = c.Ms, c.F_k, c.H
     k_i, w_decay, w_gain, surface, unilateral = c.k_i, c.w_decay, c.w_gain, c.surface, c.unilateral
@@ -187,7 +187,8 @@ def tick(c, x, rx, t, f_ext):
     if hand:
         fh = fh + hand_k * (xh - xm)
     X = k_p * (M_i * xm_dot + dt_i * fh)
-    fmd, xmp, tf1, tf2, h_m, E_m, Ein_m, Eout_m, k_m = master(c, X, rb1, rb2, h_m, E_m, Ein_m, Eout_m)  # noqa: F821
+    mst = master(c, X, rb1, rb2, h_m, E_m, Ein_m, Eout_m)  # noqa: F821 (a structures.outputs.MasterOut)
+    fmd, xmp, E_m, Ein_m, Eout_m = mst.f_md, mst.xmp_dot, mst.E, mst.E_in, mst.E_out
     # Tissue (docs/model.md §6): w over the step by exact ZOH from the start's indentation;
     # f_0 = k_i (x_s - surface) + w+.
     # Unilateral: indentation floored at 0, w = 0 out of contact, f_s floored at 0 in the law (c.f_floor).
@@ -203,7 +204,8 @@ def tick(c, x, rx, t, f_ext):
         F = f0
     else:
         F = f0 + F_k * (Ms * xs_dot + dt * (Kp * (xsd - xs) - f0))
-    fs, xsd_dot, tb1, tb2, h_s, E_s, Ein_s, Eout_s, k_s = slave(c, F, H, rf1, rf2, h_s, E_s, Ein_s, Eout_s)  # noqa: F821
+    slv = slave(c, F, H, rf1, rf2, h_s, E_s, Ein_s, Eout_s)  # noqa: F821 (a structures.outputs.SlaveOut)
+    fs, xsd_dot, E_s, Ein_s, Eout_s = slv.f_s, slv.xsd_dot, slv.E, slv.E_in, slv.E_out
     E_ch = E_ch + dt * (fmd * xmp - fs * xsd_dot)  # Eq. 11 integrand
     fmd_p = k_f * fmd  # Eq. 28
     xm_dot = M_i * xm_dot + dt_i * (fh - fmd_p)  # the master's new velocity (k_p xm_dot = x'_m_dot)
@@ -220,11 +222,12 @@ def tick(c, x, rx, t, f_ext):
     # Port waves (Eqs. 1-4) for display; for the wave structures these are the transmitted ones.
     bx = b * xmp
     bs = b * xsd_dot
-    isq = c.inv_sq2b
     um, vm, us, vs = (fmd + bx) * isq, (bx - fmd) * isq, (fs + bs) * isq, (bs - fs) * isq
-    row = Row(t, fh, xm, xm_dot, fmd, fmd_p, xsd_dot, xsd, xs, xs_dot, fs, um, vm, us, vs, E_m, E_s, k_m, k_s, E_ch)
+    row = Row(
+        t, fh, xm, xm_dot, fmd, fmd_p, xsd_dot, xsd, xs, xs_dot, fs, um, vm, us, vs, E_m, E_s, mst.gain, slv.gain, E_ch
+    )
     return (
         State(xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch),
-        Packets(tf1, tf2, tb1, tb2, h_m, h_s),
+        Packets(mst.t1, mst.t2, slv.t1, slv.t2, mst.h, slv.h),
         row,
     )

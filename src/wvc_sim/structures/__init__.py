@@ -3,8 +3,10 @@
 conditional expressions), with ``c`` the lane's coefficients (``pipeline.Coefficients`` or a record of
 ``pipeline.COEFF_DTYPE``):
 
-    master(c, X, r1, r2, h, E, E_in, E_out) -> (f_md, xmp_dot, t1, t2, h, E, E_in, E_out, gain)
-    slave(c, F, H, r1, r2, h, E, E_in, E_out) -> (f_s, xsd_dot, t1, t2, h, E, E_in, E_out, gain)
+    master(c, X, r1, r2, h, E, E_in, E_out) -> MasterOut(f_md, xmp_dot, t1, t2, h, E, E_in, E_out, gain)
+    slave(c, F, H, r1, r2, h, E, E_in, E_out) -> SlaveOut(f_s, xsd_dot, t1, t2, h, E, E_in, E_out, gain)
+
+(``structures.outputs``: named records).
 
 Both ports are implicit (backward Euler, see ``pipeline``). The master's velocity x'_m_dot = X - G f_md solves
 together with the law, X being the scaled velocity the master would reach without f_md and G = c.G. The

@@ -8,6 +8,8 @@ the slave law is x_sd_dot = (f_md(t-T) - f_s)/b, algebraically the reconstructed
 
 from __future__ import annotations
 
+from .outputs import MasterOut, SlaveOut
+
 FORWARD = ("f_md",)
 BACKWARD = ("f_s",)
 RECONSTRUCTED = True
@@ -19,11 +21,11 @@ def master(c, X, r1, r2, h, E, Ein, Eout):
     b, G = c.b, c.G
     xmp = (X - G * r1) / (1.0 + G * b)
     fmd = r1 + b * xmp
-    return fmd, xmp, fmd, 0.0, h, E, Ein, Eout, 0.0
+    return MasterOut(fmd, xmp, fmd, 0.0, h, E, Ein, Eout, 0.0)
 
 
 def slave(c, F, H, r1, r2, h, E, Ein, Eout):
     """x_sd_dot = (f_md(t-T) - f_s)/b with f_s = F + H x_sd_dot; sends f_s."""
     b = c.b
     fs = max((b * F + H * r1) / (b + H), c.f_floor)
-    return fs, (r1 - fs) * c.inv_b, fs, 0.0, h, E, Ein, Eout, 0.0
+    return SlaveOut(fs, (r1 - fs) * c.inv_b, fs, 0.0, h, E, Ein, Eout, 0.0)

@@ -5,6 +5,8 @@ x_sd_dot(k) = x'_m_dot(k-N),  f_md(k) = f_s(k-N).  Non-passive under delay: E_ch
 
 from __future__ import annotations
 
+from .outputs import MasterOut, SlaveOut
+
 FORWARD = ("xmp_dot",)
 BACKWARD = ("f_s",)
 RECONSTRUCTED = False
@@ -14,10 +16,10 @@ WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) do
 def master(c, X, r1, r2, h, E, Ein, Eout):
     """f_md = f_s(t-T); sends x'_m_dot."""
     xmp = X - c.G * r1
-    return r1, xmp, xmp, 0.0, h, E, Ein, Eout, 0.0
+    return MasterOut(r1, xmp, xmp, 0.0, h, E, Ein, Eout, 0.0)
 
 
 def slave(c, F, H, r1, r2, h, E, Ein, Eout):
     """x_sd_dot = x'_m_dot(t-T); sends f_s = F + H x_sd_dot."""
     fs = max(F + H * r1, c.f_floor)
-    return fs, r1, fs, 0.0, h, E, Ein, Eout, 0.0
+    return SlaveOut(fs, r1, fs, 0.0, h, E, Ein, Eout, 0.0)

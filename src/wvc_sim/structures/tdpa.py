@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 
+from .outputs import MasterOut, SlaveOut
+
 FORWARD = ("xmp_dot", "E_in_master")
 BACKWARD = ("f_s", "E_in_slave")
 RECONSTRUCTED = False
@@ -38,7 +40,7 @@ def master(c, X, r1, r2, h, E, Ein, Eout):
     p = fmd * xmp
     Ein = Ein + dt * max(p, 0.0)
     Eout = Eout + dt * max(-p, 0.0)
-    return fmd, xmp, xmp, Ein, h, r2 - Eout, Ein, Eout, alpha
+    return MasterOut(fmd, xmp, xmp, Ein, h, r2 - Eout, Ein, Eout, alpha)
 
 
 def slave(c, F, H, r1, r2, h, E, Ein, Eout):
@@ -65,4 +67,4 @@ def slave(c, F, H, r1, r2, h, E, Ein, Eout):
     p = -fs * xsd
     Ein = Ein + dt * max(p, 0.0)
     Eout = Eout + dt * max(-p, 0.0)
-    return fs, xsd, fs, Ein, h, r2 - Eout, Ein, Eout, beta
+    return SlaveOut(fs, xsd, fs, Ein, h, r2 - Eout, Ein, Eout, beta)

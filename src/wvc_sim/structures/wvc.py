@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import math
 
+from .outputs import MasterOut, SlaveOut
+
 FORWARD = ("u_m", "v_m")
 BACKWARD = ("v_s", "u_s")
 RECONSTRUCTED = False
@@ -36,7 +38,7 @@ def master(c, X, r1, r2, h, E, Ein, Eout):
     xmp = (X + G * q) / (1.0 + G * b * (1.0 - km) * inv)
     vm = (r1 - km * r2 + km * sq2b * xmp) * inv
     um = sq2b * xmp - vm
-    return b * xmp - sq2b * vm, xmp, um, vm, h, E + dt * (r1 * r1 - um * um), Ein, Eout, km  # Eq. 24
+    return MasterOut(b * xmp - sq2b * vm, xmp, um, vm, h, E + dt * (r1 * r1 - um * um), Ein, Eout, km)  # Eq. 24
 
 
 def slave(c, F, H, r1, r2, h, E, Ein, Eout):
@@ -48,4 +50,4 @@ def slave(c, F, H, r1, r2, h, E, Ein, Eout):
     fs = max((b * F + H * sq2b * (r1 + ks * r2) * inv) / (b + H * (1.0 - ks) * inv), c.f_floor)
     vs = (r1 + ks * r2 - sq2ob * fs) * inv
     us = vs + sq2ob * fs
-    return fs, (sq2b * us - fs) * inv_b, vs, us, h, E + dt * (r1 * r1 - vs * vs), Ein, Eout, ks  # Eq. 23
+    return SlaveOut(fs, (sq2b * us - fs) * inv_b, vs, us, h, E + dt * (r1 * r1 - vs * vs), Ein, Eout, ks)  # Eq. 23

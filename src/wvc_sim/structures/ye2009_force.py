@@ -10,6 +10,7 @@ u_m(t-2T) comes from a master-local history of one round trip (forward + backwar
 from __future__ import annotations
 
 from . import wvt
+from .outputs import MasterOut
 
 FORWARD = ("u_m",)
 BACKWARD = ("v_s",)
@@ -24,7 +25,7 @@ def master(c, X, r1, r2, h, E, Ein, Eout):
     xmp = X - G * fmd
     vm = 0.5 * (r1 + sq2b * xmp - h)
     um = sq2b * xmp - vm
-    return fmd, xmp, um, 0.0, um, E, Ein, Eout, 0.0
+    return MasterOut(fmd, xmp, um, 0.0, um, E, Ein, Eout, 0.0)
 
 
 slave = wvt.slave

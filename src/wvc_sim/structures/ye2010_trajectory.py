@@ -10,6 +10,7 @@ v_s(t-2T) comes from a slave-local history of one round trip. The paper's b for 
 from __future__ import annotations
 
 from . import wvt
+from .outputs import SlaveOut
 
 FORWARD = ("u_m",)
 BACKWARD = ("v_s",)
@@ -28,4 +29,4 @@ def slave(c, F, H, r1, r2, h, E, Ein, Eout):
     xsd = 0.5 * sq2b * (r1 + h) * inv_b
     fs = max(F + H * xsd, c.f_floor)
     vs = 0.5 * (r1 + h - sq2ob * fs)
-    return fs, xsd, vs, 0.0, vs, E, Ein, Eout, 0.0
+    return SlaveOut(fs, xsd, vs, 0.0, vs, E, Ein, Eout, 0.0)
