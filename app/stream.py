@@ -16,6 +16,12 @@ called once for the client's own buffer and once for the broadcast buffer) and h
 whatever producer is installed, so another wrapper (e.g. a server guard) can chain with it in either order.
 A client that stops reading altogether stays held (dropping it is the server guard's job).
 
+Each broadcast window is encoded once for every client that is sent it (``SharedEncoder``): viser encodes a
+window per client (each message to a dict, msgpack, zstd), so thirty viewers cost thirty encodings of the same
+frame; clients at the same cursor get the same window, the same message objects, and now the same bytes. The
+broadcast producer is this module's copy of viser's loop around that encoder (its wire format: 16-byte header,
+zstd msgpack, 8-byte-aligned raw buffers); the per-client buffer still goes through viser's producer.
+
 One more fix of viser's buffers (``_LoopOnlyEvent``): ``push()`` sets their asyncio event from the publisher's
 thread, which races the event loop's list of waiters; with 30 viewers waiting it raised "deque mutated during
 iteration" in the publisher within a minute and the demo stopped.
@@ -42,6 +48,8 @@ MAX_LAG_S = 0.25
 """Age of the oldest unanswered ping beyond which a client's next window waits."""
 WAIT_POLL_S = 0.1
 """A held window rechecks the connection's end this often."""
+CACHE_WINDOWS = 8
+"""Encoded broadcast windows kept for the clients still to be sent them."""
 
 
 class _LoopOnlyEvent(asyncio.Event):
@@ -153,6 +161,60 @@ class _GatedBuffer:
             await inner.aclose()
 
 
+class SharedEncoder:
+    """A broadcast window's wire bytes, encoded once for every client sent the same window (the same message
+    objects in the same order); the newest ``CACHE_WINDOWS`` windows are kept. Used on the event loop only."""
+
+    def __init__(self):
+        self._cache: collections.OrderedDict[tuple[int, ...], tuple[tuple, bytes]] = collections.OrderedDict()
+        self._zstd = _infra.zstandard.ZstdCompressor(level=1)
+        self.encoded = 0
+        self.shared = 0
+
+    def encode(self, outgoing) -> bytes:
+        key = tuple(map(id, outgoing))
+        hit = self._cache.get(key)
+        if hit is not None and all(a is b for a, b in zip(hit[0], outgoing)):
+            self.shared += 1
+            return hit[1]
+        data = self._encode(outgoing)
+        self.encoded += 1
+        self._cache[key] = (tuple(outgoing), data)  # the messages held: their ids are not reused meanwhile
+        while len(self._cache) > CACHE_WINDOWS:
+            self._cache.popitem(last=False)
+        return data
+
+    def _encode(self, outgoing) -> bytes:
+        """viser 1.1.1's wire format (``_infra._message_producer``): sizes, zstd msgpack, aligned buffers."""
+        binary_buffers: list[memoryview] = []
+        messages = tuple(m.as_serializable_dict(binary_buffers) for m in outgoing)
+        inner = _infra.msgspec.msgpack.encode(
+            {
+                "messages": messages,
+                "timestampSec": time.perf_counter(),
+                "binaryBufferLengths": tuple(b.nbytes for b in binary_buffers),
+            }
+        )
+        compressed = self._zstd.compress(inner)
+        parts: list = [len(inner).to_bytes(8, "little"), len(compressed).to_bytes(8, "little"), compressed]
+        _infra._append_aligned_buffers(parts, binary_buffers, 16 + len(compressed))
+        return b"".join(parts)
+
+
+async def _broadcast_producer(websocket, buffer, client_id, backlog_done_message, encoder: SharedEncoder) -> None:
+    """viser's producer loop for the broadcast buffer, each window's bytes from the shared encoder."""
+    windows = buffer.window_generator(client_id, backlog_done_message=backlog_done_message)
+    try:
+        while not buffer.done:
+            try:
+                outgoing = await windows.__anext__()
+            except StopAsyncIteration:
+                break
+            await websocket.send(encoder.encode(outgoing))
+    finally:
+        await windows.aclose()
+
+
 class Stream:
     """Per-client gates and counters for one viser server; ``frame()`` wraps one publisher frame."""
 
@@ -160,6 +222,7 @@ class Stream:
         self.server = server
         self.clients: dict[int, ClientStream] = {}
         self.frames = 0
+        self.encoder = SharedEncoder()
         install()
         ws = server._websock_server
         _loop_only(ws._broadcast_buffer, ws._server_thread.ident)  # no client yet: nobody waits on it
@@ -212,7 +275,8 @@ _INSTALLED = False
 
 
 def install() -> None:
-    """Wrap viser's per-connection producer once per process (servers without a Stream pass through)."""
+    """Wrap viser's per-connection producer once per process (servers without a Stream pass through; a Stream's
+    broadcast windows go through ``_broadcast_producer``, its client buffer through the wrapped producer)."""
     global _INSTALLED
     if _INSTALLED:
         return
@@ -224,6 +288,8 @@ def install() -> None:
             return await inner(websocket, buffer, client_id, backlog_done_message)
         sock, buf = stream._producer_args(websocket, buffer, client_id)
         try:
+            if buf is not buffer:  # the broadcast buffer, gated: one encoding per window for all clients
+                return await _broadcast_producer(sock, buf, client_id, backlog_done_message, stream.encoder)
             return await inner(sock, buf, client_id, backlog_done_message)
         finally:
             if buf is not buffer:  # the broadcast producer ends with the connection

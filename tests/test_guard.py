@@ -184,9 +184,7 @@ def test_gizmo_drag_is_checked(demo, client):
     msg = {"type": "TransformControlsUpdateMessage", "name": name, "wxyz": [1.0, 0, 0, 0], "owner": ""}
     client.send({**msg, "position": [0.0, 0.0, float("inf")]})
     client.send({**msg, "name": "/nowhere", "position": [0.0, 0.0, 0.0]})
-    assert wait_for(
-        lambda: demo.records.has("position must be 3 finite numbers") and demo.records.has("no such gizmo")
-    )
+    assert wait_for(lambda: demo.records.has("position must be 3 finite numbers") and demo.records.has("no such gizmo"))
 
 
 def test_a_foreign_origin_is_refused(demo):

@@ -4,6 +4,7 @@ the server holds for it stays bounded. Counts of bytes and frames only; no wall-
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import pytest
@@ -63,6 +64,39 @@ def test_bytes_per_second_of_sim_at_the_defaults_stay_under_the_budget(tmp_path)
         demo.close()
 
 
+def test_viewers_sent_the_same_window_share_one_encoding_and_decode_it_alike(tmp_path):
+    """Two viewers at the same cursor: each frame is encoded once for both (``SharedEncoder``), and each decodes
+    the same messages from it, in viser's wire format."""
+    demo = Demo(port=0, recordings_dir=str(tmp_path))
+    demo.start()
+    viewers: list[RawViewer] = []
+    try:
+        assert wait_for(lambda: demo.runner.snapshot.ring_count > demo.runner.snapshot.epoch_start, 60)
+        viewers = [RawViewer(demo.port, decode=True) for _ in range(2)]
+        assert wait_for(lambda: len(demo.stream.clients) == 2)
+        cids = list(demo.stream.clients)
+
+        def delivered() -> bool:
+            return all(_delivered(demo, v, c) for v, c in zip(viewers, cids))
+
+        demo.frame()
+        assert wait_for(delivered)
+        kinds0 = [dict(v.by_type) for v in viewers]
+        enc0, shared0 = demo.stream.encoder.encoded, demo.stream.encoder.shared
+        n = 30
+        for _ in range(n):
+            demo.frame()
+            assert wait_for(delivered)
+        encoded, shared = demo.stream.encoder.encoded - enc0, demo.stream.encoder.shared - shared0
+        assert encoded == n and shared == n  # one encoding per frame, sent to both
+        got = [{k: v - k0.get(k, 0) for k, v in viewer.by_type.items()} for viewer, k0 in zip(viewers, kinds0)]
+        assert got[0] == got[1] and got[0]["SetPositionMessage"] > 0 and got[0]["GuiUpdateMessage.data"] > 0
+    finally:
+        for v in viewers:
+            v.close()
+        demo.close()
+
+
 def test_a_client_that_stops_reading_gets_frames_skipped_and_a_bounded_queue(tmp_path):
     with running_demo(str(tmp_path)) as demo:
         stalled = StalledViewer(demo.port)
@@ -118,7 +152,7 @@ def test_the_scene_moves_scene_hz_times_per_second_of_frames(tmp_path, scene_hz)
         for _ in range(3 * round(FRAME_HZ)):
             demo.frame()
         assert len(moves) == 3 * round(scene_hz)
-        assert max(b - a for a, b in zip(moves, moves[1:])) <= -(-FRAME_HZ // scene_hz)
+        assert max(b - a for a, b in itertools.pairwise(moves)) <= -(-FRAME_HZ // scene_hz)
         assert len(plots) == 3 * round(FRAME_HZ)
     finally:
         demo.close()
