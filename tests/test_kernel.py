@@ -3,6 +3,8 @@ the oracle set-ups, batch lanes against single runs, and the disk cache across p
 
 from __future__ import annotations
 
+import json
+import os
 import subprocess
 import sys
 
@@ -179,3 +181,25 @@ def test_compiled_loops_load_from_the_disk_cache_in_a_fresh_process():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
     hits, misses, bhits, bmisses = map(int, out.stdout.split())
     assert (hits, misses, bhits, bmisses) == (1, 0, 1, 0)
+
+
+def test_a_cold_warm_up_spreads_the_compiling_over_a_second_process_and_leaves_all_cached(tmp_path):
+    """With an empty cache, ``warm`` compiles the first structure, hands every other remaining one to a helper
+    process and loads those from the cache it wrote; a fresh process then compiles nothing."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    structures = ("wvt", "direct", "wvc")
+    misses = (
+        f"import json; from wvc_sim import kernel; kernel.warm({structures!r}, batch=False, say=print);"
+        "print(json.dumps({s: [len(getattr(kernel.loops(s), f).stats.cache_misses)"
+        f" for f in ('advance_lane', 'advance_net')] for s in {structures!r}}}))"
+    )
+    cold = subprocess.run([sys.executable, "-c", misses], capture_output=True, text=True, timeout=900, env=env)
+    assert cold.returncode == 0, cold.stderr
+    said, counts = cold.stdout.splitlines()[:-1], json.loads(cold.stdout.splitlines()[-1])
+    assert any("compiling the simulation loops" in line for line in said)
+    # this process compiled wvt (first) and direct; the helper compiled wvc, which this process then loaded
+    assert counts == {"wvt": [1, 1], "direct": [1, 1], "wvc": [0, 0]}
+    warm = subprocess.run([sys.executable, "-c", misses], capture_output=True, text=True, timeout=300, env=env)
+    assert warm.returncode == 0, warm.stderr
+    assert json.loads(warm.stdout.splitlines()[-1]) == {s: [0, 0] for s in structures}
+    assert not any("compiling" in line for line in warm.stdout.splitlines()[:-1])
