@@ -9,15 +9,11 @@ from __future__ import annotations
 import numpy as np
 import viser
 
+from wvc_sim.geometry import GAIN, TISSUE_DEPTH, Y_MASTER, Y_SLAVE, Z_HANDLE, dot_mesh, tissue_parts, tool_mesh
 from wvc_sim.signals import INDEX
 
-from .geometry import GAIN, dot_mesh, tissue_parts, tool_mesh
-
-Y_MASTER, Y_SLAVE = -0.55, 0.55
-Z_HANDLE = 0.12  # master handle height at x_m = 0
 Z_FWD, Z_BACK = 0.52, 0.36  # the two channel lanes
 N_DOTS = 24  # per lane
-TISSUE_DEPTH = 0.22
 MIN_DENT = 1e-4  # display m: the dent's z scale never reaches 0 (a singular scale has no normals)
 GHOST_DY = (-0.2, -0.14, -0.08, 0.09, 0.15, 0.21, -0.26)  # ghost tools across the tissue (main tool at 0)
 PEAK_DECAY = 0.997  # per frame of sim: the dots' scale forgets an old peak in a few seconds

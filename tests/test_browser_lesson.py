@@ -30,7 +30,7 @@ HIDE_CANVAS = (
     "document.addEventListener('DOMContentLoaded', () => {"
     f" const s = document.createElement('style'); s.textContent = '{NO_CANVAS}'; document.head.appendChild(s); }});"
 )
-ORANGE = np.array([220, 90, 40])  # E_s, x_s, f_s in the recording's plots (recording._COLORS)
+ORANGE = np.array([220, 90, 40])  # E_s, x_s, f_s in the recording's plots (recording.layout.COLORS)
 
 
 def lines_of(proc) -> queue.Queue:

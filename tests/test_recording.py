@@ -219,7 +219,7 @@ def test_disk_full_mid_recording_stops_cleanly(tmp_path, monkeypatch):
     rec.start()
     r.start()
     _wait_steps(r, 2000)
-    monkeypatch.setattr(recmod, "_free_bytes", lambda folder: 1000)
+    monkeypatch.setattr(recmod.recorder, "free_bytes", lambda folder: 1000)  # what the recorder thread calls
     t_end = time.monotonic() + 5
     while rec.error is None and time.monotonic() < t_end:
         time.sleep(0.01)

@@ -1,7 +1,9 @@
-"""Scene geometry: the tissue block as two meshes deformed by a scale, the tool mesh, and the display scale.
+"""Scene geometry shared by the live page (``wvc_demo.scene``) and the recording's 3-D scene (``recording.scene``):
+the display scale, where master and slave stand, the tissue block and its indentation profile, the tool mesh.
 
 Scene units are metres of the *display*: the sim's motion (a few cm) is magnified by ``GAIN`` so it is
-visible and stays well above viser's pose-change threshold (~3 µm relative near the origin).
+visible and stays well above viser's pose-change threshold (~3 µm relative near the origin). The tool axis is
+vertical; a positive position (x_m, x_s) points down, into the tissue.
 """
 
 from __future__ import annotations
@@ -10,9 +12,26 @@ import numpy as np
 
 GAIN = 10.0
 """Display metres per sim metre along the tool axis (1 cm of motion shows as 10 cm)."""
+Y_MASTER, Y_SLAVE = -0.55, 0.55
+"""Where the master console (left) and the slave tool over the tissue (right) stand."""
+Z_HANDLE = 0.12
+"""Master handle height at x_m = 0."""
+TISSUE_W = 0.5
+"""Width of the square tissue block (display m)."""
+TISSUE_DEPTH = 0.22
+"""Height of the tissue block below its rest surface (display m)."""
+N_SURFACE = 21
+"""Points across the tissue surface, each way."""
 
 
-def tissue_parts(n: int = 21, width: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def dent_profile(r2: np.ndarray, width: float = TISSUE_W) -> np.ndarray:
+    """The indentation profile at unit depth at squared distance r2 from under the tip: 1 under the tip, a Gaussian
+    falloff of width/6, lowered to 0 at the block's edge (width/2) and clipped to [0, 1] beyond."""
+    edge = np.exp(-((width / 2) ** 2) / (width / 6) ** 2)
+    return np.clip((np.exp(-r2 / (width / 6) ** 2) - edge) / (1 - edge), 0, 1)
+
+
+def tissue_parts(n: int = N_SURFACE, width: float = TISSUE_W) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The tissue block as two fixed meshes that a pose and a per-axis scale deform (no vertices re-sent):
 
     - the body, an open-top box of unit depth (top edge z = 0, bottom z = -1): scaled in z to the block's height;
@@ -23,8 +42,7 @@ def tissue_parts(n: int = 21, width: float = 0.5) -> tuple[np.ndarray, np.ndarra
     Returns (body vertices (8 (n-1), 3), body faces, dent vertices (n^2, 3), dent faces), float32 / uint32."""
     s = np.linspace(-width / 2, width / 2, n)
     gx, gy = np.meshgrid(s, s, indexing="ij")
-    edge = np.exp(-((width / 2) ** 2) / (width / 6) ** 2)
-    profile = np.clip((np.exp(-(gx.ravel() ** 2 + gy.ravel() ** 2) / (width / 6) ** 2) - edge) / (1 - edge), 0, 1)
+    profile = dent_profile(gx.ravel() ** 2 + gy.ravel() ** 2, width)
     dent = np.stack([gx.ravel(), gy.ravel(), -profile], axis=1)
     idx = np.arange(n * n).reshape(n, n)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()

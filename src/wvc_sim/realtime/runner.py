@@ -1,0 +1,249 @@
+"""The paced 1 kHz runner: one simulated lane stepped against the wall clock in its own thread.
+
+Sim time is exact (``dt`` per step, the delay line counts steps); only *when* a step runs follows the wall
+clock. Step n is due at ``anchor_t + (n - anchor_n) * dt / rate`` (absolute deadlines, never ``sleep(dt)``).
+A late wake runs every due step, at most ``max_catchup`` per wake; past ``resync_s`` behind, the runner
+counts an overrun and re-anchors to now instead of chasing the lag. Commands (``commands``) are applied between
+steps and appended to ``log`` as ``(step, command)``; the ghosts (``ghosts``) step after the main lane.
+
+Clock and sleep are injected, so tests drive the loop with a fake clock.
+"""
+
+from __future__ import annotations
+
+import array
+import collections
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from .. import kernel
+from ..params import ParamError, Params
+from ..signals import NAMES
+from ..simulate import Lane
+from .commands import Command, CommandSender, Pause, Reset, Resume, SetRate, apply_to_lane
+from .ghosts import GHOST_CHUNK, GHOST_WIDTH, Ghosts
+from .ring import SignalRing
+from .snapshot import Snapshot
+
+_BIN_S = 1e-5  # lateness histogram: 10 µs bins up to 0.2 s
+_N_BINS = 20000
+
+
+def _say(text: str) -> None:
+    print(f"wvc-sim: {text}", file=sys.stderr, flush=True)
+
+
+class Runner(CommandSender):
+    """Steps one ``Lane`` at fixed ``dt`` paced to the wall clock; see the module docstring."""
+
+    def __init__(
+        self,
+        params: Params,
+        *,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+        cpu_clock: Callable[[], float] = time.process_time,
+        rate: float = 1.0,
+        max_catchup: int = 20,
+        resync_s: float = 0.05,
+        max_steps: int | None = None,
+        ring_capacity: int = 1 << 16,
+        snapshot_every: int = 10,
+        idle_s: float = 0.005,
+        switch_interval: float = 5e-4,
+        ring: SignalRing | None = None,
+        ghost_ring: SignalRing | None = None,
+    ):
+        self.initial_params = params
+        kernel.warm(batch=False, say=_say)  # every structure's loop loaded now: a live switch never compiles
+        self.lane = Lane(params)
+        self.ghosts = Ghosts()
+        self.dt = params.dt
+        self.ring = SignalRing(ring_capacity) if ring is None else ring
+        self.ghost_ring = SignalRing(self.ring.capacity, GHOST_WIDTH) if ghost_ring is None else ghost_ring
+        self.log: list[tuple[int, Command]] = []  # append-only
+        self.max_catchup, self.resync_s, self.max_steps = max_catchup, resync_s, max_steps
+        self.snapshot_every, self.idle_s, self.switch_interval = snapshot_every, idle_s, switch_interval
+        self._clock, self._sleep, self._cpu = clock, sleep, cpu_clock
+        self._queue: collections.deque[Command] = collections.deque()
+        self._rate = rate
+        self._paused = False
+        self._stop = False
+        self._thread: threading.Thread | None = None
+        self.finished = threading.Event()
+        self.steps = 0
+        self.overruns = 0
+        self._hist = [0] * _N_BINS
+        self._late_max = 0.0
+        self._epoch_start = 0
+        self._pending = array.array("d")  # main rows stepped but not yet in the ring (see _publish)
+        self._unpublished = 0
+        self._t_start = self._cpu_start = self._t_end = self._cpu_end = None
+        self.snapshot = self._make_snapshot()
+
+    # --- any thread -------------------------------------------------------------------------------------
+
+    def submit(self, cmd: Command) -> None:
+        """Queue a command for the next step boundary (validate first: see ``set_params``)."""
+        self._queue.append(cmd)
+
+    def start(self) -> None:
+        """Run the loop in a daemon thread. Lowers the interpreter's switch interval (process-wide)."""
+        sys.setswitchinterval(self.switch_interval)
+        self._thread = threading.Thread(target=self.run, name="wvc-sim-1kHz", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop = True
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def stats(self) -> dict[str, float | int]:
+        """Pacing figures since start: the keys of ``wvc-demo --stats-json``."""
+        counts = np.array(self._hist)  # list copy is atomic under the GIL
+        total = int(counts.sum())
+        cum = np.cumsum(counts)
+
+        def pct(q: float) -> float:
+            return float(np.searchsorted(cum, q * total) + 1) * _BIN_S * 1e3 if total else 0.0
+
+        t_end = self._t_end if self._t_end is not None else self._clock()
+        cpu_end = self._cpu_end if self._cpu_end is not None else self._cpu()
+        wall = (t_end - self._t_start) if self._t_start is not None else 0.0
+        cpu = (cpu_end - self._cpu_start) if self._cpu_start is not None else 0.0
+        return {
+            "steps": self.steps,
+            "sim_time_s": self.steps * self.dt,
+            "wall_time_s": wall,
+            "lateness_p50_ms": min(pct(0.5), self._late_max * 1e3),
+            "lateness_p99_ms": min(pct(0.99), self._late_max * 1e3),
+            "lateness_max_ms": self._late_max * 1e3,
+            "overruns": self.overruns,
+            "cpu_percent": 100.0 * cpu / wall if wall > 0 else 0.0,
+            "compiled_loops": kernel.signatures(),  # constant after the start: nothing compiles while it runs
+        }
+
+    # --- the sim thread ---------------------------------------------------------------------------------
+
+    def run(self) -> None:
+        """The loop (blocking). ``start`` runs it in a thread; tests call it directly with a fake clock."""
+        clock, sleep, lane, hist = self._clock, self._sleep, self.lane, self._hist
+        ghosts, pending = self.ghosts, self._pending
+        self._t_start, self._cpu_start = clock(), self._cpu()
+        self._anchor(self._t_start)
+        since_snap = 0
+        try:
+            while not self._stop:
+                if self._queue:
+                    self._drain()
+                    since_snap = self.snapshot_every
+                if self._paused:
+                    if since_snap >= self.snapshot_every:  # readers see the pause (and any command) at once
+                        self.snapshot = self._make_snapshot()
+                        since_snap = 0
+                    sleep(self.idle_s)
+                    continue
+                now = clock()
+                period = self._period
+                deadline = self._anchor_t + (self.steps - self._anchor_n) * period
+                if now < deadline:
+                    sleep(deadline - now)
+                    continue
+                late = now - deadline
+                if late > self.resync_s:  # too far behind: skip the lost wall time instead of chasing it
+                    self.overruns += 1
+                    self._anchor(now)
+                    due = 1
+                else:
+                    due = int((now - deadline) / period) + 1
+                n = min(due, self.max_catchup)
+                if self.max_steps is not None:
+                    n = min(n, self.max_steps - self.steps)
+                done = lane.advance(n, pending)
+                self._unpublished += done
+                if not ghosts.lanes or self._unpublished >= GHOST_CHUNK or lane.diverged:
+                    self._publish()
+                for i in range(done):
+                    lat = late - i * period
+                    if lat < 0.0:
+                        lat = 0.0
+                    hist[min(int(lat / _BIN_S), _N_BINS - 1)] += 1
+                    if lat > self._late_max:
+                        self._late_max = lat
+                self.steps += done
+                since_snap += done
+                if lane.diverged:  # unstable is a lesson: stop and wait for Reset
+                    self._paused = True
+                    since_snap = self.snapshot_every
+                if self.max_steps is not None and self.steps >= self.max_steps:
+                    self._stop = True
+                if since_snap >= self.snapshot_every:
+                    self.snapshot = self._make_snapshot()
+                    since_snap = 0
+        finally:
+            self._publish()
+            self._t_end, self._cpu_end = clock(), self._cpu()
+            self.snapshot = self._make_snapshot()
+            self.finished.set()
+
+    def _publish(self) -> None:
+        """Step the ghosts up to the main lane and write both rings: ghost rows first, so a reader that sees
+        main row r also finds ghost row r. With ghosts on, this runs every GHOST_CHUNK steps (and before any
+        command, at divergence and at the end): ghosts step in chunks, not one call per ghost per wake."""
+        m = self._unpublished
+        if not m:
+            return
+        self.ghosts.advance(m, self.ghost_ring)
+        self.ring.write(np.frombuffer(self._pending).reshape(m, len(NAMES)))
+        del self._pending[:]
+        self._unpublished = 0
+
+    def _anchor(self, now: float) -> None:
+        self._anchor_t, self._anchor_n = now, self.steps
+        self._period = self.dt / self._rate
+
+    def _drain(self) -> None:
+        self._publish()  # commands apply at a step boundary the ghosts and rings have reached
+        while self._queue:
+            cmd = self._queue.popleft()
+            if isinstance(cmd, Resume) and self.lane.diverged:
+                continue  # only Reset recovers a diverged run
+            try:
+                apply_to_lane(self.lane, cmd)
+            except ParamError:
+                continue  # checked when sent, but against a snapshot a step or two old: the sim keeps going
+            self.log.append((self.steps, cmd))
+            self.ghosts.apply(self.lane, cmd)
+            was_paused = self._paused
+            if isinstance(cmd, Reset):
+                self._paused = False
+                self._epoch_start = self.ring.count
+            elif isinstance(cmd, Pause):
+                self._paused = True
+            elif isinstance(cmd, Resume):
+                self._paused = False
+            elif isinstance(cmd, SetRate):
+                self._rate = cmd.factor
+            if isinstance(cmd, SetRate) or (was_paused and not self._paused):
+                self._anchor(self._clock())  # new pace, or no debt for the time spent paused
+
+    def _make_snapshot(self) -> Snapshot:
+        lane = self.lane
+        return Snapshot(
+            steps=self.steps,
+            sim_time=lane.k * self.dt,
+            params=lane.p,
+            paused=self._paused,
+            rate=self._rate,
+            diverged=lane.diverged,
+            overruns=self.overruns,
+            row=lane.last_row,
+            ring_count=self.ring.count,
+            epoch_start=self._epoch_start,
+            n_commands=len(self.log),
+            ghosts=self.ghosts.state(),
+        )

@@ -1,0 +1,25 @@
+"""The runner's published state: an immutable ``Snapshot``, rebound as one reference (readers never lock)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..params import Params
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the UI reads: the runner's state at one step boundary."""
+
+    steps: int  # steps run since start (monotonic, the command log's index)
+    sim_time: float  # since the last reset
+    params: Params
+    paused: bool
+    rate: float
+    diverged: str | None
+    overruns: int
+    row: tuple[float, ...] | None
+    ring_count: int
+    epoch_start: int  # ring index of the first row after the last reset
+    n_commands: int
+    ghosts: tuple[tuple[str, str | None], ...] = ()  # (structure, why it diverged or None) per ghost lane

@@ -1,0 +1,200 @@
+"""Reading a recording back with rerun's own reader: the stored signals on their steps, the derived ones rebuilt
+from the initial parameters and the command log (``derive_signals``), the commands, the notes, the ghosts."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..params import Params
+from ..realtime import GHOST_SLOT, Command, Note, Reset
+from ..signals import INDEX, NAMES
+from .codec import decode_command, params_after
+from .layout import COLS, FORMAT, GROUPS
+
+
+@dataclass
+class Recording:
+    path: Path
+    initial_params: Params
+    commands: list[tuple[int, Command]]  # every command since step 0, by step
+    steps: np.ndarray  # (n,) int64 step index of each row (the monotonic sim_time is steps * dt)
+    signals: np.ndarray  # (n, len(NAMES)) in NAMES order
+    dt: float
+    first_step: int
+    info: dict[str, Any]
+    has_footer: bool
+    has_blueprint: bool
+    ghosts: dict[str, tuple[np.ndarray, np.ndarray]] = None  # structure -> (steps, (n, GHOST_K) GHOST_SIGNALS)
+
+    @property
+    def gaps(self) -> list[tuple[int, int]]:
+        """(first missing step, count) wherever the step column jumps, counted from ``first_step``."""
+        if self.steps.size == 0:
+            return []
+        d = np.diff(np.concatenate([[self.first_step - 1], self.steps]))
+        return [(int(self.steps[i] - d[i] + 1), int(d[i] - 1)) for i in np.nonzero(d != 1)[0]]
+
+    @property
+    def end_step(self) -> int:
+        return int(self.steps[-1]) + 1 if self.steps.size else self.first_step
+
+    def params_at_end(self) -> Params:
+        return params_after(self.initial_params, self.commands, self.end_step - 1)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.signals[:, INDEX[name]]
+
+    @property
+    def notes(self) -> list[tuple[int, str, str]]:
+        """(step, kind, text) of every note, bookmark and lesson caption, in order (sim_time = step * dt)."""
+        return [(at, cmd.kind, cmd.text) for at, cmd in self.commands if isinstance(cmd, Note)]
+
+
+def _any_json(batch) -> list[str]:
+    for name in batch.schema.names:
+        if name.endswith("json"):
+            out = []
+            for v in batch.column(name).to_pylist():
+                while isinstance(v, list):
+                    v = v[0] if v else None
+                out.append(v)
+            return out
+    raise ValueError("no json column")
+
+
+def read_recording(path: str | os.PathLike) -> Recording:
+    """Everything in a recording, read with rerun's own ``RrdReader`` (works without a footer too)."""
+    from rerun.chunk import RrdReader
+
+    path = Path(path)
+    reader = RrdReader(path)
+    try:
+        reader.store()
+        has_footer = True
+    except Exception:
+        has_footer = False
+    try:
+        has_blueprint = any(True for _ in reader.blueprints())
+    except Exception:
+        has_blueprint = False
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {ent: [] for ent in GROUPS}
+    parts.update({f"/ghosts/{s}": [] for s in GHOST_SLOT})
+    initial = info = None
+    commands: list[tuple[int, dict]] = []
+    for chunk in reader.stream().to_chunks():
+        ent = str(chunk.entity_path)
+        if ent in parts and not chunk.is_static:
+            b = chunk.to_record_batch()
+            if "sim_time" not in b.schema.names:
+                continue
+            col = next((n for n in b.schema.names if n.endswith("scalars")), None)
+            if col is None:
+                continue
+            steps = (
+                np.asarray(b.column("sim_time").to_numpy(zero_copy_only=False))
+                .astype("timedelta64[ns]")
+                .astype(np.int64)
+            )
+            vals = np.stack(b.column(col).to_numpy(zero_copy_only=False)).astype(float)
+            parts[ent].append((steps, vals.reshape(len(steps), -1)))
+        elif ent == "/session/initial_params":
+            initial = Params(**json.loads(_any_json(chunk.to_record_batch())[-1]))
+        elif ent == "/session/info":
+            info = json.loads(_any_json(chunk.to_record_batch())[-1])
+        elif ent == "/session/command":
+            for s in _any_json(chunk.to_record_batch()):
+                d = json.loads(s)
+                commands.append((int(d["step"]), d["command"]))
+    if initial is None or info is None:
+        raise ValueError(f"{str(path)!r} is not a wvc-sim recording (no /session/initial_params)")
+    if int(info.get("format", 1)) != FORMAT:
+        raise ValueError(
+            f"{str(path)!r} has recording format {info.get('format', 1)}; this version reads format {FORMAT}"
+        )
+    dt_ns = round(float(info["dt"]) * 1e9)
+    parts = {ent: [(ns // dt_ns, v) for ns, v in ps] for ent, ps in parts.items()}  # sim_time is exactly step * dt_ns
+    # Assemble (n, 20): each group sorted by step, all groups on the same steps.
+    steps_ref: np.ndarray | None = None
+    out: np.ndarray | None = None
+    for ent, names in GROUPS.items():
+        if parts[ent]:
+            st = np.concatenate([s for s, _ in parts[ent]])
+            va = np.concatenate([v for _, v in parts[ent]])
+        else:
+            st, va = np.zeros(0, np.int64), np.zeros((0, len(names)))
+        order = np.argsort(st, kind="stable")
+        st, va = st[order], va[order]
+        if steps_ref is None:
+            steps_ref = st
+            out = np.full((st.size, len(NAMES)), np.nan)
+        elif not np.array_equal(st, steps_ref):  # a torn tail (SIGKILL): keep the steps every group has
+            common = np.intersect1d(steps_ref, st)
+            keep = np.isin(steps_ref, common)
+            steps_ref, out = steps_ref[keep], out[keep]
+            va = va[np.isin(st, common)]
+        out[:, COLS[ent]] = va
+    ghosts = {}
+    for s in GHOST_SLOT:
+        if parts[f"/ghosts/{s}"]:
+            st = np.concatenate([a for a, _ in parts[f"/ghosts/{s}"]])
+            va = np.concatenate([v for _, v in parts[f"/ghosts/{s}"]])
+            order = np.argsort(st, kind="stable")
+            ghosts[s] = (st[order], va[order])
+    # Commands in log order (stable by step; the file may hold them in any chunk order).
+    log = [(at, decode_command(d)) for at, d in sorted(commands, key=lambda x: x[0])]
+    derive_signals(out, steps_ref, initial, log)
+    return Recording(
+        path,
+        initial,
+        log,
+        steps_ref,
+        out,
+        float(info["dt"]),
+        int(info["first_step"]),
+        info,
+        has_footer,
+        has_blueprint,
+        ghosts,
+    )
+
+
+def derive_signals(
+    out: np.ndarray, steps: np.ndarray, initial: Params, log: Sequence[tuple[int, Command]]
+) -> np.ndarray:
+    """Fill the DERIVED columns of ``out`` (n, 20) in place from the stored ones and the parameters in force at
+    each step (a command at step k acts before step k runs), as ``pipeline``'s tick computes them: t = (step -
+    last Reset) dt exactly, fp_md = k_f f_md exactly, u_s, v_s exactly, u_m, v_m with the port velocity
+    k_p xm_dot (the tick's own x'_m_dot agrees to rounding)."""
+    if steps.size == 0:
+        return out
+    T, FMD, XMD, XSDD, FS = (INDEX[n] for n in ("t", "f_md", "xm_dot", "xsd_dot", "f_s"))
+    cuts = sorted({0, *(at for at, _ in log), int(steps[-1]) + 1})
+    p, reset_at, j = initial, 0, 0
+    for a, b in itertools.pairwise(cuts):
+        while j < len(log) and log[j][0] <= a:  # every command with index <= a is in force from step a on
+            at, cmd = log[j]
+            p = params_after(p, [(at, cmd)])
+            if isinstance(cmd, Reset):
+                reset_at = at
+            j += 1
+        lo, hi = np.searchsorted(steps, a), np.searchsorted(steps, b)
+        if lo == hi:
+            continue
+        r = out[lo:hi]
+        r[:, T] = (steps[lo:hi] - reset_at).astype(np.float64) * p.dt
+        fmd, fs = r[:, FMD], r[:, FS]
+        r[:, INDEX["fp_md"]] = p.k_f * fmd
+        sq2b = math.sqrt(2.0 * p.b)
+        bx, bs = p.b * (p.k_p * r[:, XMD]), p.b * r[:, XSDD]
+        r[:, INDEX["u_m"]], r[:, INDEX["v_m"]] = (fmd + bx) / sq2b, (bx - fmd) / sq2b
+        r[:, INDEX["u_s"]], r[:, INDEX["v_s"]] = (fs + bs) / sq2b, (bs - fs) / sq2b
+    return out
