@@ -1,10 +1,10 @@
 """Side by side, live: the ghost checkboxes (one per structure) and the live comparison table.
 
-A ticked box sends one ``SetGhosts`` command with every ticked structure (``wvc_sim.realtime``: ghost lanes run
+A ticked box sends one ``SetGhosts`` command with every ticked structure (``wvc_sim.realtime.ghosts``: ghost lanes run
 in the sim process in lockstep with the main lane, on the same parameters and commands); the publisher writes
 the applied set back into the boxes, so tabs stay in step. The table scores the main lane and each ghost since
-the last reset (or since the ghost was added) from the rings: shifted RMSE of velocity and force, peak contact
-force and the energy the channel generated, max(0, -min E_ch).
+the last reset (or since the ghost was added) from the rings with ``wvc_sim.metrics.Stream``: shifted RMSE of
+velocity and force, peak contact force and the energy the channel generated, max(0, -min E_ch).
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ import time
 import numpy as np
 import viser
 
-from wvc_sim.metrics import shift_steps
+from wvc_sim import metrics
 from wvc_sim.params import STRUCTURES, ParamError
-from wvc_sim.realtime import GHOST_INDEX, GHOST_K, GHOST_SIGNALS, GHOST_SLOT, PAPER_B
-from wvc_sim.signals import INDEX
+from wvc_sim.realtime import GHOST_K, GHOST_SIGNALS, GHOST_SLOT, PAPER_B
+from wvc_sim.signals import INDEX, NAMES
 from wvc_sim.structures import LABELS
 
 SHORT = {
@@ -39,125 +39,99 @@ COLORS = {
     "ye2010_trajectory": "#ff7f0e",
     "tdpa": "#2ca02c",
 }
-_MAIN_COLS = np.array([INDEX[n] for n in GHOST_SIGNALS])
-_XMD, _XSD, _FS, _FMD, _FPMD, _ECH = (GHOST_INDEX[n] for n in ("xm_dot", "xsd_dot", "f_s", "f_md", "fp_md", "E_ch"))
-
-
-class LaneScores:
-    """Shifted RMSE (the definitions of ``wvc_sim.metrics``: RMSE_v = rms(xsd_dot(i) - k_p xm_dot(i-N)),
-    RMSE_f = rms(f_md(i) - f_s(i-N))), peak |f_s| and min E_ch of L lanes at once, over rows (n, L, GHOST_K) of
-    GHOST_SIGNALS, chunk by chunk (one set of numpy operations for every lane).
-
-    Rows holding NaN (no ghost there, or a frozen one) break a lane's run: a shifted pair counts only if both
-    rows are finite and no NaN lies between them."""
-
-    def __init__(self, lanes: int) -> None:
-        self.lanes = lanes
-        self._tail = np.zeros((0, lanes, GHOST_K))
-        self.reset()
-
-    def reset(self, lane: int | None = None) -> None:
-        """Forget everything, or one lane's history."""
-        if lane is None:
-            L = self.lanes
-            self._tail = np.zeros((0, L, GHOST_K))
-            self.sv, self.sf, self.peak = np.zeros(L), np.zeros(L), np.zeros(L)
-            self.nv, self.nf, self.rows = (np.zeros(L, dtype=np.int64) for _ in range(3))
-            self.e_min = np.full(L, np.inf)
-            self.e_sc = np.zeros(L)  # the scaling block's energy, Eq. 30 (wvc_sim.metrics)
-            return
-        self._tail[:, lane] = np.nan
-        self.sv[lane] = self.sf[lane] = self.peak[lane] = 0.0
-        self.nv[lane] = self.nf[lane] = self.rows[lane] = 0
-        self.e_min[lane] = np.inf
-        self.e_sc[lane] = 0.0
-
-    def update(self, rows: np.ndarray, p) -> None:
-        new = rows.shape[0]
-        if new == 0:
-            return
-        nf, nb = shift_steps(p)
-        hist = np.concatenate([self._tail, rows])
-        m = hist.shape[0]
-        ok = np.isfinite(hist).all(axis=2)
-        run = np.cumsum(~ok, axis=0)  # equal run ids: no NaN row between
-        with np.errstate(invalid="ignore"):
-            for n, col_now, col_back, gain, is_v in ((nf, _XSD, _XMD, p.k_p, True), (nb, _FMD, _FS, 1.0, False)):
-                first = max(m - new, n)
-                if first >= m:
-                    continue
-                a, b = slice(first, m), slice(first - n, m - n)
-                pair = ok[a] & ok[b] & (run[a] == run[b])
-                e = np.where(pair, hist[a, :, col_now] - gain * hist[b, :, col_back], 0.0)
-                if is_v:
-                    self.sv += (e * e).sum(axis=0)
-                    self.nv += pair.sum(axis=0)
-                else:
-                    self.sf += (e * e).sum(axis=0)
-                    self.nf += pair.sum(axis=0)
-            good = ok[m - new :]
-            self.peak = np.maximum(self.peak, np.where(good, np.abs(rows[:, :, _FS]), 0.0).max(axis=0))
-            self.e_min = np.minimum(self.e_min, np.where(good, rows[:, :, _ECH], np.inf).min(axis=0))
-            p_sc = rows[:, :, _XMD] * (rows[:, :, _FPMD] - p.k_p * rows[:, :, _FMD])
-            self.e_sc += p.dt * np.where(good, p_sc, 0.0).sum(axis=0)
-        self.rows += good.sum(axis=0)
-        self._tail = hist[-max(nf, nb, 1) :]
+_MAIN_COLS = np.array([INDEX[n] for n in GHOST_SIGNALS])  # where GHOST_SIGNALS sit in a full signal row
 
 
 class LaneScore:
-    """One lane of a ``LaneScores``: its shifted RMSE of velocity and force, peak force, energy generated."""
+    """One lane's scores since its reset, by ``wvc_sim.metrics.Stream`` (the library's definitions: shifted RMSE of
+    velocity and force, peak |f_s|, the channel's min E_ch, the scaling block's energy of Eq. 30), fed chunk by
+    chunk with rows (n, GHOST_K) of GHOST_SIGNALS and the parameters in force (a live change retunes the stream).
 
-    def __init__(self, scores: LaneScores, lane: int) -> None:
-        self._s, self._i = scores, lane
+    A lane's run is its finite rows since the reset: leading NaN rows (no ghost there yet) are skipped, and a NaN
+    row after them (a frozen ghost, a gone one) ends the run until the next reset."""
+
+    def __init__(self) -> None:
+        self.reset()
 
     def reset(self) -> None:
-        self._s.reset(self._i)
+        """Forget everything: the next finite row starts a new run."""
+        self._stream: metrics.Stream | None = None
+        self._ended = False
+        self._figures: dict | None = None
+
+    def update(self, rows: np.ndarray, p) -> None:
+        if self._ended or rows.shape[0] == 0:
+            return
+        ok = np.isfinite(rows).all(axis=1)
+        start = 0
+        if self._stream is None:
+            if not ok.any():
+                return
+            start = int(np.argmax(ok))
+            self._stream = metrics.Stream(p)
+        else:
+            self._stream.retune(p)
+        bad = np.nonzero(~ok[start:])[0]
+        stop = start + int(bad[0]) if bad.size else rows.shape[0]
+        self._ended = bool(bad.size)
+        if stop > start:
+            wide = np.full((stop - start, len(NAMES)), np.nan)
+            wide[:, _MAIN_COLS] = rows[start:stop]
+            self._stream.update(wide)
+            self._figures = None
+
+    def _get(self, key: str):
+        """One figure of ``metrics.finish`` over the run (None before its first row)."""
+        if self._stream is None or self._stream.k == 0:
+            return None
+        if self._figures is None:
+            self._figures = self._stream.finish(None)
+        return self._figures[key]
 
     @property
     def rows(self) -> int:
-        return int(self._s.rows[self._i])
+        return 0 if self._stream is None else self._stream.k
 
     @property
     def peak(self) -> float:
-        return float(self._s.peak[self._i])
+        return self._get("peak_contact_force") or 0.0
 
     @property
     def velocity(self) -> float | None:
-        s, i = self._s, self._i
-        return float(s.sv[i] / s.nv[i]) ** 0.5 if s.nv[i] else None
+        return self._get("rmse_velocity")
 
     @property
     def force(self) -> float | None:
-        s, i = self._s, self._i
-        return float(s.sf[i] / s.nf[i]) ** 0.5 if s.nf[i] else None
+        return self._get("rmse_force")
 
     @property
     def scaling_energy(self) -> float:
-        """E_sc = int (xdot_m f'_md - x'_m_dot f_md) dt since the reset (Eq. 30), k_p as now."""
-        return float(self._s.e_sc[self._i])
+        """E_sc = int (xdot_m f'_md - x'_m_dot f_md) dt since the reset (Eq. 30)."""
+        return self._get("scaling_energy_final") or 0.0
 
     @property
     def generated(self) -> float | None:
-        e = self._s.e_min[self._i]
-        return None if not np.isfinite(e) else max(0.0, -float(e))
+        """The energy the channel generated, max(0, -min E_ch)."""
+        return self._get("energy_generated")
 
 
 class Scores:
     """The main lane and every structure's ghost slot, fed from the rings by the publisher."""
 
     def __init__(self) -> None:
-        self._main, self._ghosts = LaneScores(1), LaneScores(len(STRUCTURES))
-        self.main = LaneScore(self._main, 0)
-        self.ghosts = {s: LaneScore(self._ghosts, GHOST_SLOT[s] // GHOST_K) for s in STRUCTURES}
+        self.main = LaneScore()
+        self.ghosts = {s: LaneScore() for s in STRUCTURES}
 
     def reset(self) -> None:
-        self._main.reset()
-        self._ghosts.reset()
+        self.main.reset()
+        for g in self.ghosts.values():
+            g.reset()
 
     def update(self, rows: np.ndarray, ghost_rows: np.ndarray | None, p, active) -> None:
-        self._main.update(rows[:, None, _MAIN_COLS], p)
-        if ghost_rows is not None and active:
-            self._ghosts.update(ghost_rows.reshape(ghost_rows.shape[0], len(STRUCTURES), GHOST_K), p)
+        self.main.update(rows[:, _MAIN_COLS], p)
+        if ghost_rows is not None:
+            for s in active:
+                self.ghosts[s].update(ghost_rows[:, GHOST_SLOT[s] : GHOST_SLOT[s] + GHOST_K], p)
 
 
 def _f(v: float | None, fmt: str = ".3g") -> str:

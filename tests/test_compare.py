@@ -55,3 +55,32 @@ def test_resetting_one_ghost_keeps_the_others():
     sc.update(main.data[half:], g[half:], p, tuple(ghosts))
     assert sc.ghosts["bate2011"].rows == p.steps - half
     assert sc.ghosts["wvt"].velocity == pytest.approx(ghosts["wvt"].metrics["rmse_velocity"], rel=1e-9)
+
+
+def test_a_retuned_stream_scores_each_part_with_the_parameters_in_force():
+    """A live change of delay and scale (``metrics.Stream.retune``, what the table does on a SetParams): the rows
+    before it are paired N_p steps back with k_p, the rows after N_q back with the new k_p, from the first row whose
+    partner is still held (the tail kept at the change is N_p rows long)."""
+    from wvc_sim import metrics
+
+    p = Params(structure="wvc", delay_s=0.05, duration_s=6.0)
+    q = p.replace(delay_s=0.12, k_p=0.8)
+    d = run(p).data
+    n, half = d.shape[0], 2500
+    s = metrics.Stream(p)
+    for a in range(0, half, 333):
+        s.update(d[a : min(a + 333, half)])
+    s.retune(q)
+    for a in range(half, n, 37):  # chunks shorter than the new delay
+        s.update(d[a : a + 37])
+    got = s.finish(None)
+    npp, nq = p.n_fwd, q.n_fwd
+    v, xsdd, fs, fmd = (d[:, INDEX[k]] for k in ("xm_dot", "xsd_dot", "f_s", "f_md"))
+    i1, i2 = np.arange(npp, half), np.arange(half + nq - npp, n)
+    ev = np.concatenate([xsdd[i1] - p.k_p * v[i1 - npp], xsdd[i2] - q.k_p * v[i2 - nq]])
+    ef = np.concatenate([fmd[i1] - fs[i1 - npp], fmd[i2] - fs[i2 - nq]])
+    assert got["rmse_velocity"] == pytest.approx(np.sqrt(np.mean(ev**2)), rel=1e-12)
+    assert got["rmse_force"] == pytest.approx(np.sqrt(np.mean(ef**2)), rel=1e-12)
+    assert got["steps"] == n
+    s.retune(q.replace())  # equal parameters: nothing changes
+    assert s.finish(None) == got

@@ -165,6 +165,15 @@ class Stream:
         self.s = dict.fromkeys(SUMS, 0.0)
         self.s.update(peak_fs=0.0, min_ech=math.inf, min_esc=math.inf, E_m=p.E_m0, E_s=p.E_s0)
 
+    def retune(self, p: Params) -> None:
+        """Score the next rows with p (a live change of delay, scales or step); the sums so far stay. After a
+        longer shift, a row counts once its partner N steps back is one of the rows kept or fed since."""
+        if p is self.p or p == self.p:
+            return
+        self.p = p
+        self.nf, self.nb = shift_steps(p)
+        self.h = max(self.nf, self.nb)
+
     def update(self, rows: np.ndarray) -> None:
         """Add the next rows (m, len(SIGNALS))."""
         m = rows.shape[0]
@@ -173,9 +182,8 @@ class Stream:
         p, s, nf, nb = self.p, self.s, self.nf, self.nb
         back = np.concatenate([self.tail, rows[:, [_V, _X, _FS]]])
         h = self.tail.shape[0]
-        off = self.k - h  # step of back[0]
         with np.errstate(all="ignore"):
-            j = max(h, nf - off)  # first row (in back) with a shifted partner
+            j = max(h, nf)  # first row (in back) with its shifted partner in back
             if j < h + m:
                 cur = rows[j - h :]
                 dv, dx = back[j - nf : h + m - nf, 0], back[j - nf : h + m - nf, 1]
@@ -186,7 +194,7 @@ class Stream:
                 s["s_ex"] += _dot(ex, ex)
                 s["s_vnd"] += _dot(cur[:, _XSDD], dv)
                 s["s_vdd"] += _dot(dv, dv)
-            j = max(h, nb - off)
+            j = max(h, nb)
             if j < h + m:
                 cur = rows[j - h :]
                 df = back[j - nb : h + m - nb, 2]
