@@ -24,6 +24,7 @@ import numpy as np
 import viser
 
 from wvc_sim.impedance import divergence_hint
+from wvc_sim.inputs import check_files
 from wvc_sim.lessons import load_lesson
 from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
 from wvc_sim.process_runner import ProcessRunner
@@ -327,7 +328,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
     try:
-        params = DEFAULT.replace(**parse_overrides(args.set))
+        params = check_files(DEFAULT.replace(**parse_overrides(args.set)))
     except (ParamError, TypeError) as e:
         print(f"wvc-demo: {e}", file=sys.stderr)
         return 2

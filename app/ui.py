@@ -20,6 +20,7 @@ from wvc_sim.params import (
     Params,
     condition_notes,
     parse_value,
+    restarts_channel,
 )
 from wvc_sim.presets import make_params, preset_names
 from wvc_sim.realtime import Pause, Reset, Resume, Runner
@@ -43,9 +44,21 @@ _BY_LABEL = {v: k for k, v in LABELS.items()}
 
 MID_RUN = (
     "**What a change does mid-run.** Gains, scales, b, the plant and the operator take effect at the next "
-    "1 ms step, keeping the state. A new **structure** or **delay T** restarts the channel: the delay lines "
+    "1 ms step, keeping the state. A new **structure** or **delay** (either way) restarts the channel: the delay lines "
     "empty and both reservoirs refill to E'(0). E'_m(0), E'_s(0) are used at the next reset or restart."
 )
+
+
+def restart_note(before: Params, after: Params, changes: dict[str, Any]) -> str | None:
+    """What the "Channel restarted" notification says, if going from before to after restarts the channel by the
+    library's rule (``params.restarts_channel``: a new structure, or a new delay in steps either way); else None."""
+    if not restarts_channel(before, after):
+        return None
+    new = [k for k, v in changes.items() if v != getattr(before, k)]
+    return (
+        f"New {' and '.join(new)}: the delay lines were emptied and the reservoirs refilled to "
+        f"E'_m(0) = {after.E_m0:g} J, E'_s(0) = {after.E_s0:g} J; the plant keeps its state."
+    )
 
 
 def _num(v: Any) -> float:
@@ -194,15 +207,9 @@ class Ui:
         if "amplitude" in changes and changes["amplitude"] > 0:
             self._sine_amp = changes["amplitude"]
         p = before.replace(**changes)
-        restart = [k for k in ("structure", "delay_s") if k in changes and changes[k] != getattr(before, k)]
+        restart = restart_note(before, p, changes)
         if restart and client is not None:
-            client.add_notification(
-                "Channel restarted",
-                f"New {' and '.join(restart)}: the delay lines were emptied and the reservoirs refilled to "
-                f"E'_m(0) = {p.E_m0:g} J, E'_s(0) = {p.E_s0:g} J; the plant keeps its state.",
-                auto_close_seconds=5.0,
-                color="blue",
-            )
+            client.add_notification("Channel restarted", restart, auto_close_seconds=5.0, color="blue")
         if client is not None:
             for note in condition_notes(p):
                 if note.startswith("warning") and ("k_p" in changes or "k_f" in changes):

@@ -266,8 +266,10 @@ def test_live_changes_need_no_restart_and_replay_exactly():
     ],
 )
 def test_bad_network_values_are_refused_naming_field_and_range(bad, field, allowed):
+    from wvc_sim.inputs import check_files
+
     with pytest.raises(ParamError) as err:
-        Params(**bad)
+        check_files(Params(**bad))  # values by the constructor, the trace file by check_files (Params reads none)
     assert field in str(err.value) and allowed in str(err.value)
 
 

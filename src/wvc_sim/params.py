@@ -116,7 +116,10 @@ FIELDS: dict[str, Field] = {
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    """One set-up. Defaults: the paper's Table 1 and section 5.2 simulation (docs/model.md §10)."""
+    """One set-up. Defaults: the paper's Table 1 and section 5.2 simulation (docs/model.md §10).
+
+    Construction checks every value and their combinations, and reads no file: the files a set-up names are
+    read where they are first used, or up front by ``inputs.check_files`` (the CLI, the demo, presets)."""
 
     structure: str = "wvc"
     dt: float = 1e-3
@@ -179,14 +182,6 @@ class Params:
                 f"realisable (passive) only for kb_alpha1 >= kb_beta1*kb_gamma1 = {self.kb_beta1 * self.kb_gamma1:g} "
                 "N s/m (its Maxwell arm's damper alpha_1 - beta_1 gamma_1 must not be negative)"
             )
-        if self.delay_trace:
-            from .channel import load_delay_trace
-
-            load_delay_trace(self.delay_trace)
-        if self.trace_file:
-            from .simulate import load_trace
-
-            load_trace(self.trace_file)
 
     @property
     def network(self) -> bool:
@@ -212,6 +207,13 @@ class Params:
 
     def to_dict(self) -> dict[str, Any]:
         return {f: getattr(self, f) for f in FIELDS}
+
+
+def restarts_channel(old: Params, new: Params) -> bool:
+    """Whether changing old to new restarts the channel (delay lines emptied, both reservoirs refilled to E'(0)):
+    a new structure, or a new delay in steps either way (delay_s, delay_back_s, dt). ``simulate.Lane.set_params``
+    applies it; the UI says so by it."""
+    return (old.n_fwd, old.n_back, old.structure) != (new.n_fwd, new.n_back, new.structure)
 
 
 def check_value(name: str, value: Any) -> None:

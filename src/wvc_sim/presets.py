@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from . import resources
+from .inputs import check_files
 from .params import FIELDS, ParamError, Params, check_value
 
 if sys.version_info >= (3, 11):
@@ -78,9 +79,10 @@ def preset_meta(preset: str) -> dict[str, Any]:
 
 
 def make_params(preset: str | None = None, overrides: dict[str, Any] | None = None) -> Params:
-    """``Params`` from a preset (name or path) with ``overrides`` on top."""
+    """``Params`` from a preset (name or path) with ``overrides`` on top, the files it names read and checked
+    (``inputs.check_files``)."""
     values: dict[str, Any] = {}
     if preset:
         values.update(load_preset(preset))
     values.update(overrides or {})
-    return Params(**values)
+    return check_files(Params(**values))

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import channel, kernel, metrics, pipeline
-from .params import ParamError, Params
+from .params import ParamError, Params, restarts_channel
 from .signals import INDEX, NAMES
 from .structures import REGISTRY
 
@@ -152,7 +152,7 @@ class Lane:
         FIFO and the network channel carries them over (``channel.Net``)."""
         old = self.p
         self._build(p)
-        if restart_channel or (old.n_fwd, old.n_back, old.structure) != (p.n_fwd, p.n_back, p.structure):
+        if restart_channel or restarts_channel(old, p):
             self.reset_channel()
             self.x = self.x._replace(E_m=float(p.E_m0), Ein_m=0.0, Eout_m=0.0, E_s=float(p.E_s0), Ein_s=0.0, Eout_s=0.0)
             return

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from ..inputs import check_files
 from ..params import STRUCTURES, ParamError, Params, check_value
 from ..simulate import Lane
 
@@ -70,11 +71,11 @@ NOTE_MAX_CHARS = 4000
 
 
 def set_params_command(current: Params, restart_channel: bool = False, **changes: Any) -> SetParams:
-    """Validate now, each field and the combination with ``current`` (raises ``ParamError`` naming the field
-    and its allowed range), and build the command."""
+    """Validate now, each field, the combination with ``current`` and the files it names (raises ``ParamError``
+    naming the field and its allowed range), and build the command."""
     for name, value in changes.items():
         check_value(name, value)
-    current.replace(**changes)  # cross-field checks (e.g. loss_burst against loss, a readable delay trace)
+    check_files(current.replace(**changes))  # cross-field checks (e.g. loss_burst against loss), readable traces
     return SetParams(tuple(changes.items()), restart_channel)
 
 
