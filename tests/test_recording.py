@@ -336,3 +336,15 @@ def test_signals_leave_complete_or_readable_files(tmp_path):
             assert got.end_step == int(final[0].split()[1])  # every step up to the stop
             assert got.has_footer, sig
             RrdReader(path).store()
+
+
+def test_the_recorded_scene_and_the_live_page_share_one_geometry():
+    """The recording's tissue surface line is the live page's dent sheet through the tip (``wvc_sim.geometry``)."""
+    from wvc_sim import geometry
+    from wvc_sim.recording import scene
+
+    n = geometry.N_SURFACE
+    _, _, dent, _ = geometry.tissue_parts()
+    line = dent.reshape(n, n, 3)[n // 2]  # x = 0, across y: under the tip
+    assert np.allclose(line[:, 1], scene._SURF_Y) and np.allclose(-line[:, 2], scene._SURF_PROFILE, atol=1e-6)
+    assert scene._SURF_PROFILE[n // 2] == 1.0 and scene._SURF_PROFILE[0] == 0.0  # full depth under the tip, 0 at edges
