@@ -50,7 +50,7 @@ class SetRate:
 
 @dataclass(frozen=True)
 class SetGhosts:
-    """The set of ghost lanes (structures run side by side with the main lane); see the module docstring."""
+    """The set of ghost lanes (structures run side by side with the main lane); see ``realtime.ghosts``."""
 
     structures: tuple[str, ...]
 
