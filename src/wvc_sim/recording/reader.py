@@ -193,8 +193,8 @@ def derive_signals(
         r[:, T] = (steps[lo:hi] - reset_at).astype(np.float64) * p.dt
         fmd, fs = r[:, FMD], r[:, FS]
         r[:, INDEX["fp_md"]] = p.k_f * fmd
-        sq2b = math.sqrt(2.0 * p.b)
+        isq = 1.0 / math.sqrt(2.0 * p.b)  # as pipeline.tick computes them (c.inv_sq2b), so bit-exact
         bx, bs = p.b * (p.k_p * r[:, XMD]), p.b * r[:, XSDD]
-        r[:, INDEX["u_m"]], r[:, INDEX["v_m"]] = (fmd + bx) / sq2b, (bx - fmd) / sq2b
-        r[:, INDEX["u_s"]], r[:, INDEX["v_s"]] = (fs + bs) / sq2b, (bs - fs) / sq2b
+        r[:, INDEX["u_m"]], r[:, INDEX["v_m"]] = (fmd + bx) * isq, (bx - fmd) * isq
+        r[:, INDEX["u_s"]], r[:, INDEX["v_s"]] = (fs + bs) * isq, (bs - fs) * isq
     return out
