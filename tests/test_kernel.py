@@ -183,6 +183,7 @@ def test_compiled_loops_load_from_the_disk_cache_in_a_fresh_process():
     assert (hits, misses, bhits, bmisses) == (1, 0, 1, 0)
 
 
+@pytest.mark.slow
 def test_a_cold_warm_up_spreads_the_compiling_over_a_second_process_and_leaves_all_cached(tmp_path):
     """With an empty cache, ``warm`` compiles the first structure, hands every other remaining one to a helper
     process and loads those from the cache it wrote; a fresh process then compiles nothing."""
