@@ -18,6 +18,8 @@ What is and is not reproduced:
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -354,21 +356,38 @@ FELT_PANELS = (
 )
 
 
-def _plot_felt_impedance(out_dir: Path, log: Callable[[str], Any] = print) -> Path:
-    """Felt impedance Z_felt = F'_md/Xdot_m (Eq. 41) measured by a frequency sweep, against theory.
+def felt_sweeps(log: Callable[[str], Any] = print) -> list[tuple[dict, dict]]:
+    """The frequency sweeps of the felt-impedance figure: per panel of ``FELT_PANELS``, (ideal slave, PD slave)
+    results of ``impedance.felt_impedance``; logs each panel's agreement of the ideal slave with Eq. 41."""
+    from .impedance import agreement, felt_impedance
+
+    base = Params(delay_s=FELT_DELAY, duration_s=30.0)
+    out = []
+    for _title, over in FELT_PANELS:
+        # settle 2 s, 2 whole periods of the slowest w: within 0.2 % of a 5 s / 3-period sweep, ~4x cheaper
+        ideal = felt_impedance(base.replace(ideal_slave=True, **over), FELT_OMEGAS, settle_s=2.0, min_periods=2)
+        pd = felt_impedance(base.replace(ideal_slave=False, **over), FELT_OMEGAS, settle_s=2.0, min_periods=2)
+        ag = agreement(ideal["Z_measured"], ideal["Z_theory"])
+        log(
+            f"felt impedance, {over['structure']}: ideal slave vs Eq. 41 |Z| {100 * ag['max_abs_mag_err']:.3g} %, "
+            f"phase {ag['max_abs_phase_deg']:.3g} deg"
+        )
+        out.append((ideal, pd))
+    return out
+
+
+def _plot_felt_impedance(out_dir: Path, sweeps: list[tuple[dict, dict]]) -> Path:
+    """Felt impedance Z_felt = F'_md/Xdot_m (Eq. 41) measured by the frequency sweeps of ``felt_sweeps``,
+    against theory.
 
     Columns: direct (the ideal case), WVT, WVC. Rows: magnitude and phase. Solid line: Eq. 41,
     k_p k_f e^{-2iwT} Z_e; dots: measured with the ideal slave; dashed: the structure's exact linear theory
     (bias terms, ``impedance.theory_linear``); open squares and dotted line: the stiff PD slave, measured and
     linear theory. Eq. 41 is exact only for k = 1 with the ideal slave (left, dots on the line to ~1 %)."""
-    from .impedance import agreement, felt_impedance, theory_eq41, theory_linear
+    from .impedance import agreement, theory_eq41, theory_linear
 
     fig, axes = _figure(2, 3, height=3.0)
-    base = Params(delay_s=FELT_DELAY, duration_s=30.0)
-    for j, (title, over) in enumerate(FELT_PANELS):
-        # settle 2 s, 2 whole periods of the slowest w: within 0.2 % of a 5 s / 3-period sweep, ~4x cheaper
-        ideal = felt_impedance(base.replace(ideal_slave=True, **over), FELT_OMEGAS, settle_s=2.0, min_periods=2)
-        pd = felt_impedance(base.replace(ideal_slave=False, **over), FELT_OMEGAS, settle_s=2.0, min_periods=2)
+    for j, ((title, over), (ideal, pd)) in enumerate(zip(FELT_PANELS, sweeps)):
         w = ideal["omega"]
         wf = np.geomspace(w.min(), w.max(), 600)
         p_i, p_pd = ideal["params"], pd["params"]
@@ -393,10 +412,6 @@ def _plot_felt_impedance(out_dir: Path, log: Callable[[str], Any] = print) -> Pa
             f"{title}\nideal slave vs Eq. 41: |Z| {100 * ag['max_abs_mag_err']:.2g} %, "
             f"phase {ag['max_abs_phase_deg']:.2g}\u00b0",
             fontsize=8.5,
-        )
-        log(
-            f"felt impedance, {over['structure']}: ideal slave vs Eq. 41 |Z| {100 * ag['max_abs_mag_err']:.3g} %, "
-            f"phase {ag['max_abs_phase_deg']:.3g} deg"
         )
         a_m.set_ylabel("|Z_felt| [N s/m]")
         a_p.set_ylabel("phase [deg]")
@@ -565,29 +580,59 @@ def _table(traces: dict[str, Trace]) -> str:
 # ----------------------------------------------------------------------------------------------- entry
 
 
+def _draw(job: tuple) -> Path:
+    """One figure: (plotting function, its arguments)."""
+    fn, *args = job
+    return fn(*args)
+
+
+def _drawing_pool():
+    """Worker processes for the figures (matplotlib is most of ``reproduce``'s time; one figure does not depend
+    on another), one per core, or None on one core. Forked here, before this process runs anything (so before
+    any compiled batch starts its threads), with matplotlib already imported."""
+    import matplotlib.figure  # noqa: F401 (imported once, shared by the forked workers)
+
+    cores = os.cpu_count() or 1
+    return multiprocessing.get_context("fork").Pool(cores) if cores > 1 else None
+
+
 def reproduce(out_dir: Path, log: Callable[[str], Any] = print) -> list[Path]:
     """Run every simulation of the paper's section 5.2, write the figures and ``table2.md``; return their paths."""
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = [_plot_fig5(out_dir)]
-    log(f"wrote {written[-1].name}")
-    traces: dict[str, Trace] = {}
-    for spec in RUNS:
-        tr = run(params_for(spec))
-        traces[spec.key] = tr
-        if spec.key == "fig14_wvc":
-            written.append(_plot_wvc(spec, tr, out_dir))
-            log(f"wrote {written[-1].name}: {LABELS[tr.params.structure]}")
-            written.append(_plot_shifted(spec, tr, out_dir))
-        elif tr.params.k_p != 1.0 or tr.params.k_f != 1.0:
-            written.append(_plot_scaled(spec, tr, out_dir))
-        else:
-            written.append(_plot_tracking(spec, tr, out_dir))
-        state = f"DIVERGED at t = {tr['t'][-1]:.2f} s" if tr.diverged else "stable"
-        log(f"wrote {written[-1].name}: {LABELS[tr.params.structure]}, {state}")
-    written.append(_plot_felt_impedance(out_dir, log))
-    log(f"wrote {written[-1].name}: Eq. 41 measured by a frequency sweep")
+    pool = _drawing_pool()
+    try:
+        draw = pool.apply_async if pool is not None else None
+        pending: list[tuple[Any, str]] = []
+
+        def figure(note: str, *job) -> None:
+            pending.append((draw(_draw, (job,)) if draw else _draw(job), note))
+
+        figure("", _plot_fig5, out_dir)
+        traces: dict[str, Trace] = {}
+        for spec in RUNS:
+            tr = run(params_for(spec))
+            traces[spec.key] = tr
+            state = f"{LABELS[tr.params.structure]}, " + (
+                f"DIVERGED at t = {tr['t'][-1]:.2f} s" if tr.diverged else "stable"
+            )
+            if spec.key == "fig14_wvc":
+                figure(state, _plot_wvc, spec, tr, out_dir)
+                figure("the same run, shifted by the delays", _plot_shifted, spec, tr, out_dir)
+            else:
+                scaled = tr.params.k_p != 1.0 or tr.params.k_f != 1.0
+                figure(state, _plot_scaled if scaled else _plot_tracking, spec, tr, out_dir)
+        figure("Eq. 41 measured by a frequency sweep", _plot_felt_impedance, out_dir, felt_sweeps(log))
+        written = []
+        for result, note in pending:
+            path = result.get(timeout=DRAW_TIMEOUT_S) if draw else result
+            written.append(path)
+            log(f"wrote {path.name}" + (f": {note}" if note else ""))
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
     log(f"Fig. 16 ([35]): {NOT_IMPLEMENTED['kawashima2009']}")
     table = out_dir / "table2.md"
     table.write_text(_table(traces))
@@ -599,6 +644,10 @@ def reproduce(out_dir: Path, log: Callable[[str], Any] = print) -> list[Path]:
     )
     log(f"reproduce() took {time.perf_counter() - t0:.1f} s")
     return written
+
+
+DRAW_TIMEOUT_S = 600.0
+"""How long ``reproduce`` waits for one figure from a worker."""
 
 
 def main(argv: list[str] | None = None) -> int:
