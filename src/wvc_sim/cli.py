@@ -326,9 +326,20 @@ def cmd_map(args) -> int:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
     memory.check(memory.map_estimate(base, ax, ay, args.duration), args.max_memory, "map", "fewer cells")
     maps.cell_params(base, ax, ay, args.duration)  # validates every cell before anything runs or is written
-    out = prepare_out_dir(args.out, "--out")
-    _notes(base)
-    m = maps.compute_map(base, ax, ay, args.duration, workers=args.workers, metric_keys=metric_keys)
+    client = None
+    if args.scheduler is not None:
+        from .cluster import client_for
+
+        client = client_for(args.scheduler)  # refused (one line) before anything is written
+    try:
+        out = prepare_out_dir(args.out, "--out")
+        _notes(base)
+        m = maps.compute_map(
+            base, ax, ay, args.duration, workers=args.workers, metric_keys=metric_keys, scheduler=client
+        )
+    finally:
+        if client is not None:
+            client.close()
     stem = f"map_{base.structure}_{ax.key}_{ay.key}"
     maps.write_csv(m, out / f"{stem}.csv")
     maps.plot_map(m, out / f"{stem}.png")
@@ -422,6 +433,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--log-x", action="store_true", help="log-spaced x values (lo > 0)")
     sp.add_argument("--log-y", action="store_true", help="log-spaced y values (lo > 0)")
     sp.add_argument("--workers", type=int, default=None, help="cores for the batch (default: all)")
+    sp.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the cells on a Dask cluster (tcp://host:8786; pip install 'wvc-sim[dask]'; docs/cluster.md)",
+    )
     sp.add_argument("--json", action="store_true", help="print a JSON summary")
     _max_memory(sp)
     sp.set_defaults(fn=cmd_map)

@@ -124,26 +124,32 @@ def make_axis(spec: Any, log: bool = False, name: str = "x") -> Axis:
 
 
 def cell_params(base: Params, x: Axis, y: Axis, duration_s: float | None = None) -> list[list[Params]]:
-    """Every cell's Params, ``[iy][ix]`` (each validated by Params itself)."""
+    """Every cell's Params, ``[iy][ix]``: each axis value checked once (``check_value``), each cell by the rules
+    between fields (``Params.replace_numbers``)."""
     if duration_s is not None:
         base = base.replace(duration_s=float(duration_s))
     xs, ys = x.values(), y.values()
     if x.key == y.key or set(_fields_of(x.key)) & set(_fields_of(y.key)):
         raise ParamError(f"map axes must sweep different fields: x={x.key}, y={y.key}")
+    for axis, values in ((x, xs), (y, ys)):
+        for f in _fields_of(axis.key):
+            for v in values:
+                check_value(f, float(v))
     grid = []
     for yv in ys:
         row = []
         for xv in xs:
             over = {f: float(xv) for f in _fields_of(x.key)} | {f: float(yv) for f in _fields_of(y.key)}
-            row.append(base.replace(**over))
+            row.append(base.replace_numbers(over))
         grid.append(row)
     return grid
 
 
-def batch_metrics(ps: Sequence[Params], workers: int = 1) -> dict[str, np.ndarray]:
+def batch_metrics(ps: Sequence[Params], workers: int = 1, scheduler=None) -> dict[str, np.ndarray]:
     """Metrics of any list of lanes (``simulate.lane_metrics``: one compiled batch per structure, delays, dt and
-    durations mixed), plus ``diverged_step``; in the order of ``ps``."""
-    met, dstep = lane_metrics(ps, workers)
+    durations mixed), plus ``diverged_step``; in the order of ``ps``. ``scheduler``: a Dask address or Client
+    (``wvc_sim.cluster``)."""
+    met, dstep = lane_metrics(ps, workers, scheduler=scheduler)
     met["diverged_step"] = dstep
     return met
 
@@ -160,13 +166,15 @@ def compute_map(
     log_y: bool = False,
     workers: int = 1,
     metric_keys: Sequence[str] = MAP_METRICS,
+    scheduler=None,
 ) -> dict[str, Any]:
     """Sweep two parameters; no plotting.
 
     ``x``, ``y``: ``(key, lo, hi, n)`` or ``"KEY:LO:HI:N"`` (see ``make_axis``). Returns a dict with
     ``x_key``, ``y_key``, ``x``, ``y`` (1-D axis values), ``diverged`` (bool, ``(ny, nx)``), ``diverged_t``
     (seconds at which a cell diverged, NaN if never), one ``(ny, nx)`` float array per key of ``metric_keys``
-    (a diverged cell holds its figures up to the step it diverged), ``runs``, ``lane_steps``, ``wall_s``."""
+    (a diverged cell holds its figures up to the step it diverged), ``runs``, ``lane_steps``, ``wall_s``.
+    ``scheduler``: a Dask scheduler address or Client, the cells then run on that cluster (same results)."""
     import time
 
     ax = x if isinstance(x, Axis) else make_axis(x, log_x, "x")
@@ -179,7 +187,7 @@ def compute_map(
     if len(flat) > MAX_CELLS:
         raise ParamError(f"map of {len(flat)} cells refused: at most {MAX_CELLS}")
     t0 = time.perf_counter()
-    met = batch_metrics(flat, workers=workers)
+    met = batch_metrics(flat, workers=workers, scheduler=scheduler)
     wall = time.perf_counter() - t0
     shape = (ay.n, ax.n)
     dt = np.array([p.dt for p in flat])

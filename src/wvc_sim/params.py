@@ -166,6 +166,10 @@ class Params:
             check_value(name, getattr(self, name))
         if not isinstance(self.seed, int):
             object.__setattr__(self, "seed", int(self.seed))
+        self._check_relations()
+
+    def _check_relations(self) -> None:
+        """The rules between fields (each field's own range is ``check_value``'s)."""
         if self.loss_burst != 0.0:
             lo = max(1.0, self.loss / (1.0 - self.loss))
             if self.loss_burst < lo:
@@ -209,6 +213,19 @@ class Params:
 
     def replace(self, **changes: Any) -> Params:
         return dataclasses.replace(self, **changes)
+
+    def replace_numbers(self, changes: dict[str, float]) -> Params:
+        """``replace`` for many cells: numeric fields only, each value already passed ``check_value``; only the
+        rules between fields run (a map's 10 000 cells in ~20 ms instead of ~0.5 s)."""
+        p = object.__new__(Params)
+        for name in FIELDS:
+            object.__setattr__(p, name, getattr(self, name))
+        for name, value in changes.items():
+            if FIELDS[name].kind is not float:
+                raise ParamError(f"{name}: replace_numbers takes numeric fields only")
+            object.__setattr__(p, name, value)
+        p._check_relations()
+        return p
 
     def to_dict(self) -> dict[str, Any]:
         return {f: getattr(self, f) for f in FIELDS}

@@ -305,13 +305,15 @@ def run_batch(
     decimate: int = 10,
     trace: tuple[np.ndarray, np.ndarray] | None = None,
     workers: int = 1,
+    scheduler=None,
 ) -> BatchResult:
     """Simulate many parameter sets, lanes in parallel over ``workers`` cores (``kernel.run_lanes``); every
     lane equals ``run`` of its params.
 
     Lanes must share dt and duration (the kept signals' time axis); structures, delays and everything else
     may differ. A lane that diverges stops at the step it diverged: its metrics count up to that step, its
-    kept signals are NaN after it."""
+    kept signals are NaN after it. ``scheduler``: a Dask scheduler address or Client; the lanes then run in
+    chunks on that cluster (``wvc_sim.cluster``), with the same results."""
     ps = list(ps)
     _check_lockstep(ps)
     p0 = ps[0]
@@ -319,7 +321,7 @@ def run_batch(
     keep_idx = np.array([INDEX[k] for k in keep], dtype=np.int64)
     n_keep = (p0.steps + decimate - 1) // decimate
     kept = np.zeros((len(keep_idx), len(ps), n_keep))
-    met, dstep = lane_metrics(ps, workers, f_ext, keep_idx, decimate, kept)
+    met, dstep = lane_metrics(ps, workers, f_ext, keep_idx, decimate, kept, scheduler)
     kept_d = {k: kept[j] for j, k in enumerate(keep)}
     return BatchResult(ps, met, kept_d, np.arange(n_keep) * decimate * p0.dt, dstep)
 
@@ -331,15 +333,21 @@ def lane_metrics(
     keep_idx: np.ndarray | None = None,
     decimate: int = 10,
     kept: np.ndarray | None = None,
+    scheduler=None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """The metrics and diverging steps (-1: never) of any lanes, in the order of ``ps``: one compiled batch per
     structure over the constant channel, network lanes one by one. With ``keep_idx``, the signals of those
-    indices every ``decimate``-th step into ``kept`` (signals, lanes, samples)."""
+    indices every ``decimate``-th step into ``kept`` (signals, lanes, samples). With ``scheduler`` (a Dask
+    address or Client), chunks of the lanes run on that cluster instead (``cluster.lane_metrics``)."""
     ps = list(ps)
     f_ext = np.zeros(0) if f_ext is None else np.asarray(f_ext, dtype=float)
     keep_idx = np.zeros(0, dtype=np.int64) if keep_idx is None else keep_idx
     if kept is None:
         kept = np.zeros((len(keep_idx), len(ps), 1))
+    if scheduler is not None:
+        from . import cluster
+
+        return cluster.lane_metrics(ps, scheduler, f_ext, keep_idx, decimate, kept)
     sums = np.zeros((len(metrics.SUMS), len(ps)))  # one column per lane
     dstep = np.full(len(ps), -1, dtype=np.int64)
     groups: dict[str, list[int]] = {}
