@@ -1,4 +1,4 @@
-"""`wvc-sim`: one run, every structure compared, the paper's study reproduced, benchmarks.
+"""`wvc-sim`: one run, every structure compared, the paper's study reproduced, maps, the tuner, benchmarks.
 
 Bad input (unknown key, non-number, NaN/inf, out of range, a missing or unreadable file, an output path that
 cannot be written, a run or map that would not fit under --max-memory) is refused with one line naming the key
@@ -365,6 +365,41 @@ def cmd_map(args) -> int:
     return 0
 
 
+def cmd_tune(args) -> int:
+    from . import tune
+
+    over = parse_overrides([kv for group in (args.set or []) for kv in group])
+    base = make_params(args.preset, over)
+    bounds = list(args.param or [])
+    if not bounds:
+        bounds = [f"{k}:{lo:g}:{hi:g}" for k, (lo, hi) in tune.DEFAULT_BOUNDS.items() if k != "b" or args.with_b]
+    elif args.with_b and not any(b.split(":")[0].strip() == "b" for b in bounds):
+        lo, hi = tune.DEFAULT_BOUNDS["b"]
+        bounds.append(f"b:{lo:g}:{hi:g}")
+    if args.workers is None:
+        args.workers = os.cpu_count() or 1
+    if args.workers < 1:
+        raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
+    _notes(base)
+    r = tune.tune(
+        base,
+        bounds,
+        metric=args.metric,
+        duration_s=args.duration,
+        seed=args.seed,
+        popsize=args.popsize,
+        maxiter=args.maxiter,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        max_energy=args.max_energy,
+    )
+    if args.json:
+        print(json.dumps(r.to_dict(), allow_nan=False, default=_finite))
+    else:
+        print("\n".join(r.lines()))
+    return 0
+
+
 def _fmt(v) -> str:
     if v is None:
         return "-"
@@ -441,6 +476,36 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print a JSON summary")
     _max_memory(sp)
     sp.set_defaults(fn=cmd_map)
+    sp = sub.add_parser(
+        "tune", help="the regulator settings (beta, E'(0), b) with the lowest force RMSE, no energy generated"
+    )
+    sp.add_argument(
+        "--preset", metavar="NAME|FILE.toml", help=f"a shipped preset ({', '.join(preset_names())}) or a TOML file"
+    )
+    sp.add_argument("--set", nargs="+", action="append", metavar="KEY=VALUE", help=f"the set-up; keys: {keys}")
+    sp.add_argument(
+        "--param",
+        action="append",
+        metavar="KEY:LO:HI",
+        help="a parameter to tune and its bounds, repeatable (default reg_beta:0:2 and E0:0.1:50)",
+    )
+    sp.add_argument("--with-b", action="store_true", help="tune the wave impedance b too (b:1:200 unless --param b)")
+    sp.add_argument("--metric", default="rmse_force", help="what to minimise (default rmse_force)")
+    sp.add_argument("--duration", type=float, default=None, metavar="S", help="seconds per run (default: duration_s)")
+    sp.add_argument(
+        "--max-energy",
+        type=float,
+        default=0.0,
+        metavar="J",
+        help="energy the channel may generate (default 0: none; WVC with beta > 0 spends its E'(0))",
+    )
+    sp.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
+    sp.add_argument("--popsize", type=int, default=15, help="candidates per parameter per generation (default 15)")
+    sp.add_argument("--maxiter", type=int, default=30, help="generations at most (default 30)")
+    sp.add_argument("--workers", type=int, default=None, help="cores for each batch (default: all)")
+    sp.add_argument("--scheduler", metavar="ADDRESS", help="run the batches on a Dask cluster (docs/cluster.md)")
+    sp.add_argument("--json", action="store_true", help="print one JSON document")
+    sp.set_defaults(fn=cmd_tune)
     return ap
 
 
