@@ -274,6 +274,7 @@ class Demo:
     def close(self) -> None:
         """Stop the sim first, then the recorder (so it keeps every step up to the stop), then the server."""
         self.runner.stop()
+        self.ui.analysis.close()
         try:
             self.ui.record.stop()
         finally:

@@ -6,20 +6,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wvc_demo.analysis import (
-    METRICS,
-    check_map,
-    check_sweep,
-    impedance_summary,
-    map_rgba,
-    map_summary,
-    phase_deg,
-    sweep_params,
-)
+from wvc_demo.analysis import METRICS, check_map
 from wvc_demo.network import TRACE, network_status, trace_mean_delay
 from wvc_sim import Params
-from wvc_sim.impedance import felt_impedance, theory_eq41, tissue_impedance
-from wvc_sim.maps import compute_map
+from wvc_sim.impedance import (
+    check_sweep,
+    felt_impedance,
+    impedance_summary,
+    phase_deg,
+    sweep_params,
+    theory_eq41,
+    tissue_impedance,
+)
+from wvc_sim.maps import compute_map, map_rgba, map_summary
 from wvc_sim.params import ParamError
 
 

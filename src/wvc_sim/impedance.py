@@ -1,5 +1,7 @@
 """Felt impedance Z_felt(w) = F'_md(w) / Xdot_m(w) at the master port (paper §4.2.2, Eqs. 39-42), measured
-from simulation by a frequency sweep and compared with theory. No plotting here (``wvc_sim.paper`` draws it).
+from simulation by a frequency sweep and compared with theory. No plotting here (``wvc_sim.paper`` and the demo's
+Analysis tab draw it); the sweep's inputs (``check_sweep``) and the statement of where measurement and theory part
+(``impedance_summary``) are here.
 
 Measurement. One batch lane per frequency w, operator f_h = A sin(w t). After ``settle_s`` the tail of each
 lane is cut to a whole number of its periods and f'_md and xdot_m are projected on e^{-i w t} (a single-bin DFT,
@@ -42,10 +44,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 from .params import ParamError, Params
 from .simulate import run_batch
+from .structures import LABELS
 
 LINEAR_STRUCTURES = ("direct", "wvt", "wvc")
 """Structures with a closed-form linear Z_felt (constant gains); the others get NaN in ``Z_linear``."""
@@ -53,6 +55,8 @@ LINEAR_STRUCTURES = ("direct", "wvt", "wvc")
 
 def tissue_impedance(p: Params, omega) -> np.ndarray:
     """Z_e(i w) = F/Xdot of the Kelvin-Boltzmann tissue: Z(s)/s with Z(s) = (a_1 s + b_1)/(g_1 s + 1)."""
+    from scipy import signal  # ~0.7 s to import: on first use (the demo imports this module at start)
+
     w = np.asarray(omega, dtype=float)
     _, h = signal.freqs([p.kb_alpha1, p.kb_beta1], [p.kb_gamma1, 1.0], worN=w)
     return h / (1j * w)
@@ -235,3 +239,125 @@ def agreement(measured: np.ndarray, theory: np.ndarray) -> dict[str, float]:
         "max_abs_mag_err": float(np.nanmax(np.abs(np.abs(r) - 1.0))),
         "max_abs_phase_deg": float(np.nanmax(np.abs(np.degrees(np.angle(r))))),
     }
+
+
+# ------------------------------------------------------------------------------ inputs and statement
+
+SWEEP_DEFAULT = {"omega_lo": 1.0, "omega_hi": 60.0, "n": 12, "settle_s": 2.0}
+SWEEP_MIN_PERIODS = 2
+OMEGA_MAX = 500.0  # rad/s; Nyquist at dt = 1 ms is 3142 rad/s
+PART_TOL = (0.10, 10.0)  # |Z| ratio error, phase degrees: "measurement and theory part" past this
+
+
+def check_sweep(omega_lo: Any, omega_hi: Any, n: Any, settle_s: Any) -> tuple[np.ndarray, float]:
+    """The sweep's frequencies (log-spaced) and settle time, or ParamError naming the field and its range."""
+    vals = {}
+    for name, v in (("ω from", omega_lo), ("ω to", omega_hi), ("frequencies", n), ("settle", settle_s)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ParamError(f"{name}={v!r} refused: not a finite number")
+        vals[name] = float(v)
+    lo, hi, k, settle = vals["ω from"], vals["ω to"], vals["frequencies"], vals["settle"]
+    if not 0.0 < lo < hi <= OMEGA_MAX:
+        raise ParamError(f"ω range {lo:g}..{hi:g} rad/s refused: allowed 0 < ω from < ω to <= {OMEGA_MAX:g} rad/s")
+    if k != int(k) or not 2 <= k <= 40:
+        raise ParamError(f"frequencies={k:g} refused: allowed a whole number in [2, 40]")
+    if not 0.5 <= settle <= 30.0:
+        raise ParamError(f"settle={settle:g} s refused: allowed [0.5, 30] s")
+    return np.geomspace(lo, hi, int(k)), settle
+
+
+def sweep_params(p: Params) -> tuple[Params, str]:
+    """The live parameters as the sweep's base (an operator in hand mode has no sinusoid: 1 N is used)."""
+    if p.amplitude > 0:
+        return p, ""
+    return p.replace(amplitude=1.0), "the operator is in hand mode, so the sweep drives a 1 N sinusoid."
+
+
+def phase_deg(res: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Phases (deg) of measured, Eq. 41 and linear theory. Eq. 41's is exact, arg Z_e - ω (T_f + T_b) (a sparse
+    sweep cannot be unwrapped numerically); the others are drawn on the branch nearest it."""
+    zt, zm, zl = res["Z_theory"], res["Z_measured"], res["Z_linear"]
+    lag = res["omega"] * round_trip_s(res["params"])
+    base = np.degrees(np.angle(zt * np.exp(1j * lag)) - lag)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return base + np.degrees(np.angle(zm / zt)), base, base + np.degrees(np.angle(zl / zt))
+
+
+def _parting(zm: np.ndarray, zt: np.ndarray, w: np.ndarray) -> str:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = zm / zt
+        off = (np.abs(np.abs(r) - 1.0) > PART_TOL[0]) | (np.abs(np.degrees(np.angle(r))) > PART_TOL[1])
+    off &= np.isfinite(r)
+    if not off.any():
+        return f"agree within {PART_TOL[0]:.0%} and {PART_TOL[1]:g}° over the whole sweep"
+    i = int(np.argmax(off))
+    if i == 0:
+        return f"part from the lowest frequency ({w[0]:.3g} rad/s) on"
+    return f"agree up to {w[i - 1]:.3g} rad/s and part from {w[i]:.3g} rad/s on"
+
+
+def impedance_summary(res: dict) -> str:
+    """Markdown lines: where measurement and Eq. 41 (and the exact linear theory) part, and why."""
+    p: Params = res["params"]
+    w, zm, zt, zl = res["omega"], res["Z_measured"], res["Z_theory"], res["Z_linear"]
+    T = round_trip_s(p) / 2
+    t_star = res["T_star"]
+    ok = ~res["diverged"] & np.isfinite(zm)
+    name = LABELS[p.structure]
+    ideal_loop = p.structure == "direct" and p.ideal_slave
+    if p.structure == "direct":
+        why = (
+            "Eq. 41 is exact for this ideal case (direct, ideal slave) while T < T* = "
+            f"{t_star * 1e3:.0f} ms; what is left is half a step of discretisation lead"
+            if p.ideal_slave
+            else "the PD slave's dynamics enter the felt impedance (Eq. 41 assumes an ideal slave); the exact "
+            "linear theory includes them"
+        )
+    elif p.structure == "wvt":
+        why = (
+            "WVT's bias terms (ρ = 1) turn the channel into a transmission line b(1 − G e^(−2sT))/(1 + G e^(−2sT)), "
+            "not Eq. 41, and the exact linear theory follows it"
+        )
+    elif p.structure == "wvc":
+        rm, rs = rho(p)
+        why = (
+            f"WVC's bias terms are attenuated by ρ = (1 − k)/(1 + k) = {rm:.2g} (master), {rs:.2g} (slave) at "
+            "t = 0, so Eq. 41 holds only as k → 1; the reservoirs drift during the sweep, which the constant-gain "
+            "linear theory does not see"
+        )
+    else:
+        why = f"{name} has no closed-form linear theory here; only Eq. 41 is drawn"
+    head = f"**{name}**, T = {T * 1e3:.0f} ms, k_p k_f = {p.k_p * p.k_f:.3g}, " + (
+        "ideal slave" if p.ideal_slave else "PD slave"
+    )
+    if not ok.any():
+        cause = (
+            f"the ideal loop is unstable for T > T* = {t_star * 1e3:.0f} ms, so Eq. 41 cannot be measured at "
+            "this delay (lower T below T*)"
+            if ideal_loop and t_star <= T
+            else "the closed loop is unstable with these settings"
+        )
+        return f"{head}: every frequency **diverged**; {cause}."
+    lines = [head]
+    eq = agreement(zm[ok], zt[ok])
+    lines.append(
+        f"Measurement and Eq. 41 {_parting(zm, zt, w)} (worst {eq['max_abs_mag_err']:.0%} in |Z|, "
+        f"{eq['max_abs_phase_deg']:.0f}° in phase): {why}."
+    )
+    if np.isfinite(zl).all():
+        li = agreement(zm[ok], zl[ok])
+        lines.append(
+            f"Exact linear theory vs measurement: worst {li['max_abs_mag_err']:.1%} in |Z|, "
+            f"{li['max_abs_phase_deg']:.1f}° in phase."
+        )
+    if ideal_loop and t_star <= T:
+        lines.append(
+            f"⚠️ But T = {T * 1e3:.0f} ms ≥ T* = {t_star * 1e3:.0f} ms: this ideal loop is unstable, so the "
+            "'measured' values are a growing oscillation, not an impedance; lower T below T*."
+        )
+    if (~ok).any():
+        lines.append(
+            f"Diverged at ω = {', '.join(f'{x:.3g}' for x in w[~ok])} rad/s (not drawn): the closed loop "
+            "is unstable with these settings."
+        )
+    return "  \n".join(lines)

@@ -2,7 +2,8 @@
 
 ``compute_map(base, x=(key, lo, hi, n), y=(key, lo, hi, n), duration_s)`` returns 2-D arrays (shape
 ``(ny, nx)``, row = y index, column = x index) of peak contact force, shifted RMSEs, energy generated and the
-diverged mask; it does no plotting (the CLI's ``wvc-sim map`` and a web "Analysis" tab draw it).
+diverged mask. ``draw_map_panel`` draws one metric's heatmap, for the CLI's PNG (``plot_map``) and the web
+Analysis tab's image (``map_rgba``); ``map_summary`` says where a metric is lowest and highest.
 
 Keys: any numeric (float) field of ``wvc_sim.params.FIELDS``, and ``E0``, an alias that sets both reservoirs
 ``E_m0`` and ``E_s0``. Every cell's Params is built (and so validated) before anything runs.
@@ -237,9 +238,40 @@ def write_csv(m: dict[str, Any], path) -> None:
             w.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in r])
 
 
-def plot_map(m: dict[str, Any], path, title: str = "") -> None:
-    """Heatmaps, one panel per metric, diverged cells grey (matplotlib, Agg)."""
+def _label(key: str) -> str:
+    unit = FIELDS[_fields_of(key)[0]].unit
+    return f"{key} [{unit}]" if unit else key
+
+
+def draw_map_panel(fig, ax, m: dict[str, Any], metric: str) -> None:
+    """One metric's heatmap on ``ax``: diverged (or non-finite) cells grey, the diverged ones with a white ×; a
+    colour bar with the unit (log scale when positive values span more than 100x); axes labelled with units."""
     from matplotlib.colors import LogNorm
+
+    if metric not in m:
+        raise ParamError(f"metric {metric!r} not in this map: allowed {', '.join(m['metrics'])}")
+    xs, ys = np.asarray(m["x"], float), np.asarray(m["y"], float)
+    div = np.asarray(m["diverged"], bool)
+    z = np.ma.masked_where(div | ~np.isfinite(m[metric]), m[metric])
+    pos = z.compressed()
+    norm = LogNorm(pos.min(), pos.max()) if pos.size and np.all(pos > 0) and pos.max() / pos.min() > 100 else None
+    ax.set_facecolor("0.6")
+    im = ax.pcolormesh(_edges(xs, m["log_x"]), _edges(ys, m["log_y"]), z, shading="flat", cmap="viridis", norm=norm)
+    unit = UNITS.get(metric, "")
+    fig.colorbar(im, ax=ax, label=f"{metric} [{unit}]" if unit else metric)
+    if div.any():
+        gx, gy = np.meshgrid(xs, ys)
+        ax.scatter(gx[div], gy[div], marker="x", c="white", s=max(8.0, 900.0 / max(xs.size, ys.size)), linewidths=1.2)
+    ax.set_xlabel(_label(m["x_key"]))
+    ax.set_ylabel(_label(m["y_key"]))
+    if m["log_x"]:
+        ax.set_xscale("log")
+    if m["log_y"]:
+        ax.set_yscale("log")
+
+
+def plot_map(m: dict[str, Any], path, title: str = "") -> None:
+    """Heatmaps into an image file, one panel per metric (``draw_map_panel``; matplotlib, Agg)."""
     from matplotlib.figure import Figure
 
     keys = list(m["metrics"])
@@ -247,25 +279,11 @@ def plot_map(m: dict[str, Any], path, title: str = "") -> None:
     rows = (len(keys) + cols - 1) // cols
     fig = Figure(figsize=(5.6 * cols, 0.8 + 4.0 * rows), dpi=110)
     axes = fig.subplots(rows, cols, squeeze=False)
-    xs, ys, div = m["x"], m["y"], m["diverged"]
-    xe, ye = _edges(xs, m["log_x"]), _edges(ys, m["log_y"])
+    div = m["diverged"]
     for i, key in enumerate(keys):
         ax = axes.flat[i]
-        z = np.ma.masked_where(div | ~np.isfinite(m[key]), m[key])
-        pos = z.compressed()
-        norm = None
-        if pos.size and np.all(pos > 0) and pos.max() / pos.min() > 100:
-            norm = LogNorm(pos.min(), pos.max())
-        ax.set_facecolor("0.55")
-        im = ax.pcolormesh(xe, ye, z, shading="flat", cmap="viridis", norm=norm)
-        fig.colorbar(im, ax=ax, label=f"{key} [{UNITS.get(key, '')}]")
-        ax.set_xlabel(m["x_key"])
-        ax.set_ylabel(m["y_key"])
-        if m["log_x"]:
-            ax.set_xscale("log")
-        if m["log_y"]:
-            ax.set_yscale("log")
-        ax.set_title(key + (" (grey: diverged)" if div.any() else ""), fontsize=9)
+        draw_map_panel(fig, ax, m, key)
+        ax.set_title(key + (" (grey ×: diverged)" if div.any() else ""), fontsize=9)
     for ax in list(axes.flat)[len(keys) :]:
         ax.set_visible(False)
     n_div = int(div.sum())
@@ -276,6 +294,54 @@ def plot_map(m: dict[str, Any], path, title: str = "") -> None:
     )
     fig.tight_layout()
     fig.savefig(path)
+
+
+def map_rgba(m: dict[str, Any], metric: str, size: tuple[float, float] = (5.6, 4.3), dpi: int = 100) -> np.ndarray:
+    """One metric's map as an RGBA image (H, W, 4) uint8 (``draw_map_panel``, titled), for a web page."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from .structures import LABELS
+
+    fig = Figure(figsize=size, dpi=dpi)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    draw_map_panel(fig, ax, m, metric)
+    div = np.asarray(m["diverged"], bool)
+    n_div = int(div.sum())
+    ax.set_title(
+        f"{LABELS.get(m['structure'], m['structure'])}: {metric}, {m['duration_s']:g} s runs\n"
+        f"{n_div}/{div.size} diverged" + (" (grey ×)" if n_div else ""),
+        fontsize=9,
+    )
+    fig.tight_layout()
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba()).copy()
+
+
+def map_summary(m: dict[str, Any], metric: str, wall_s: float) -> str:
+    """Markdown: the map's size and divergences, and where the metric is lowest and highest (stable cells)."""
+    from .structures import LABELS
+
+    z = np.where(m["diverged"], np.nan, m[metric])
+    ny, nx = z.shape
+    head = (
+        f"**{nx} × {ny} map** of {m['y_key']} vs {m['x_key']} ({LABELS.get(m['structure'], m['structure'])}, "
+        f"{m['duration_s']:g} s runs) computed in {wall_s:.2f} s; "
+        f"{int(m['diverged'].sum())}/{m['diverged'].size} diverged (grey ×)."
+    )
+    if not np.isfinite(z).any():
+        return head
+    unit = UNITS.get(metric, "")
+    lo, hi = np.unravel_index(np.nanargmin(z), z.shape), np.unravel_index(np.nanargmax(z), z.shape)
+
+    def at(i):
+        return f"{m['x_key']} = {m['x'][i[1]]:.3g}, {m['y_key']} = {m['y'][i[0]]:.3g}"
+
+    return (
+        head + f"  \n{metric}: lowest {z[lo]:.3g} {unit} at {at(lo)}; highest {z[hi]:.3g} {unit} at {at(hi)}"
+        " (stable cells)."
+    )
 
 
 def _edges(v: np.ndarray, log: bool) -> np.ndarray:
