@@ -98,9 +98,6 @@ def test_analysis_tab_computes_a_map_and_a_felt_impedance_sweep(page, demo, caps
     assert img.evaluate("el => el.naturalWidth") == an.map_image.image.shape[1]
 
     sweep = page.get_by_role("button", name="Sweep felt impedance")
-    with an._busy:  # a computation in progress (held here: the compiled sweep is too quick to click into)
-        sweep.click()  # refused while it runs
-        page.get_by_text("Busy").first.wait_for(timeout=GUARD_MS)
     assert an.last_sweep is None
     t0 = time.perf_counter()
     sweep.click()
@@ -122,6 +119,56 @@ def test_analysis_tab_computes_a_map_and_a_felt_impedance_sweep(page, demo, caps
             f"\n[analysis] map click -> shown {t_map:.2f} s (compute {an.map_wall_s:.2f} s); "
             f"sweep click -> shown {t_sweep:.2f} s (compute {an.sweep_wall_s:.2f} s)"
         )
+    assert advancing(demo)
+
+
+def test_moving_a_map_parameter_redraws_the_map_without_a_click(page, demo, capsys):
+    """The y cells slider moved by two key presses (two edits inside the debounce: one recompute for the last),
+    then the live sim's wave impedance changed (as another tab does): both redraw the map, no button pressed."""
+    an = demo.ui.analysis
+    page.get_by_role("tab", name="Analysis").click()
+    if an.last_map is None:
+        page.get_by_role("button", name="Compute map").click()
+        assert wait_for(lambda: an.last_map is not None and not an.busy)
+    ny, nx = an.last_map["rmse_force"].shape
+    before_img, done = an.map_image.image, an.jobs.done
+    t0 = time.perf_counter()
+    thumb = by_id(page, an.y_n).get_by_role("slider")
+    thumb.focus()
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("ArrowRight")
+    assert wait_for(lambda: an.y_n.value == ny + 2)
+    assert wait_for(lambda: an.last_map["rmse_force"].shape == (ny + 2, nx) and not an.busy)
+    t_live = time.perf_counter() - t0
+    assert an.jobs.done == done + 1  # the first key press's request was superseded by the second's
+    assert an.map_image.image is not before_img and an.map_image.image.shape[2] == 4
+    page.get_by_text(f"{nx} × {ny + 2} map").first.wait_for(timeout=GUARD_MS)
+    # the live parameters change (another tab): the map follows
+    demo.runner.set_params(b=30.0)
+    assert wait_for(lambda: an._base is not None and an._base.b == 30.0 and not an.busy)
+    assert an.jobs.done == done + 2
+    demo.runner.set_params(b=40.0)
+    assert wait_for(lambda: an._base.b == 40.0 and not an.busy)
+    with capsys.disabled():
+        print(f"\n[analysis] slider moved -> map redrawn {t_live:.2f} s (compute {an.map_wall_s:.2f} s)")
+    assert advancing(demo)
+
+
+def test_tune_button_finds_settings_and_applies_them(page, demo):
+    an = demo.ui.analysis
+    page.get_by_role("tab", name="Analysis").click()
+    enter(page, an.tune_duration, "2")
+    enter(page, an.tune_energy, "0.01")
+    assert wait_for(lambda: an.tune_duration.value == 2 and an.tune_energy.value == 0.01)
+    page.get_by_role("button", name="Tune regulator").click()
+    assert wait_for(lambda: an.last_tune is not None and not an.busy, timeout=60.0)
+    t = an.last_tune
+    assert t["feasible"] and set(t["best"]) == {"reg_beta", "E0"}
+    page.get_by_text("optimum reg_beta").first.wait_for(timeout=GUARD_MS)
+    page.get_by_role("button", name="Apply the optimum to the sim").click()
+    assert wait_for(lambda: abs(demo.runner.snapshot.params.reg_beta - t["best"]["reg_beta"]) < 1e-12)
+    assert demo.runner.snapshot.params.E_m0 == t["best"]["E0"]
+    demo.runner.set_params(reg_beta=0.2, E_m0=10.0, E_s0=10.0)
     assert advancing(demo)
 
 
