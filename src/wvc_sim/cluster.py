@@ -22,6 +22,9 @@ CHUNK_LANES = 1000
 overhead, small enough to spread 10 000 lanes over 10 workers."""
 
 
+CONNECT_TIMEOUT_S = 5
+
+
 def client_for(scheduler: Any):
     """A ``distributed.Client`` for a scheduler address (``tcp://host:8786``), or the given Client as is.
 
@@ -37,7 +40,7 @@ def client_for(scheduler: Any):
     if not isinstance(scheduler, str) or not scheduler.strip():
         raise ParamError(f"scheduler={scheduler!r} refused: allowed a Dask scheduler address such as tcp://host:8786")
     try:
-        return Client(scheduler.strip(), timeout=10, set_as_default=False)
+        return Client(scheduler.strip(), timeout=CONNECT_TIMEOUT_S, set_as_default=False)
     except (OSError, TimeoutError) as e:
         raise ParamError(f"scheduler={scheduler!r}: no Dask scheduler answered ({e})") from None
 
