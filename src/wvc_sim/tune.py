@@ -40,6 +40,7 @@ ENERGY_TOL = 1e-9  # J
 PENALTY = 1e6
 FLAT_TOL = 0.05
 FLAT_POINTS = 41
+FINE_POINTS = 21
 REFINE_ROUNDS = 4
 
 
@@ -153,6 +154,7 @@ class TuneResult:
     value: float  # the metric there
     feasible: bool
     flat: dict[str, tuple[float, float]]  # key -> range within FLAT_TOL of the optimum (others fixed)
+    worst: dict[str, float]  # key -> the worst feasible metric of its scan over the bounds, / the optimum's
     paper: dict[str, float]  # the paper's choice (those keys searched) ...
     paper_value: float  # ... its metric (NaN if infeasible or not comparable)
     paper_feasible: bool
@@ -175,6 +177,7 @@ class TuneResult:
             "value": fin(self.value),
             "feasible": self.feasible,
             "flat_within_5pct": {k: list(v) for k, v in self.flat.items()},
+            "worst_over_bounds_ratio": {k: fin(v) for k, v in self.worst.items()},
             "paper": self.paper,
             "paper_value": fin(self.paper_value),
             "paper_feasible": self.paper_feasible,
@@ -193,14 +196,21 @@ class TuneResult:
         for k, (a, b) in self.flat.items():
             bound = next(b_ for b_ in self.bounds if b_.key == k)
             share = (b - a) / (bound.hi - bound.lo)
-            out.append(f"  flat: {k} in [{a:.4g}, {b:.4g}] keeps {self.metric} within 5 % ({share:.0%} of its bounds)")
+            out.append(
+                f"  flat: {k} in [{a:.4g}, {b:.4g}] keeps {self.metric} within 5 % ({share:.0%} of its bounds); "
+                f"over its bounds the feasible worst is {self.worst[k]:.3g}x the optimum"
+            )
         if self.paper:
             pv = f"{self.paper_value:.4g}" if self.paper_feasible else "infeasible"
             out.append(
                 "  paper's choice "
                 + ", ".join(f"{k} = {v:g}" for k, v in self.paper.items())
                 + f": {self.metric} = {pv}"
-                + (f" ({self.paper_value / self.value:.2f}x the optimum)" if self.paper_feasible and self.value else "")
+                + (
+                    f" ({self.paper_value / self.value:.3g}x the optimum)"
+                    if self.paper_feasible and self.value > 1e-12
+                    else ""
+                )
             )
         out.append(f"  {self.lanes} lanes in {self.generations} batches, {self.wall_s:.2f} s")
         return out + self.notes
@@ -246,15 +256,16 @@ def tune(
     x, _, gens, _ = search(
         lambda x: score(run(x), metric, max_energy), lo, hi, seed=seed, popsize=popsize, maxiter=maxiter
     )
-    # one batch: each parameter scanned over its bounds (others at the optimum), plus the paper's choice
+    # refine: each parameter scanned over its bounds (others at the optimum) in one batch, with the paper's choice;
+    # move to the best scanned point while one is better (the last round's scans are around the final x)
     paper = {k: PAPER[k] for k in keys if k in PAPER and bl[keys.index(k)].lo <= PAPER[k] <= bl[keys.index(k)].hi}
-    for _ in range(REFINE_ROUNDS):
+    for round_ in range(REFINE_ROUNDS):
         grids, sc, at = _scans(run, metric, max_energy, bl, x, paper)
         gens += 1
         off = np.cumsum([0] + [g.size for g in grids])
         j = int(np.argmin(sc[: off[-1]]))
         best_val = float(sc[off[0] + at[0]])  # every scan holds x itself: the same lane, the same score
-        if not sc[j] < best_val * (1.0 - 1e-9):
+        if not sc[j] < best_val * (1.0 - 1e-9) or round_ == REFINE_ROUNDS - 1:
             break
         i = int(np.searchsorted(off, j, side="right")) - 1  # the scan that found a better point: move there
         x = x.copy()
@@ -264,6 +275,11 @@ def tune(
         b.key: flat_range(g, sc[off[i] : off[i + 1]], best_val, at[i]) if ok else (math.nan, math.nan)
         for i, (b, g) in enumerate(zip(bl, grids))
     }
+    worst = {}
+    for i, b in enumerate(bl):
+        s_i = sc[off[i] : off[i + 1]]
+        s_i = s_i[s_i < PENALTY]
+        worst[b.key] = float(s_i.max() / best_val) if ok and best_val > 0 else math.nan
     pp = float(sc[-1])
     p_ok = bool(pp < PENALTY) and bool(paper)
     return TuneResult(
@@ -272,6 +288,7 @@ def tune(
         value=best_val if ok else math.nan,
         feasible=ok,
         flat=flat,
+        worst=worst,
         paper=paper,
         paper_value=pp if p_ok else math.nan,
         paper_feasible=p_ok,
@@ -284,9 +301,14 @@ def tune(
 
 
 def _scans(run, metric, max_energy, bl, x, paper):
-    """One batch: each parameter over its bounds (``FLAT_POINTS`` values and x's own) with the others at x, and
+    """One batch: each parameter over its bounds (``FLAT_POINTS`` values, ``FINE_POINTS`` more within one coarse
+    step of x, and x's own) with the others at x, and
     the paper's choice (the last lane). Returns (each scan's values, every lane's score, x's index in each)."""
-    grids = [np.union1d(np.linspace(b.lo, b.hi, FLAT_POINTS), [x[i]]) for i, b in enumerate(bl)]
+    grids = []
+    for i, b in enumerate(bl):
+        step = (b.hi - b.lo) / (FLAT_POINTS - 1)  # the coarse scan, and a fine one over x +- one coarse step
+        fine = np.linspace(max(b.lo, x[i] - step), min(b.hi, x[i] + step), FINE_POINTS)
+        grids.append(np.union1d(np.union1d(np.linspace(b.lo, b.hi, FLAT_POINTS), fine), [x[i]]))
     cols = []
     for i, g in enumerate(grids):
         c = np.repeat(x[:, None], g.size, axis=1)
