@@ -292,7 +292,9 @@ def plot_map(m: dict[str, Any], path, title: str = "") -> None:
         or f"{m['structure']}: {m['y_key']} vs {m['x_key']}, {m['duration_s']:g} s runs, {n_div}/{div.size} diverged",
         fontsize=10,
     )
-    fig.tight_layout()
+    # fixed margins: tight_layout draws the figure once more to measure it (0.4 s of a 1.5 s 4-panel plot)
+    h = 0.8 + 4.0 * rows
+    fig.subplots_adjust(left=0.09, right=0.95, bottom=0.45 / h, top=1.0 - 0.55 / h, wspace=0.38, hspace=0.3)
     fig.savefig(path)
 
 
