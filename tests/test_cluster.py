@@ -76,3 +76,12 @@ def test_scheduler_that_does_not_answer_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("wvc-sim: error:") and "scheduler" in err and err.count("\n") == 0
     assert not out.exists()  # refused before anything was written
+
+
+def test_tune_on_cluster_equals_one_machine(scheduler):
+    from wvc_sim.tune import tune
+
+    base = Params(delay_s=0.2, duration_s=1.0)
+    one = tune(base, maxiter=3, max_energy=0.01)
+    dist = tune(base, maxiter=3, max_energy=0.01, scheduler=scheduler)
+    assert dist.best == one.best and dist.value == one.value and dist.flat == one.flat

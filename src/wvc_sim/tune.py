@@ -231,7 +231,8 @@ def tune(
     """Minimise ``metric`` over ``bounds`` (``"KEY:LO:HI"`` or (key, lo, hi); default β and E'(0)) for ``base``
     with no energy generated (at most ``max_energy`` J) and no divergence; see the module doc."""
     t0 = time.perf_counter()
-    bl = tuple(make_bound(b) for b in (bounds or [(k, *v) for k, v in DEFAULT_BOUNDS.items() if k != "b"]))
+    defaults = [(k, *v) for k, v in DEFAULT_BOUNDS.items() if k != "b"]
+    bl = tuple(b if isinstance(b, Bound) else make_bound(b) for b in (bounds or defaults))
     keys = [b.key for b in bl]
     if len(set(keys)) != len(keys) or any(set(_fields(a)) & set(_fields(b)) for a in keys for b in keys if a != b):
         raise ParamError(f"tune: each parameter once: got {', '.join(keys)}")
@@ -247,6 +248,14 @@ def tune(
         base = base.replace(duration_s=float(duration_s))
     lo, hi = np.array([b.lo for b in bl]), np.array([b.hi for b in bl])
     candidates(base, bl, np.stack([lo, hi]).T)  # the corners pass the rules between fields, or refused now
+    if isinstance(scheduler, str):  # one connection for every batch of the search, not one each
+        from .cluster import client_for
+
+        client = client_for(scheduler)
+        try:
+            return tune(base, bl, metric, None, seed, popsize, maxiter, workers, client, max_energy)
+        finally:
+            client.close()
     lanes = [0]
 
     def run(x: np.ndarray) -> dict[str, np.ndarray]:
