@@ -40,6 +40,8 @@ from . import analysis_jobs as jobs
 DEBOUNCE_S = 0.3
 """Quiet time after the last edit before a live recompute starts."""
 JOB_TIMEOUT_S = 120.0
+PRESTART_S = 5.0
+"""The worker process starts this long after the tab is built (after the sim's own start), or at the first job."""
 
 # -------------------------------------------------------------------------------------------------- maps
 
@@ -122,7 +124,8 @@ class Request:
 
 class Latest:
     """Latest wins: at most one pending request per kind (a newer one replaces it), run one at a time in a worker
-    process (started on first use, warmed by ``analysis_jobs.warm``) from one dispatcher thread. ``idle`` is
+    process (started ``PRESTART_S`` after construction or at the first job, warmed by ``analysis_jobs.warm``)
+    from one dispatcher thread. ``idle`` is
     called about every ``DEBOUNCE_S`` while nothing is pending (the panel watches the live parameters there)."""
 
     def __init__(self, idle: Callable[[], None]):
@@ -133,6 +136,8 @@ class Latest:
         self._closed = False
         self.running: Request | None = None
         self.done = 0  # jobs finished (shown or failed)
+        self.timing = {"waited_s": math.nan, "job_s": math.nan, "show_s": math.nan}  # of the last job
+        self._prestart = time.monotonic() + PRESTART_S
         self._thread = threading.Thread(target=self._loop, name="wvc-analysis", daemon=True)
         self._thread.start()
 
@@ -169,6 +174,8 @@ class Latest:
                     self._cv.release()
                     try:
                         self._idle()
+                        if self._pool is None and time.monotonic() > self._prestart:
+                            self._start_pool()  # the first analysis then finds its worker warm
                     finally:
                         self._cv.acquire()
         return None
@@ -183,9 +190,12 @@ class Latest:
                     loading=True,
                     with_close_button=False,
                 )
+            t0 = time.monotonic()
             try:
                 out = self._submit(r).result(timeout=JOB_TIMEOUT_S)
+                t1 = time.monotonic()
                 text = r.show(out)
+                self.timing = {"waited_s": t0 - r.due, "job_s": t1 - t0, "show_s": time.monotonic() - t1}
                 title, color = f"Done: {r.what}", "green"
             except Exception as e:  # shown, never raised into the dispatcher
                 text, title, color = f"{type(e).__name__}: {e}", f"Failed: {r.what}", "red"
@@ -199,9 +209,7 @@ class Latest:
     def _submit(self, r: Request):
         for attempt in (0, 1):
             if self._pool is None:
-                self._pool = ProcessPoolExecutor(
-                    1, mp_context=multiprocessing.get_context("spawn"), initializer=jobs.warm
-                )
+                self._start_pool()
             try:
                 return self._pool.submit(r.job, *r.args)
             except BrokenProcessPool:  # the worker died (killed, out of memory): a new one, once
@@ -209,6 +217,10 @@ class Latest:
                 if attempt:
                     raise
         raise AssertionError("unreachable")
+
+    def _start_pool(self) -> None:
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=jobs.warm)
+        self._pool.submit(int)  # starts the process (and its warm-up) now, not at the first job
 
 
 # ------------------------------------------------------------------------------------------------- panel

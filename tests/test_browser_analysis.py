@@ -150,7 +150,10 @@ def test_moving_a_map_parameter_redraws_the_map_without_a_click(page, demo, caps
     demo.runner.set_params(b=40.0)
     assert wait_for(lambda: an._base.b == 40.0 and not an.busy)
     with capsys.disabled():
-        print(f"\n[analysis] slider moved -> map redrawn {t_live:.2f} s (compute {an.map_wall_s:.2f} s)")
+        print(
+            f"\n[analysis] slider moved -> map redrawn {t_live:.2f} s (compute {an.map_wall_s:.2f} s); last job: "
+            + ", ".join(f"{k} {v:.2f}" for k, v in an.jobs.timing.items())
+        )
     assert advancing(demo)
 
 
