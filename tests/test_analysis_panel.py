@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wvc_demo.analysis import METRICS, check_map
+from tests.browser import wait_for
+from wvc_demo.analysis import METRICS, Latest, Request, check_map
 from wvc_demo.network import TRACE, network_status, trace_mean_delay
 from wvc_sim import Params
 from wvc_sim.impedance import (
@@ -141,3 +142,23 @@ def test_network_status_line():
     assert "does not apply" in network_status(Params(structure="direct", loss=0.1), None)
     assert "**off**" in network_status(Params(structure="wvt", wave_energy_limit=False), None)
     assert abs(trace_mean_delay() - 0.0675) < 1e-3 and TRACE == "zigbee_rtt135.csv"
+
+
+def test_latest_runs_only_the_newest_pending_request_of_each_kind():
+    """Two map requests inside the debounce: only the newer runs; a sweep request runs too; a failing job is
+    reported and the dispatcher goes on. Jobs run in the worker process (builtins here: picklable)."""
+    shown, idle = [], []
+    lat = Latest(idle=lambda: idle.append(1))
+    try:
+        lat.request(Request("map", "a", pow, (2, 3), lambda out: shown.append(("a", out)) or "a"), 0.5)
+        lat.request(Request("map", "b", pow, (2, 5), lambda out: shown.append(("b", out)) or "b"), 0.5)
+        lat.request(Request("sweep", "c", pow, (3, 2), lambda out: shown.append(("c", out)) or "c"), 0.6)
+        assert wait_for(lambda: lat.done == 2 and not lat.busy, timeout=60.0)
+        assert shown == [("b", 32), ("c", 9)]
+        lat.request(Request("map", "bad", pow, (2, "x"), lambda out: shown.append(("bad", out)) or ""))
+        lat.request(Request("sweep", "d", pow, (2, 2), lambda out: shown.append(("d", out)) or "d"), 0.2)
+        assert wait_for(lambda: lat.done == 4 and not lat.busy, timeout=60.0)
+        assert shown[-1] == ("d", 4) and ("bad", 4) not in shown
+        assert wait_for(lambda: len(idle) > 0, timeout=5.0)  # idle ticks while nothing is pending
+    finally:
+        lat.close()
