@@ -11,12 +11,16 @@ every parameter over its bounds with the others fixed, and moves to a better poi
 Feasible (``feasible``): the lane did not diverge and its channel energy never went negative, ``energy_generated``
 <= ``ENERGY_TOL`` (the wave channel's passivity, Eq. 11; docs/passivity.md), or at most ``max_energy`` J when
 an allowance is given: WVC with β > 0 spends its reservoirs' E'(0) as energy the channel generates
-(docs/model.md §3.4), so strict passivity leaves only β = 0 (WVT). An infeasible candidate scores ``PENALTY``
+(docs/model.md §3.4), so strict passivity leaves only β ≈ 0 (WVT). An infeasible candidate scores ``PENALTY``
 plus its energy generated (so the search is pulled back towards passivity).
 
-Flatness (``flatness``): with the other parameters at the optimum, one batch scans each parameter over its bounds;
-the range of values whose metric stays within ``FLAT_TOL`` (5 %) of the optimum (feasible, contiguous around it)
-says how much that parameter matters: a wide range, the metric barely depends on it.
+Flatness (``flat_range``, from the refine's last scans around the optimum): the range of each parameter whose
+metric stays within ``FLAT_TOL`` (5 %) of the optimum (feasible, contiguous around it, the others fixed) says how
+much that parameter matters: a wide range, the metric barely depends on it. ``worst``: the worst feasible metric
+of the scan over the bounds, as a ratio to the optimum's.
+
+The regulator's gain is k = 1 − e^(−βE') (Eqs. 25–26), so β and E'(0) act mostly through their product: the
+optimum is a curve βE'(0) ≈ const, and tuning either one alone reaches it (docs/analysis.md).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -163,7 +167,6 @@ class TuneResult:
     wall_s: float
     params: Params
     bounds: tuple[Bound, ...]
-    notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         def fin(v):
@@ -213,7 +216,7 @@ class TuneResult:
                 )
             )
         out.append(f"  {self.lanes} lanes in {self.generations} batches, {self.wall_s:.2f} s")
-        return out + self.notes
+        return out
 
 
 def tune(
