@@ -40,8 +40,8 @@ from . import analysis_jobs as jobs
 DEBOUNCE_S = 0.3
 """Quiet time after the last edit before a live recompute starts."""
 JOB_TIMEOUT_S = 120.0
-PRESTART_S = 5.0
-"""The worker process starts this long after the tab is built (after the sim's own start), or at the first job."""
+PRESTART_S = 3.0
+"""The worker process starts this long after the first page connected (``Latest.arm``), or at the first job."""
 
 # -------------------------------------------------------------------------------------------------- maps
 
@@ -124,8 +124,8 @@ class Request:
 
 class Latest:
     """Latest wins: at most one pending request per kind (a newer one replaces it), run one at a time in a worker
-    process (started ``PRESTART_S`` after construction or at the first job, warmed by ``analysis_jobs.warm``)
-    from one dispatcher thread. ``idle`` is
+    process (started ``PRESTART_S`` after ``arm`` or at the first job, warmed by ``analysis_jobs.warm``) from
+    one dispatcher thread. ``idle`` is
     called about every ``DEBOUNCE_S`` while nothing is pending (the panel watches the live parameters there)."""
 
     def __init__(self, idle: Callable[[], None]):
@@ -137,9 +137,14 @@ class Latest:
         self.running: Request | None = None
         self.done = 0  # jobs finished (shown or failed)
         self.timing = {"waited_s": math.nan, "job_s": math.nan, "show_s": math.nan}  # of the last job
-        self._prestart = time.monotonic() + PRESTART_S
+        self._prestart = math.inf  # armed by ``arm`` (a page connected)
         self._thread = threading.Thread(target=self._loop, name="wvc-analysis", daemon=True)
         self._thread.start()
+
+    def arm(self) -> None:
+        """Start the worker process ``PRESTART_S`` from now (if not started by then), so that the first analysis
+        finds it warm. Called when a page connects: a headless demo never starts it."""
+        self._prestart = min(self._prestart, time.monotonic() + PRESTART_S)
 
     def request(self, r: Request, delay_s: float = 0.0) -> None:
         r.due = time.monotonic() + delay_s
@@ -260,6 +265,7 @@ class AnalysisPanel:
         self.current: str | None = None  # "map" or "sweep": what a live recompute recomputes
         self._base: Params | None = None  # the live parameters the current analysis was computed for
         self.jobs = Latest(self._watch)
+        ui.server.on_client_connect(lambda client: self.jobs.arm())
         self.live = gui.add_checkbox("recompute as you edit", True, hint=LIVE_HELP)
         self.status = gui.add_markdown("")
         with gui.add_folder("Felt impedance"):
