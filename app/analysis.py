@@ -444,6 +444,7 @@ class AnalysisPanel:
             return
         p = self.runner.snapshot.params
         if p != self._base:
+            self._base = p  # once per change, even when the new parameters make the analysis refused
             (self._map if self.current == "map" else self._sweep)(None, DEBOUNCE_S, live=True)
 
     # --- results (dispatcher thread) -------------------------------------------------------------------------
@@ -464,6 +465,11 @@ class AnalysisPanel:
 
     def show_map(self, out: dict) -> str:
         self.last_map, self.map_wall_s = out["map"], out["wall_s"]
+        if out["metric"] != self.metric.value:  # the metric changed while the map was computing
+            args = (out["map"], self.metric.value, out["wall_s"])
+            self.jobs.request(
+                Request("render", f"map of {self.metric.value}", jobs.render_job, args, self._show_render)
+            )
         return self._show_render(out)
 
     def _show_render(self, out: dict) -> str:
