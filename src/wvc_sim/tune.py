@@ -38,8 +38,8 @@ from .params import FIELDS, ParamError, Params, check_value
 
 DEFAULT_BOUNDS = {"reg_beta": (0.0, 2.0), "E0": (0.1, 50.0), "b": (1.0, 200.0)}
 """What ``tune`` searches when no bounds are given: β and E'(0) (b when asked)."""
-PAPER = {"reg_beta": 0.2, "E0": 10.0}
-"""The paper's simulation choice (§5.2: α = 1, β = 0.2, E'(0) = 10 J)."""
+PAPER = {"reg_beta": 0.2, "E0": 10.0, "b": 40.0}
+"""The paper's simulation choice (§5.2: α = 1, β = 0.2, E'(0) = 10 J, b = 40 N s/m)."""
 ENERGY_TOL = 1e-9  # J
 PENALTY = 1e6
 FLAT_TOL = 0.05
