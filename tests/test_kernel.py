@@ -185,8 +185,8 @@ def test_compiled_loops_load_from_the_disk_cache_in_a_fresh_process():
 
 @pytest.mark.slow
 def test_a_cold_warm_up_spreads_the_compiling_over_a_second_process_and_leaves_all_cached(tmp_path):
-    """With an empty cache, ``warm`` compiles the first structure, hands every other remaining one to a helper
-    process and loads those from the cache it wrote; a fresh process then compiles nothing."""
+    """With an empty cache, ``warm`` hands every other structure to a helper process, compiles the rest and loads
+    the helper's from the cache it wrote; a fresh process then compiles nothing."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
     structures = ("wvt", "direct", "wvc")
     misses = (
@@ -198,8 +198,8 @@ def test_a_cold_warm_up_spreads_the_compiling_over_a_second_process_and_leaves_a
     assert cold.returncode == 0, cold.stderr
     said, counts = cold.stdout.splitlines()[:-1], json.loads(cold.stdout.splitlines()[-1])
     assert any("compiling the simulation loops" in line for line in said)
-    # this process compiled wvt (first) and direct; the helper compiled wvc, which this process then loaded
-    assert counts == {"wvt": [1, 1], "direct": [1, 1], "wvc": [0, 0]}
+    # this process compiled wvt and wvc; the helper compiled direct, which this process then loaded
+    assert counts == {"wvt": [1, 1], "direct": [0, 0], "wvc": [1, 1]}
     warm = subprocess.run([sys.executable, "-c", misses], capture_output=True, text=True, timeout=300, env=env)
     assert warm.returncode == 0, warm.stderr
     assert json.loads(warm.stdout.splitlines()[-1]) == {s: [0, 0] for s in structures}

@@ -329,21 +329,21 @@ def warm(structures=tuple(REGISTRY), batch: bool = True, say=None, spread: bool 
     """Load (or, the first time on this machine, compile) the loops of ``structures`` with the argument types
     the runs use, so that no run compiles afterwards; ``batch=False``: the one-lane loops only, constant and
     network channel (what the live lane and its ghosts use). ``say(text)`` hears what is happening when
-    something has to be compiled. When the first structure had to be compiled (a cold cache) and the machine
-    has more than one core, a second process compiles every other remaining structure into the disk cache
-    meanwhile (``spread``), and this one then loads them. Returns the seconds it took."""
+    something has to be compiled. When several structures are not on disk yet (a cold cache) and the machine
+    has more than one core, a second process compiles every other one of them into the disk cache meanwhile
+    (``spread``), and this one then loads them. Returns the seconds it took."""
     t0 = time.perf_counter()
-    todo = list(structures)
-    compiled = bool(todo) and _warm_one(todo.pop(0), batch)
-    if compiled and say is not None:
+    cold = [s for s in structures if not _on_disk(s, batch)]
+    if cold and say is not None:
         say("compiling the simulation loops for this machine (once; cached on disk for later starts) ...")
     helper, theirs = None, []
-    if compiled and spread and len(todo) > 1 and (os.cpu_count() or 1) > 1:
-        theirs, todo = todo[1::2], todo[0::2]
+    if spread and len(cold) > 1 and (os.cpu_count() or 1) > 1:
+        theirs = cold[1::2]
         code = f"from wvc_sim import kernel; kernel.warm({tuple(theirs)!r}, batch={batch!r}, spread=False)"
         helper = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL)
-    for structure in todo:
-        compiled = _warm_one(structure, batch) or compiled
+    for structure in structures:
+        if structure not in theirs:
+            _warm_one(structure, batch)
     if helper is not None:
         try:
             helper.wait(timeout=HELPER_TIMEOUT_S)
@@ -353,32 +353,33 @@ def warm(structures=tuple(REGISTRY), batch: bool = True, say=None, spread: bool 
     for structure in theirs:  # from the disk cache, or compiled here if the helper failed
         _warm_one(structure, batch)
     wall = time.perf_counter() - t0
-    if compiled and say is not None:
+    if cold and say is not None:
         say(f"compiled loops ready in {wall:.1f} s")
     return wall
+
+
+def _on_disk(structure: str, batch: bool) -> bool:
+    """Whether the disk cache has an index for each of the structure's cached loops (``warm``'s guess of a
+    cold cache; a stale entry is still recompiled when loaded)."""
+    ns = loops(structure)
+    names = [fn.__name__ for fn, opts in _LOOPS if opts.get("cache") and (batch or fn is not run_lanes)]
+    return all(os.path.exists(getattr(ns, name)._cache._cache_file._index_path) for name in names)
 
 
 HELPER_TIMEOUT_S = 600.0
 """How long ``warm`` waits for its helper process (it compiles a few loops: ~1-2 s each)."""
 
 
-def _warm_one(structure: str, batch: bool) -> bool:
-    """Load or compile one structure's loops (``warm``); whether anything had to be compiled."""
+def _warm_one(structure: str, batch: bool) -> None:
+    """Load or compile one structure's loops (``warm``)."""
     from .params import Params
     from .simulate import Lane, run_batch
 
     p = Params(structure=structure, duration_s=0.01)
-    ns = loops(structure)
-    misses = _misses(ns)
     Lane(p).advance(2)
     Lane(p.replace(jitter_model="uniform")).advance(2)
     if batch:
         run_batch([p], keep=("f_s",))
-    return _misses(ns) > misses
-
-
-def _misses(ns: SimpleNamespace) -> int:
-    return sum(len(getattr(ns, fn.__name__).stats.cache_misses) for fn, opts in _LOOPS if opts.get("cache"))
 
 
 def signatures() -> int:

@@ -29,8 +29,10 @@ from typing import Any
 
 import numpy as np
 
+from . import kernel
 from .params import Params
 from .realtime import GHOST_WIDTH, Command, CommandSender, Runner, SignalRing, Snapshot
+from .realtime.runner import say
 from .signals import NAMES
 
 SEND_EVERY_S = 0.02  # child -> parent: snapshot and new log entries
@@ -68,6 +70,9 @@ def _pin() -> int | None:
 
 def _child(conn, params: Params, shm_name: str, capacity: int, kwargs: dict) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # the loops are loaded (the first time on this machine: compiled, over both cores) before the sim takes its
+    # core and priority: a compiling helper must not inherit them (``kernel.warm``)
+    kernel.warm(batch=False, say=say)
     _raise_priority()
     _pin()
     gc.freeze()  # everything imported so far is permanent: a full collection never walks it mid-session

@@ -33,7 +33,7 @@ _BIN_S = 1e-5  # lateness histogram: 10 µs bins up to 0.2 s
 _N_BINS = 20000
 
 
-def _say(text: str) -> None:
+def say(text: str) -> None:
     print(f"wvc-sim: {text}", file=sys.stderr, flush=True)
 
 
@@ -59,7 +59,7 @@ class Runner(CommandSender):
         ghost_ring: SignalRing | None = None,
     ):
         self.initial_params = params
-        kernel.warm(batch=False, say=_say)  # every structure's loop loaded now: a live switch never compiles
+        kernel.warm(batch=False, say=say)  # every structure's loop loaded now: a live switch never compiles
         self.lane = Lane(params)
         self.ghosts = Ghosts()
         self.dt = params.dt
