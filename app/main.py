@@ -43,9 +43,6 @@ from .ui import Ui
 DEFAULT = Params(structure="wvc", k_p=0.5, k_f=2.0)
 """The paper's set-up, scaled WVC (k_p, k_f) = (0.5, 2), scripted sinusoid f_h = sin(t)."""
 FRAME_HZ = 30.0
-SCENE_HZ_MIN = 1.0
-"""The 3-D scene moves at ``scene_hz`` in [SCENE_HZ_MIN, FRAME_HZ] (``--scene-hz``): each move makes every page
-render its scene once, the dearest thing a page without a GPU driver does (docs/live-page.md)."""
 PLOT_GROUPS = ((0, 1), (2,), (3,))
 """The plots each frame refreshes, in turn: every plot at FRAME_HZ / 3 = 10 Hz, the bytes spread over frames."""
 TEXT_EVERY = 6  # frames
@@ -111,12 +108,8 @@ class Demo:
         recordings_dir: str = "recordings",
         in_process: bool = False,
         guard: Guard | None = None,
-        scene_hz: float = FRAME_HZ,
     ):
         check_port(host, port)
-        if not SCENE_HZ_MIN <= scene_hz <= FRAME_HZ:
-            raise ValueError(f"scene_hz={scene_hz:g} refused: allowed [{SCENE_HZ_MIN:g}, {FRAME_HZ:g}] Hz")
-        self.scene_hz = scene_hz
         self.guard = guard or Guard(host)
         runner_type = Runner if in_process else ProcessRunner
         self.runner = runner_type(params, rate=rate, max_steps=max_steps)
@@ -209,10 +202,9 @@ class Demo:
         with self.stream.frame():
             self.ui.sync(p)
             self.ui.compare.sync(snap)
-            if self._scene_due():
-                if row is not None:
-                    self.scene.update(snap, recent, None if dragging else p.hand_x)
-                self.scene.update_ghosts(self._ghost_xs)
+            if row is not None:
+                self.scene.update(snap, recent, None if dragging else p.hand_x)
+            self.scene.update_ghosts(self._ghost_xs)
             n = round(WINDOW_S / p.dt)
             a, b = max(snap.epoch_start, snap.ring_count - n), snap.ring_count
             t, main, ghost = self.window.update(ring, gring, a, b, -(-n // BUCKETS))
@@ -230,12 +222,6 @@ class Demo:
         self._notified = snap.diverged
         self._frame += 1
         self.last_frame_wall = time.perf_counter()
-
-    def _scene_due(self) -> bool:
-        """Frame k moves the scene when floor(k scene_hz / FRAME_HZ) steps up: scene_hz moves per second,
-        evenly spread over the frames."""
-        k, r = self._frame, self.scene_hz / FRAME_HZ
-        return k == 0 or math.floor(k * r) != math.floor((k - 1) * r)
 
     def recover(self) -> None:
         """The sim child died: tell every page at once, close the recording, restart the sim from its last
@@ -325,14 +311,6 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="folder whose .csv delay/operator traces the UI may pick by name (default: shipped traces only)",
     )
     ap.add_argument("--max-clients", type=int, default=MAX_CLIENTS, help=f"connections at once (default {MAX_CLIENTS})")
-    ap.add_argument(
-        "--scene-hz",
-        type=float,
-        default=FRAME_HZ,
-        metavar="HZ",
-        help=f"moves of the 3-D scene per second, [{SCENE_HZ_MIN:g}, {FRAME_HZ:g}] (default {FRAME_HZ:g}; lower it for "
-        "viewers without a GPU driver: plots and readouts stay at their rates)",
-    )
     ap.add_argument("--lesson", metavar="NAME|FILE.toml", help="start this lesson (shipped name or TOML file)")
     ap.add_argument(
         "--next-after",
@@ -344,8 +322,6 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     if args.headless and args.duration is None and not args.lesson:
         ap.error("--headless needs --duration (or --lesson: then the lesson's length)")
-    if not SCENE_HZ_MIN <= args.scene_hz <= FRAME_HZ:
-        ap.error(f"--scene-hz={args.scene_hz:g} refused: allowed [{SCENE_HZ_MIN:g}, {FRAME_HZ:g}] Hz")
     if not 0 < args.next_after <= 3600:
         ap.error(f"--next-after={args.next_after:g} refused: allowed (0, 3600] s")
     return args
@@ -371,17 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     max_steps = round(args.duration / params.dt) if args.duration is not None else None
     guard = Guard(args.host, max_clients=args.max_clients, traces_dir=args.traces_dir)
     try:
-        demo = Demo(
-            params,
-            args.host,
-            args.port,
-            args.rate,
-            max_steps,
-            args.recordings_dir,
-            args.in_process,
-            guard,
-            args.scene_hz,
-        )
+        demo = Demo(params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process, guard)
     except PortBusy as e:
         print(f"wvc-demo: {e}", file=sys.stderr)
         return 2

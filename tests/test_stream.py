@@ -4,7 +4,6 @@ the server holds for it stays bounded. Counts of bytes and frames only; no wall-
 
 from __future__ import annotations
 
-import itertools
 import time
 
 import pytest
@@ -136,36 +135,3 @@ def test_a_buffer_event_is_set_only_on_the_loop_thread():
     off.set()
     on.set()
     assert not off.is_set() and on.is_set()
-
-
-@pytest.mark.parametrize("scene_hz", [FRAME_HZ, 15.0, 10.0, 7.0])
-def test_the_scene_moves_scene_hz_times_per_second_of_frames(tmp_path, scene_hz):
-    """--scene-hz: of FRAME_HZ frames, scene_hz move the 3-D scene (evenly spread); the plots still refresh
-    in every frame's turn."""
-    demo = Demo(port=0, recordings_dir=str(tmp_path), scene_hz=scene_hz)
-    demo.start()
-    try:
-        assert wait_for(lambda: demo.runner.snapshot.ring_count > demo.runner.snapshot.epoch_start, 60)
-        moves, plots = [], []
-        demo.scene.update = lambda *a, **k: moves.append(demo._frame)
-        demo.ui.plots.update = lambda *a, **k: plots.append(demo._frame)
-        for _ in range(3 * round(FRAME_HZ)):
-            demo.frame()
-        assert len(moves) == 3 * round(scene_hz)
-        assert max(b - a for a, b in itertools.pairwise(moves)) <= -(-FRAME_HZ // scene_hz)
-        assert len(plots) == 3 * round(FRAME_HZ)
-    finally:
-        demo.close()
-
-
-@pytest.mark.parametrize("bad", ["0", "31", "nan", "-5"])
-def test_a_scene_rate_out_of_range_is_refused_naming_the_range(bad, capsys):
-    from wvc_demo.main import main
-
-    with pytest.raises(SystemExit) as e:
-        main(["--headless", "--duration", "0.1", "--port", "0", f"--scene-hz={bad}"])
-    assert e.value.code == 2
-    err = capsys.readouterr().err
-    assert "--scene-hz" in err and "allowed [1, 30] Hz" in err
-    with pytest.raises(ValueError, match=r"allowed \[1, 30\] Hz"):
-        Demo(port=0, scene_hz=float(bad))

@@ -6,7 +6,7 @@
         k_p key press -> server -> frame -> updated text in the page
     python -m tests.benchmarks.measure ghosts [--phase S] [--pairs N]
         CPU of the live demo: one lane against all seven ghosts on
-    python -m tests.benchmarks.measure page [--phase S] [--pairs N] [--presses N] [--scene-hz HZ]
+    python -m tests.benchmarks.measure page [--phase S] [--pairs N] [--presses N]
         the page while the sim runs and paused (fps, long tasks, websocket kB/s), and k_p key press -> indicator
         latency against a bare viser page (one slider, one markdown) in the same run, and the machine's
         ceiling for a moving scene: a bare viser page whose one box moves at the demo's frame rate
@@ -33,10 +33,8 @@ from wvc_demo.main import DEFAULT, FRAME_HZ, Demo
 from wvc_sim.params import STRUCTURES
 
 
-def _session(
-    max_steps: int | None = None, scene_hz: float = FRAME_HZ
-) -> tuple[Demo, threading.Event, threading.Thread]:
-    demo = Demo(port=0, max_steps=max_steps, scene_hz=scene_hz)
+def _session(max_steps: int | None = None) -> tuple[Demo, threading.Event, threading.Thread]:
+    demo = Demo(port=0, max_steps=max_steps)
     demo.start()
     stop = threading.Event()
     th = threading.Thread(target=demo.publish, args=(stop.is_set,), daemon=True)
@@ -220,10 +218,10 @@ def _bare_server():
     return server, slider
 
 
-def _bare_box_fps(browser, phase_s: float, pairs: int, hz: float) -> dict:
-    """The machine's ceiling for a moving 3-D scene: a bare viser page whose one box moves ``hz`` times a
-    second (the demo's scene rate), fps running (box moving) and paused (box still), phases alternated as for
-    the demo's page."""
+def _bare_box_fps(browser, phase_s: float, pairs: int) -> dict:
+    """The machine's ceiling for a moving 3-D scene: a bare viser page whose one box moves at the demo's
+    frame rate (``FRAME_HZ``), fps running (box moving) and paused (box still), phases alternated as for the
+    demo's page."""
     import viser
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -232,9 +230,9 @@ def _bare_box_fps(browser, phase_s: float, pairs: int, hz: float) -> dict:
 
     def move() -> None:
         k = 0
-        while not stop.wait(1.0 / hz):
+        while not stop.wait(1.0 / FRAME_HZ):
             if moving.is_set():
-                box.position = (0.1 * math.sin(k / hz), 0.0, 0.0)
+                box.position = (0.1 * math.sin(k / FRAME_HZ), 0.0, 0.0)
                 k += 1
 
     th = threading.Thread(target=move, daemon=True)
@@ -276,7 +274,7 @@ def _summary(xs: list[float]) -> dict:
     return {"median": statistics.median(xs), "min": min(xs), "max": max(xs), "all": xs}
 
 
-def page_bench(phase_s: float, pairs: int, presses: int, scene_hz: float = FRAME_HZ) -> dict:
+def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
     """One Chromium, the demo's page and a bare viser page in the same run (see the module docstring)."""
     import psutil
     from playwright.sync_api import sync_playwright
@@ -285,14 +283,14 @@ def page_bench(phase_s: float, pairs: int, presses: int, scene_hz: float = FRAME
     from wvc_sim.realtime import Pause, Resume
 
     load0 = psutil.getloadavg()
-    demo, stop, th = _session(scene_hz=scene_hz)
+    demo, stop, th = _session()
     bare, bare_slider = _bare_server()
-    out: dict = {"viewport": [1400, 850], "phase_s": phase_s, "scene_hz": scene_hz}
+    out: dict = {"viewport": [1400, 850], "phase_s": phase_s}
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             bare_ms = _bare_latency(browser, bare, bare_slider, presses)
-            out["bare_box_page"] = _bare_box_fps(browser, phase_s, pairs, scene_hz)
+            out["bare_box_page"] = _bare_box_fps(browser, phase_s, pairs)
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
             _open(page, demo.port)
@@ -514,7 +512,6 @@ def main(argv: list[str] | None = None) -> int:
     pg.add_argument("--phase", type=float, default=6.0, help="seconds per running / paused phase")
     pg.add_argument("--pairs", type=int, default=2, help="running + paused phases")
     pg.add_argument("--presses", type=int, default=6, help="key presses per page (bare page: twice, before and after)")
-    pg.add_argument("--scene-hz", type=float, default=FRAME_HZ, help="the demo's --scene-hz (and the bare box's rate)")
     cl = sub.add_parser("classroom")
     cl.add_argument("--viewers", default="1,10,30", help="raw viewer counts, one phase each")
     cl.add_argument("--phase", type=float, default=20.0, help="seconds measured per phase")
@@ -528,7 +525,7 @@ def main(argv: list[str] | None = None) -> int:
         print("tests.benchmarks.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
         return 2
     if args.what == "page":
-        result = page_bench(args.phase, args.pairs, args.presses, args.scene_hz)
+        result = page_bench(args.phase, args.pairs, args.presses)
     elif args.what == "classroom":
         result = classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
     else:
