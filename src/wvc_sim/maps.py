@@ -59,7 +59,8 @@ def map_keys() -> list[str]:
     return [k for k, f in FIELDS.items() if f.kind is float] + list(ALIASES)
 
 
-def _fields_of(key: str) -> tuple[str, ...]:
+def fields_of(key: str) -> tuple[str, ...]:
+    """The Params fields an axis (or tuner) key sets: the field itself, or an alias's fields."""
     return ALIASES.get(key, (key,))
 
 
@@ -94,7 +95,7 @@ def make_axis(spec: Any, log: bool = False, name: str = "x") -> Axis:
         raise ParamError(f"{name} axis {spec!r} refused: expected (key, lo, hi, n)") from None
     if key not in map_keys():
         raise ParamError(f"{name} axis: unknown or non-numeric key {key!r}: allowed keys are {', '.join(map_keys())}")
-    field = FIELDS[_fields_of(key)[0]]
+    field = FIELDS[fields_of(key)[0]]
     try:
         lo_f, hi_f = float(lo), float(hi)
     except (TypeError, ValueError):
@@ -102,7 +103,7 @@ def make_axis(spec: Any, log: bool = False, name: str = "x") -> Axis:
             f"{name} axis {key}: bounds {lo!r}:{hi!r} refused: not numbers; allowed {field.allowed()}"
         ) from None
     for v in (lo_f, hi_f):
-        for f in _fields_of(key):
+        for f in fields_of(key):
             try:
                 check_value(f, v)
             except ParamError as e:
@@ -130,17 +131,17 @@ def cell_params(base: Params, x: Axis, y: Axis, duration_s: float | None = None)
     if duration_s is not None:
         base = base.replace(duration_s=float(duration_s))
     xs, ys = x.values(), y.values()
-    if x.key == y.key or set(_fields_of(x.key)) & set(_fields_of(y.key)):
+    if x.key == y.key or set(fields_of(x.key)) & set(fields_of(y.key)):
         raise ParamError(f"map axes must sweep different fields: x={x.key}, y={y.key}")
     for axis, values in ((x, xs), (y, ys)):
-        for f in _fields_of(axis.key):
+        for f in fields_of(axis.key):
             for v in values:
                 check_value(f, float(v))
     grid = []
     for yv in ys:
         row = []
         for xv in xs:
-            over = {f: float(xv) for f in _fields_of(x.key)} | {f: float(yv) for f in _fields_of(y.key)}
+            over = {f: float(xv) for f in fields_of(x.key)} | {f: float(yv) for f in fields_of(y.key)}
             row.append(base.replace_numbers(over))
         grid.append(row)
     return grid
@@ -239,7 +240,7 @@ def write_csv(m: dict[str, Any], path) -> None:
 
 
 def _label(key: str) -> str:
-    unit = FIELDS[_fields_of(key)[0]].unit
+    unit = FIELDS[fields_of(key)[0]].unit
     return f"{key} [{unit}]" if unit else key
 
 

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from .maps import ALIASES, METRIC_CHOICES, batch_metrics, map_keys
+from .maps import METRIC_CHOICES, batch_metrics, fields_of, map_keys
 from .params import FIELDS, ParamError, Params, check_value
 
 DEFAULT_BOUNDS = {"reg_beta": (0.0, 2.0), "E0": (0.1, 50.0), "b": (1.0, 200.0)}
@@ -46,10 +46,6 @@ FLAT_TOL = 0.05
 FLAT_POINTS = 41
 FINE_POINTS = 21
 REFINE_ROUNDS = 4
-
-
-def _fields(key: str) -> tuple[str, ...]:
-    return ALIASES.get(key, (key,))
 
 
 @dataclass(frozen=True)
@@ -73,13 +69,13 @@ def make_bound(spec: Any) -> Bound:
         raise ParamError(f"bound {spec!r} refused: expected (key, lo, hi)") from None
     if key not in map_keys():
         raise ParamError(f"tune: unknown or non-numeric key {key!r}: allowed keys are {', '.join(map_keys())}")
-    field_ = FIELDS[_fields(key)[0]]
+    field_ = FIELDS[fields_of(key)[0]]
     try:
         lo_f, hi_f = float(lo), float(hi)
     except (TypeError, ValueError):
         raise ParamError(f"tune {key}: bounds {lo!r}:{hi!r} refused: not numbers; allowed {field_.allowed()}") from None
     for v in (lo_f, hi_f):
-        for f in _fields(key):
+        for f in fields_of(key):
             try:
                 check_value(f, v)
             except ParamError as e:
@@ -93,7 +89,7 @@ def candidates(base: Params, bounds: Sequence[Bound], x: np.ndarray) -> list[Par
     """One Params per column of x (parameters x candidates); each value is inside its checked bounds."""
     out = []
     for col in np.atleast_2d(x).T:
-        over = {f: float(v) for b, v in zip(bounds, col) for f in _fields(b.key)}
+        over = {f: float(v) for b, v in zip(bounds, col) for f in fields_of(b.key)}
         out.append(base.replace_numbers(over))
     return out
 
@@ -237,7 +233,7 @@ def tune(
     defaults = [(k, *v) for k, v in DEFAULT_BOUNDS.items() if k != "b"]
     bl = tuple(b if isinstance(b, Bound) else make_bound(b) for b in (bounds or defaults))
     keys = [b.key for b in bl]
-    if len(set(keys)) != len(keys) or any(set(_fields(a)) & set(_fields(b)) for a in keys for b in keys if a != b):
+    if len(set(keys)) != len(keys) or any(set(fields_of(a)) & set(fields_of(b)) for a in keys for b in keys if a != b):
         raise ParamError(f"tune: each parameter once: got {', '.join(keys)}")
     if metric not in METRIC_CHOICES:
         raise ParamError(f"tune: unknown metric {metric!r}: allowed {', '.join(METRIC_CHOICES)}")
