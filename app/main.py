@@ -274,7 +274,9 @@ class Demo:
         self.runner.start()
 
     def close(self) -> None:
-        """Stop the sim first, then the recorder (so it keeps every step up to the stop), then the server."""
+        """Stop the sim first (after the inputs that arrived), then the recorder (so it keeps every step up to the
+        stop), then the server."""
+        self.ui.close()
         self.runner.stop()
         self.ui.analysis.close()
         try:

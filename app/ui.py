@@ -7,8 +7,11 @@ so tabs stay in step and a refused entry snaps back to the value the simulation 
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import viser
@@ -42,6 +45,13 @@ DEMO_PRESET = "paper_fig20_scaled_0p5_2"
 MODES = ("scripted sinusoid", "hand position (slider / drag)")
 RATES = ("0.1×", "0.25×", "0.5×", "1×", "2×", "5×", "10×")
 _BY_LABEL = {v: k for k, v in LABELS.items()}
+log = logging.getLogger(__name__)
+
+
+def _log_error(done: Future) -> None:
+    if done.exception() is not None:
+        log.error("an input's callback failed", exc_info=done.exception())
+
 
 MID_RUN = (
     "**What a change does mid-run.** Gains, scales, b, the plant and the operator take effect at the next "
@@ -82,6 +92,7 @@ class Ui:
         self.server, self.runner, self.scene = server, runner, scene
         self.guard = guard or Guard("127.0.0.1")
         self._bound: list[tuple[Any, str, Callable[[Any], Any]]] = []
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wvc-ui")  # bound inputs, in order
         self.shown: Params | None = None
         self._sine_amp = runner.initial_params.amplitude or 1.0
         self.drag_time = 0.0
@@ -180,20 +191,32 @@ class Ui:
         self.apply_expert.on_click(self._on_expert)
         scene.gizmo.on_update(self._on_drag)
 
+    def close(self) -> None:
+        """Finish the inputs that arrived (before the sim stops)."""
+        self._worker.shutdown(wait=True)
+
     # --- callbacks (viser's worker threads) ---------------------------------------------------------------
 
     def _bind(self, handle, field: str, to_sim: Callable, from_sim: Callable) -> None:
+        """Input ``handle`` sets ``field``. Its value is read on viser's event loop the moment it arrives (an
+        async callback runs there, before any other message): read later, from a worker thread, the publisher's
+        write-back of the previous applied value (``sync``) could replace it first and the new value was lost.
+        The rest runs on the UI's own single worker thread, in the order the values came."""
         self._bound.append((handle, field, from_sim))
 
-        def on_update(event) -> None:
+        def apply(client, raw) -> None:
+            try:
+                value = to_sim(raw)
+            except (ParamError, TypeError, ValueError) as e:
+                self._refuse(client, f"{field}: {e}; allowed {FIELDS[field].allowed()}", handle, field)
+                return
+            self._submit(client, handle, {field: value})
+
+        async def on_update(event) -> None:
             if event.client is None:  # our own write-back
                 return
-            try:
-                value = to_sim(handle.value)
-            except (ParamError, TypeError, ValueError) as e:
-                self._refuse(event.client, f"{field}: {e}; allowed {FIELDS[field].allowed()}", handle, field)
-                return
-            self._submit(event.client, handle, {field: value})
+            with contextlib.suppress(RuntimeError):  # RuntimeError: closing, nothing more is applied
+                self._worker.submit(apply, event.client, handle.value).add_done_callback(_log_error)
 
         handle.on_update(on_update)
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -318,3 +319,22 @@ def test_a_client_that_stops_reading_is_dropped():
             assert serving(d)
         finally:
             s.close()
+
+
+def test_a_value_is_kept_though_a_write_back_lands_before_it_is_applied(demo, client):
+    """The value an input arrives with is what reaches the sim, even when the publisher writes the widget back
+    (its sync of an older applied value) before the value is applied. Read later, from a worker thread (as
+    before), the written-back value was applied instead and the client's was lost."""
+    gate = threading.Event()
+    demo.ui._worker.submit(gate.wait, 30)  # the UI's worker busy: the arriving value must wait
+    try:
+        client.value(demo.ui.k_p, 0.3)
+        assert wait_for(lambda: demo.ui.k_p.value == 0.3)  # viser applied it to the widget
+        demo.ui.sync(demo.runner.snapshot.params.replace(k_p=0.9))  # a write-back before the value is applied
+        assert demo.ui.k_p.value == 0.9
+    finally:
+        gate.set()
+    assert wait_for(lambda: sim(demo, "k_p") == 0.3)
+    assert wait_for(lambda: demo.ui.shown.k_p == 0.3)  # the widget shows it again (the write-backs passed)
+    client.value(demo.ui.k_p, 0.5)
+    assert wait_for(lambda: sim(demo, "k_p") == 0.5)
