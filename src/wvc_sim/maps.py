@@ -64,6 +64,27 @@ def fields_of(key: str) -> tuple[str, ...]:
     return ALIASES.get(key, (key,))
 
 
+def check_bounds(label: str, key: Any, lo: Any, hi: Any) -> tuple[float, float, Any]:
+    """(lo, hi, the key's first field) for a sweep or search of ``key`` between lo and hi; ParamError, prefixed
+    with ``label``, when the key is not numeric or a bound is not a number in the range of every field it sets."""
+    if key not in map_keys():
+        raise ParamError(f"{label}: unknown or non-numeric key {key!r}: allowed keys are {', '.join(map_keys())}")
+    field = FIELDS[fields_of(key)[0]]
+    try:
+        lo_f, hi_f = float(lo), float(hi)
+    except (TypeError, ValueError):
+        raise ParamError(
+            f"{label} {key}: bounds {lo!r}:{hi!r} refused: not numbers; allowed {field.allowed()}"
+        ) from None
+    for v in (lo_f, hi_f):
+        for f in fields_of(key):
+            try:
+                check_value(f, v)
+            except ParamError as e:
+                raise ParamError(f"{label} {key}: {e}") from None
+    return lo_f, hi_f, field
+
+
 @dataclass(frozen=True)
 class Axis:
     key: str
@@ -93,21 +114,7 @@ def make_axis(spec: Any, log: bool = False, name: str = "x") -> Axis:
         key, lo, hi, n = spec
     except (TypeError, ValueError):
         raise ParamError(f"{name} axis {spec!r} refused: expected (key, lo, hi, n)") from None
-    if key not in map_keys():
-        raise ParamError(f"{name} axis: unknown or non-numeric key {key!r}: allowed keys are {', '.join(map_keys())}")
-    field = FIELDS[fields_of(key)[0]]
-    try:
-        lo_f, hi_f = float(lo), float(hi)
-    except (TypeError, ValueError):
-        raise ParamError(
-            f"{name} axis {key}: bounds {lo!r}:{hi!r} refused: not numbers; allowed {field.allowed()}"
-        ) from None
-    for v in (lo_f, hi_f):
-        for f in fields_of(key):
-            try:
-                check_value(f, v)
-            except ParamError as e:
-                raise ParamError(f"{name} axis {key}: {e}") from None
+    lo_f, hi_f, field = check_bounds(f"{name} axis", key, lo, hi)
     if lo_f > hi_f:
         raise ParamError(
             f"{name} axis {key}: lo={lo_f:g} > hi={hi_f:g} refused: need lo <= hi within {field.allowed()}"

@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from .maps import METRIC_CHOICES, batch_metrics, fields_of, map_keys
-from .params import FIELDS, ParamError, Params, check_value
+from .maps import METRIC_CHOICES, batch_metrics, check_bounds, fields_of
+from .params import ParamError, Params, check_value
 
 DEFAULT_BOUNDS = {"reg_beta": (0.0, 2.0), "E0": (0.1, 50.0), "b": (1.0, 200.0)}
 """What ``tune`` searches when no bounds are given: β and E'(0) (b when asked)."""
@@ -67,19 +67,7 @@ def make_bound(spec: Any) -> Bound:
         key, lo, hi = spec
     except (TypeError, ValueError):
         raise ParamError(f"bound {spec!r} refused: expected (key, lo, hi)") from None
-    if key not in map_keys():
-        raise ParamError(f"tune: unknown or non-numeric key {key!r}: allowed keys are {', '.join(map_keys())}")
-    field_ = FIELDS[fields_of(key)[0]]
-    try:
-        lo_f, hi_f = float(lo), float(hi)
-    except (TypeError, ValueError):
-        raise ParamError(f"tune {key}: bounds {lo!r}:{hi!r} refused: not numbers; allowed {field_.allowed()}") from None
-    for v in (lo_f, hi_f):
-        for f in fields_of(key):
-            try:
-                check_value(f, v)
-            except ParamError as e:
-                raise ParamError(f"tune {key}: bound {e}") from None
+    lo_f, hi_f, field_ = check_bounds("tune", key, lo, hi)
     if not lo_f < hi_f:
         raise ParamError(f"tune {key}: lo={lo_f:g} >= hi={hi_f:g} refused: need lo < hi within {field_.allowed()}")
     return Bound(key, lo_f, hi_f)
