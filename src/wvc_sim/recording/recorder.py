@@ -126,7 +126,8 @@ class Recorder:
                 self._fail(f"recording: last write failed: {e}")
             finally:
                 try:
-                    w.close()
+                    if not w.close() and self.error is None:
+                        self._fail(f"recording: rerun did not close {str(self.path)!r} in time; it has no footer")
                 except Exception as e:
                     self._fail(f"recording: closing {str(self.path)!r} failed: {e}")
 

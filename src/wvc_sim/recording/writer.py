@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,6 +19,9 @@ from .codec import describe_command, encode_command, params_after
 from .files import prepare
 from .layout import APP_ID, COLORS, COLS, DISPLAY, DISPLAY_COLS, DISPLAY_NAMES, FORMAT, GROUPS, NOTES, blueprint
 from .scene import SCENE_HZ, log_furniture, send_scene
+
+CLOSE_TIMEOUT_S = 10.0
+"""How long ``Writer.close`` waits for rerun to write the footer and close the file."""
 
 
 class Writer:
@@ -141,14 +145,24 @@ class Writer:
     def flush(self, timeout_s: float = 2.0) -> None:
         self.rec.flush(timeout_sec=timeout_s)
 
-    def close(self) -> None:
+    def close(self) -> bool:
+        """Flush and write the footer (rerun's ``disconnect``); False when the disconnect did not return within
+        ``CLOSE_TIMEOUT_S``. Seen after the file sink failed (EFBIG on a full disk): its flush then never ends
+        and would hold the recorder (and rerun's own exit hook) forever. The file is left without a footer;
+        ``salvage`` cuts it to its last complete message, and rerun's reader scans it whole."""
         if self.closed:
-            return
+            return True
         self.closed = True
         try:
             self.rec.flush(timeout_sec=5.0)
         finally:
-            self.rec.disconnect()  # writes the footer
+            closer = threading.Thread(target=self.rec.disconnect, name="wvc-rerun-close", daemon=True)
+            closer.start()
+            closer.join(CLOSE_TIMEOUT_S)
+        if closer.is_alive():
+            self.rr.unregister_shutdown()  # its exit hook would wait on the same dead sink
+            return False
+        return True
 
 
 def write_recording(
