@@ -177,6 +177,7 @@ def test_tune_button_finds_settings_and_applies_them(page, demo):
 
 def test_bad_map_range_is_refused_naming_the_field(page, demo):
     an = demo.ui.analysis
+    assert wait_for(lambda: not an.busy)  # the recompute the last test's live parameter change asked for, done
     page.get_by_role("tab", name="Analysis").click()
     enter(page, an.x_lo, "-1")
     assert wait_for(lambda: an.x_lo.value == -1)
