@@ -17,6 +17,8 @@ Every browser (or anything else that speaks the protocol) is a *client*. The gua
   reconnect;
 - **which files**: the UI names delay traces and operator traces by name only (``ui_file``).
 
+The page it serves is viser's, with the render-scale script of ``app/page.py`` added.
+
 Hooks into viser 1.1.1 (pinned in ``pyproject.toml``; each is a module attribute of ``viser.infra._infra``,
 replaced once, and a server built outside ``Guard.serving()`` keeps viser's behaviour):
 ``websockets`` (its ``asyncio.server.serve`` gets our handshake check, frame cap and handler wrapper) and
@@ -55,6 +57,8 @@ from websockets.http11 import Request
 
 from wvc_sim import resources
 from wvc_sim.params import ParamError
+
+from .page import SOFTWARE_RENDER_SCALE, IndexPage
 
 log = logging.getLogger("wvc_demo.guard")
 
@@ -162,8 +166,10 @@ class Guard:
         message_rate: float = MESSAGE_RATE,
         control_rate: float = CONTROL_RATE,
         traces_dir: str | os.PathLike | None = None,
+        software_render_scale: float = SOFTWARE_RENDER_SCALE,
     ):
         self.host = host
+        self.page = IndexPage(software_render_scale)
         self.token = secrets.token_urlsafe(16) if (token if token is not None else not is_loopback(host)) else None
         self.max_clients, self.max_frame, self.send_stall_s = max_clients, max_frame, send_stall_s
         self.message_rate, self.control_rate = message_rate, control_rate
@@ -277,7 +283,7 @@ class Guard:
             _, rest = self._split(path)
             if rest != path:  # the presenter page: serve the same files under /<token>/
                 request = Request(rest + q + query, request.headers)
-            return inner(connection, request) if inner is not None else None
+            return self.page(inner(connection, request)) if inner is not None else None
 
         return process_request
 

@@ -35,6 +35,7 @@ from wvc_sim.structures import LABELS
 
 from .compare import COLORS, SHORT, Scores
 from .guard import MAX_CLIENTS, Guard
+from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE
 from .plots import BUCKETS, GHOST_COLS, MAIN_COLS, PlotWindow
 from .scene import Scene
 from .stream import Stream
@@ -313,6 +314,14 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="folder whose .csv delay/operator traces the UI may pick by name (default: shipped traces only)",
     )
     ap.add_argument("--max-clients", type=int, default=MAX_CLIENTS, help=f"connections at once (default {MAX_CLIENTS})")
+    ap.add_argument(
+        "--software-render-scale",
+        type=float,
+        default=SOFTWARE_RENDER_SCALE,
+        metavar="S",
+        help=f"3-D view's render scale in a browser without a GPU ({SCALE_RANGE[0]:g}..1; 1: full resolution; "
+        f"default {SOFTWARE_RENDER_SCALE:g})",
+    )
     ap.add_argument("--lesson", metavar="NAME|FILE.toml", help="start this lesson (shipped name or TOML file)")
     ap.add_argument(
         "--next-after",
@@ -326,6 +335,9 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         ap.error("--headless needs --duration (or --lesson: then the lesson's length)")
     if not 0 < args.next_after <= 3600:
         ap.error(f"--next-after={args.next_after:g} refused: allowed (0, 3600] s")
+    lo, hi = SCALE_RANGE
+    if not lo <= args.software_render_scale <= hi:
+        ap.error(f"--software-render-scale={args.software_render_scale:g} refused: allowed [{lo:g}, {hi:g}]")
     return args
 
 
@@ -347,7 +359,12 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # run the finally below, as Ctrl-C does
     max_steps = round(args.duration / params.dt) if args.duration is not None else None
-    guard = Guard(args.host, max_clients=args.max_clients, traces_dir=args.traces_dir)
+    guard = Guard(
+        args.host,
+        max_clients=args.max_clients,
+        traces_dir=args.traces_dir,
+        software_render_scale=args.software_render_scale,
+    )
     try:
         demo = Demo(params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process, guard)
     except PortBusy as e:

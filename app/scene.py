@@ -9,14 +9,15 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from wvc_sim.geometry import GAIN, TISSUE_DEPTH, Y_MASTER, Y_SLAVE, Z_HANDLE, dot_mesh, tissue_parts, tool_mesh
+from wvc_sim.geometry import GAIN, TISSUE_DEPTH, Y_MASTER, Y_SLAVE, Z_HANDLE, tissue_parts, tool_mesh
 from wvc_sim.signals import INDEX
 
 Z_FWD, Z_BACK = 0.52, 0.36  # the two channel lanes
-N_DOTS = 24  # per lane
+N_DOTS = 24  # samples per lane: the wave in flight is a line through them
+WAVE_PX = 4.0  # its thickness on screen
 MIN_DENT = 1e-4  # display m: the dent's z scale never reaches 0 (a singular scale has no normals)
 GHOST_DY = (-0.2, -0.14, -0.08, 0.09, 0.15, 0.21, -0.26)  # ghost tools across the tissue (main tool at 0)
-PEAK_DECAY = 0.997  # per frame of sim: the dots' scale forgets an old peak in a few seconds
+PEAK_DECAY = 0.997  # per frame of sim: the waves' height scale forgets an old peak in a few seconds
 ARROW_PER_N = 0.12  # display metres per newton, clamped at ARROW_MAX
 ARROW_MAX = 0.4
 _I = {k: INDEX[k] for k in ("x_m", "x_s", "xm_dot", "f_s", "fp_md")}
@@ -90,25 +91,24 @@ class Scene:
             "/slave/tissue_top", dent, dent_faces, color=rest, scale=(1.0, 1.0, MIN_DENT), position=(0, Y_SLAVE, 0.0)
         )
         sc.add_label("/slave/label", "slave tool + tissue", position=(0, Y_SLAVE, -0.32), anchor="top-center")
-        # Channel: two lanes of dots; a dot's place along the line is how long ago its value was sent.
+        # Channel: two lanes; a sample's place along its lane is how long ago its value was sent.
         line = np.array([[[0, Y_MASTER + 0.1, z], [0, Y_SLAVE - 0.1, z]] for z in (Z_FWD, Z_BACK)], dtype=np.float32)
         sc.add_line_segments("/channel/lines", line, colors=(120, 120, 130), thickness=1.5, thickness_units="screen")
         self._frac = (np.arange(N_DOTS) + 0.5) / N_DOTS
         ys = Y_MASTER + 0.1 + self._frac * (Y_SLAVE - Y_MASTER - 0.2)
         self._fwd_pts = np.stack([np.zeros(N_DOTS), ys, np.full(N_DOTS, Z_FWD)], 1).astype(np.float32)
         self._back_pts = np.stack([np.zeros(N_DOTS), ys[::-1], np.full(N_DOTS, Z_BACK)], 1).astype(np.float32)
-        # Both lanes' dots: instances of one small sphere, moved and coloured per instance (a point cloud's
-        # material is rebuilt, shaders and all, whenever its colours change).
-        self._dot_pts = np.concatenate([self._fwd_pts, self._back_pts])
-        self.dots = sc.add_batched_meshes_simple(
-            "/channel/dots",
-            *dot_mesh(),
-            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (2 * N_DOTS, 1)),
-            batched_positions=self._dot_pts,
-            batched_colors=np.full((2 * N_DOTS, 3), 200, np.uint8),
-            lod="off",
-            cast_shadow=False,
-            receive_shadow=False,
+        # Each lane's signals in flight: one line through its N_DOTS samples, raised by the value and coloured by
+        # it, per vertex (one draw for both lanes; instances of a mesh cost the page a render pass of their own,
+        # docs/live-page.md).
+        self._sample_pts = np.concatenate([self._fwd_pts, self._back_pts])
+        self._seg = np.concatenate([np.arange(N_DOTS - 1) + i * N_DOTS for i in (0, 1)])
+        self.waves = sc.add_line_segments(
+            "/channel/waves",
+            self._segments(self._sample_pts),
+            colors=np.full((self._seg.size, 2, 3), 200, np.uint8),
+            thickness=WAVE_PX,
+            thickness_units="screen",
         )
         self.fwd_label = sc.add_label("/channel/fwd_label", "", position=(0, 0, Z_FWD + 0.09), anchor="bottom-center")
         self.back_label = sc.add_label("/channel/back_label", "", position=(0, 0, Z_BACK - 0.09), anchor="top-center")
@@ -131,7 +131,7 @@ class Scene:
         )
         self._label_key: tuple | None = None
         self._peak = [1e-6, 1e-6]
-        self._peak_t = None  # sim time of the row the dots last showed (paused: nothing moves, nothing decays)
+        self._peak_t = None  # sim time of the row the waves last showed (paused: nothing moves, nothing decays)
         self.ghost_labels: dict[str, viser.LabelHandle] = {}
         self._ghost_shown: dict[str, bool] = {}
 
@@ -157,6 +157,7 @@ class Scene:
             opacity=0.4,
             cast_shadow=False,
             receive_shadow=False,
+            visible=False,  # drawn only while a ghost runs: every mesh in view costs each render
         )
         for i, s in enumerate(structures):
             label = sc.add_label(
@@ -182,6 +183,7 @@ class Scene:
             self.ghost_mesh.batched_positions = pos
         if shown != tuple(self._ghost_shown[s] for s in self._ghost_order):
             self.ghost_mesh.batched_scales = np.array(shown, dtype=np.float32)
+            self.ghost_mesh.visible = any(shown)
             for s, on in zip(self._ghost_order, shown):
                 if on != self._ghost_shown[s]:
                     self.ghost_labels[s].visible = on
@@ -221,13 +223,17 @@ class Scene:
         self.arrow_m.points = _arrow(np.array([0.0, Y_MASTER + 0.06, z_m + 0.03]), fp_md)
         self._update_channel(p, history)
 
+    def _segments(self, per_sample: np.ndarray) -> np.ndarray:
+        """Per-sample values (2 N_DOTS, c) -> per segment end (2 (N_DOTS - 1), 2, c): sample i to i + 1 of a lane."""
+        return np.stack([per_sample[self._seg], per_sample[self._seg + 1]], axis=1)
+
     def _update_channel(self, p, history: np.ndarray) -> None:
-        """Dot i of a lane shows the value sent frac_i * delay ago: forward k_p*xm_dot, backward f_s."""
+        """Sample i of a lane shows the value sent frac_i * delay ago: forward k_p*xm_dot, backward f_s."""
         n = history.shape[0]
         t = float(history[-1, 0])
         decay = PEAK_DECAY if t != self._peak_t else 1.0
         self._peak_t = t
-        pts = self._dot_pts.copy()
+        pts = self._sample_pts.copy()
         colors = np.empty((2 * N_DOTS, 3), np.uint8)
         for i, (z0, col, gain, n_delay) in enumerate(
             ((Z_FWD, _I["xm_dot"], p.k_p, p.n_fwd), (Z_BACK, _I["f_s"], 1.0, p.n_back))
@@ -238,8 +244,8 @@ class Scene:
             lane = slice(i * N_DOTS, (i + 1) * N_DOTS)
             pts[lane, 2] = z0 + 0.06 * values / scale
             colors[lane] = _diverging(values, scale)
-        self.dots.batched_positions = pts
-        self.dots.batched_colors = colors
+        self.waves.points = self._segments(pts)
+        self.waves.colors = self._segments(colors)
         key = (p.n_fwd, p.n_back, p.dt)  # text re-layout is costly in the browser: only on a new delay
         if key != self._label_key:
             self.fwd_label.text = f"velocity k_p·ẋm in flight →  (T = {p.n_fwd * p.dt * 1e3:.0f} ms)"

@@ -34,6 +34,18 @@ def test_page_connects_and_canvas_renders(page, demo):
     assert advancing(demo)
 
 
+def test_software_webgl_renders_the_3d_view_at_the_software_render_scale(page, demo):
+    """Headless Chromium draws WebGL in SwiftShader: the page's script (app/page.py) sets viser's fixedDpr to
+    SOFTWARE_RENDER_SCALE before the client starts, so the 3-D canvas holds that fraction of its pixels."""
+    from wvc_demo.page import SOFTWARE_RENDER_SCALE
+
+    assert f"fixedDpr={SOFTWARE_RENDER_SCALE:g}" in page.evaluate("() => location.search")
+    canvas = "() => [...document.querySelectorAll('canvas')].map((c) => [c.width, c.clientWidth]).find((w) => w[0] > 0)"
+    assert wait_for(lambda: page.evaluate(canvas) is not None, 10.0)
+    width, css_width = page.evaluate(canvas)
+    assert width == pytest.approx(SOFTWARE_RENDER_SCALE * css_width, abs=2)
+
+
 def test_k_p_slider_changes_the_running_simulation(page, demo):
     page.get_by_role("tab", name="Method").click()
     thumb = by_id(page, demo.ui.k_p).get_by_role("slider")
@@ -155,9 +167,11 @@ def test_ghost_checkboxes_add_side_by_side_lanes(page, demo):
 
 
 def test_page_shows_the_moving_tool_the_four_plots_and_the_live_indicators(page, demo):
-    """What the bounded stream must still show: the tool's pose as the page applies it, the tissue's dent, four
+    """What the bounded stream must still show: the tool's pose as the page applies it, the tissue's dent, the
+    waves in flight, four
     uPlots fed float32 min/max buckets whose window advances, and the status line's sim time."""
     from wvc_demo.plots import BUCKETS
+    from wvc_demo.scene import N_DOTS
 
     page.get_by_role("tab", name="Plots").click()
     tool = "() => window.__viserMutable.nodePoseData['/slave/tool']?.position?.[2] ?? null"
@@ -167,11 +181,15 @@ def test_page_shows_the_moving_tool_the_four_plots_and_the_live_indicators(page,
         f32: u.chart.data.every((a) => a instanceof Float32Array), series: u.chart.data.length,
         created: u.createCount}))"""
     status = "() => document.body.textContent.match(/t = ([0-9.]+) s/)?.[1] ?? null"
+    wave = "() => Array.from(window.__viserSceneTree.getState()['/channel/waves']?.message?.props?.points ?? [])"
     assert wait_for(lambda: page.evaluate(tool) is not None and len(page.evaluate(plots)) == 4, 10.0)
     z0, p0, s0 = page.evaluate(tool), page.evaluate(plots), page.evaluate(status)
     zs = {z0}
     assert wait_for(lambda: zs.add(page.evaluate(tool)) or len(zs) >= 5, 10.0), "the tool does not move"
     assert page.evaluate(dent) is not None
+    w0 = page.evaluate(wave)
+    assert len(w0) == 2 * (2 * (N_DOTS - 1)) * 3, "the channel's waves are not on the page"
+    assert wait_for(lambda: page.evaluate(wave) != w0, 10.0), "the waves in flight do not move"
     assert wait_for(lambda: all(b["x_end"] > a["x_end"] for a, b in zip(p0, page.evaluate(plots))), 10.0)
     p1 = page.evaluate(plots)
     assert [p["series"] for p in p1] == [4, 3, 3, 3]

@@ -77,10 +77,3 @@ def tool_mesh(
     tool = trimesh.util.concatenate([tip, shaft])
     return np.asarray(tool.vertices, dtype=np.float32), np.asarray(tool.faces, dtype=np.uint32)
 
-
-def dot_mesh(radius: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
-    """A small sphere (42 vertices), one dot of a signal in flight: (vertices (V, 3) float32, faces uint32)."""
-    import trimesh  # a dependency of viser
-
-    ball = trimesh.creation.icosphere(subdivisions=1, radius=radius)
-    return np.asarray(ball.vertices, dtype=np.float32), np.asarray(ball.faces, dtype=np.uint32)

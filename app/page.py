@@ -1,0 +1,77 @@
+"""The page as served: viser's own client, with one script added that runs before the client starts and picks the
+3-D view's render scale (``docs/live-page.md``, "The page's renders").
+
+A browser without a GPU driver draws WebGL in software (SwiftShader, llvmpipe: headless Chromium, many school
+laptops and virtual machines). There each render of the scene costs the page's main thread tens of milliseconds at
+full resolution, and the page renders every frame the scene moves. viser's adaptive resolution lowers it to 0.75 of
+the screen's at most, which is not enough there. So for such a browser the script sets viser's own ``fixedDpr``
+setting (the address parameter ``?fixedDpr=``) to ``scale`` x the screen's pixel ratio: a quarter of the pixels at
+0.5. A browser with a GPU keeps viser's behaviour, and an address that sets ``fixedDpr`` itself keeps its value.
+"""
+
+from __future__ import annotations
+
+import gzip
+import http
+import json
+
+from websockets.datastructures import Headers
+from websockets.http11 import Response
+
+SOFTWARE_RENDER_SCALE = 0.5
+"""Render scale of the 3-D view in a browser that draws WebGL in software (1: full resolution)."""
+SCALE_RANGE = (0.25, 1.0)
+SOFTWARE_RENDERERS = r"swiftshader|llvmpipe|softpipe|software|basic render"
+"""WebGL renderer names (case-insensitive, a regular expression) of software rasterisers."""
+
+_SCRIPT = """<script>(function () {
+  var q = new URLSearchParams(location.search);
+  if (q.has("fixedDpr")) return;
+  var gl = document.createElement("canvas").getContext("webgl");
+  if (!gl) return;
+  var info = gl.getExtension("WEBGL_debug_renderer_info");
+  var name = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+  var lose = gl.getExtension("WEBGL_lose_context");
+  if (lose) lose.loseContext();
+  if (!new RegExp(%(pattern)s, "i").test(name)) return;
+  q.set("fixedDpr", String(%(scale)s * (window.devicePixelRatio || 1)));
+  history.replaceState(history.state, "", location.pathname + "?" + q.toString() + location.hash);
+  console.log("wvc-demo: software WebGL (" + name + "): 3-D view rendered at scale %(scale)s");
+})();</script>"""
+
+
+def script(scale: float) -> str:
+    """The render-scale script for ``scale`` (checked: ``SCALE_RANGE``)."""
+    lo, hi = SCALE_RANGE
+    if not lo <= scale <= hi:
+        raise ValueError(f"software_render_scale must be in [{lo:g}, {hi:g}], got {scale!r}")
+    return _SCRIPT % {"pattern": json.dumps(SOFTWARE_RENDERERS), "scale": repr(float(scale))}
+
+
+class IndexPage:
+    """Adds the render-scale script to viser's ``index.html`` responses (each body rewritten once, then cached)."""
+
+    def __init__(self, scale: float = SOFTWARE_RENDER_SCALE):
+        self.scale = scale
+        self._tag = script(scale).encode()
+        self._done: dict[bytes, bytes] = {}  # viser's body -> ours
+
+    def __call__(self, response: Response | None) -> Response | None:
+        if self.scale >= 1.0 or response is None or response.status_code != http.HTTPStatus.OK:
+            return response
+        if not response.headers.get("Content-Type", "").startswith("text/html"):
+            return response
+        body = self._done.get(response.body)
+        if body is None:
+            zipped = response.headers.get("Content-Encoding") == "gzip"
+            html = gzip.decompress(response.body) if zipped else response.body
+            head = html.find(b"<head>")
+            if head < 0:
+                return response
+            at = head + len(b"<head>")
+            html = html[:at] + self._tag + html[at:]
+            body = self._done[response.body] = gzip.compress(html) if zipped else html
+        headers = Headers(response.headers)
+        del headers["Content-Length"]
+        headers["Content-Length"] = str(len(body))
+        return Response(response.status_code, response.reason_phrase, headers, body)
