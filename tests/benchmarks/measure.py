@@ -9,7 +9,8 @@
     python -m tests.benchmarks.measure page [--phase S] [--pairs N] [--presses N]
         the page while the sim runs and paused (fps, long tasks, websocket kB/s), and k_p key press -> indicator
         latency against a bare viser page (one slider, one markdown) in the same run, and the machine's
-        ceiling for a moving scene: a bare viser page whose one box moves at the demo's frame rate
+        ceiling for a moving scene: a bare viser page whose one box moves at the demo's frame rate, at full
+        resolution and at the render scale the demo's page picks for software WebGL (``app/page.py``)
     python -m tests.benchmarks.measure classroom [--viewers 1,10,30] [--phase S] [--soak-min M] [--slow-kbps K]
         ``wvc-demo`` in a subprocess with N raw websocket viewers (read and discard, in another process) and one
         real tab: sim pacing against no viewer at all, server CPU and RSS, kB/s per viewer, the tab's fps
@@ -30,6 +31,7 @@ import time
 
 from tests.browser import CHROMIUM, browser_page, by_id
 from wvc_demo.main import DEFAULT, FRAME_HZ, Demo
+from wvc_demo.page import SOFTWARE_RENDER_SCALE
 from wvc_sim.params import STRUCTURES
 
 
@@ -218,10 +220,10 @@ def _bare_server():
     return server, slider
 
 
-def _bare_box_fps(browser, phase_s: float, pairs: int) -> dict:
+def _bare_box_fps(browser, phase_s: float, pairs: int, query: str = "") -> dict:
     """The machine's ceiling for a moving 3-D scene: a bare viser page whose one box moves at the demo's
     frame rate (``FRAME_HZ``), fps running (box moving) and paused (box still), phases alternated as for the
-    demo's page."""
+    demo's page; ``query``: the page address's parameters (e.g. the demo's render scale)."""
     import viser
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -240,7 +242,7 @@ def _bare_box_fps(browser, phase_s: float, pairs: int) -> dict:
     page = browser.new_page(viewport={"width": 1400, "height": 850})
     try:
         meter = PageMeter(page)
-        page.goto(f"http://127.0.0.1:{server.get_port()}/")
+        page.goto(f"http://127.0.0.1:{server.get_port()}/{query}")
         page.wait_for_function("() => document.querySelector('canvas') !== null", timeout=60000)
         meter.start()
         page.wait_for_timeout(3000)
@@ -291,9 +293,12 @@ def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             bare_ms = _bare_latency(browser, bare, bare_slider, presses)
             out["bare_box_page"] = _bare_box_fps(browser, phase_s, pairs)
+            scale = f"?fixedDpr={SOFTWARE_RENDER_SCALE:g}"  # what app/page.py sets in this (software) browser
+            out["bare_box_page_at_the_software_render_scale"] = _bare_box_fps(browser, phase_s, pairs, scale)
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
             _open(page, demo.port)
+            url = page.url
             meter.start()
             page.wait_for_timeout(3000)  # settle
             phases: dict[str, list[dict]] = {"running": [], "paused": []}
@@ -325,6 +330,12 @@ def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
     out["fps_ratio_over_bare_box_ratio"] = round(
         out["fps_running_over_paused"] / max(out["bare_box_page"]["running_over_paused"], 1e-9), 3
     )
+    out["fps_ratio_over_bare_box_ratio_at_the_same_scale"] = round(
+        out["fps_running_over_paused"]
+        / max(out["bare_box_page_at_the_software_render_scale"]["running_over_paused"], 1e-9),
+        3,
+    )
+    out["page_url"] = url
     out["latency_ms"] = {"demo": _summary(demo_ms), "bare_viser_page": _summary(bare_ms)}
     out["latency_over_bare_ms"] = round(statistics.median(demo_ms) - statistics.median(bare_ms), 1)
     out["stream_per_client"] = stream
