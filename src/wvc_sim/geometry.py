@@ -64,16 +64,58 @@ def tissue_parts(n: int = N_SURFACE, width: float = TISSUE_W) -> tuple[np.ndarra
 
 
 def tool_mesh(
-    shaft_radius: float = 0.009, shaft_height: float = 0.5, tip_radius: float = 0.016
+    shaft_radius: float = 0.009, shaft_height: float = 0.5, tip_radius: float = 0.016, sections: int = 16
 ) -> tuple[np.ndarray, np.ndarray]:
     """A tool as one triangle mesh, tip at the origin: a sphere of tip_radius centred tip_radius above it and a
-    shaft of shaft_height rising from the sphere's centre. Returns (vertices (V, 3) float32, faces (F, 3) uint32)."""
-    import trimesh  # a dependency of viser
+    shaft of shaft_height rising from the sphere's centre. Returns (vertices (V, 3) float32, faces (F, 3) uint32),
+    every face counter-clockwise seen from outside."""
+    tip, tip_faces = _sphere(tip_radius, sections // 2, sections)
+    tip[:, 2] += tip_radius
+    shaft, shaft_faces = _cylinder(shaft_radius, shaft_height, sections)
+    shaft[:, 2] += tip_radius
+    vertices = np.concatenate([tip, shaft])
+    faces = np.concatenate([tip_faces, shaft_faces + len(tip)])
+    return vertices.astype(np.float32), faces.astype(np.uint32)
 
-    tip = trimesh.creation.icosphere(subdivisions=2, radius=tip_radius)
-    tip.apply_translation((0.0, 0.0, tip_radius))
-    shaft = trimesh.creation.cylinder(radius=shaft_radius, height=shaft_height, sections=16)
-    shaft.apply_translation((0.0, 0.0, tip_radius + shaft_height / 2))
-    tool = trimesh.util.concatenate([tip, shaft])
-    return np.asarray(tool.vertices, dtype=np.float32), np.asarray(tool.faces, dtype=np.uint32)
 
+def _ring(radius: float, z: float, sections: int) -> np.ndarray:
+    phi = 2 * np.pi * np.arange(sections) / sections
+    return np.stack([radius * np.cos(phi), radius * np.sin(phi), np.full(sections, z)], axis=1)
+
+
+def _fan(center: int, ring: np.ndarray, up: bool) -> np.ndarray:
+    """Triangles from a centre vertex to a ring of vertex indices (counter-clockwise from +z), facing +z if up."""
+    a, b = ring, np.roll(ring, -1)
+    c = np.full_like(ring, center)
+    return np.stack([c, a, b] if up else [c, b, a], axis=1)
+
+
+def _band(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The quads between two rings of vertex indices (lower below upper), as outward-facing triangles."""
+    a, b = lower, np.roll(lower, -1)
+    c, d = np.roll(upper, -1), upper
+    return np.concatenate([np.stack([a, b, c], axis=1), np.stack([a, c, d], axis=1)])
+
+
+def _sphere(radius: float, rings: int, sections: int) -> tuple[np.ndarray, np.ndarray]:
+    """A latitude-longitude sphere centred at the origin: poles and rings - 1 rings of ``sections`` vertices."""
+    theta = np.pi * np.arange(1, rings) / rings  # from the north pole
+    body = np.concatenate([_ring(radius * np.sin(t), radius * np.cos(t), sections) for t in theta])
+    vertices = np.concatenate([[(0.0, 0.0, radius)], body, [(0.0, 0.0, -radius)]])
+    idx = 1 + np.arange((rings - 1) * sections).reshape(rings - 1, sections)
+    south = len(vertices) - 1
+    faces = [_fan(0, idx[0], up=True)]
+    faces += [_band(idx[k + 1], idx[k]) for k in range(rings - 2)]
+    faces.append(_fan(south, idx[-1], up=False))
+    return vertices, np.concatenate(faces)
+
+
+def _cylinder(radius: float, height: float, sections: int) -> tuple[np.ndarray, np.ndarray]:
+    """A closed cylinder on the z axis from z = 0 to z = height; the caps have vertices of their own (sharp rims)."""
+    side = np.concatenate([_ring(radius, 0.0, sections), _ring(radius, height, sections)])
+    caps = np.concatenate([side, [(0.0, 0.0, 0.0), (0.0, 0.0, height)]])
+    vertices = np.concatenate([side, caps])
+    n = 2 * sections
+    low, high = np.arange(sections), sections + np.arange(sections)
+    faces = [_band(low, high), _fan(2 * n, n + low, up=False), _fan(2 * n + 1, n + high, up=True)]
+    return vertices, np.concatenate(faces)
