@@ -36,6 +36,7 @@ from .realtime.runner import say
 from .signals import NAMES
 
 SEND_EVERY_S = 0.02  # child -> parent: snapshot and new log entries
+GO = "go"  # parent -> child: start stepping (the child is started, and loads its loops, at construction)
 STATS_EVERY_S = 1.0
 
 
@@ -80,6 +81,10 @@ def _child(conn, params: Params, shm_name: str, capacity: int, kwargs: dict) -> 
     ring, ghost_ring = _shared_rings(shm, capacity)
     try:
         runner = Runner(params, ring=ring, ghost_ring=ghost_ring, **kwargs)
+        while (msg := conn.recv()) != GO:  # loaded and waiting for ``start``; commands sent before it queue
+            if msg is None:
+                return
+            runner.submit(msg)
         stop = threading.Event()
 
         def receive() -> None:  # blocked in recv (GIL released) until a command arrives
@@ -165,6 +170,7 @@ class ProcessRunner(CommandSender):
         self._spawn(params)
 
     def _spawn(self, params: Params) -> None:
+        """Start the child process: it loads its loops meanwhile (``kernel.warm``) and steps from ``start``."""
         ctx = mp.get_context("spawn")  # never fork a process that runs viser's threads
         self._conn, child_conn = ctx.Pipe()
         self._proc = ctx.Process(
@@ -173,6 +179,7 @@ class ProcessRunner(CommandSender):
             name="wvc-sim-1kHz",
             daemon=True,
         )
+        self._proc.start()
 
     # --- commands (any thread) -------------------------------------------------------------------------
 
@@ -184,9 +191,9 @@ class ProcessRunner(CommandSender):
     # --- lifetime ----------------------------------------------------------------------------------------
 
     def start(self, timeout: float = 60.0) -> None:
-        """Start the child and wait until it is stepping (its first message), so a caller can say it runs."""
+        """Let the child step and wait until it is (its first message), so a caller can say it runs."""
         self._t0, self._cpu0 = time.perf_counter(), time.process_time()
-        self._proc.start()
+        self.submit(GO)
         self._receiver = threading.Thread(target=self._receive, name="wvc-sim-mirror", daemon=True)
         self._receiver.start()
         self._running.wait(timeout)
