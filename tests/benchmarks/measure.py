@@ -6,7 +6,7 @@
         k_p key press -> server -> frame -> updated text in the page
     python -m tests.benchmarks.measure ghosts [--phase S] [--pairs N]
         CPU of the live demo: one lane against all seven ghosts on
-    python -m tests.benchmarks.measure page [--phase S] [--pairs N] [--presses N]
+    python -m tests.benchmarks.measure page [--phase S] [--pairs N] [--presses N] [--software-render-scale S]
         the page while the sim runs and paused (fps, long tasks, websocket kB/s), and k_p key press -> indicator
         latency against a bare viser page (one slider, one markdown) in the same run, and the machine's
         ceiling for a moving scene: a bare viser page whose one box moves at the demo's frame rate, at full
@@ -30,13 +30,16 @@ import threading
 import time
 
 from tests.browser import CHROMIUM, browser_page, by_id
+from wvc_demo.guard import Guard
 from wvc_demo.main import DEFAULT, FRAME_HZ, Demo
 from wvc_demo.page import SOFTWARE_RENDER_SCALE
 from wvc_sim.params import STRUCTURES
 
 
-def _session(max_steps: int | None = None) -> tuple[Demo, threading.Event, threading.Thread]:
-    demo = Demo(port=0, max_steps=max_steps)
+def _session(
+    max_steps: int | None = None, render_scale: float = SOFTWARE_RENDER_SCALE
+) -> tuple[Demo, threading.Event, threading.Thread]:
+    demo = Demo(port=0, max_steps=max_steps, guard=Guard("127.0.0.1", software_render_scale=render_scale))
     demo.start()
     stop = threading.Event()
     th = threading.Thread(target=demo.publish, args=(stop.is_set,), daemon=True)
@@ -276,7 +279,7 @@ def _summary(xs: list[float]) -> dict:
     return {"median": statistics.median(xs), "min": min(xs), "max": max(xs), "all": xs}
 
 
-def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
+def page_bench(phase_s: float, pairs: int, presses: int, render_scale: float = SOFTWARE_RENDER_SCALE) -> dict:
     """One Chromium, the demo's page and a bare viser page in the same run (see the module docstring)."""
     import psutil
     from playwright.sync_api import sync_playwright
@@ -285,7 +288,7 @@ def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
     from wvc_sim.realtime import Pause, Resume
 
     load0 = psutil.getloadavg()
-    demo, stop, th = _session()
+    demo, stop, th = _session(render_scale=render_scale)
     bare, bare_slider = _bare_server()
     out: dict = {"viewport": [1400, 850], "phase_s": phase_s}
     try:
@@ -293,7 +296,7 @@ def page_bench(phase_s: float, pairs: int, presses: int) -> dict:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             bare_ms = _bare_latency(browser, bare, bare_slider, presses)
             out["bare_box_page"] = _bare_box_fps(browser, phase_s, pairs)
-            scale = f"?fixedDpr={SOFTWARE_RENDER_SCALE:g}"  # what app/page.py sets in this (software) browser
+            scale = f"?fixedDpr={render_scale:g}"  # what app/page.py sets in this (software) browser
             out["bare_box_page_at_the_software_render_scale"] = _bare_box_fps(browser, phase_s, pairs, scale)
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
@@ -523,6 +526,12 @@ def main(argv: list[str] | None = None) -> int:
     pg.add_argument("--phase", type=float, default=6.0, help="seconds per running / paused phase")
     pg.add_argument("--pairs", type=int, default=2, help="running + paused phases")
     pg.add_argument("--presses", type=int, default=6, help="key presses per page (bare page: twice, before and after)")
+    pg.add_argument(
+        "--software-render-scale",
+        type=float,
+        default=SOFTWARE_RENDER_SCALE,
+        help="the demo's render scale in this software-WebGL browser (app/page.py)",
+    )
     cl = sub.add_parser("classroom")
     cl.add_argument("--viewers", default="1,10,30", help="raw viewer counts, one phase each")
     cl.add_argument("--phase", type=float, default=20.0, help="seconds measured per phase")
@@ -536,7 +545,7 @@ def main(argv: list[str] | None = None) -> int:
         print("tests.benchmarks.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
         return 2
     if args.what == "page":
-        result = page_bench(args.phase, args.pairs, args.presses)
+        result = page_bench(args.phase, args.pairs, args.presses, args.software_render_scale)
     elif args.what == "classroom":
         result = classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
     else:
