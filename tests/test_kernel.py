@@ -171,7 +171,8 @@ def test_batch_lanes_equal_single_runs_in_every_setup(structure):
 
 
 def test_compiled_loops_load_from_the_disk_cache_in_a_fresh_process():
-    """After one process compiled the loops, a fresh one loads them: cache hits and no cache miss."""
+    """After one process compiled the loops, a fresh one loads them: cache hits and no cache miss (the batch
+    loop twice: its specialisations without and with kept signals)."""
     code = (
         "from wvc_sim import kernel; kernel.warm(('wvc',)); L = kernel.loops('wvc');"
         "print(sum(L.advance_lane.stats.cache_hits.values()), len(L.advance_lane.stats.cache_misses),"
@@ -180,7 +181,7 @@ def test_compiled_loops_load_from_the_disk_cache_in_a_fresh_process():
     kernel.warm(("wvc",))  # this process compiled or loaded them, so the cache holds them
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
     hits, misses, bhits, bmisses = map(int, out.stdout.split())
-    assert (hits, misses, bhits, bmisses) == (1, 0, 1, 0)
+    assert (hits, misses, bhits, bmisses) == (1, 0, 2, 0)
 
 
 @pytest.mark.slow

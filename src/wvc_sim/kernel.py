@@ -238,7 +238,10 @@ def _add_sample(a, row, k, k_p, dt, hv, hx, hf, iv, jf):
 def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, lane):
     """One batch lane from rest for ``steps`` steps: metric sums (shifts sf, sb) into column ``lane`` of sums
     (SUMS x lanes), kept signals (every ``decimate``-th step; NaN after a divergence) into kept (signals x
-    samples). Returns the diverging step, or -1. The sums stay in registers (a Sums tuple) while it runs."""
+    samples). Returns the diverging step, or -1. The sums stay in registers (a Sums tuple) while it runs.
+
+    ``keep=None`` (nothing kept) compiles a loop without the keeping branches (numba prunes a branch on an
+    argument that is None): the row's signals that no metric reads are then never computed (~12 % faster)."""
     c = _as_values(c)
     rings = np.zeros((6, nf + nb))
     hv, hx, hf = np.zeros(sf), np.zeros(sf), np.zeros(sb)
@@ -262,18 +265,18 @@ def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums
         min_esc=np.inf,
         steps=0.0,
     )
-    nk = keep.shape[0]
     nr = nf + nb
     i_f = i_b = i_r = iv = jf = 0
     out = -1
     for k in range(steps):
         x, row = _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext)
         acc = _add_sample(acc, row, k, c.k_p, c.dt, hv, hx, hf, iv, jf)
-        if nk and k % decimate == 0:
-            for q in range(nk):
+        if keep is not None and k % decimate == 0:
+            for q in range(keep.shape[0]):
                 kept[q, k // decimate] = row[keep[q]]
         if not _ok(row, limit):
-            kept[:, k // decimate + 1 :] = np.nan
+            if keep is not None:
+                kept[:, k // decimate + 1 :] = np.nan
             out = k
             break
         i_f = 0 if i_f + 1 == nf else i_f + 1
@@ -288,7 +291,8 @@ def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums
 def run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, dstep):
     """Many lanes from rest, in parallel over the cores: lane l has coefficients cs[l], delays nf[l], nb[l],
     metric shifts sf[l], sb[l], steps[l] steps and force limit limit[l] (``_lane_run``); sums: (SUMS x lanes),
-    dstep: the diverging steps (-1: never), kept: (signals, lanes, samples)."""
+    dstep: the diverging steps (-1: never), kept: (signals, lanes, samples); keep: the kept signals' indices,
+    or None for none."""
     for l in prange(cs.shape[0]):
         dstep[l] = _lane_run(
             cs[l], nf[l], nb[l], sf[l], sb[l], steps[l], f_ext, limit[l], keep, decimate, kept[:, l], sums, l
@@ -298,6 +302,12 @@ def run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sum
 def set_threads(workers: int) -> None:
     """Use up to ``workers`` threads (at most the cores numba found) for ``run_lanes``."""
     numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))
+
+
+LANE_CHUNK = 16
+"""Lanes a thread of ``run_lanes`` takes at a time (``numba.parallel_chunksize``): threads that finish early, or
+whose core another process holds, take fewer chunks, where numba's default of one equal share per thread waits
+for the slowest (both cores: 1.48 -> 1.62x the C loop on a loaded machine, ``docs/performance.md``)."""
 
 
 _LOOPS = (  # (function, njit options), each bound to the ones before it
@@ -379,6 +389,7 @@ def _warm_one(structure: str, batch: bool) -> None:
     Lane(p).advance(2)
     Lane(p.replace(jitter_model="uniform")).advance(2)
     if batch:
+        run_batch([p])
         run_batch([p], keep=("f_s",))
 
 

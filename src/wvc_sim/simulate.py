@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from . import channel, kernel, metrics, pipeline
@@ -356,6 +357,7 @@ def lane_metrics(
             _network_lane(p, f_ext, keep_idx, decimate, kept[:, i], sums[:, i], dstep[i : i + 1])
         else:
             groups.setdefault(p.structure, []).append(i)
+    keep = keep_idx if keep_idx.size else None  # None: the loop without keeping (``kernel._lane_run``)
     kernel.set_threads(workers)
     for structure, idx in groups.items():
         sub = [ps[i] for i in idx]
@@ -365,7 +367,8 @@ def lane_metrics(
         limit = np.array([p.force_limit for p in sub], dtype=float)
         loops = kernel.loops(structure)
         cs = pipeline.coefficient_array(sub)
-        loops.run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep_idx, decimate, k_sub, s_sub, d_sub)
+        with numba.parallel_chunksize(kernel.LANE_CHUNK):
+            loops.run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, k_sub, s_sub, d_sub)
         kept[:, idx], sums[:, idx], dstep[idx] = k_sub, s_sub, d_sub
     s = dict(zip(metrics.SUMS, sums))
     s["steps"] = s["steps"].astype(int)
