@@ -325,7 +325,7 @@ def cmd_map(args) -> int:
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
     memory.check(memory.map_estimate(base, ax, ay, args.duration), args.max_memory, "map", "fewer cells")
-    maps.cell_params(base, ax, ay, args.duration)  # validates every cell before anything runs or is written
+    cells = maps.cell_params(base, ax, ay, args.duration)  # every cell validated before anything runs or is written
     client = None
     if args.scheduler is not None:
         from .cluster import client_for
@@ -335,7 +335,7 @@ def cmd_map(args) -> int:
         out = prepare_out_dir(args.out, "--out")
         _notes(base)
         m = maps.compute_map(
-            base, ax, ay, args.duration, workers=args.workers, metric_keys=metric_keys, scheduler=client
+            base, ax, ay, args.duration, workers=args.workers, metric_keys=metric_keys, scheduler=client, cells=cells
         )
     finally:
         if client is not None:

@@ -176,6 +176,7 @@ def compute_map(
     workers: int = 1,
     metric_keys: Sequence[str] = MAP_METRICS,
     scheduler=None,
+    cells: list[list[Params]] | None = None,
 ) -> dict[str, Any]:
     """Sweep two parameters; no plotting.
 
@@ -183,7 +184,8 @@ def compute_map(
     ``x_key``, ``y_key``, ``x``, ``y`` (1-D axis values), ``diverged`` (bool, ``(ny, nx)``), ``diverged_t``
     (seconds at which a cell diverged, NaN if never), one ``(ny, nx)`` float array per key of ``metric_keys``
     (a diverged cell holds its figures up to the step it diverged), ``runs``, ``lane_steps``, ``wall_s``.
-    ``scheduler``: a Dask scheduler address or Client, the cells then run on that cluster (same results)."""
+    ``scheduler``: a Dask scheduler address or Client, the cells then run on that cluster (same results).
+    ``cells``: ``cell_params(base, x, y, duration_s)`` when the caller built (validated) them already."""
     import time
 
     ax = x if isinstance(x, Axis) else make_axis(x, log_x, "x")
@@ -191,7 +193,7 @@ def compute_map(
     for key in metric_keys:
         if key not in METRIC_CHOICES:
             raise ParamError(f"unknown metric {key!r}: allowed {', '.join(METRIC_CHOICES)}")
-    grid = cell_params(base, ax, ay, duration_s)
+    grid = cell_params(base, ax, ay, duration_s) if cells is None else cells
     flat = [p for row in grid for p in row]
     if len(flat) > MAX_CELLS:
         raise ParamError(f"map of {len(flat)} cells refused: at most {MAX_CELLS}")

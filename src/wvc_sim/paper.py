@@ -132,7 +132,8 @@ def _finish(fig, axes, tr: Trace, path: Path, figure, extra: str) -> Path:
         if ax.get_legend_handles_labels()[0]:
             lo, hi = ax.get_ylim()
             ax.set_ylim(lo, hi + 0.3 * (hi - lo))  # headroom so the legend does not cover the curves
-            ax.legend(loc="upper right", fontsize=8, framealpha=0.9, ncol=2)
+            # inside the axes, so tight_layout need not measure it (its mathtext: ~10 % of the drawing)
+            ax.legend(loc="upper right", fontsize=8, framealpha=0.9, ncol=2).set_in_layout(False)
     for ax in axes[-1]:
         ax.set_xlabel("time t [s]")
     if tr.diverged:
@@ -609,7 +610,9 @@ def reproduce(out_dir: Path, log: Callable[[str], Any] = print) -> list[Path]:
         def figure(note: str, *job) -> None:
             pending.append((draw(_draw, (job,)) if draw else _draw(job), note))
 
-        figure("", _plot_fig5, out_dir)
+        figure("", _plot_fig5, out_dir)  # needs no run: a worker draws it meanwhile
+        # the longest drawing (~1/6 of all) next, not last, so that the workers finish together
+        figure("Eq. 41 measured by a frequency sweep", _plot_felt_impedance, out_dir, felt_sweeps(log))
         traces: dict[str, Trace] = {}
         for spec in RUNS:
             tr = run(params_for(spec))
@@ -623,7 +626,6 @@ def reproduce(out_dir: Path, log: Callable[[str], Any] = print) -> list[Path]:
             else:
                 scaled = tr.params.k_p != 1.0 or tr.params.k_f != 1.0
                 figure(state, _plot_scaled if scaled else _plot_tracking, spec, tr, out_dir)
-        figure("Eq. 41 measured by a frequency sweep", _plot_felt_impedance, out_dir, felt_sweeps(log))
         written = []
         for result, note in pending:
             path = result.get(timeout=DRAW_TIMEOUT_S) if draw else result
