@@ -12,6 +12,7 @@ import json
 import math
 import os
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -331,6 +332,8 @@ def cmd_map(args) -> int:
         from .cluster import client_for
 
         client = client_for(args.scheduler)  # refused (one line) before anything is written
+    plotting = threading.Thread(target=maps.load_plotting, daemon=True)
+    plotting.start()  # imports matplotlib while the batch computes
     try:
         out = prepare_out_dir(args.out, "--out")
         _notes(base)
@@ -342,6 +345,7 @@ def cmd_map(args) -> int:
             client.close()
     stem = f"map_{base.structure}_{ax.key}_{ay.key}"
     maps.write_csv(m, out / f"{stem}.csv")
+    plotting.join()
     maps.plot_map(m, out / f"{stem}.png")
     rate = m["runs"] / m["wall_s"] if m["wall_s"] > 0 else math.inf
     summary = {

@@ -315,7 +315,7 @@ _LOOPS = (  # (function, njit options), each bound to the ones before it
     (advance_lane, {"error_model": "numpy", "cache": True}),
     (advance_net, {"error_model": "numpy", "cache": True}),
     (_lane_run, {"error_model": "numpy"}),  # a call of the parallel loop (inlined, it defeats numba's parfors)
-    (run_lanes, {"error_model": "numpy", "cache": True, "parallel": True}),
+    (run_lanes, {"error_model": "numpy", "cache": True, "parallel": True, "nogil": True}),  # see maps.load_plotting
 )
 _BUILT: dict[str, SimpleNamespace] = {}
 

@@ -280,6 +280,13 @@ def draw_map_panel(fig, ax, m: dict[str, Any], metric: str) -> None:
         ax.set_yscale("log")
 
 
+def load_plotting() -> None:
+    """Import what ``plot_map`` draws with (matplotlib: ~0.4 s): a thread can do it while a batch computes (the
+    compiled batch releases the GIL), instead of after it."""
+    import matplotlib.backends.backend_agg
+    import matplotlib.figure  # noqa: F401
+
+
 def plot_map(m: dict[str, Any], path, title: str = "") -> None:
     """Heatmaps into an image file, one panel per metric (``draw_map_panel``; matplotlib, Agg)."""
     from matplotlib.figure import Figure
