@@ -241,7 +241,7 @@ def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums
     samples). Returns the diverging step, or -1. The sums stay in registers (a Sums tuple) while it runs.
 
     ``keep=None`` (nothing kept) compiles a loop without the keeping branches (numba prunes a branch on an
-    argument that is None): the row's signals that no metric reads are then never computed (~12 % faster)."""
+    argument that is None): the row's signals that no metric reads are then never computed (5-12 % faster)."""
     c = _as_values(c)
     rings = np.zeros((6, nf + nb))
     hv, hx, hf = np.zeros(sf), np.zeros(sf), np.zeros(sb)
