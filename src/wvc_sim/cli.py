@@ -12,6 +12,7 @@ import json
 import math
 import os
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -325,23 +326,26 @@ def cmd_map(args) -> int:
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
     memory.check(memory.map_estimate(base, ax, ay, args.duration), args.max_memory, "map", "fewer cells")
-    maps.cell_params(base, ax, ay, args.duration)  # validates every cell before anything runs or is written
+    cells = maps.cell_params(base, ax, ay, args.duration)  # every cell validated before anything runs or is written
     client = None
     if args.scheduler is not None:
         from .cluster import client_for
 
         client = client_for(args.scheduler)  # refused (one line) before anything is written
+    plotting = threading.Thread(target=maps.load_plotting, daemon=True)
+    plotting.start()  # imports matplotlib while the batch computes
     try:
         out = prepare_out_dir(args.out, "--out")
         _notes(base)
         m = maps.compute_map(
-            base, ax, ay, args.duration, workers=args.workers, metric_keys=metric_keys, scheduler=client
+            base, ax, ay, args.duration, workers=args.workers, metric_keys=metric_keys, scheduler=client, cells=cells
         )
     finally:
         if client is not None:
             client.close()
     stem = f"map_{base.structure}_{ax.key}_{ay.key}"
     maps.write_csv(m, out / f"{stem}.csv")
+    plotting.join()
     maps.plot_map(m, out / f"{stem}.png")
     rate = m["runs"] / m["wall_s"] if m["wall_s"] > 0 else math.inf
     summary = {
