@@ -3,11 +3,11 @@
 viser sends every client the shared state from one persistent broadcast buffer, which keeps only the newest
 message per entity and property (older ones are dropped as they are replaced). Each connection walks that buffer
 with its own cursor and sends what it finds in windows; a send waits only on the kernel's socket buffers, which
-on a slow link hold many seconds of frames. Here each connection's walk is *gated*: after every websocket frame
-the server sends a ping, and the next broadcast window is only taken from the buffer while the unanswered bytes
-stay under ``MAX_IN_FLIGHT`` and the oldest unanswered ping is younger than ``MAX_LAG_S``. While a client is
-held, the publisher's frames replace each other in the buffer, so when its pongs come back it gets the newest
-state in one window: fewer frames, never a backlog. Its lag stays near ``MAX_IN_FLIGHT`` / link rate, and what
+on a slow link hold many seconds of frames. Here each connection's walk is *gated*: after its websocket frames
+the server sends a ping (every ``PING_EVERY_BYTES`` or ``PING_EVERY_S``), and the next broadcast window is only
+taken from the buffer while the unanswered bytes stay under ``MAX_IN_FLIGHT`` and the oldest unanswered ping is
+younger than ``MAX_LAG_S``. While a client is held, the publisher's frames replace each other in the buffer, so
+when its pongs come back it gets the newest state in one window: fewer frames, never a backlog. Its lag stays near ``MAX_IN_FLIGHT`` / link rate, and what
 the server holds for it is at most that plus one window. Other clients and the sim do not wait on it.
 
 The hook: ``install()`` wraps viser 1.1.1's per-connection producer (``viser.infra._infra._message_producer``,
@@ -46,6 +46,11 @@ MAX_IN_FLIGHT = 48_000
 """Bytes sent to a client and not yet acknowledged by a pong, beyond which its next window waits."""
 MAX_LAG_S = 0.25
 """Age of the oldest unanswered ping beyond which a client's next window waits."""
+PING_EVERY_BYTES = 16_000
+PING_EVERY_S = 0.1
+"""A ping follows the window that brings the bytes sent since the last ping to ``PING_EVERY_BYTES``, or the first
+window ``PING_EVERY_S`` after it: ~10 pings a second per viewer instead of one per window (~30), each a frame
+out and a pong in for the server's event loop; the unanswered bytes still count the windows not yet pinged."""
 WAIT_POLL_S = 0.1
 """A held window rechecks the connection's end this often."""
 CACHE_WINDOWS = 8
@@ -85,7 +90,10 @@ class ClientStream:
     held_since: int | None = None  # the publisher's frame count when the current hold began
     lag_s: float = 0.0  # the newest pong's round trip: send of a frame -> its pong
     lag_max_s: float = 0.0
+    pings: int = 0
     _pending: collections.deque = dataclasses.field(default_factory=collections.deque)  # (bytes, pong, sent at)
+    _unpinged: int = 0  # bytes sent after the last ping
+    _last_ping: float = 0.0
 
     def in_flight(self) -> tuple[int, float]:
         """(unacknowledged bytes, age of the oldest unanswered ping in s), dropping answered pings."""
@@ -96,8 +104,8 @@ class ClientStream:
                 self.lag_s = fut.result()  # websockets: ping sent -> pong received, s
                 self.lag_max_s = max(self.lag_max_s, self.lag_s)
         if not self._pending:
-            return 0, 0.0
-        return sum(n for n, _, _ in self._pending), now - self._pending[0][2]
+            return self._unpinged, 0.0
+        return self._unpinged + sum(n for n, _, _ in self._pending), now - self._pending[0][2]
 
     def open(self) -> bool:
         n, age = self.in_flight()
@@ -106,11 +114,12 @@ class ClientStream:
     @property
     def queued(self) -> int:
         """Bytes the server has sent this client that it has not acknowledged yet (safe from any thread)."""
-        return sum(n for n, fut, _ in list(self._pending) if not fut.done())
+        return self._unpinged + sum(n for n, fut, _ in list(self._pending) if not fut.done())
 
 
 class _CountingSocket:
-    """The connection as the producer sees it: each ``send`` is counted and followed by a ping."""
+    """The connection as the producer sees it: each ``send`` is counted, and followed by a ping when due
+    (``PING_EVERY_BYTES``, ``PING_EVERY_S``)."""
 
     def __init__(self, ws, stats: ClientStream):
         self._ws, self._stats = ws, stats
@@ -121,8 +130,13 @@ class _CountingSocket:
         s.windows += 1
         s.bytes_sent += len(data)
         s.max_window = max(s.max_window, len(data))
-        pong = await self._ws.ping()
-        s._pending.append((len(data), pong, time.monotonic()))
+        s._unpinged += len(data)
+        now = time.monotonic()
+        if s._unpinged >= PING_EVERY_BYTES or now - s._last_ping >= PING_EVERY_S:
+            pong = await self._ws.ping()
+            s._pending.append((s._unpinged, pong, now))
+            s._unpinged, s._last_ping = 0, now
+            s.pings += 1
 
     def __getattr__(self, name):
         return getattr(self._ws, name)
@@ -149,7 +163,10 @@ class _GatedBuffer:
                     s.held += 1
                     s.held_since = self._stream.frames
                     while not s.open() and not self._buffer.done:
-                        await asyncio.wait([s._pending[0][1]], timeout=WAIT_POLL_S)
+                        if s._pending:
+                            await asyncio.wait([s._pending[0][1]], timeout=WAIT_POLL_S)
+                        else:  # (only unpinged bytes: a window above PING_EVERY_BYTES is always pinged)
+                            await asyncio.sleep(WAIT_POLL_S)
                     s.frames_skipped += self._stream.skipped_since(s.held_since)
                     s.held_since = None
                 try:
@@ -259,6 +276,7 @@ class Stream:
         return {
             cid: {
                 "windows": s.windows,
+                "pings": s.pings,
                 "bytes_sent": s.bytes_sent,
                 "held": s.held,
                 "frames_skipped": self.skipped(cid),

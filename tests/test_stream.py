@@ -11,7 +11,7 @@ import pytest
 from tests.browser import running_demo
 from tests.viewers import RawViewer, StalledViewer, wait_for
 from wvc_demo.main import FRAME_HZ, WINDOW_S, Demo
-from wvc_demo.stream import MAX_IN_FLIGHT, _LoopOnlyEvent
+from wvc_demo.stream import MAX_IN_FLIGHT, PING_EVERY_BYTES, PING_EVERY_S, _LoopOnlyEvent
 
 pytestmark = pytest.mark.slow
 BUDGET = 300e3
@@ -42,12 +42,15 @@ def test_bytes_per_second_of_sim_at_the_defaults_stay_under_the_budget(tmp_path)
         assert wait_for(lambda: _delivered(demo, viewer, cid))
         _, b0 = viewer.counts()
         kinds0 = dict(viewer.by_type)
+        s = demo.stream.clients[cid]
+        pings0, sent0 = s.pings, s.bytes_sent
         n = 90
         t0 = time.perf_counter()
         for k in range(n):
             demo.frame()
             assert wait_for(lambda: _delivered(demo, viewer, cid))
             time.sleep(max(0.0, t0 + (k + 1) / FRAME_HZ - time.perf_counter()))
+        elapsed = time.perf_counter() - t0
         per_s = (viewer.counts()[1] - b0) * FRAME_HZ / n
         kinds = {k: (v - kinds0.get(k, 0)) * FRAME_HZ / n for k, v in viewer.by_type.items()}
         print(
@@ -57,6 +60,9 @@ def test_bytes_per_second_of_sim_at_the_defaults_stay_under_the_budget(tmp_path)
         assert per_s <= BUDGET
         assert kinds["GuiUpdateMessage.data"] > 0 and kinds["SceneNodeUpdateMessage.points"] > 0  # plots, waves
         assert kinds["SetPositionMessage"] > 0  # the tool and the master move
+        # a ping per PING_EVERY_BYTES sent or PING_EVERY_S passed, whichever comes first, not one per window
+        pings = s.pings - pings0
+        assert 1 <= pings <= 1 + (s.bytes_sent - sent0) / PING_EVERY_BYTES + elapsed / PING_EVERY_S
     finally:
         if viewer is not None:
             viewer.close()
