@@ -7,8 +7,9 @@ on a slow link hold many seconds of frames. Here each connection's walk is *gate
 the server sends a ping (every ``PING_EVERY_BYTES`` or ``PING_EVERY_S``), and the next broadcast window is only
 taken from the buffer while the unanswered bytes stay under ``MAX_IN_FLIGHT`` and the oldest unanswered ping is
 younger than ``MAX_LAG_S``. While a client is held, the publisher's frames replace each other in the buffer, so
-when its pongs come back it gets the newest state in one window: fewer frames, never a backlog. Its lag stays near ``MAX_IN_FLIGHT`` / link rate, and what
-the server holds for it is at most that plus one window. Other clients and the sim do not wait on it.
+when its pongs come back it gets the newest state in one window: fewer frames, never a backlog. Its lag stays
+near ``MAX_IN_FLIGHT`` / link rate, and what the server holds for it is at most that plus one window. Other
+clients and the sim do not wait on it.
 
 The hook: ``install()`` wraps viser 1.1.1's per-connection producer (``viser.infra._infra._message_producer``,
 called once for the client's own buffer and once for the broadcast buffer) and hands it a websocket whose
