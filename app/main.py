@@ -35,7 +35,7 @@ from wvc_sim.structures import LABELS
 
 from .compare import COLORS, SHORT, Scores
 from .guard import MAX_CLIENTS, Guard
-from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE
+from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE, check_scale
 from .plots import BUCKETS, GHOST_COLS, MAIN_COLS, PlotWindow
 from .scene import Scene
 from .stream import Stream
@@ -335,9 +335,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         ap.error("--headless needs --duration (or --lesson: then the lesson's length)")
     if not 0 < args.next_after <= 3600:
         ap.error(f"--next-after={args.next_after:g} refused: allowed (0, 3600] s")
-    lo, hi = SCALE_RANGE
-    if not lo <= args.software_render_scale <= hi:
-        ap.error(f"--software-render-scale={args.software_render_scale:g} refused: allowed [{lo:g}, {hi:g}]")
+    try:
+        check_scale(args.software_render_scale)
+    except ValueError as e:
+        ap.error(f"--software-render-scale={args.software_render_scale:g} refused: {e}")
     return args
 
 

@@ -40,11 +40,17 @@ _SCRIPT = """<script>(function () {
 })();</script>"""
 
 
-def script(scale: float) -> str:
-    """The render-scale script for ``scale`` (checked: ``SCALE_RANGE``)."""
+def check_scale(scale: float) -> float:
+    """``scale`` if it is in ``SCALE_RANGE``, else ValueError naming the field and its range."""
     lo, hi = SCALE_RANGE
     if not lo <= scale <= hi:
         raise ValueError(f"software_render_scale must be in [{lo:g}, {hi:g}], got {scale!r}")
+    return scale
+
+
+def script(scale: float) -> str:
+    """The render-scale script for ``scale`` (checked: ``check_scale``)."""
+    check_scale(scale)
     return _SCRIPT % {"pattern": json.dumps(SOFTWARE_RENDERERS), "scale": repr(float(scale))}
 
 

@@ -96,12 +96,12 @@ class Scene:
         sc.add_line_segments("/channel/lines", line, colors=(120, 120, 130), thickness=1.5, thickness_units="screen")
         self._frac = (np.arange(N_DOTS) + 0.5) / N_DOTS
         ys = Y_MASTER + 0.1 + self._frac * (Y_SLAVE - Y_MASTER - 0.2)
-        self._fwd_pts = np.stack([np.zeros(N_DOTS), ys, np.full(N_DOTS, Z_FWD)], 1).astype(np.float32)
-        self._back_pts = np.stack([np.zeros(N_DOTS), ys[::-1], np.full(N_DOTS, Z_BACK)], 1).astype(np.float32)
+        fwd = np.stack([np.zeros(N_DOTS), ys, np.full(N_DOTS, Z_FWD)], 1)
+        back = np.stack([np.zeros(N_DOTS), ys[::-1], np.full(N_DOTS, Z_BACK)], 1)
         # Each lane's signals in flight: one line through its N_DOTS samples, raised by the value and coloured by
         # it, per vertex (one draw for both lanes; instances of a mesh cost the page a render pass of their own,
         # docs/live-page.md).
-        self._sample_pts = np.concatenate([self._fwd_pts, self._back_pts])
+        self._sample_pts = np.concatenate([fwd, back]).astype(np.float32)
         self._seg = np.concatenate([np.arange(N_DOTS - 1) + i * N_DOTS for i in (0, 1)])
         self.waves = sc.add_line_segments(
             "/channel/waves",
