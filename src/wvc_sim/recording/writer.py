@@ -148,21 +148,24 @@ class Writer:
     def close(self) -> bool:
         """Flush and write the footer (rerun's ``disconnect``); False when the disconnect did not return within
         ``CLOSE_TIMEOUT_S``. Seen after the file sink failed (EFBIG on a full disk): its flush then never ends
-        and would hold the recorder (and rerun's own exit hook) forever. The file is left without a footer;
-        ``salvage`` cuts it to its last complete message, and rerun's reader scans it whole."""
+        and would hold the recorder (and rerun's own exit hook) forever. After a failed flush or a disconnect
+        that did not return, rerun's exit hook is unregistered (it hung the process at exit in a CI dry run).
+        The file is left without a footer; ``salvage`` cuts it to its last complete message, and rerun's reader
+        scans it whole."""
         if self.closed:
             return True
         self.closed = True
+        flushed = False
         try:
             self.rec.flush(timeout_sec=5.0)
-        finally:
+            flushed = True
+        finally:  # also when the flush raised (its sink failed): then the exception goes on after this
             closer = threading.Thread(target=self.rec.disconnect, name="wvc-rerun-close", daemon=True)
             closer.start()
             closer.join(CLOSE_TIMEOUT_S)
-        if closer.is_alive():
-            self.rr.unregister_shutdown()  # its exit hook would wait on the same dead sink
-            return False
-        return True
+            if closer.is_alive() or not flushed:
+                self.rr.unregister_shutdown()  # its exit hook would wait on the same dead sink, at exit
+        return not closer.is_alive()
 
 
 def write_recording(
