@@ -4,6 +4,7 @@ the oracle set-ups, batch lanes against single runs, and the disk cache across p
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from wvc_sim import Params, channel, kernel, pipeline, run, run_batch
+from wvc_sim import Params, channel, kernel, pipeline, run, run_batch, vecmath
 from wvc_sim.params import STRUCTURES
 from wvc_sim.realtime import GHOST_SIGNALS
 from wvc_sim.signals import INDEX
@@ -34,10 +35,11 @@ SETUPS = {
 }
 
 
-def reference(p: Params, steps: int, f_ext: list | None = None):
-    """The plain-Python tick stepped over six FIFO lists: its rows (array) and the divergence reason."""
+def reference(p: Params, steps: int, f_ext: list | None = None, elementary=vecmath):
+    """The plain-Python tick stepped over six FIFO lists: its rows (array) and the divergence reason; its exp and
+    sin from ``elementary`` (the compiled loops': ``vecmath``)."""
     c = pipeline.coefficients(p)
-    tick = pipeline.bound_tick(p.structure)
+    tick = pipeline.bound_tick(p.structure, elementary)
     nf, nb = p.n_fwd, p.n_back
     rings = [[0.0] * n for n in (nf, nf, nb, nb, nf + nb, nf + nb)]
     x, rows = pipeline.initial_state(c), []
@@ -57,7 +59,7 @@ def reference(p: Params, steps: int, f_ext: list | None = None):
 def reference_net(p: Params, steps: int):
     """The plain-Python tick over the network channel (``channel`` module doc), stepped packet by packet: newest
     arrival kept, held otherwise, the wave energy limiter on slot 1; its rows and the divergence reason."""
-    c, tick = pipeline.coefficients(p), pipeline.bound_tick(p.structure)
+    c, tick = pipeline.coefficients(p), pipeline.bound_tick(p.structure, vecmath)
     net = channel.Net(p, 0)
     cap, nr = net.cap, p.n_fwd + p.n_back
     lim = p.wave_energy_limit and REGISTRY[p.structure].WAVE_CHANNEL
@@ -110,10 +112,10 @@ def test_compiled_network_lane_equals_the_plain_tick(structure, net):
     assert close(np.array(rows), ref)
 
 
-def close(a: np.ndarray, b: np.ndarray) -> bool:
-    """Equal to 1e-12 relative (of each signal's scale over the run), NaN where NaN."""
+def close(a: np.ndarray, b: np.ndarray, rtol: float = 1e-12) -> bool:
+    """Equal to rtol relative (of each signal's scale over the run), NaN where NaN."""
     scale = np.nanmax(np.abs(b), axis=0, initial=0.0) + 1e-300
-    return a.shape == b.shape and bool(np.all((np.abs(a - b) <= 1e-12 * scale) | (np.isnan(a) & np.isnan(b))))
+    return a.shape == b.shape and bool(np.all((np.abs(a - b) <= rtol * scale) | (np.isnan(a) & np.isnan(b))))
 
 
 @pytest.mark.parametrize("setup", SETUPS)
@@ -126,6 +128,8 @@ def test_compiled_lane_equals_the_plain_tick(structure, setup):
         pass
     assert lane.diverged == why
     assert close(np.array(rows), ref)
+    libm, libm_why = reference(p, p.steps, elementary=math)  # vecmath's exp and sin are libm's to 1 ulp
+    assert libm_why == why and close(np.array(rows), libm, rtol=1e-10)
     ghost, grows = Lane(p, signals=GHOST_SIGNALS), []
     ghost.advance(p.steps, grows)
     cols = [INDEX[s] for s in GHOST_SIGNALS]

@@ -10,12 +10,18 @@ The structure is a run-time number (``SID``), the coefficients a run-time record
 so each loop is compiled once for every structure and parameter value: a live structure or parameter switch
 never compiles. Compiled code is cached on disk (``cache=True``, next to the package's bytecode, or in
 ``NUMBA_CACHE_DIR``), so a fresh process loads it instead of compiling; ``warm()`` loads (or compiles) every
-loop before a real-time loop starts. Batches run their lanes in parallel over the cores (``prange``).
+loop before a real-time loop starts.
+
+A batch runs its lanes in blocks of ``BLOCK`` that share their delays and duration, in lockstep (step k of
+every lane of the block, then step k + 1), the blocks in parallel over the cores (``prange``). The laws' ``exp``
+and ``sin`` are ``vecmath``'s inline arithmetic, not calls into libm, so a step over a block's lanes compiles
+to vector instructions, four lanes at a time (``_block_run``; docs/performance.md).
 """
 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import os
 import subprocess
 import sys
@@ -26,14 +32,17 @@ from types import SimpleNamespace
 import numba
 import numpy as np
 from numba import njit, prange
+from numba.core.compiler import CompilerBase, DefaultPassBuilder
 
-from . import channel, pipeline
+from . import channel, pipeline, vecmath
 from .metrics import SUMS, Sums
 from .signals import NAMES
 from .structures import REGISTRY
 
 BLOWUP = 1e12
 """|f_md| past this counts as non-finite: the run has blown up (``simulate.divergence_reason``)."""
+SIDES = ("master", "slave")
+"""A structure's two laws; the kernel compiles each with ``vecmath`` as its ``math``."""
 SID = {name: i for i, name in enumerate(REGISTRY)}
 """The run-time structure number of each structure (REGISTRY order)."""
 N_SIG = len(NAMES)
@@ -41,6 +50,7 @@ N_SIG = len(NAMES)
 _FILES = (
     "pipeline.py",
     "kernel.py",
+    "vecmath.py",
     "channel.py",
     "signals.py",
     "structures/outputs.py",
@@ -58,28 +68,60 @@ step's functions inlined into the loop."""
 _initial_state = njit(pipeline.initial_state)
 
 
-def _column_store(name: str, n: int):
-    """``name(a, i, t)``: a[:, i] = t for an n-tuple t, as one unpacking assignment (straight stores; a loop
-    over a tuple's index is ~3x slower)."""
-    targets = ", ".join(f"a[{q}, i]" for q in range(n))
+def _column_store(name: str, n: int, stride: int | None = None):
+    """``name(a, i, t)``: column i of a <- the n-tuple t, as one unpacking assignment (straight stores; a loop
+    over a tuple's index is ~3x slower). a: (n, columns), or with ``stride`` a flat array whose row q starts at
+    q * stride (a compile-time stride: see ``_block_run``)."""
+    targets = ", ".join(f"a[{q}, i]" if stride is None else f"a[{q * stride} + i]" for q in range(n))
     ns: dict = {}
     exec(compile(f"def {name}(a, i, t):\n    {targets} = t\n", f"<{__name__}.{name}>", "exec"), ns)
     return njit(**_OPTS)(ns[name])
 
 
-def _record_reader(name: str):
-    """``name(r)``: the coefficients record r (a row of ``pipeline.COEFF_DTYPE``) as a ``pipeline.Coefficients``
-    tuple, so that a loop holds them as values (loaded once, not re-read from memory at every step)."""
-    fields = ", ".join(f"r.{f}" for f in pipeline.Coefficients._fields)
-    ns: dict = {"Coefficients": pipeline.Coefficients}
-    exec(compile(f"def {name}(r):\n    return Coefficients({fields})\n", f"<{__name__}.{name}>", "exec"), ns)
+def _column_reader(name: str, record, stride: int):
+    """``name(a, i)``: column i of the flat array a (row q from q * stride on) as the named tuple ``record``."""
+    fields = ", ".join(f"a[{q * stride} + i]" for q in range(len(record._fields)))
+    ns: dict = {record.__name__: record}
+    exec(compile(f"def {name}(a, i):\n    return {record.__name__}({fields})\n", f"<{__name__}.{name}>", "exec"), ns)
     return njit(**_OPTS)(ns[name])
 
 
-_as_values = _record_reader("_as_values")
+BLOCK = 16
+"""Lanes of one block (``_block_run``), the row stride of its flat arrays: four vectors of four lanes at a time,
+their rings and histories in cache."""
+N_STATE = len(pipeline.STATE)
+N_COEFF = len(pipeline.COEFF_DTYPE)
 _store = _column_store("_store", N_SIG)
 """Rows are stored signal-major, (signals, steps): each signal's trace is contiguous for the metrics and plots."""
-_store_sums = _column_store("_store_sums", len(SUMS))
+_store_state = _column_store("_store_state", N_STATE, BLOCK)
+_store_sums = _column_store("_store_sums", len(SUMS), BLOCK)
+_coefficients = _column_reader("_coefficients", pipeline.Coefficients, BLOCK)
+_state = _column_reader("_state", pipeline.State, BLOCK)
+_sums = _column_reader("_sums", Sums, BLOCK)
+
+
+@njit(**_OPTS)
+def _no_sums(c):
+    """The running sums before the first step."""
+    return Sums(
+        n_v=0.0,
+        n_f=0.0,
+        s_ev=0.0,
+        s_ex=0.0,
+        s_ef=0.0,
+        s_vnd=0.0,
+        s_vdd=0.0,
+        s_fnd=0.0,
+        s_fdd=0.0,
+        peak_fs=0.0,
+        min_ech=np.inf,
+        E_m=c.E_m0,
+        E_s=c.E_s0,
+        E_ch=0.0,
+        E_sc=0.0,
+        min_esc=np.inf,
+        steps=0.0,
+    )
 
 
 @njit(**_OPTS)
@@ -187,32 +229,27 @@ def advance_net(
 
 
 @njit(**_OPTS)
-def _add_sample(a, row, k, k_p, dt, hv, hx, hf, iv, jf):
+def _add_sample(a, row, k, k_p, dt, nf, nb, dv, dx, df):
     """The running sums a (``metrics.Sums``) with step k's row added (``metrics`` module doc; E_sc by Eq. 30 as
-    ``metrics.scaling_power``), given the
-    histories of the last len(hv) = N_fwd steps of xm_dot and x_m and of the last len(hf) = N_back steps of f_s
-    (the shifts); slot iv of hv, hx and jf of hf hold step k - N_fwd and k - N_back (k mod the lengths)."""
-    nf, nb = hv.shape[0], hf.shape[0]
+    ``metrics.scaling_power``), given xm_dot and x_m of step k - nf (dv, dx; nf = N_fwd) and f_s of step
+    k - nb (df; nb = N_back): the shifts, read from the lane's histories before this step is written there."""
     xsdd = row.xsd_dot
     s_ev, s_ex, s_vnd, s_vdd, n_v = a.s_ev, a.s_ex, a.s_vnd, a.s_vdd, a.n_v
     s_ef, s_fnd, s_fdd, n_f = a.s_ef, a.s_fnd, a.s_fdd, a.n_f
     if k >= nf:
-        dv = hv[iv]
         ev = xsdd - k_p * dv
-        ex = row.x_sd - k_p * hx[iv]
+        ex = row.x_sd - k_p * dx
         s_ev += ev * ev
         s_ex += ex * ex
         s_vnd += xsdd * dv
         s_vdd += dv * dv
         n_v += 1.0
     if k >= nb:
-        df = hf[jf]
         ef = row.f_md - df
         s_ef += ef * ef
         s_fnd += row.fp_md * df
         s_fdd += df * df
         n_f += 1.0
-    hv[iv], hx[iv], hf[jf] = row.xm_dot, row.x_m, row.f_s
     E_sc = a.E_sc + dt * row.xm_dot * (row.fp_md - k_p * row.f_md)
     return Sums(
         n_v=n_v,
@@ -235,68 +272,114 @@ def _add_sample(a, row, k, k_p, dt, hv, hx, hf, iv, jf):
     )
 
 
-def _lane_run(c, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, lane):
-    """One batch lane from rest for ``steps`` steps: metric sums (shifts sf, sb) into column ``lane`` of sums
-    (SUMS x lanes), kept signals (every ``decimate``-th step; NaN after a divergence) into kept (signals x
-    samples). Returns the diverging step, or -1. The sums stay in registers (a Sums tuple) while it runs.
+def _block_run(
+    C, n, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, dstep,
+    X, f1, f2, b1, b2, hm, hs, hv, hx, hf, alive,
+):  # fmt: skip
+    """The first n lanes of a block, which share their delays (nf, nb), metric shifts (sf, sb) and steps, from
+    rest in lockstep: step k of every lane, then step k + 1. C: the lanes' coefficients (``COEFF_DTYPE`` fields
+    x BLOCK, flat); out: metric sums (SUMS x BLOCK, flat), the diverging steps (-1: never), kept signals (kept x lanes x
+    samples, every ``decimate``-th step; NaN after a divergence); work arrays: X the states, alive (lanes), the
+    FIFO rings f1, f2 (nf x lanes), b1, b2 (nb), hm, hs (nf + nb) and the metrics' histories hv, hx (sf), hf (sb).
 
+    A step over the lanes is a loop over contiguous columns without a call in it (``vecmath``'s exp and sin are
+    inline arithmetic), which the compiler vectorises if it can tell that no store of one lane feeds a load of
+    another: C, X and sums are flat, row q at q * BLOCK (``_column_reader``: a compile-time distance), each ring
+    is an array of its own whose one slot per step is read, then written, and the arrays never overlap
+    (``_NoAlias``). A lane that diverged steps on unseen: its sums and dstep stay as they were at its diverging
+    step.
     ``keep=None`` (nothing kept) compiles a loop without the keeping branches (numba prunes a branch on an
-    argument that is None): the row's signals that no metric reads are then never computed (5-12 % faster)."""
-    c = _as_values(c)
-    rings = np.zeros((6, nf + nb))
-    hv, hx, hf = np.zeros(sf), np.zeros(sf), np.zeros(sb)
-    x = _initial_state(c)
-    acc = Sums(
-        n_v=0.0,
-        n_f=0.0,
-        s_ev=0.0,
-        s_ex=0.0,
-        s_ef=0.0,
-        s_vnd=0.0,
-        s_vdd=0.0,
-        s_fnd=0.0,
-        s_fdd=0.0,
-        peak_fs=0.0,
-        min_ech=np.inf,
-        E_m=c.E_m0,
-        E_s=c.E_s0,
-        E_ch=0.0,
-        E_sc=0.0,
-        min_esc=np.inf,
-        steps=0.0,
-    )
+    argument that is None): the row's signals that no metric reads are then never computed."""
+    for l in range(n):
+        c = _coefficients(C, l)
+        _store_state(X, l, _initial_state(c))
+        _store_sums(sums, l, _no_sums(c))
+        dstep[l] = -1
+        alive[l] = True
     nr = nf + nb
     i_f = i_b = i_r = iv = jf = 0
-    out = -1
     for k in range(steps):
-        x, row = _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext)
-        acc = _add_sample(acc, row, k, c.k_p, c.dt, hv, hx, hf, iv, jf)
-        if keep is not None and k % decimate == 0:
-            for q in range(keep.shape[0]):
-                kept[q, k // decimate] = row[keep[q]]
-        if not _ok(row, limit):
-            if keep is not None:
-                kept[:, k // decimate + 1 :] = np.nan
-            out = k
+        for l in range(n):
+            c = _coefficients(C, l)
+            rx = pipeline.Packets(f1[i_f, l], f2[i_f, l], b1[i_b, l], b2[i_b, l], hm[i_r, l], hs[i_r, l])
+            x, tx, row = tick(c, _state(X, l), rx, k * c.dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
+            _store_state(X, l, x)
+            f1[i_f, l], f2[i_f, l], b1[i_b, l], b2[i_b, l], hm[i_r, l], hs[i_r, l] = tx
+            was = _sums(sums, l)
+            now = _add_sample(was, row, k, c.k_p, c.dt, sf, sb, hv[iv, l], hx[iv, l], hf[jf, l])
+            live = alive[l]
+            _store_sums(sums, l, now if live else was)
+            ok = _ok(row, limit[l])
+            dstep[l] = dstep[l] if ok or not live else k
+            alive[l] = live and ok
+            hv[iv, l], hx[iv, l], hf[jf, l] = row.xm_dot, row.x_m, row.f_s
+            if keep is not None and k % decimate == 0:
+                for q in range(keep.shape[0]):
+                    kept[q, l, k // decimate] = row[keep[q]]
+        if k % 64 == 63 and not np.any(alive[:n]):  # every lane diverged: stop
             break
         i_f = 0 if i_f + 1 == nf else i_f + 1
         i_b = 0 if i_b + 1 == nb else i_b + 1
         i_r = 0 if i_r + 1 == nr else i_r + 1
         iv = 0 if iv + 1 == sf else iv + 1
         jf = 0 if jf + 1 == sb else jf + 1
-    _store_sums(sums, lane, acc)
-    return out
+    if keep is not None:
+        for l in range(n):
+            if dstep[l] >= 0:
+                kept[:, l, dstep[l] // decimate + 1 :] = np.nan
 
 
-def run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, dstep):
-    """Many lanes from rest, in parallel over the cores: lane l has coefficients cs[l], delays nf[l], nb[l],
-    metric shifts sf[l], sb[l], steps[l] steps and force limit limit[l] (``_lane_run``); sums: (SUMS x lanes),
-    dstep: the diverging steps (-1: never), kept: (signals, lanes, samples); keep: the kept signals' indices,
-    or None for none."""
-    for l in prange(cs.shape[0]):
-        dstep[l] = _lane_run(
-            cs[l], nf[l], nb[l], sf[l], sb[l], steps[l], f_ext, limit[l], keep, decimate, kept[:, l], sums, l
+def run_lanes(C, blocks, f_ext, limit, keep, decimate, kept, sums, dstep):
+    """Many blocks of lanes from rest (``_block_run``), in parallel over the cores: block b has the lanes'
+    coefficients C[b] (fields x BLOCK, flat), its delays, metric shifts and steps blocks[b] = (nf, nb, sf, sb, steps,
+    lanes: its first ``lanes`` columns are lanes, the rest padding), force limits limit[b]; out: sums[b] (SUMS x
+    BLOCK, flat), dstep[b], kept[b] (kept x BLOCK x samples); keep: the kept signals' indices, or None for none."""
+    w = BLOCK
+    for b in prange(C.shape[0]):
+        nf, nb, sf, sb, steps, n = blocks[b, 0], blocks[b, 1], blocks[b, 2], blocks[b, 3], blocks[b, 4], blocks[b, 5]
+        X, alive = np.empty(N_STATE * w), np.empty(w, dtype=np.bool_)
+        f1, f2, b1, b2 = np.zeros((nf, w)), np.zeros((nf, w)), np.zeros((nb, w)), np.zeros((nb, w))
+        hm, hs = np.zeros((nf + nb, w)), np.zeros((nf + nb, w))
+        hv, hx, hf = np.zeros((sf, w)), np.zeros((sf, w)), np.zeros((sb, w))
+        _block_run(
+            C[b], n, nf, nb, sf, sb, steps, f_ext, limit[b], keep, decimate, kept[b], sums[b], dstep[b],
+            X, f1, f2, b1, b2, hm, hs, hv, hx, hf, alive
+        )  # fmt: skip
+
+
+def batch(
+    structure: str, cs: np.ndarray, lanes: np.ndarray, limit: np.ndarray, f_ext, keep, decimate: int, samples: int
+):
+    """Run lanes of one structure from rest through ``run_lanes``: cs their coefficients (``COEFF_DTYPE``
+    records), lanes their (nf, nb, sf, sb, steps) rows, limit their force limits. Lanes that share a row go
+    into blocks of up to ``BLOCK``, which the threads take one at a time (so a thread whose core another process
+    holds takes fewer). Returns (sums: SUMS x lanes, dstep: lanes, kept: kept x lanes x samples)."""
+    n = len(cs)
+    flat = cs.view(np.float64).reshape(n, N_COEFF)
+    order = np.lexsort(lanes.T[::-1])  # lanes that share a row side by side
+    first = [i for i in range(n) if i == 0 or np.any(lanes[order[i]] != lanes[order[i - 1]])]
+    spans = [(a, min(a + BLOCK, b)) for a, b in itertools.pairwise([*first, n]) for a in range(a, b, BLOCK)]
+    nb, n_keep = len(spans), 0 if keep is None else len(keep)
+    C, limits = np.zeros((nb, N_COEFF, BLOCK)), np.zeros((nb, BLOCK))
+    blocks = np.empty((nb, 6), dtype=np.int64)
+    where = np.full((nb, BLOCK), -1, dtype=np.int64)  # the lane in each column of each block (-1: padding)
+    for b, (a, e) in enumerate(spans):
+        idx = order[a:e]
+        C[b, :, : e - a], limits[b, : e - a], where[b, : e - a] = flat[idx].T, limit[idx], idx
+        blocks[b] = (*lanes[idx[0]], e - a)
+    sums, dstep = np.zeros((nb, len(SUMS), BLOCK)), np.full((nb, BLOCK), -1, dtype=np.int64)
+    kept = np.zeros((nb, n_keep, BLOCK, samples))
+    with numba.parallel_chunksize(1):
+        loops(structure).run_lanes(
+            C.reshape(nb, -1), blocks, f_ext, limits, keep, decimate, kept, sums.reshape(nb, -1), dstep
         )
+    ok = where >= 0
+    out_sums, out_dstep = np.empty((len(SUMS), n)), np.empty(n, dtype=np.int64)
+    out_kept = np.empty((n_keep, n, samples))
+    out_sums[:, where[ok]] = sums.transpose(1, 0, 2)[:, ok]
+    out_dstep[where[ok]] = dstep[ok]
+    out_kept[:, where[ok]] = kept.transpose(1, 0, 2, 3)[:, ok]
+    return out_sums, out_dstep, out_kept
 
 
 def set_threads(workers: int) -> None:
@@ -304,17 +387,21 @@ def set_threads(workers: int) -> None:
     numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))
 
 
-LANE_CHUNK = 16
-"""Lanes a thread of ``run_lanes`` takes at a time (``numba.parallel_chunksize``): threads that finish early, or
-whose core another process holds, take fewer chunks, where numba's default of one equal share per thread waits
-for the slowest (both cores: 1.48 -> 1.62x the C loop on a loaded machine, ``docs/performance.md``)."""
+class _NoAlias(CompilerBase):
+    """numba's pipeline, compiling a function whose array arguments never overlap (``_block_run``'s, which
+    ``run_lanes`` passes): without that promise the compiler would have to check the lanes' arrays against each
+    other before vectorising, and with ~60 arrays' columns in the loop it gives up instead."""
+
+    def define_pipelines(self):
+        self.state.flags.noalias = True
+        return [DefaultPassBuilder.define_nopython_pipeline(self.state)]
 
 
 _LOOPS = (  # (function, njit options), each bound to the ones before it
     (_fifo_step, _OPTS),
     (advance_lane, {"error_model": "numpy", "cache": True}),
     (advance_net, {"error_model": "numpy", "cache": True}),
-    (_lane_run, {"error_model": "numpy"}),  # a call of the parallel loop (inlined, it defeats numba's parfors)
+    (_block_run, {"error_model": "numpy", "pipeline_class": _NoAlias}),  # called, not inlined: see _NoAlias
     (run_lanes, {"error_model": "numpy", "cache": True, "parallel": True, "nogil": True}),  # see maps.load_plotting
 )
 _BUILT: dict[str, SimpleNamespace] = {}
@@ -327,8 +414,11 @@ def loops(structure: str) -> SimpleNamespace:
     if ns is None:
         law = REGISTRY[structure]
         tag = f"{structure}_{_SOURCE}"
-        g = {"master": njit(**_INLINE)(law.master), "slave": njit(**_INLINE)(law.slave)}
-        g["tick"] = njit(**_INLINE)(pipeline.with_globals(pipeline.tick, tag, **g))
+        g = {
+            side: njit(**_INLINE)(pipeline.with_globals(getattr(law, side), tag, math=vecmath))
+            for side in ("master", "slave")
+        }
+        g["tick"] = njit(**_INLINE)(pipeline.with_globals(pipeline.tick, tag, math=vecmath, **g))
         for fn, opts in _LOOPS:
             g[fn.__name__] = njit(**opts)(pipeline.with_globals(fn, tag, **g))
         ns = _BUILT[structure] = SimpleNamespace(**g)

@@ -148,12 +148,15 @@ def with_globals(fn, tag: str, **names):
     return out
 
 
-def bound_tick(structure: str):
-    """``tick`` with the laws of ``structure`` (plain Python: the reference the compiled kernel must equal)."""
+def bound_tick(structure: str, elementary=math):
+    """``tick`` with the laws of ``structure``, plain Python, their ``math.exp`` and ``math.sin`` taken from the
+    module ``elementary``: with ``wvc_sim.vecmath`` (the compiled loops' own), the reference the compiled
+    kernel must equal."""
     from .structures import REGISTRY
 
     law = REGISTRY[structure]
-    return with_globals(tick, structure, master=law.master, slave=law.slave)
+    sides = {s: with_globals(getattr(law, s), structure, math=elementary) for s in ("master", "slave")}
+    return with_globals(tick, structure, math=elementary, **sides)
 
 
 def tick(c, x, rx, t, f_ext):

@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from . import channel, kernel, metrics, pipeline
@@ -357,18 +356,14 @@ def lane_metrics(
             _network_lane(p, f_ext, keep_idx, decimate, kept[:, i], sums[:, i], dstep[i : i + 1])
         else:
             groups.setdefault(p.structure, []).append(i)
-    keep = keep_idx if keep_idx.size else None  # None: the loop without keeping (``kernel._lane_run``)
+    keep = keep_idx if keep_idx.size else None  # None: the loop without keeping (``kernel._block_run``)
     kernel.set_threads(workers)
     for structure, idx in groups.items():
         sub = [ps[i] for i in idx]
         lanes = np.array([(p.n_fwd, p.n_back, *metrics.shift_steps(p), p.steps) for p in sub], dtype=np.int64)
-        nf, nb, sf, sb, steps = (np.ascontiguousarray(col) for col in lanes.T)
-        k_sub, s_sub, d_sub = kept[:, idx], sums[:, idx], dstep[idx]
         limit = np.array([p.force_limit for p in sub], dtype=float)
-        loops = kernel.loops(structure)
         cs = pipeline.coefficient_array(sub)
-        with numba.parallel_chunksize(kernel.LANE_CHUNK):
-            loops.run_lanes(cs, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, k_sub, s_sub, d_sub)
+        s_sub, d_sub, k_sub = kernel.batch(structure, cs, lanes, limit, f_ext, keep, decimate, kept.shape[2])
         kept[:, idx], sums[:, idx], dstep[idx] = k_sub, s_sub, d_sub
     s = dict(zip(metrics.SUMS, sums))
     s["steps"] = s["steps"].astype(int)
