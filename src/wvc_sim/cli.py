@@ -8,6 +8,7 @@ or file and what is allowed, exit status 2, and nothing written; all of it is ch
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -16,7 +17,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from . import memory
+from . import kernel, memory
 from .params import (
     FIELDS,
     NOT_IMPLEMENTED,
@@ -311,6 +312,8 @@ def cmd_map(args) -> int:
 
     over = parse_overrides([kv for group in (args.set or []) for kv in group])
     base = make_params(None, over)
+    loading = threading.Thread(target=kernel.load_batch, args=(base.structure,), daemon=True)
+    loading.start()  # the compiled batch loads from the disk cache while the cells are built
     ax = maps.make_axis(args.x, args.log_x, "x")
     ay = maps.make_axis(args.y, args.log_y, "y")
     if args.duration is not None:
@@ -542,5 +545,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def script() -> int:
+    """The ``wvc-sim`` command: ``main``, then what is still alive is left to the process's exit (``gc.freeze``):
+    the collector's last pass over a map's or a study's ~10^5 objects took 0.4 s of a 3 s map."""
+    rc = main()
+    gc.freeze()
+    return rc
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(script())

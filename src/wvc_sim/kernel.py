@@ -21,7 +21,6 @@ to vector instructions, four lanes at a time (``_block_run``; docs/performance.m
 from __future__ import annotations
 
 import hashlib
-import itertools
 import os
 import subprocess
 import sys
@@ -347,39 +346,36 @@ def run_lanes(C, blocks, f_ext, limit, keep, decimate, kept, sums, dstep):
         )  # fmt: skip
 
 
-def batch(
-    structure: str, cs: np.ndarray, lanes: np.ndarray, limit: np.ndarray, f_ext, keep, decimate: int, samples: int
-):
+def batch(structure: str, cs, lanes, limit, f_ext, keep, decimate: int, out_sums, out_dstep, out_kept, cols) -> None:
     """Run lanes of one structure from rest through ``run_lanes``: cs their coefficients (``COEFF_DTYPE``
-    records), lanes their (nf, nb, sf, sb, steps) rows, limit their force limits. Lanes that share a row go
+    records), lanes their (nf, nb, sf, sb, steps) rows, limit their force limits; lane i's results go into column
+    cols[i] of out_sums (SUMS x ...), out_dstep and out_kept (kept x ... x samples). Lanes that share a row go
     into blocks of up to ``BLOCK``, which the threads take one at a time (so a thread whose core another process
-    holds takes fewer). Returns (sums: SUMS x lanes, dstep: lanes, kept: kept x lanes x samples)."""
+    holds takes fewer)."""
     n = len(cs)
     flat = cs.view(np.float64).reshape(n, N_COEFF)
     order = np.lexsort(lanes.T[::-1])  # lanes that share a row side by side
-    first = [i for i in range(n) if i == 0 or np.any(lanes[order[i]] != lanes[order[i - 1]])]
-    spans = [(a, min(a + BLOCK, b)) for a, b in itertools.pairwise([*first, n]) for a in range(a, b, BLOCK)]
-    nb, n_keep = len(spans), 0 if keep is None else len(keep)
+    sorted_rows = lanes[order]
+    first = np.flatnonzero(np.r_[True, np.any(sorted_rows[1:] != sorted_rows[:-1], axis=1)])
+    starts = np.concatenate([np.arange(a, b, BLOCK) for a, b in zip(first, [*first[1:], n])])
+    ends = np.minimum(starts + BLOCK, np.r_[first, n][np.searchsorted(first, starts, side="right")])
+    nb, n_keep = len(starts), 0 if keep is None else len(keep)
+    col = np.arange(n) - np.repeat(starts, ends - starts)  # each sorted lane's column in its block
+    blk = np.repeat(np.arange(nb), ends - starts)
     C, limits = np.zeros((nb, N_COEFF, BLOCK)), np.zeros((nb, BLOCK))
-    blocks = np.empty((nb, 6), dtype=np.int64)
+    C[blk, :, col], limits[blk, col] = flat[order], limit[order]
     where = np.full((nb, BLOCK), -1, dtype=np.int64)  # the lane in each column of each block (-1: padding)
-    for b, (a, e) in enumerate(spans):
-        idx = order[a:e]
-        C[b, :, : e - a], limits[b, : e - a], where[b, : e - a] = flat[idx].T, limit[idx], idx
-        blocks[b] = (*lanes[idx[0]], e - a)
+    where[blk, col] = order
+    blocks = np.column_stack([sorted_rows[starts], ends - starts]).astype(np.int64)
     sums, dstep = np.zeros((nb, len(SUMS), BLOCK)), np.full((nb, BLOCK), -1, dtype=np.int64)
-    kept = np.zeros((nb, n_keep, BLOCK, samples))
+    kept = np.zeros((nb, n_keep, BLOCK, out_kept.shape[2]))
     with numba.parallel_chunksize(1):
         loops(structure).run_lanes(
             C.reshape(nb, -1), blocks, f_ext, limits, keep, decimate, kept, sums.reshape(nb, -1), dstep
         )
-    ok = where >= 0
-    out_sums, out_dstep = np.empty((len(SUMS), n)), np.empty(n, dtype=np.int64)
-    out_kept = np.empty((n_keep, n, samples))
-    out_sums[:, where[ok]] = sums.transpose(1, 0, 2)[:, ok]
-    out_dstep[where[ok]] = dstep[ok]
-    out_kept[:, where[ok]] = kept.transpose(1, 0, 2, 3)[:, ok]
-    return out_sums, out_dstep, out_kept
+    for b, n in enumerate(blocks[:, 5]):
+        c = cols[where[b, :n]]
+        out_sums[:, c], out_dstep[c], out_kept[:, c] = sums[b, :, :n], dstep[b, :n], kept[b, :, :n]
 
 
 def set_threads(workers: int) -> None:
@@ -468,6 +464,15 @@ def _on_disk(structure: str, batch: bool) -> bool:
 
 HELPER_TIMEOUT_S = 600.0
 """How long ``warm`` waits for its helper process (it compiles a few loops: ~1-2 s each)."""
+
+
+def load_batch(structure: str) -> None:
+    """Load (or compile) the batch loop of ``structure`` without kept signals, what a map runs: a thread can do
+    it while the caller builds the map's cells (loading is mostly LLVM's, which releases the GIL)."""
+    from .params import Params
+    from .simulate import run_batch
+
+    run_batch([Params(structure=structure, duration_s=0.002)])
 
 
 def _warm_one(structure: str, batch: bool) -> None:

@@ -10,11 +10,12 @@ request that cannot fit is refused at once with its estimate instead of failing 
   interpolated at while they are built, 16 B a step in all;
 * a delay trace: its two per-step delay tables, ``channel.TRACE_TABLE_BYTES`` a period step, plus ~0.5 MB of
   temporaries (it is built in blocks); the lanes of a batch share one table;
-* a batch or map lane (``kernel.run_lanes``): ~2 kB whatever its delays (its Params, ~0.4 kB, its
-  coefficient record and the tuple it is built from, its sums and figures; measured 1.9-2.0 kB); the channel
-  rings and metric histories live only while a lane runs, one set per worker thread,
-  8 (6 (N_f + N_b) + 2 N_f + N_b) bytes. A network-channel lane of a batch runs as a single kept run
-  (above), one at a time, plus 64 B per slot of its channel's capacity; kept signals 8 B per kept sample.
+* a batch or map lane (``kernel.batch``): ~2 kB whatever its delays (its Params, ~0.4 kB, its
+  coefficient record and its copy in its block, its sums and figures; measured 1.9-2.0 kB); the channel
+  rings and metric histories live only while a block runs, one set per worker thread,
+  8 BLOCK (4 (N_f + N_b) + 2 N_f + N_b) bytes. A network-channel lane of a batch runs as a single kept run
+  (above), one at a time, plus 64 B per slot of its channel's capacity; kept signals 16 B per kept sample
+  (the result and its blocks' copy while they run).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import re
 from dataclasses import dataclass
 
 from . import channel
+from .kernel import BLOCK
 from .params import ParamError, Params
 from .signals import NAMES
 
@@ -98,7 +100,7 @@ def run_estimate(p: Params, keep: bool) -> Estimate:
 def _lanes(ps: list[Params], L: int, per_lane: int, unit: str) -> tuple[int, list[str]]:
     """L lanes of ``per_lane`` bytes each, the worker threads' rings and one network lane's run at a time."""
     nf, nb = max(p.n_fwd for p in ps), max(p.n_back for p in ps)
-    rings = (os.cpu_count() or 1) * 8 * (6 * (nf + nb) + 2 * nf + nb)
+    rings = (os.cpu_count() or 1) * 8 * BLOCK * (4 * (nf + nb) + 2 * nf + nb)
     total = L * per_lane + rings
     what = [f"{L} {unit} x {fmt(per_lane)} a lane"]
     net = [p for p in ps if p.network]
@@ -115,7 +117,7 @@ def batch_estimate(ps: list[Params], keep: int = 0, decimate: int = 10, lanes: i
     ``lanes`` lanes like those of ``ps`` (default: ``len(ps)``)."""
     L = len(ps) if lanes is None else lanes
     steps = max(p.steps for p in ps)
-    per = LANE_BYTES + keep * 8 * (-(-steps // decimate))
+    per = LANE_BYTES + keep * 16 * (-(-steps // decimate))
     total, what = _lanes(ps, L, per, "lanes")
     if keep:
         what.insert(1, f"{keep} signals kept every {decimate} steps")

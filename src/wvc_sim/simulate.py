@@ -363,8 +363,7 @@ def lane_metrics(
         lanes = np.array([(p.n_fwd, p.n_back, *metrics.shift_steps(p), p.steps) for p in sub], dtype=np.int64)
         limit = np.array([p.force_limit for p in sub], dtype=float)
         cs = pipeline.coefficient_array(sub)
-        s_sub, d_sub, k_sub = kernel.batch(structure, cs, lanes, limit, f_ext, keep, decimate, kept.shape[2])
-        kept[:, idx], sums[:, idx], dstep[idx] = k_sub, s_sub, d_sub
+        kernel.batch(structure, cs, lanes, limit, f_ext, keep, decimate, sums, dstep, kept, np.array(idx))
     s = dict(zip(metrics.SUMS, sums))
     s["steps"] = s["steps"].astype(int)
     k_p, k_f = np.array([p.k_p for p in ps]), np.array([p.k_f for p in ps])
