@@ -77,3 +77,25 @@ def test_batch_refuses_lanes_without_one_time_axis():
         run_batch([Params(duration_s=1.0), Params(duration_s=2.0)])
     with pytest.raises(ParamError, match="dt"):
         run_batch([Params(dt=0.001), Params(dt=0.002)])
+
+
+def test_lanes_of_one_block_diverge_on_their_own_and_equal_their_single_runs_bit_for_bit():
+    """37 lanes of one delay (blocks of 16, 16 and 5 lanes, stepped in lockstep) and 3 of another: lanes that pass
+    their force limit stop counting at their own step while their block steps on; every lane's kept signals are
+    the same doubles as its single run's (the same compiled tick, one lane or four per vector instruction)."""
+    ps = [
+        Params(structure="direct", duration_s=3.0, force_limit=0.6 + 0.05 * i, slave_kp=400.0 + 50.0 * (i % 4))
+        for i in range(37)
+    ] + [Params(structure="direct", duration_s=3.0, delay_s=0.05, force_limit=f) for f in (0.5, 50.0, 1e6)]
+    res = run_batch(ps, keep=("f_s", "x_m"), decimate=5)
+    diverged = []
+    for i, p in enumerate(ps):
+        tr = run(p)
+        _same(tr.metrics, res.lane_metrics(i))
+        n = tr.steps
+        np.testing.assert_array_equal(res.kept["f_s"][i][: (n + 4) // 5], tr["f_s"][::5])
+        assert np.isnan(res.kept["x_m"][i][(n + 4) // 5 :]).all()
+        assert res.diverged_step[i] == (n - 1 if tr.diverged else -1)
+        diverged.append(tr.diverged is not None)
+    assert 0 < sum(diverged[:16]) < 16  # the first block holds lanes that diverge and lanes that do not
+    assert len(set(res.diverged_step[:16]) - {-1}) > 1  # at different steps

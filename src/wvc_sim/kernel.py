@@ -90,6 +90,11 @@ BLOCK = 16
 their rings and histories in cache."""
 N_STATE = len(pipeline.STATE)
 N_COEFF = len(pipeline.COEFF_DTYPE)
+LANE_FIELDS = ("nf", "nb", "sf", "sb", "steps")
+"""What the lanes of one block share: forward and backward delays, metric shifts (``metrics.shift_steps``), steps."""
+BLOCK_DTYPE = np.dtype([(name, np.int64) for name in (*LANE_FIELDS, "lanes")])
+"""One block of ``run_lanes``: its lanes' shared ``LANE_FIELDS`` and how many lanes it holds (the rest of its
+``BLOCK`` columns are padding)."""
 _store = _column_store("_store", N_SIG)
 """Rows are stored signal-major, (signals, steps): each signal's trace is contiguous for the metrics and plots."""
 _store_state = _column_store("_store_state", N_STATE, BLOCK)
@@ -330,12 +335,13 @@ def _block_run(
 
 def run_lanes(C, blocks, f_ext, limit, keep, decimate, kept, sums, dstep):
     """Many blocks of lanes from rest (``_block_run``), in parallel over the cores: block b has the lanes'
-    coefficients C[b] (fields x BLOCK, flat), its delays, metric shifts and steps blocks[b] = (nf, nb, sf, sb, steps,
-    lanes: its first ``lanes`` columns are lanes, the rest padding), force limits limit[b]; out: sums[b] (SUMS x
+    coefficients C[b] (fields x BLOCK, flat), its delays, metric shifts and steps in the record blocks[b]
+    (``BLOCK_DTYPE``), force limits limit[b]; out: sums[b] (SUMS x
     BLOCK, flat), dstep[b], kept[b] (kept x BLOCK x samples); keep: the kept signals' indices, or None for none."""
     w = BLOCK
     for b in prange(C.shape[0]):
-        nf, nb, sf, sb, steps, n = blocks[b, 0], blocks[b, 1], blocks[b, 2], blocks[b, 3], blocks[b, 4], blocks[b, 5]
+        r = blocks[b]
+        nf, nb, sf, sb, steps, n = r.nf, r.nb, r.sf, r.sb, r.steps, r.lanes
         X, alive = np.empty(N_STATE * w), np.empty(w, dtype=np.bool_)
         f1, f2, b1, b2 = np.zeros((nf, w)), np.zeros((nf, w)), np.zeros((nb, w)), np.zeros((nb, w))
         hm, hs = np.zeros((nf + nb, w)), np.zeros((nf + nb, w))
@@ -348,7 +354,7 @@ def run_lanes(C, blocks, f_ext, limit, keep, decimate, kept, sums, dstep):
 
 def batch(structure: str, cs, lanes, limit, f_ext, keep, decimate: int, out_sums, out_dstep, out_kept, cols) -> None:
     """Run lanes of one structure from rest through ``run_lanes``: cs their coefficients (``COEFF_DTYPE``
-    records), lanes their (nf, nb, sf, sb, steps) rows, limit their force limits; lane i's results go into column
+    records), lanes their rows of ``LANE_FIELDS``, limit their force limits; lane i's results go into column
     cols[i] of out_sums (SUMS x ...), out_dstep and out_kept (kept x ... x samples). Lanes that share a row go
     into blocks of up to ``BLOCK``, which the threads take one at a time (so a thread whose core another process
     holds takes fewer)."""
@@ -366,14 +372,17 @@ def batch(structure: str, cs, lanes, limit, f_ext, keep, decimate: int, out_sums
     C[blk, :, col], limits[blk, col] = flat[order], limit[order]
     where = np.full((nb, BLOCK), -1, dtype=np.int64)  # the lane in each column of each block (-1: padding)
     where[blk, col] = order
-    blocks = np.column_stack([sorted_rows[starts], ends - starts]).astype(np.int64)
+    blocks = np.empty(nb, dtype=BLOCK_DTYPE)
+    for q, name in enumerate(LANE_FIELDS):
+        blocks[name] = sorted_rows[starts, q]
+    blocks["lanes"] = ends - starts
     sums, dstep = np.zeros((nb, len(SUMS), BLOCK)), np.full((nb, BLOCK), -1, dtype=np.int64)
     kept = np.zeros((nb, n_keep, BLOCK, out_kept.shape[2]))
     with numba.parallel_chunksize(1):
         loops(structure).run_lanes(
             C.reshape(nb, -1), blocks, f_ext, limits, keep, decimate, kept, sums.reshape(nb, -1), dstep
         )
-    for b, n in enumerate(blocks[:, 5]):
+    for b, n in enumerate(blocks["lanes"]):
         c = cols[where[b, :n]]
         out_sums[:, c], out_dstep[c], out_kept[:, c] = sums[b, :, :n], dstep[b, :n], kept[b, :, :n]
 

@@ -360,7 +360,8 @@ def lane_metrics(
     kernel.set_threads(workers)
     for structure, idx in groups.items():
         sub = [ps[i] for i in idx]
-        lanes = np.array([(p.n_fwd, p.n_back, *metrics.shift_steps(p), p.steps) for p in sub], dtype=np.int64)
+        rows = [(p.n_fwd, p.n_back, *metrics.shift_steps(p), p.steps) for p in sub]  # kernel.LANE_FIELDS
+        lanes = np.array(rows, dtype=np.int64)
         limit = np.array([p.force_limit for p in sub], dtype=float)
         cs = pipeline.coefficient_array(sub)
         kernel.batch(structure, cs, lanes, limit, f_ext, keep, decimate, sums, dstep, kept, np.array(idx))
