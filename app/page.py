@@ -1,12 +1,14 @@
 """The page as served: viser's own client, with one script added that runs before the client starts and picks the
-3-D view's render scale (``docs/live-page.md``, "The page's renders").
+3-D view's render scale and multisampling (``docs/live-page.md``, "Where a render's time goes").
 
 A browser without a GPU driver draws WebGL in software (SwiftShader, llvmpipe: headless Chromium, many school
 laptops and virtual machines). There each render of the scene costs the page's main thread tens of milliseconds at
 full resolution, and the page renders every frame the scene moves. viser's adaptive resolution lowers it to 0.75 of
 the screen's at most, which is not enough there. So for such a browser the script sets viser's own ``fixedDpr``
 setting (the address parameter ``?fixedDpr=``) to ``scale`` x the screen's pixel ratio: a quarter of the pixels at
-0.5. A browser with a GPU keeps viser's behaviour, and an address that sets ``fixedDpr`` itself keeps its value.
+0.5. It also asks for the 3-D view's WebGL context without multisampling (three.js asks for 4x antialiasing, which a
+software rasteriser pays per sample: 18 -> 11 ms a render at scale 0.5, measured). A browser with a GPU keeps
+viser's behaviour, and an address that sets ``fixedDpr`` itself keeps viser's rendering (its own scale, antialiased).
 """
 
 from __future__ import annotations
@@ -36,7 +38,12 @@ _SCRIPT = """<script>(function () {
   if (!new RegExp(%(pattern)s, "i").test(name)) return;
   q.set("fixedDpr", String(%(scale)s * (window.devicePixelRatio || 1)));
   history.replaceState(history.state, "", location.pathname + "?" + q.toString() + location.hash);
-  console.log("wvc-demo: software WebGL (" + name + "): 3-D view rendered at scale %(scale)s");
+  var get = HTMLCanvasElement.prototype.getContext;
+  HTMLCanvasElement.prototype.getContext = function (type, attrs) {
+    if (type === "webgl2" || type === "webgl") attrs = Object.assign({}, attrs, {antialias: false});
+    return get.call(this, type, attrs);
+  };
+  console.log("wvc-demo: software WebGL (" + name + "): 3-D view rendered at scale %(scale)s, not multisampled");
 })();</script>"""
 
 

@@ -36,14 +36,18 @@ def test_page_connects_and_canvas_renders(page, demo):
 
 def test_software_webgl_renders_the_3d_view_at_the_software_render_scale(page, demo):
     """Headless Chromium draws WebGL in SwiftShader: the page's script (app/page.py) sets viser's fixedDpr to
-    SOFTWARE_RENDER_SCALE before the client starts, so the 3-D canvas holds that fraction of its pixels."""
+    SOFTWARE_RENDER_SCALE before the client starts, so the 3-D canvas holds that fraction of its pixels, and
+    its WebGL context is not multisampled (three.js asks for antialiasing; the script takes it out)."""
     from wvc_demo.page import SOFTWARE_RENDER_SCALE
 
     assert f"fixedDpr={SOFTWARE_RENDER_SCALE:g}" in page.evaluate("() => location.search")
-    canvas = "() => [...document.querySelectorAll('canvas')].map((c) => [c.width, c.clientWidth]).find((w) => w[0] > 0)"
+    view = "[...document.querySelectorAll('canvas')].find((c) => c.width > 0 && !c.closest('.uplot'))"  # three.js's
+    canvas = f"() => {{ const c = {view}; return c ? [c.width, c.clientWidth] : null; }}"
     assert wait_for(lambda: page.evaluate(canvas) is not None, 10.0)
     width, css_width = page.evaluate(canvas)
     assert width == pytest.approx(SOFTWARE_RENDER_SCALE * css_width, abs=2)
+    samples = "[gl.getContextAttributes().antialias, gl.getParameter(gl.SAMPLES)]"
+    assert page.evaluate(f"() => {{ const gl = {view}.getContext('webgl2'); return {samples}; }}") == [False, 0]
 
 
 def test_k_p_slider_changes_the_running_simulation(page, demo):

@@ -265,6 +265,7 @@ def _bare_box_fps(browser, phase_s: float, pairs: int, query: str = "") -> dict:
 
 
 def _bare_latency(browser, server, slider, presses: int) -> list[float]:
+    slider.value = 0.5  # where the presses start (an odd count left it at 0.49 the last time)
     page = browser.new_page(viewport={"width": 1400, "height": 850})
     page.goto(f"http://127.0.0.1:{server.get_port()}/")
     page.get_by_text("bare k_p").wait_for(timeout=60000)
