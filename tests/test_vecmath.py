@@ -1,5 +1,5 @@
-"""The compiled loops' exp and sin (``wvc_sim.vecmath``) against libm's (``math``): within 1 ulp everywhere the
-laws and the operator use them, and exact at the edges (0, inf, NaN, subnormal results, overflow)."""
+"""The compiled loops' exp and sin (``wvc_sim.vecmath``) against libm's (``math``) where the laws and the operator
+use them: exp within 1 ulp and at its edges (0, inf, NaN, subnormal results, overflow), sin within 2^-53."""
 
 from __future__ import annotations
 

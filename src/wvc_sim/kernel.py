@@ -21,6 +21,7 @@ to vector instructions, four lanes at a time (``_block_run``; docs/performance.m
 from __future__ import annotations
 
 import hashlib
+import itertools
 import os
 import subprocess
 import sys
@@ -40,8 +41,6 @@ from .structures import REGISTRY
 
 BLOWUP = 1e12
 """|f_md| past this counts as non-finite: the run has blown up (``simulate.divergence_reason``)."""
-SIDES = ("master", "slave")
-"""A structure's two laws; the kernel compiles each with ``vecmath`` as its ``math``."""
 SID = {name: i for i, name in enumerate(REGISTRY)}
 """The run-time structure number of each structure (REGISTRY order)."""
 N_SIG = len(NAMES)
@@ -338,14 +337,13 @@ def run_lanes(C, blocks, f_ext, limit, keep, decimate, kept, sums, dstep):
     coefficients C[b] (fields x BLOCK, flat), its delays, metric shifts and steps in the record blocks[b]
     (``BLOCK_DTYPE``), force limits limit[b]; out: sums[b] (SUMS x
     BLOCK, flat), dstep[b], kept[b] (kept x BLOCK x samples); keep: the kept signals' indices, or None for none."""
-    w = BLOCK
     for b in prange(C.shape[0]):
         r = blocks[b]
         nf, nb, sf, sb, steps, n = r.nf, r.nb, r.sf, r.sb, r.steps, r.lanes
-        X, alive = np.empty(N_STATE * w), np.empty(w, dtype=np.bool_)
-        f1, f2, b1, b2 = np.zeros((nf, w)), np.zeros((nf, w)), np.zeros((nb, w)), np.zeros((nb, w))
-        hm, hs = np.zeros((nf + nb, w)), np.zeros((nf + nb, w))
-        hv, hx, hf = np.zeros((sf, w)), np.zeros((sf, w)), np.zeros((sb, w))
+        X, alive = np.empty(N_STATE * BLOCK), np.empty(BLOCK, dtype=np.bool_)
+        f1, f2, b1, b2 = np.zeros((nf, BLOCK)), np.zeros((nf, BLOCK)), np.zeros((nb, BLOCK)), np.zeros((nb, BLOCK))
+        hm, hs = np.zeros((nf + nb, BLOCK)), np.zeros((nf + nb, BLOCK))
+        hv, hx, hf = np.zeros((sf, BLOCK)), np.zeros((sf, BLOCK)), np.zeros((sb, BLOCK))
         _block_run(
             C[b], n, nf, nb, sf, sb, steps, f_ext, limit[b], keep, decimate, kept[b], sums[b], dstep[b],
             X, f1, f2, b1, b2, hm, hs, hv, hx, hf, alive
@@ -362,9 +360,9 @@ def batch(structure: str, cs, lanes, limit, f_ext, keep, decimate: int, out_sums
     flat = cs.view(np.float64).reshape(n, N_COEFF)
     order = np.lexsort(lanes.T[::-1])  # lanes that share a row side by side
     sorted_rows = lanes[order]
-    first = np.flatnonzero(np.r_[True, np.any(sorted_rows[1:] != sorted_rows[:-1], axis=1)])
-    starts = np.concatenate([np.arange(a, b, BLOCK) for a, b in zip(first, [*first[1:], n])])
-    ends = np.minimum(starts + BLOCK, np.r_[first, n][np.searchsorted(first, starts, side="right")])
+    bounds = np.r_[np.flatnonzero(np.r_[True, np.any(sorted_rows[1:] != sorted_rows[:-1], axis=1)]), n]  # groups
+    starts = np.concatenate([np.arange(a, b, BLOCK) for a, b in itertools.pairwise(bounds)])
+    ends = np.minimum(starts + BLOCK, bounds[np.searchsorted(bounds, starts, side="right")])
     nb, n_keep = len(starts), 0 if keep is None else len(keep)
     col = np.arange(n) - np.repeat(starts, ends - starts)  # each sorted lane's column in its block
     blk = np.repeat(np.arange(nb), ends - starts)
@@ -417,13 +415,8 @@ def loops(structure: str) -> SimpleNamespace:
     (each compiled on its first call, or loaded from the disk cache)."""
     ns = _BUILT.get(structure)
     if ns is None:
-        law = REGISTRY[structure]
         tag = f"{structure}_{_SOURCE}"
-        g = {
-            side: njit(**_INLINE)(pipeline.with_globals(getattr(law, side), tag, math=vecmath))
-            for side in ("master", "slave")
-        }
-        g["tick"] = njit(**_INLINE)(pipeline.with_globals(pipeline.tick, tag, math=vecmath, **g))
+        g = pipeline.bind(structure, tag, vecmath, njit(**_INLINE))
         for fn, opts in _LOOPS:
             g[fn.__name__] = njit(**opts)(pipeline.with_globals(fn, tag, **g))
         ns = _BUILT[structure] = SimpleNamespace(**g)
@@ -477,7 +470,7 @@ HELPER_TIMEOUT_S = 600.0
 
 def load_batch(structure: str) -> None:
     """Load (or compile) the batch loop of ``structure`` without kept signals, what a map runs: a thread can do
-    it while the caller builds the map's cells (loading is mostly LLVM's, which releases the GIL)."""
+    it while the caller builds the map's cells (most of a load is numba's first-use set-up: 0.3-0.45 s)."""
     from .params import Params
     from .simulate import run_batch
 

@@ -148,15 +148,26 @@ def with_globals(fn, tag: str, **names):
     return out
 
 
-def bound_tick(structure: str, elementary=math):
-    """``tick`` with the laws of ``structure``, plain Python, their ``math.exp`` and ``math.sin`` taken from the
-    module ``elementary``: with ``wvc_sim.vecmath`` (the compiled loops' own), the reference the compiled
-    kernel must equal."""
+SIDES = ("master", "slave")
+"""A structure's two laws (``structures`` module doc)."""
+
+
+def bind(structure: str, tag: str, elementary=math, wrap=lambda fn: fn) -> dict:
+    """The laws of ``structure`` and ``tick`` bound to them (``with_globals``, named with ``tag``), their
+    ``math.exp`` and ``math.sin`` taken from the module ``elementary``, each function passed through ``wrap``
+    (``wvc_sim.kernel``: numba's ``njit``). Returns {"master", "slave", "tick"}."""
     from .structures import REGISTRY
 
     law = REGISTRY[structure]
-    sides = {s: with_globals(getattr(law, s), structure, math=elementary) for s in ("master", "slave")}
-    return with_globals(tick, structure, math=elementary, **sides)
+    g = {s: wrap(with_globals(getattr(law, s), tag, math=elementary)) for s in SIDES}
+    g["tick"] = wrap(with_globals(tick, tag, math=elementary, **g))
+    return g
+
+
+def bound_tick(structure: str, elementary=math):
+    """``tick`` with the laws of ``structure``, plain Python (``bind``): with ``wvc_sim.vecmath`` as
+    ``elementary`` (the compiled loops' own exp and sin), the reference the compiled kernel must equal."""
+    return bind(structure, structure, elementary)["tick"]
 
 
 def tick(c, x, rx, t, f_ext):
