@@ -141,13 +141,14 @@ def _peak(duration_s: float) -> int:
 
 @pytest.mark.slow
 def test_streamed_run_allocates_nothing_per_step():
-    """An hour at 1 kHz in constant memory, measured on short runs (chunks of 256 steps, so both runs hold many):
-    the peak of an 8 s run is that of a 2 s one, less than 1 byte a step more (3.6 MB over the hour), and all of
-    it stays well under a MB. The warm-up loads the compiled loop and, in 2500 chunks, fills CPython's free
-    lists of small tuples (2000 a size), which would otherwise keep growing by a few objects a chunk at first."""
+    """An hour at 1 kHz in constant memory (chunks of 256 steps): the peak of a 200 s run is that of a 2 s one,
+    less than 1 byte a step more (3.6 MB over the hour), and all of it stays well under a MB. The long run makes
+    the bound 198 kB: CPython's free lists (floats, small tuples), which tracemalloc counts as held, leave up
+    to ~20 kB of jitter between two peaks whatever their lengths (a CI run of 2 s against 8 s once read 1.17 B
+    a step from it). The warm-up loads the compiled loop and, in 2500 chunks, fills those free lists."""
     run_streaming(Params(duration_s=40.0), chunk=16)
-    short, long = _peak(2.0), _peak(8.0)
-    per_step = (long - short) / 6_000
+    short, long = _peak(2.0), _peak(200.0)
+    per_step = (long - short) / 198_000
     assert per_step < 1.0, per_step
     assert long < 1e6
 
