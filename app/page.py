@@ -9,6 +9,8 @@ setting (the address parameter ``?fixedDpr=``) to ``scale`` x the screen's pixel
 0.5. It also asks for the 3-D view's WebGL context without multisampling (three.js asks for 4x antialiasing, which a
 software rasteriser pays per sample: 18 -> 11 ms a render at scale 0.5, measured). A browser with a GPU keeps
 viser's behaviour, and an address that sets ``fixedDpr`` itself keeps viser's rendering (its own scale, antialiased).
+The script marks the ``fixedDpr`` it sets (``MARK``), so that a reload of its own address is detected again rather
+than read as the address's choice.
 """
 
 from __future__ import annotations
@@ -26,18 +28,32 @@ SCALE_RANGE = (0.25, 1.0)
 SOFTWARE_RENDERERS = r"swiftshader|llvmpipe|softpipe|software|basic render"
 """WebGL renderer names (case-insensitive, a regular expression) of software rasterisers."""
 
+MARK = ("fixedDprBy", "wvc-demo")
+"""Address parameter the script adds next to the ``fixedDpr`` it sets: that scale is the script's, not the
+address's own choice, so a reload (or the same address on another machine) detects the renderer again."""
+
 _SCRIPT = """<script>(function () {
   var q = new URLSearchParams(location.search);
-  if (q.has("fixedDpr")) return;
+  var ours = q.get(%(mark_key)s) === %(mark_value)s;
+  if (q.has("fixedDpr") && !ours) return;
   var gl = document.createElement("canvas").getContext("webgl");
-  if (!gl) return;
-  var info = gl.getExtension("WEBGL_debug_renderer_info");
-  var name = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
-  var lose = gl.getExtension("WEBGL_lose_context");
+  var info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+  var name = gl ? String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER)) : "";
+  var lose = gl && gl.getExtension("WEBGL_lose_context");
   if (lose) lose.loseContext();
-  if (!new RegExp(%(pattern)s, "i").test(name)) return;
-  q.set("fixedDpr", String(%(scale)s * (window.devicePixelRatio || 1)));
-  history.replaceState(history.state, "", location.pathname + "?" + q.toString() + location.hash);
+  var software = gl && new RegExp(%(pattern)s, "i").test(name);
+  if (software) {
+    q.set("fixedDpr", String(%(scale)s * (window.devicePixelRatio || 1)));
+    q.set(%(mark_key)s, %(mark_value)s);
+  } else if (ours) {
+    q.delete("fixedDpr");
+    q.delete(%(mark_key)s);
+  } else {
+    return;
+  }
+  var search = q.toString();
+  history.replaceState(history.state, "", location.pathname + (search ? "?" + search : "") + location.hash);
+  if (!software) return;
   var get = HTMLCanvasElement.prototype.getContext;
   HTMLCanvasElement.prototype.getContext = function (type, attrs) {
     if (type === "webgl2" || type === "webgl") attrs = Object.assign({}, attrs, {antialias: false});
@@ -58,7 +74,12 @@ def check_scale(scale: float) -> float:
 def script(scale: float) -> str:
     """The render-scale script for ``scale`` (checked: ``check_scale``)."""
     check_scale(scale)
-    return _SCRIPT % {"pattern": json.dumps(SOFTWARE_RENDERERS), "scale": repr(float(scale))}
+    return _SCRIPT % {
+        "pattern": json.dumps(SOFTWARE_RENDERERS),
+        "scale": repr(float(scale)),
+        "mark_key": json.dumps(MARK[0]),
+        "mark_value": json.dumps(MARK[1]),
+    }
 
 
 class IndexPage:

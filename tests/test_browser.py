@@ -34,20 +34,39 @@ def test_page_connects_and_canvas_renders(page, demo):
     assert advancing(demo)
 
 
-def test_software_webgl_renders_the_3d_view_at_the_software_render_scale(page, demo):
-    """Headless Chromium draws WebGL in SwiftShader: the page's script (app/page.py) sets viser's fixedDpr to
-    SOFTWARE_RENDER_SCALE before the client starts, so the 3-D canvas holds that fraction of its pixels, and
-    its WebGL context is not multisampled (three.js asks for antialiasing; the script takes it out)."""
-    from wvc_demo.page import SOFTWARE_RENDER_SCALE
-
-    assert f"fixedDpr={SOFTWARE_RENDER_SCALE:g}" in page.evaluate("() => location.search")
+def _view_scale_and_samples(page) -> tuple[float, list]:
+    """The 3-D canvas's pixels over its CSS width, and [antialias, SAMPLES] of its WebGL context."""
     view = "[...document.querySelectorAll('canvas')].find((c) => c.width > 0 && !c.closest('.uplot'))"  # three.js's
     canvas = f"() => {{ const c = {view}; return c ? [c.width, c.clientWidth] : null; }}"
     assert wait_for(lambda: page.evaluate(canvas) is not None, 10.0)
     width, css_width = page.evaluate(canvas)
-    assert width == pytest.approx(SOFTWARE_RENDER_SCALE * css_width, abs=2)
     samples = "[gl.getContextAttributes().antialias, gl.getParameter(gl.SAMPLES)]"
-    assert page.evaluate(f"() => {{ const gl = {view}.getContext('webgl2'); return {samples}; }}") == [False, 0]
+    return width / css_width, page.evaluate(f"() => {{ const gl = {view}.getContext('webgl2'); return {samples}; }}")
+
+
+def test_software_webgl_renders_the_3d_view_at_the_software_render_scale(page, demo):
+    """Headless Chromium draws WebGL in SwiftShader: the page's script (app/page.py) sets viser's fixedDpr to
+    SOFTWARE_RENDER_SCALE before the client starts, so the 3-D canvas holds that fraction of its pixels, and
+    its WebGL context is not multisampled (three.js asks for antialiasing; the script takes it out). A reload
+    of that address (its fixedDpr marked as the script's) gets the same; an address that sets its own fixedDpr
+    gets viser's rendering, multisampled."""
+    from wvc_demo.page import MARK, SOFTWARE_RENDER_SCALE
+
+    for load in ("first", "reload"):
+        if load == "reload":
+            page.reload()
+            page.get_by_text("Connected").wait_for()
+        search = page.evaluate("() => location.search")
+        assert f"fixedDpr={SOFTWARE_RENDER_SCALE:g}" in search and "=".join(MARK) in search, (load, search)
+        scale, samples = _view_scale_and_samples(page)
+        assert scale == pytest.approx(SOFTWARE_RENDER_SCALE, abs=0.01), load
+        assert samples == [False, 0], load
+    page.goto(f"http://127.0.0.1:{demo.port}/?fixedDpr=1")
+    page.get_by_text("Connected").wait_for()
+    scale, samples = _view_scale_and_samples(page)
+    assert scale == pytest.approx(1.0, abs=0.01) and samples[0] is True and samples[1] > 0
+    page.goto(f"http://127.0.0.1:{demo.port}/")  # the module's page, as the other tests expect it
+    page.get_by_text("Connected").wait_for()
 
 
 def test_k_p_slider_changes_the_running_simulation(page, demo):
