@@ -177,7 +177,10 @@ def test_tune_button_finds_settings_and_applies_them(page, demo):
 
 def test_bad_map_range_is_refused_naming_the_field(page, demo):
     an = demo.ui.analysis
-    assert wait_for(lambda: not an.busy)  # the recompute the last test's live parameter change asked for, done
+    # the recompute the last test's live parameter change asks for, once the panel has seen that change (a wait
+    # for "not busy" alone could pass before the panel noticed it, and the recompute then ran during this test)
+    seen = (0.2, 10.0, 10.0)
+    assert wait_for(lambda: (an._base.reg_beta, an._base.E_m0, an._base.E_s0) == seen and not an.busy)
     page.get_by_role("tab", name="Analysis").click()
     enter(page, an.x_lo, "-1")
     assert wait_for(lambda: an.x_lo.value == -1)
