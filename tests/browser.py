@@ -37,6 +37,22 @@ except ImportError:  # pragma: no cover
     sync_playwright = None
 
 
+def connect(pg, url: str, console: list[str] | None = None) -> None:
+    """Load ``url`` until viser's client says "Connected": a page that did not connect (seen rarely under load)
+    is reloaded, twice."""
+    pg.goto(url)
+    for attempt in range(3):
+        try:
+            pg.get_by_text("Connected").wait_for(timeout=30000)
+            return
+        except PlaywrightTimeout:
+            if attempt == 2:
+                raise RuntimeError(
+                    f"the page at {url} never connected; browser console: {(console or [])[-10:]}"
+                ) from None
+            pg.reload()
+
+
 @contextmanager
 def browser_page(demo, width: int, height: int, css: str | None = None):
     """A headless Chromium page connected to ``demo`` (``css`` added once connected)."""
@@ -46,17 +62,7 @@ def browser_page(demo, width: int, height: int, css: str | None = None):
         pg.set_default_timeout(GUARD_MS)
         console: list[str] = []
         pg.on("console", lambda msg: console.append(f"{msg.type}: {msg.text}"))
-        pg.goto(f"http://127.0.0.1:{demo.port}/")
-        for attempt in range(3):  # a page that did not connect (seen rarely under load) is reloaded
-            try:
-                pg.get_by_text("Connected").wait_for(timeout=30000)
-                break
-            except PlaywrightTimeout:
-                if attempt == 2:
-                    raise RuntimeError(
-                        f"the page at port {demo.port} never connected; browser console: {console[-10:]}"
-                    ) from None
-                pg.reload()
+        connect(pg, f"http://127.0.0.1:{demo.port}/", console)
         if css:
             pg.add_style_tag(content=css)
         try:

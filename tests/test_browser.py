@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from tests.browser import GUARD_MS, advancing, browser_page, by_id, require_browser, wait_for
+from tests.browser import GUARD_MS, advancing, browser_page, by_id, connect, require_browser, wait_for
 
 pytestmark = pytest.mark.browser
 require_browser()
@@ -54,19 +54,16 @@ def test_software_webgl_renders_the_3d_view_at_the_software_render_scale(page, d
 
     for load in ("first", "reload"):
         if load == "reload":
-            page.reload()
-            page.get_by_text("Connected").wait_for()
+            connect(page, page.url)  # the address the script marked: as a reload
         search = page.evaluate("() => location.search")
         assert f"fixedDpr={SOFTWARE_RENDER_SCALE:g}" in search and "=".join(MARK) in search, (load, search)
         scale, samples = _view_scale_and_samples(page)
         assert scale == pytest.approx(SOFTWARE_RENDER_SCALE, abs=0.01), load
         assert samples == [False, 0], load
-    page.goto(f"http://127.0.0.1:{demo.port}/?fixedDpr=1")
-    page.get_by_text("Connected").wait_for()
+    connect(page, f"http://127.0.0.1:{demo.port}/?fixedDpr=1")
     scale, samples = _view_scale_and_samples(page)
     assert scale == pytest.approx(1.0, abs=0.01) and samples[0] is True and samples[1] > 0
-    page.goto(f"http://127.0.0.1:{demo.port}/")  # the module's page, as the other tests expect it
-    page.get_by_text("Connected").wait_for()
+    connect(page, f"http://127.0.0.1:{demo.port}/")  # the module's page, as the other tests expect it
 
 
 def test_k_p_slider_changes_the_running_simulation(page, demo):
