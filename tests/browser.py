@@ -37,13 +37,13 @@ except ImportError:  # pragma: no cover
     sync_playwright = None
 
 
-def connect(pg, url: str, console: list[str] | None = None) -> None:
-    """Load ``url`` until viser's client says "Connected": a page that did not connect (seen rarely under load)
-    is reloaded, twice."""
+def connect(pg, url: str, console: list[str] | None = None, timeout_ms: float = 30000) -> None:
+    """Load ``url`` until viser's client says "Connected": a page that did not connect in ``timeout_ms`` (seen
+    rarely under load) is reloaded, twice."""
     pg.goto(url)
     for attempt in range(3):
         try:
-            pg.get_by_text("Connected").wait_for(timeout=30000)
+            pg.get_by_text("Connected").wait_for(timeout=timeout_ms)
             return
         except PlaywrightTimeout:
             if attempt == 2:

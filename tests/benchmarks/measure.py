@@ -29,7 +29,7 @@ import sys
 import threading
 import time
 
-from tests.browser import CHROMIUM, browser_page, by_id
+from tests.browser import CHROMIUM, browser_page, by_id, connect
 from wvc_demo.guard import Guard
 from wvc_demo.main import DEFAULT, FRAME_HZ, Demo
 from wvc_demo.page import SOFTWARE_RENDER_SCALE
@@ -183,21 +183,6 @@ class PageMeter:
         }
 
 
-def _open(page, port: int) -> None:
-    """Load the demo's page; one that did not connect in 60 s (a loaded machine) is reloaded, twice."""
-    from playwright.sync_api import TimeoutError as PlaywrightTimeout
-
-    page.goto(f"http://127.0.0.1:{port}/")
-    for attempt in range(3):
-        try:
-            page.get_by_text("Connected").wait_for(timeout=60000)
-            return
-        except PlaywrightTimeout:
-            if attempt == 2:
-                raise
-            page.reload()
-
-
 def _press_latency(page, thumb, presses: int, text: str, values=(0.49, 0.5)) -> list[float]:
     """Key presses on a focused slider thumb (left, right, ...) -> ms until the page's text shows the value."""
     out = []
@@ -301,7 +286,7 @@ def page_bench(phase_s: float, pairs: int, presses: int, render_scale: float = S
             out["bare_box_page_at_the_software_render_scale"] = _bare_box_fps(browser, phase_s, pairs, scale)
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
-            _open(page, demo.port)
+            connect(page, f"http://127.0.0.1:{demo.port}/", timeout_ms=60000)  # a loaded machine
             url = page.url
             meter.start()
             page.wait_for_timeout(3000)  # settle
@@ -417,7 +402,7 @@ def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: f
             )
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
-            _open(page, demo.port)
+            connect(page, f"http://127.0.0.1:{demo.port}/", timeout_ms=60000)  # a loaded machine
             meter.start()
             if slow_bps:
                 slow = StalledViewer(demo.port)
