@@ -179,8 +179,8 @@ def test_bad_map_range_is_refused_naming_the_field(page, demo):
     an = demo.ui.analysis
     # the recompute the last test's live parameter change asks for, once the panel has seen that change (a wait
     # for "not busy" alone could pass before the panel noticed it, and the recompute then ran during this test)
-    seen = (0.2, 10.0, 10.0)
-    assert wait_for(lambda: (an._base.reg_beta, an._base.E_m0, an._base.E_s0) == seen and not an.busy)
+    caught_up = lambda: an.current is None or not an.live.value or an._base == demo.runner.snapshot.params  # noqa: E731
+    assert wait_for(lambda: caught_up() and not an.busy)  # the panel's own test for a recompute (``_watch``)
     page.get_by_role("tab", name="Analysis").click()
     enter(page, an.x_lo, "-1")
     assert wait_for(lambda: an.x_lo.value == -1)

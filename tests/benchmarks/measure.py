@@ -35,6 +35,9 @@ from wvc_demo.main import DEFAULT, FRAME_HZ, Demo
 from wvc_demo.page import SOFTWARE_RENDER_SCALE
 from wvc_sim.params import STRUCTURES
 
+LOAD_MS = 60000
+"""How long the demo's page may take to connect before it is reloaded (twice): the benchmarks load a busy machine."""
+
 
 def _session(
     max_steps: int | None = None, render_scale: float = SOFTWARE_RENDER_SCALE
@@ -286,7 +289,7 @@ def page_bench(phase_s: float, pairs: int, presses: int, render_scale: float = S
             out["bare_box_page_at_the_software_render_scale"] = _bare_box_fps(browser, phase_s, pairs, scale)
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
-            connect(page, f"http://127.0.0.1:{demo.port}/", timeout_ms=60000)  # a loaded machine
+            connect(page, f"http://127.0.0.1:{demo.port}/", timeout_ms=LOAD_MS)
             url = page.url
             meter.start()
             page.wait_for_timeout(3000)  # settle
@@ -402,7 +405,7 @@ def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: f
             )
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             meter = PageMeter(page)
-            connect(page, f"http://127.0.0.1:{demo.port}/", timeout_ms=60000)  # a loaded machine
+            connect(page, f"http://127.0.0.1:{demo.port}/", timeout_ms=LOAD_MS)
             meter.start()
             if slow_bps:
                 slow = StalledViewer(demo.port)
