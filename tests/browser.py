@@ -37,13 +37,19 @@ except ImportError:  # pragma: no cover
     sync_playwright = None
 
 
+CONNECTED = "svg.tabler-icon-cloud-check"
+"""viser's connection icon, mounted while its websocket is connected. Not the word "Connected": the panel shows it
+only until the server's panel label arrives (~0.25 s here), and under load both came in one render, so a wait for
+the word found none (a CI run's page fixture failed so, its console saying "Connected!" at each of 3 loads)."""
+
+
 def connect(pg, url: str, console: list[str] | None = None, timeout_ms: float = 30000) -> None:
-    """Load ``url`` until viser's client says "Connected": a page that did not connect in ``timeout_ms`` (seen
-    rarely under load) is reloaded, twice."""
+    """Load ``url`` until viser's client is connected (``CONNECTED``): a page that did not connect in ``timeout_ms``
+    is reloaded, twice."""
     pg.goto(url)
     for attempt in range(3):
         try:
-            pg.get_by_text("Connected").wait_for(timeout=timeout_ms)
+            pg.locator(CONNECTED).first.wait_for(state="attached", timeout=timeout_ms)
             return
         except PlaywrightTimeout:
             if attempt == 2:

@@ -348,3 +348,33 @@ def test_the_recorded_scene_and_the_live_page_share_one_geometry():
     line = dent.reshape(n, n, 3)[n // 2]  # x = 0, across y: under the tip
     assert np.allclose(line[:, 1], scene._SURF_Y) and np.allclose(-line[:, 2], scene._SURF_PROFILE, atol=1e-6)
     assert scene._SURF_PROFILE[n // 2] == 1.0 and scene._SURF_PROFILE[0] == 0.0  # full depth under the tip, 0 at edges
+
+
+def test_stopped_is_set_only_once_the_file_is_closed(tmp_path):
+    """``stopped`` says the file is complete: while ``stop`` is still closing it (another thread), the recorder
+    no longer records, yet ``stopped`` stays False. (It was set before the last send, and a page test under load
+    read the file without its footer.)"""
+    import threading
+
+    r = Runner(Params(), rate=20.0, max_steps=2000)
+    rec = Recorder(r, tmp_path / "closing.rrd")
+    rec.start()
+    r.start()
+    assert r.finished.wait(10)
+    closing, release = threading.Event(), threading.Event()
+    close = rec._writer.close
+
+    def slow_close():
+        closing.set()
+        release.wait(10)
+        return close()
+
+    rec._writer.close = slow_close
+    stopper = threading.Thread(target=rec.stop)
+    stopper.start()
+    assert closing.wait(10)
+    assert not rec.recording and not rec.stopped
+    release.set()
+    stopper.join(10)
+    assert rec.stopped and rec.error is None and read_recording(rec.path).has_footer
+    r.stop()

@@ -70,7 +70,9 @@ class Recorder:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.started_at: float | None = None
+        self._stopping = False  # stop() has begun: no more periodic sends
         self.stopped = False
+        """True once the file is complete: the last rows sent and the file closed (with its footer, or an error)."""
 
     # --- control ---------------------------------------------------------------------------------------
 
@@ -113,11 +115,12 @@ class Recorder:
         if t is not None and t is not threading.current_thread():
             t.join(timeout)
         with self._lock:
-            if self.stopped:
+            if self._stopping or self.stopped:
                 return
-            self.stopped = True
+            self._stopping = True
             w = self._writer
             if w is None:
+                self.stopped = True
                 return
             try:
                 if self.error is None:
@@ -130,6 +133,7 @@ class Recorder:
                         self._fail(f"recording: rerun did not close {str(self.path)!r} in time; it has no footer")
                 except Exception as e:
                     self._fail(f"recording: closing {str(self.path)!r} failed: {e}")
+                self.stopped = True
 
     def __enter__(self) -> Recorder:
         return self.start()
@@ -141,7 +145,7 @@ class Recorder:
 
     @property
     def recording(self) -> bool:
-        return self._writer is not None and not self.stopped and self.error is None
+        return self._writer is not None and not (self._stopping or self.stopped) and self.error is None
 
     def bytes_written(self) -> int:
         try:
@@ -174,7 +178,7 @@ class Recorder:
             if self._stop.is_set():
                 break
             with self._lock:
-                if self.stopped or self.error is not None:
+                if self._stopping or self.stopped or self.error is not None:
                     return
                 try:
                     now = time.monotonic()
