@@ -15,6 +15,7 @@ the shared widgets, so every tab sees them.
 
 from __future__ import annotations
 
+import logging
 import math
 import multiprocessing
 import threading
@@ -38,6 +39,7 @@ from wvc_sim.tune import DEFAULT_BOUNDS
 from . import analysis_jobs as jobs
 
 DEBOUNCE_S = 0.3
+log = logging.getLogger("wvc_demo")
 """Quiet time after the last edit before a live recompute starts."""
 JOB_TIMEOUT_S = 120.0
 PRESTART_S = 3.0
@@ -125,12 +127,14 @@ class Request:
 class Latest:
     """Latest wins: at most one pending request per kind (a newer one replaces it), run one at a time in a worker
     process (started ``PRESTART_S`` after ``arm`` or at the first job, warmed by ``analysis_jobs.warm``) from
-    one dispatcher thread. ``idle`` is
-    called about every ``DEBOUNCE_S`` while nothing is pending (the panel watches the live parameters there)."""
+    one dispatcher thread. A pending entry is a builder of its request, called when it is due (``defer``).
+    ``idle`` is called about every ``DEBOUNCE_S`` while nothing is pending (the panel watches the live
+    parameters there)."""
 
     def __init__(self, idle: Callable[[], None]):
         self._cv = threading.Condition()
-        self._pending: dict[str, Request] = {}
+        self._pending: dict[str, tuple[float, Callable[[], Request | None]]] = {}  # kind -> (due, build)
+        self._building = False
         self._idle = idle
         self._pool: ProcessPoolExecutor | None = None
         self._closed = False
@@ -147,14 +151,20 @@ class Latest:
         self._prestart = min(self._prestart, time.monotonic() + PRESTART_S)
 
     def request(self, r: Request, delay_s: float = 0.0) -> None:
-        r.due = time.monotonic() + delay_s
+        self.defer(r.kind, lambda: r, delay_s)
+
+    def defer(self, kind: str, build: Callable[[], Request | None], delay_s: float = 0.0) -> None:
+        """Queue ``build`` as the pending ``kind`` (replacing the one there), called in the dispatcher when due
+        (None: nothing to run). A request built from the widgets then reads them as they are when it runs, not
+        as they were when an edit's callback ran: viser runs callbacks in a thread pool, so two quick edits'
+        callbacks can finish out of order, and the older values had won."""
         with self._cv:
-            self._pending[r.kind] = r
+            self._pending[kind] = (time.monotonic() + delay_s, build)
             self._cv.notify()
 
     @property
     def busy(self) -> bool:
-        return self.running is not None or bool(self._pending)
+        return self.running is not None or self._building or bool(self._pending)
 
     def close(self) -> None:
         with self._cv:
@@ -167,13 +177,18 @@ class Latest:
         with self._cv:
             while not self._closed:
                 now = time.monotonic()
-                due = [r for r in self._pending.values() if r.due <= now]
+                due = [(d, kind) for kind, (d, _) in self._pending.items() if d <= now]
                 if due:
-                    r = min(due, key=lambda q: q.due)
-                    del self._pending[r.kind]
-                    self.running = r
-                    return r
-                wait = min((r.due - now for r in self._pending.values()), default=DEBOUNCE_S)
+                    d, kind = min(due)
+                    _, build = self._pending.pop(kind)
+                    r = self._build(build)
+                    if r is not None:
+                        r.due, self.running = d, r
+                    self._building = False
+                    if r is not None:
+                        return r
+                    continue
+                wait = min((d - now for d, _ in self._pending.values()), default=DEBOUNCE_S)
                 self._cv.wait(wait)
                 if not self._pending:
                     self._cv.release()
@@ -184,6 +199,18 @@ class Latest:
                     finally:
                         self._cv.acquire()
         return None
+
+    def _build(self, build: Callable[[], Request | None]) -> Request | None:
+        """``build()`` outside the lock (busy meanwhile); one that raises is logged and skipped."""
+        self._building = True
+        self._cv.release()
+        try:
+            return build()
+        except Exception:
+            log.exception("an analysis request could not be built (the dispatcher goes on)")
+            return None
+        finally:
+            self._cv.acquire()
 
     def _loop(self) -> None:
         while (r := self._next()) is not None:
@@ -277,7 +304,7 @@ class AnalysisPanel:
             self.settle = gui.add_number("settle [s]", d["settle_s"], step=0.1)
             self.sweep_button = gui.add_button("Sweep felt impedance", icon=viser.Icon.WAVE_SINE)
             self.sweep_text = gui.add_markdown("")
-            log = uplot.Scale(time=False, distr=3, log=10, auto=True)
+            log_scale = uplot.Scale(time=False, distr=3, log=10, auto=True)
             two = (np.array([1.0, 10.0]),) * 4
             series = (
                 uplot.Series(label="ω [rad/s]"),
@@ -289,7 +316,7 @@ class AnalysisPanel:
                 data=two,
                 series=series,
                 title="|Z_felt| [N s/m] vs ω (log-log)",
-                scales={"x": log, "y": log},
+                scales={"x": log_scale, "y": log_scale},
                 legend=uplot.Legend(show=True),
                 aspect=1.6,
                 visible=False,
@@ -298,7 +325,7 @@ class AnalysisPanel:
                 data=two,
                 series=series,
                 title="phase of Z_felt [deg] vs ω (log ω)",
-                scales={"x": log, "y": uplot.Scale(auto=True)},
+                scales={"x": log_scale, "y": uplot.Scale(auto=True)},
                 legend=uplot.Legend(show=True),
                 aspect=1.6,
                 visible=False,
@@ -377,6 +404,10 @@ class AnalysisPanel:
             client.add_notification(title, message, color="red", auto_close_seconds=8.0)
 
     def _sweep(self, client, delay_s: float, live: bool = False) -> None:
+        """Queue the sweep of the widgets' values as they are in ``delay_s`` (refused: told to ``client``)."""
+        self.jobs.defer("sweep", lambda: self._sweep_request(client, live), delay_s)
+
+    def _sweep_request(self, client, live: bool) -> Request | None:
         try:
             omegas, settle = check_sweep(
                 self.omega_lo.value, self.omega_hi.value, self.n_omega.value, self.settle.value
@@ -384,10 +415,10 @@ class AnalysisPanel:
             base, note = sweep_params(self.runner.snapshot.params)
         except ParamError as e:
             self._refuse(client, "Sweep refused", str(e))
-            return
+            return None
         self.current, self._base = "sweep", self.runner.snapshot.params
         what = f"felt impedance ({omegas.size} frequencies, {LABELS[base.structure]})"
-        r = Request(
+        return Request(
             "sweep",
             what,
             jobs.sweep_job,
@@ -395,9 +426,12 @@ class AnalysisPanel:
             lambda out: self.show_sweep(out, note),
             None if live else client,
         )
-        self.jobs.request(r, delay_s)
 
     def _map(self, client, delay_s: float, live: bool = False) -> None:
+        """Queue the map of the widgets' values as they are in ``delay_s`` (refused: told to ``client``)."""
+        self.jobs.defer("map", lambda: self._map_request(client, live), delay_s)
+
+    def _map_request(self, client, live: bool) -> Request | None:
         base = self.runner.snapshot.params
         try:
             x = (self.x_key.value, self.x_lo.value, self.x_hi.value, self.x_n.value)
@@ -405,12 +439,12 @@ class AnalysisPanel:
             ax, ay = check_map(base, x, y, self.duration.value)
         except ParamError as e:
             self._refuse(client, "Map refused", str(e))
-            return
+            return None
         self.current, self._base = "map", base
         duration = float(self.duration.value)
         what = f"map ({ax.n} × {ay.n} cells of {duration:g} s, {LABELS[base.structure]})"
         args = (base, ax, ay, duration, METRICS, self.metric.value)
-        self.jobs.request(Request("map", what, jobs.map_job, args, self.show_map, None if live else client), delay_s)
+        return Request("map", what, jobs.map_job, args, self.show_map, None if live else client)
 
     def _on_tune(self, event) -> None:
         base = self.runner.snapshot.params

@@ -162,3 +162,32 @@ def test_latest_runs_only_the_newest_pending_request_of_each_kind():
         assert wait_for(lambda: len(idle) > 0, timeout=5.0)  # idle ticks while nothing is pending
     finally:
         lat.close()
+
+
+def test_a_deferred_request_is_built_from_the_values_when_it_is_due():
+    """The pending entry is a builder, called when due: an edit that lands after it was queued is in the job (two
+    quick slider edits' callbacks finish in either order in viser's thread pool; the older values had won, and a
+    browser test under load saw the map keep the first of two key presses). A builder that refuses (None) runs
+    nothing, and one that raises is logged while the dispatcher goes on."""
+    widgets, shown = {"n": 3}, []
+    lat = Latest(idle=lambda: None)
+
+    def build():
+        n = widgets["n"]
+        return Request("map", f"n={n}", pow, (2, n), lambda out: shown.append(out) or "")
+
+    def broken():
+        raise RuntimeError("a widget went away")
+
+    try:
+        lat.defer("map", build, 0.3)
+        widgets["n"] = 5  # the newer edit's value, after its callback queued the request
+        assert wait_for(lambda: lat.done == 1 and not lat.busy, timeout=60.0)
+        assert shown == [32]
+        lat.defer("map", lambda: None)
+        lat.defer("sweep", broken)
+        assert wait_for(lambda: not lat.busy, timeout=60.0) and lat.done == 1
+        lat.defer("map", build)
+        assert wait_for(lambda: lat.done == 2 and not lat.busy, timeout=60.0) and shown == [32, 32]
+    finally:
+        lat.close()
