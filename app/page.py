@@ -1,5 +1,6 @@
-"""The page as served: viser's own client, with one script added that runs before the client starts and picks the
-3-D view's render scale and multisampling (``docs/live-page.md``, "Where a render's time goes").
+"""The page as served: viser's own client, with one script added that runs before the client starts. It picks the
+3-D view's render scale and multisampling (``docs/live-page.md``, "Where a render's time goes"), and it skips
+viser's background-image draw while no image is set (``_BACKGROUND``).
 
 A browser without a GPU driver draws WebGL in software (SwiftShader, llvmpipe: headless Chromium, many school
 laptops and virtual machines). There each render of the scene costs the page's main thread tens of milliseconds at
@@ -32,7 +33,27 @@ MARK = ("fixedDprBy", "wvc-demo")
 """Address parameter the script adds next to the ``fixedDpr`` it sets: that scale is the script's, not the
 address's own choice, so a reload (or the same address on another machine) detects the renderer again."""
 
-_SCRIPT = """<script>(function () {
+BACKGROUND_POLL_MS, BACKGROUND_WAIT_MS = 100, 60_000
+"""How often, and how long, the script looks for viser's background material once the page loads."""
+
+_BACKGROUND = """(function () {
+  var tries = 0;
+  var wait = setInterval(function () {
+    var m = window.__viserMutable && window.__viserMutable.backgroundMaterial;
+    if (!m && ++tries < %(bg_tries)s) return;
+    clearInterval(wait);
+    if (!m || !m.uniforms || !m.uniforms.enabled) return;
+    Object.defineProperty(m, "visible", {
+      get: function () { return m.uniforms.enabled.value === true; },
+      set: function () {},
+    });
+  }, %(bg_poll_ms)s);
+})();"""
+"""viser draws a background-image quad over the whole view at every render, its shader discarding each pixel
+while no image is set (never, in the demo): in software WebGL 2 ms of a 9 ms render here. The script makes its
+material visible only while an image is enabled, so three.js skips the draw otherwise (every browser)."""
+
+_RENDER_SCALE = """(function () {
   var q = new URLSearchParams(location.search);
   var ours = q.get(%(mark_key)s) === %(mark_value)s;
   if (q.has("fixedDpr") && !ours) return;
@@ -60,7 +81,7 @@ _SCRIPT = """<script>(function () {
     return get.call(this, type, attrs);
   };
   console.log("wvc-demo: software WebGL (" + name + "): 3-D view rendered at scale %(scale)s, not multisampled");
-})();</script>"""
+})();"""
 
 
 def check_scale(scale: float) -> float:
@@ -72,18 +93,21 @@ def check_scale(scale: float) -> float:
 
 
 def script(scale: float) -> str:
-    """The render-scale script for ``scale`` (checked: ``check_scale``)."""
+    """The page's script: the background fix, and below full scale the render-scale part for ``scale``
+    (checked: ``check_scale``)."""
     check_scale(scale)
-    return _SCRIPT % {
+    background = _BACKGROUND % {"bg_tries": BACKGROUND_WAIT_MS // BACKGROUND_POLL_MS, "bg_poll_ms": BACKGROUND_POLL_MS}
+    render_scale = _RENDER_SCALE % {
         "pattern": json.dumps(SOFTWARE_RENDERERS),
         "scale": repr(float(scale)),
         "mark_key": json.dumps(MARK[0]),
         "mark_value": json.dumps(MARK[1]),
     }
+    return "<script>" + background + ("\n" + render_scale if scale < 1.0 else "") + "</script>"
 
 
 class IndexPage:
-    """Adds the render-scale script to viser's ``index.html`` responses (each body rewritten once, then cached)."""
+    """Adds the page's script to viser's ``index.html`` responses (each body rewritten once, then cached)."""
 
     def __init__(self, scale: float = SOFTWARE_RENDER_SCALE):
         self.scale = scale
@@ -91,7 +115,7 @@ class IndexPage:
         self._done: dict[bytes, bytes] = {}  # viser's body -> ours
 
     def __call__(self, response: Response | None) -> Response | None:
-        if self.scale >= 1.0 or response is None or response.status_code != http.HTTPStatus.OK:
+        if response is None or response.status_code != http.HTTPStatus.OK:
             return response
         if not response.headers.get("Content-Type", "").startswith("text/html"):
             return response

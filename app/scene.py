@@ -20,11 +20,34 @@ GHOST_DY = (-0.2, -0.14, -0.08, 0.09, 0.15, 0.21, -0.26)  # ghost tools across t
 PEAK_DECAY = 0.997  # per frame of sim: the waves' height scale forgets an old peak in a few seconds
 ARROW_PER_N = 0.12  # display metres per newton, clamped at ARROW_MAX
 ARROW_MAX = 0.4
+FLOOR, FLOOR_CELL, FLOOR_Z = (2.4, 1.2), 0.1, -0.26  # display m
+FLOOR_COLOR, FLOOR_CENTRE = (215, 215, 215), (150, 150, 150)
+FLOOR_PX = 2.0  # screen px: 1 px at the software render scale (0.5), no gaps
 _I = {k: INDEX[k] for k in ("x_m", "x_s", "xm_dot", "f_s", "fp_md")}
 _TISSUE = np.array([236.0, 170.0, 160.0])
 _PRESS = np.array([200.0, 30.0, 45.0])
 _PULL = np.array([110.0, 90.0, 210.0])
 _POS, _NEG, _MID = np.array([240.0, 120.0, 20.0]), np.array([30.0, 120.0, 240.0]), np.array([200.0, 200.0, 200.0])
+
+
+def floor_lines(
+    width: float = FLOOR[0], height: float = FLOOR[1], cell: float = FLOOR_CELL, z: float = FLOOR_Z
+) -> tuple[np.ndarray, np.ndarray]:
+    """The floor grid as line segments ((n, 2, 3) float32 and their (n, 2, 3) uint8 colours; lines through the
+    centre darker), one draw of thin lines. viser's ``add_grid`` is a shader over the plane's whole area, lit
+    and shadow-receiving: in software WebGL it cost the running page a tenth of its frame rate (docs/live-page.md)."""
+    segments, colors = [], []
+    for half, other, axis in ((width / 2, height / 2, 0), (height / 2, width / 2, 1)):
+        n = round(2 * half / cell)
+        for i in range(n + 1):
+            u = -half + i * cell
+            a, b = [u, -other, z], [u, other, z]
+            if axis == 1:
+                a, b = [a[1], a[0], z], [b[1], b[0], z]
+            segments.append([a, b])
+            colors.append(FLOOR_CENTRE if i * 2 == n else FLOOR_COLOR)
+    rgb = np.repeat(np.array(colors, np.uint8)[:, None, :], 2, axis=1)
+    return np.array(segments, np.float32), rgb
 
 
 def _diverging(values: np.ndarray, scale: float) -> np.ndarray:
@@ -58,7 +81,8 @@ class Scene:
         sc.configure_default_lights(enabled=True, cast_shadow=False)
         sc.configure_environment_map(None)
         sc.add_light_ambient("/ambient", intensity=1.5)  # what the environment map lit: the sides in shade
-        sc.add_grid("/floor", width=2.4, height=1.2, cell_size=0.1, position=(0.0, 0.0, -0.26))
+        floor, floor_colors = floor_lines()
+        sc.add_line_segments("/floor", floor, colors=floor_colors, thickness=FLOOR_PX, thickness_units="screen")
         # Master console: base, rail, the handle (actual x_m) and a draggable hand target (hand_x).
         sc.add_box("/master/base", color=(70, 75, 85), dimensions=(0.22, 0.22, 0.04), position=(0, Y_MASTER, -0.24))
         sc.add_cylinder("/master/rail", radius=0.008, height=0.5, color=(150, 150, 160), position=(0, Y_MASTER, 0.0))

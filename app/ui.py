@@ -97,7 +97,11 @@ class Ui:
         self._sine_amp = runner.initial_params.amplitude or 1.0
         self.drag_time = 0.0
         gui = server.gui
-        gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
+        # The panel beside the 3-D view, not over it: the view renders only the pixels a user sees (a third fewer
+        # at 1400 px wide; docs/live-page.md) and the tissue is no longer under the panel's edge.
+        gui.configure_theme(
+            control_layout="fixed", control_width="large", dark_mode=False, show_logo=False, show_share_button=False
+        )
         self.lesson = LessonPanel(gui, runner)  # its caption first: at the top for every viewer
         with gui.add_folder("Session"):
             self.status = gui.add_markdown("")

@@ -63,6 +63,28 @@ def test_software_webgl_renders_the_3d_view_at_the_software_render_scale(page, d
         assert samples == [False, 0], load
 
 
+def test_the_background_image_draw_is_skipped_while_no_image_is_set(page, demo):
+    """viser draws a full-view background quad at every render, discarding each pixel while no image is set; the
+    page's script makes its material visible only while an image is enabled, so three.js leaves it out of the
+    render's draw calls (with it, the same render makes one call more)."""
+    bg = "window.__viserMutable.backgroundMaterial"
+    assert wait_for(lambda: page.evaluate(f"() => !!(window.__viserMutable && {bg})"), 10.0)
+    count = f"""() => {{
+      const m = window.__viserMutable, gl = m.scene.__r3f.root.getState().gl;
+      gl.render(m.scene, m.camera);
+      return [{bg}.visible, gl.info.render.calls];
+    }}"""
+    visible, calls = page.evaluate(count)
+    enabled = f"{bg}.uniforms.enabled"
+    try:
+        page.evaluate(f"() => {{ {enabled}.value = true; }}")  # as when an image is set
+        shown, calls_shown = page.evaluate(count)
+    finally:
+        page.evaluate(f"() => {{ {enabled}.value = false; }}")
+    assert (visible, shown) == (False, True)
+    assert calls_shown == calls + 1
+
+
 def test_k_p_slider_changes_the_running_simulation(page, demo):
     page.get_by_role("tab", name="Method").click()
     thumb = by_id(page, demo.ui.k_p).get_by_role("slider")

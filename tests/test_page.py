@@ -1,4 +1,4 @@
-"""The page as served (``app/page.py``): viser's index.html gets the render-scale script, nothing else changes; a
+"""The page as served (``app/page.py``): viser's index.html gets the page's script, nothing else changes; a
 scale outside its range is refused by name. (That the script takes effect in a browser: ``test_browser.py``.)"""
 
 from __future__ import annotations
@@ -35,11 +35,11 @@ def test_index_html_gets_the_script_first_in_its_head(zipped):
     assert b"0.5 * (window.devicePixelRatio" in tag and b'"fixedDpr"' in tag
 
 
-def test_other_files_full_scale_and_errors_pass_unchanged():
+def test_other_files_and_errors_pass_unchanged_and_full_scale_gets_only_the_background_fix():
     js = _response(b"console.log(1)", "application/javascript", True)
     assert IndexPage(0.5)(js) is js
-    html = _response(HTML, "text/html; charset=utf-8", False)
-    assert IndexPage(1.0)(html) is html
+    full = IndexPage(1.0)(_response(HTML, "text/html; charset=utf-8", False)).body
+    assert b"backgroundMaterial" in full and b"fixedDpr" not in full  # at full scale only the background fix
     missing = Response(http.HTTPStatus.NOT_FOUND, "NOT FOUND", Headers(), b"")
     assert IndexPage(0.5)(missing) is missing
     assert IndexPage(0.5)(None) is None
