@@ -36,18 +36,13 @@ def floor_lines(
     """The floor grid as line segments ((n, 2, 3) float32 and their (n, 2, 3) uint8 colours; lines through the
     centre darker), one draw of thin lines. viser's ``add_grid`` is a shader over the plane's whole area, lit
     and shadow-receiving: in software WebGL it cost the running page a tenth of its frame rate (docs/live-page.md)."""
-    segments, colors = [], []
-    for half, other, axis in ((width / 2, height / 2, 0), (height / 2, width / 2, 1)):
-        n = round(2 * half / cell)
-        for i in range(n + 1):
-            u = -half + i * cell
-            a, b = [u, -other, z], [u, other, z]
-            if axis == 1:
-                a, b = [a[1], a[0], z], [b[1], b[0], z]
-            segments.append([a, b])
-            colors.append(FLOOR_CENTRE if i * 2 == n else FLOOR_COLOR)
-    rgb = np.repeat(np.array(colors, np.uint8)[:, None, :], 2, axis=1)
-    return np.array(segments, np.float32), rgb
+    xs = np.linspace(-width / 2, width / 2, round(width / cell) + 1)
+    ys = np.linspace(-height / 2, height / 2, round(height / cell) + 1)
+    segments = [[[x, -height / 2, z], [x, height / 2, z]] for x in xs]
+    segments += [[[-width / 2, y, z], [width / 2, y, z]] for y in ys]
+    centre = np.abs(np.concatenate([xs, ys])) < cell / 2
+    rgb = np.where(centre[:, None], FLOOR_CENTRE, FLOOR_COLOR).astype(np.uint8)
+    return np.array(segments, np.float32), np.repeat(rgb[:, None, :], 2, axis=1)
 
 
 def _diverging(values: np.ndarray, scale: float) -> np.ndarray:

@@ -99,9 +99,8 @@ class Ui:
         gui = server.gui
         # The panel beside the 3-D view, not over it: the view renders only the pixels a user sees (a third fewer
         # at 1400 px wide; docs/live-page.md) and the tissue is no longer under the panel's edge.
-        gui.configure_theme(
-            control_layout="fixed", control_width="large", dark_mode=False, show_logo=False, show_share_button=False
-        )
+        gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
+        gui.main_panel.dock_right()
         self.lesson = LessonPanel(gui, runner)  # its caption first: at the top for every viewer
         with gui.add_folder("Session"):
             self.status = gui.add_markdown("")

@@ -68,7 +68,8 @@ def test_the_background_image_draw_is_skipped_while_no_image_is_set(page, demo):
     page's script makes its material visible only while an image is enabled, so three.js leaves it out of the
     render's draw calls (with it, the same render makes one call more)."""
     bg = "window.__viserMutable.backgroundMaterial"
-    assert wait_for(lambda: page.evaluate(f"() => !!(window.__viserMutable && {bg})"), 10.0)
+    hidden = f"() => !!(window.__viserMutable && {bg}) && {bg}.visible === false"
+    assert wait_for(lambda: page.evaluate(hidden), 10.0)  # the script looks for it every 100 ms after a load
     count = f"""() => {{
       const m = window.__viserMutable, gl = m.scene.__r3f.root.getState().gl;
       gl.render(m.scene, m.camera);
