@@ -25,10 +25,12 @@ import itertools
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import llvmlite.binding as llvm
 import numba
 import numpy as np
 from numba import njit, prange
@@ -376,13 +378,37 @@ def batch(structure: str, cs, lanes, limit, f_ext, keep, decimate: int, out_sums
     blocks["lanes"] = ends - starts
     sums, dstep = np.zeros((nb, len(SUMS), BLOCK)), np.full((nb, BLOCK), -1, dtype=np.int64)
     kept = np.zeros((nb, n_keep, BLOCK, out_kept.shape[2]))
+    run = loops(structure).run_lanes
+    args = (C.reshape(nb, -1), blocks, f_ext, limits, keep, decimate, kept, sums.reshape(nb, -1), dstep)
+    _compile_vectorised(run, args)
     with numba.parallel_chunksize(1):
-        loops(structure).run_lanes(
-            C.reshape(nb, -1), blocks, f_ext, limits, keep, decimate, kept, sums.reshape(nb, -1), dstep
-        )
+        run(*args)
     for b, n in enumerate(blocks["lanes"]):
         c = cols[where[b, :n]]
         out_sums[:, c], out_dstep[c], out_kept[:, c] = sums[b, :, :n], dstep[b, :n], kept[b, :, :n]
+
+
+VECTOR_WIDTH = 4
+"""Lanes per vector instruction in the batch's loop (four float64 in AVX2's 256 bits). LLVM vectorises
+``_block_run``'s lane loop by itself only for AVX-512 CPUs: for AVX2 ones (haswell, znver3) its cost model
+rejects it and leaves the loop scalar. Forced, the loop is vectorised there too, with the same doubles: a
+100 x 100 map of 10 s runs on one core of an AMD EPYC took 8.5 s scalar and 3.3 s forced (docs/performance.md)."""
+_FORCING = threading.Lock()
+
+
+def _compile_vectorised(dispatcher, args) -> None:
+    """Load ``dispatcher``'s specialisation for ``args`` from the disk cache, or compile it with LLVM's vector
+    width forced to ``VECTOR_WIDTH`` (an LLVM option, so process-wide: set for this compilation only, under a
+    lock, and reset to LLVM's own choice after it)."""
+    sig = tuple(numba.typeof(a) for a in args)
+    if sig in dispatcher.overloads:
+        return
+    with _FORCING:
+        llvm.set_option("wvc-sim", f"--force-vector-width={VECTOR_WIDTH}")
+        try:
+            dispatcher.compile(sig)
+        finally:
+            llvm.set_option("wvc-sim", "--force-vector-width=0")
 
 
 def set_threads(workers: int) -> None:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from math import inf, sqrt  # noqa: F401 (the laws' other ``math`` names, so that this module can stand in for it)
 
-import numpy as np
 from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
@@ -52,18 +51,37 @@ def _from_bits(typingctx, i):
     return types.float64(types.int64), codegen
 
 
+@intrinsic
+def _to_bits(typingctx, x):
+    """The int64 whose bits are the float64 x."""
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+ROUND_BITS = 0x4338000000000000
+"""The bits of ``ROUND``. For |n| < 2^51, ROUND + n lies in [2^52, 2^53), where the spacing is 1, so its bits are
+``ROUND_BITS + n``: the rounded integer read from the bits, without a float-to-integer conversion. (AVX2 has no
+vector conversion of float64 to int64, AVX-512 has: with ``np.int64(k)`` LLVM left the batch's loop scalar on an
+AVX2 CPU and vectorised it only for AVX-512; docs/performance.md.)"""
+
+
 @njit(**_OPTS)
 def exp(x):
     """e^x within 1 ulp (0 below -745.13, inf above 709.78, NaN for NaN)."""
     x = min(max(x, -745.2), 709.8)  # NaN stays NaN (min and max return their first argument on NaN)
-    k = (x * INV_LN2 + ROUND) - ROUND
+    t = x * INV_LN2 + ROUND
+    k = t - ROUND
     hi = x - k * LN2_HI
     lo = k * LN2_LO
     r = hi - lo
     rr = r * r
     c = r - rr * (P1 + rr * (P2 + rr * (P3 + rr * (P4 + rr * P5))))
     y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
-    n = np.int64(k)  # 2^n = 2^(n + m) 2^-m, both normal numbers: m = 1000 for a subnormal result, -1 for n = 1024
+    n = _to_bits(t) - ROUND_BITS  # k as an integer. 2^n = 2^(n + m) 2^-m, both normal: m = 1000 for a subnormal
+    # result, -1 for n = 1024
     m = 1000 if n < -1021 else (-1 if n > 1023 else 0)
     return y * _from_bits((n + m + 1023) << 52) * (TWO_M1000 if m > 0 else (2.0 if m < 0 else 1.0))
 
@@ -71,13 +89,14 @@ def exp(x):
 @njit(**_OPTS)
 def sin(x):
     """sin x to 2^-53 absolute for |x| < 2^20 pi/2 (module doc)."""
-    q = (x * TWO_OPI + ROUND) - ROUND
+    t = x * TWO_OPI + ROUND
+    q = t - ROUND
     r = ((x - q * PIO2_1) - q * PIO2_2) - q * PIO2_3
     z = r * r
     s = r + z * r * (S1 + z * (S2 + z * (S3 + z * (S4 + z * (S5 + z * S6)))))
     hz = 0.5 * z
     w = 1.0 - hz
     c = w + (((1.0 - w) - hz) + z * z * (C1 + z * (C2 + z * (C3 + z * (C4 + z * (C5 + z * C6))))))
-    n = np.int64(q) & 3
+    n = (_to_bits(t) - ROUND_BITS) & 3  # q mod 4
     v = c if n & 1 else s
     return -v if n & 2 else v
