@@ -386,6 +386,14 @@ class DemoProcess:
         return stats
 
 
+def _cpu_s(pid: int):
+    """A reader of the process ``pid``'s CPU seconds so far (user + system)."""
+    import psutil
+
+    proc = psutil.Process(pid)
+    return lambda: sum(proc.cpu_times()[:2])
+
+
 def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: float | None, tmp: str) -> dict:
     """One demo process; n raw viewers (another process) and one tab (n > 0); the figures of that phase."""
     import subprocess
@@ -413,7 +421,8 @@ def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: f
             page.wait_for_timeout(1e3 * settle)
         else:
             time.sleep(settle)
-        c0, t0 = demo.cpu(), time.perf_counter()
+        viewer_cpu = _cpu_s(viewers.pid) if viewers is not None else None
+        c0, t0, v0 = demo.cpu(), time.perf_counter(), viewer_cpu and viewer_cpu()
         rss = [demo.rss_mb()]
         b0 = slow.bytes if slow else 0
         n_lags = len(slow.lags) if slow else 0
@@ -427,6 +436,8 @@ def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: f
         c1, t1 = demo.cpu(), time.perf_counter()
         out["ui_cpu_percent"] = round(100 * (c1[0] - c0[0]) / (t1 - t0), 1)
         out["sim_cpu_percent"] = round(100 * (c1[1] - c0[1]) / (t1 - t0), 1)
+        if viewer_cpu is not None:  # the benchmark's own raw viewers: a share of the same 2 cores
+            out["raw_viewers_cpu_percent"] = round(100 * (viewer_cpu() - v0) / (t1 - t0), 1)
         out["ui_rss_mb"] = rss
         if slow:
             lags = sorted(slow.lags[n_lags:])
