@@ -184,10 +184,10 @@ class Latest:
                     r = self._build(build)
                     if r is not None:
                         r.due, self.running = d, r
-                    self._building = False
-                    if r is not None:
-                        return r
-                    continue
+                    self._building = False  # cleared after ``running`` is set: ``busy`` never reads False between
+                    if r is None:
+                        continue
+                    return r
                 wait = min((d - now for d, _ in self._pending.values()), default=DEBOUNCE_S)
                 self._cv.wait(wait)
                 if not self._pending:

@@ -69,6 +69,12 @@ AVX2 CPU and vectorised it only for AVX-512; docs/performance.md.)"""
 
 
 @njit(**_OPTS)
+def _integer(t):
+    """The integer n of t = ROUND + n (``ROUND_BITS``)."""
+    return _to_bits(t) - ROUND_BITS
+
+
+@njit(**_OPTS)
 def exp(x):
     """e^x within 1 ulp (0 below -745.13, inf above 709.78, NaN for NaN)."""
     x = min(max(x, -745.2), 709.8)  # NaN stays NaN (min and max return their first argument on NaN)
@@ -80,7 +86,7 @@ def exp(x):
     rr = r * r
     c = r - rr * (P1 + rr * (P2 + rr * (P3 + rr * (P4 + rr * P5))))
     y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
-    n = _to_bits(t) - ROUND_BITS  # k as an integer. 2^n = 2^(n + m) 2^-m, both normal: m = 1000 for a subnormal
+    n = _integer(t)  # k as an integer. 2^n = 2^(n + m) 2^-m, both normal: m = 1000 for a subnormal
     # result, -1 for n = 1024
     m = 1000 if n < -1021 else (-1 if n > 1023 else 0)
     return y * _from_bits((n + m + 1023) << 52) * (TWO_M1000 if m > 0 else (2.0 if m < 0 else 1.0))
@@ -97,6 +103,6 @@ def sin(x):
     hz = 0.5 * z
     w = 1.0 - hz
     c = w + (((1.0 - w) - hz) + z * z * (C1 + z * (C2 + z * (C3 + z * (C4 + z * (C5 + z * C6))))))
-    n = (_to_bits(t) - ROUND_BITS) & 3  # q mod 4
+    n = _integer(t) & 3  # q mod 4
     v = c if n & 1 else s
     return -v if n & 2 else v

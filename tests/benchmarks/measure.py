@@ -422,7 +422,7 @@ def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: f
         else:
             time.sleep(settle)
         viewer_cpu = _cpu_s(viewers.pid) if viewers is not None else None
-        c0, t0, v0 = demo.cpu(), time.perf_counter(), viewer_cpu and viewer_cpu()
+        c0, t0, v0 = demo.cpu(), time.perf_counter(), viewer_cpu() if viewer_cpu is not None else 0.0
         rss = [demo.rss_mb()]
         b0 = slow.bytes if slow else 0
         n_lags = len(slow.lags) if slow else 0

@@ -70,7 +70,7 @@ class Recorder:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.started_at: float | None = None
-        self._stopping = False  # stop() has begun: no more periodic sends
+        self._stopping = False  # stop() has begun, or the thread failed: no more sends (``stopped`` comes after)
         self.stopped = False
         """True once the file is complete: the last rows sent and the file closed (with its footer, or an error)."""
 
@@ -115,7 +115,7 @@ class Recorder:
         if t is not None and t is not threading.current_thread():
             t.join(timeout)
         with self._lock:
-            if self._stopping or self.stopped:
+            if self._stopping:
                 return
             self._stopping = True
             w = self._writer
@@ -145,7 +145,7 @@ class Recorder:
 
     @property
     def recording(self) -> bool:
-        return self._writer is not None and not (self._stopping or self.stopped) and self.error is None
+        return self._writer is not None and not self._stopping and self.error is None
 
     def bytes_written(self) -> int:
         try:
@@ -178,7 +178,7 @@ class Recorder:
             if self._stop.is_set():
                 break
             with self._lock:
-                if self._stopping or self.stopped or self.error is not None:
+                if self._stopping or self.error is not None:
                     return
                 try:
                     now = time.monotonic()
@@ -192,7 +192,7 @@ class Recorder:
                     with contextlib.suppress(Exception):  # what was written stays readable (footer if possible)
                         self._writer.close()
                     self._fail(f"recording to {str(self.path)!r} stopped: {e}; {self._salvage()}")
-                    self.stopped = True
+                    self._stopping = self.stopped = True
                     return
 
     def _wait_s(self) -> float:
