@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from wvc_sim.impedance import felt_impedance, impedance_summary, phase_deg, tissue_impedance
+from wvc_sim.impedance import felt_impedance, impedance_summary, phase_deg
 from wvc_sim.maps import Axis, compute_map, map_rgba, map_summary
 from wvc_sim.params import Params
 from wvc_sim.tune import tune
@@ -20,8 +20,7 @@ WORKERS = 1
 
 
 def warm() -> bool:
-    """Load the compiled loops (disk cache), scipy.signal and matplotlib before the first real job."""
-    tissue_impedance(Params(), [1.0])
+    """Load the compiled loops (disk cache) and matplotlib before the first real job."""
     m = compute_map(Params(duration_s=0.01), Axis("delay_s", 0.1, 0.2, 2), Axis("b", 10.0, 20.0, 2))
     map_rgba(m, "rmse_force", size=(2.0, 2.0), dpi=20)
     return True

@@ -103,6 +103,15 @@ def test_linear_theory_limits():
     assert abs(tissue_impedance(p, [1e5])[0] * 1j * 1e5 - p.kb_alpha1 / p.kb_gamma1) < 1.0
 
 
+def test_tissue_impedance_is_scipys_frequency_response():
+    from scipy import signal
+
+    w = np.geomspace(0.01, 1e4, 25)
+    p = IDEAL.replace(kb_alpha1=12.0, kb_beta1=300.0, kb_gamma1=0.02)
+    _, h = signal.freqs([p.kb_alpha1, p.kb_beta1], [p.kb_gamma1, 1.0], worN=w)  # Z(s) = F/X at s = i w
+    np.testing.assert_allclose(tissue_impedance(p, w), h / (1j * w), rtol=1e-13)
+
+
 @pytest.mark.slow
 def test_ideal_delay_margin_matches_simulation():
     m = ideal_delay_margin(IDEAL)

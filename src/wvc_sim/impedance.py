@@ -10,7 +10,7 @@ phasors. Both signals are the rows of the same step k: xdot_m(k) is the master's
 channel sees at step k, and f'_md(k) the force it felt in that step.
 
 Theory (Eq. 41, the paper's): Z_theory = k_p k_f e^{-i w (T_f + T_b)} Z_e(i w), Z_e = F/Xdot of the tissue,
-Z_e(s) = Z(s)/s with the Kelvin-Boltzmann Z(s) = F/X = (a_1 s + b_1)/(g_1 s + 1) (scipy.signal.freqs), and
+Z_e(s) = Z(s)/s with the Kelvin-Boltzmann Z(s) = F/X = (a_1 s + b_1)/(g_1 s + 1) (docs/model.md §6), and
 T_f, T_b the delays as simulated (whole steps).
 
 Where measurement and theory part, and why:
@@ -54,12 +54,10 @@ LINEAR_STRUCTURES = ("direct", "wvt", "wvc")
 
 
 def tissue_impedance(p: Params, omega) -> np.ndarray:
-    """Z_e(i w) = F/Xdot of the Kelvin-Boltzmann tissue: Z(s)/s with Z(s) = (a_1 s + b_1)/(g_1 s + 1)."""
-    from scipy import signal  # ~0.7 s to import: on first use (the demo imports this module at start)
-
-    w = np.asarray(omega, dtype=float)
-    _, h = signal.freqs([p.kb_alpha1, p.kb_beta1], [p.kb_gamma1, 1.0], worN=w)
-    return h / (1j * w)
+    """Z_e(i w) = F/Xdot of the Kelvin-Boltzmann tissue: Z(s)/s with Z(s) = (a_1 s + b_1)/(g_1 s + 1), s = i w
+    (evaluated as written: scipy.signal.freqs gives the same numbers and takes 0.8 s to import)."""
+    s = 1j * np.asarray(omega, dtype=float)
+    return (p.kb_alpha1 * s + p.kb_beta1) / (p.kb_gamma1 * s + 1.0) / s
 
 
 def round_trip_s(p: Params) -> float:

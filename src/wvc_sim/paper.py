@@ -155,8 +155,42 @@ def _finish(fig, axes, tr: Trace, path: Path, figure, extra: str) -> Path:
     return _save(fig, path)
 
 
+TEXT_LINE_IN = 10 * 1.4 / 72
+"""Height of one line of 10 pt text with its spacing, in inches (``_layout``)."""
+TICK_LABELS_IN = 0.62
+"""Width of a y axis' tick labels (up to 7 characters, e.g. -0.0025) with the ticks and pads, in inches."""
+
+
+def _lines(text: str) -> int:
+    return text.count("\n") + 1 if text else 0
+
+
+def _layout(fig) -> None:
+    """Margins and gaps, in inches, from the text the figure carries: the lines of its title, of the axes' titles
+    and of their y labels. ``tight_layout`` measures them by drawing the whole figure once more (a quarter of each
+    figure's time); these figures' tick labels are all at most ``TICK_LABELS_IN`` wide, and their rows share x."""
+    width, height = fig.get_size_inches()
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    rows, cols = axes[0].get_subplotspec().get_gridspec().get_geometry()
+    titles = max(_lines(ax.get_title()) for ax in axes)
+    left = 0.08 + TICK_LABELS_IN + TEXT_LINE_IN * max(_lines(ax.get_ylabel()) for ax in axes)
+    top = 0.12 + TEXT_LINE_IN * (_lines(fig.get_suptitle()) + titles)
+    gap = 0.18 + TEXT_LINE_IN * titles  # between rows (which share their x axis: no tick labels in between)
+    bottom, right = 0.55, 0.2
+    axes_w = (width - left - right - left * (cols - 1)) / cols
+    axes_h = (height - top - bottom - gap * (rows - 1)) / rows
+    fig.subplots_adjust(
+        left=left / width,
+        right=1.0 - right / width,
+        bottom=bottom / height,
+        top=1.0 - top / height,
+        wspace=left / axes_w,
+        hspace=gap / axes_h,
+    )
+
+
 def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
+    _layout(fig)
     fig.savefig(path, dpi=DPI)
     return path
 
