@@ -307,11 +307,28 @@ def cmd_view(args) -> int:
         viewer.stop()
 
 
+PLOT_TIMEOUT_S = 600.0
+"""How long ``wvc-sim map`` waits for its drawing process."""
+
+
 def cmd_map(args) -> int:
     from . import maps
 
     over = parse_overrides([kv for group in (args.set or []) for kv in group])
     base = make_params(None, over)
+    drawing = maps.plotting_process()  # imports matplotlib on the other core meanwhile
+    try:
+        return _map(args, base, drawing)
+    finally:
+        if drawing is not None:
+            drawing.terminate()
+            drawing.join()
+
+
+def _map(args, base: Params, drawing) -> int:
+    """``wvc-sim map`` once its drawing process (``maps.plotting_process``, or None) has started."""
+    from . import maps
+
     loading = threading.Thread(target=kernel.load_batch, args=(base.structure,), daemon=True)
     loading.start()  # the compiled batch loads from the disk cache while the cells are built
     ax = maps.make_axis(args.x, args.log_x, "x")
@@ -335,8 +352,6 @@ def cmd_map(args) -> int:
         from .cluster import client_for
 
         client = client_for(args.scheduler)  # refused (one line) before anything is written
-    plotting = threading.Thread(target=maps.load_plotting, daemon=True)
-    plotting.start()  # imports matplotlib while the batch computes
     try:
         out = prepare_out_dir(args.out, "--out")
         _notes(base)
@@ -347,9 +362,12 @@ def cmd_map(args) -> int:
         if client is not None:
             client.close()
     stem = f"map_{base.structure}_{ax.key}_{ay.key}"
-    maps.write_csv(m, out / f"{stem}.csv")
-    plotting.join()
-    maps.plot_map(m, out / f"{stem}.png")
+    png = None if drawing is None else drawing.apply_async(maps.plot_map, (m, out / f"{stem}.png"))
+    maps.write_csv(m, out / f"{stem}.csv")  # meanwhile
+    if png is None:
+        maps.plot_map(m, out / f"{stem}.png")
+    else:
+        png.get(timeout=PLOT_TIMEOUT_S)
     rate = m["runs"] / m["wall_s"] if m["wall_s"] > 0 else math.inf
     summary = {
         "csv": str(out / f"{stem}.csv"),

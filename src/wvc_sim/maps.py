@@ -16,6 +16,8 @@ lane equals its own single run.
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -268,7 +270,9 @@ def draw_map_panel(fig, ax, m: dict[str, Any], metric: str) -> None:
     ax.set_facecolor("0.6")
     im = ax.pcolormesh(_edges(xs, m["log_x"]), _edges(ys, m["log_y"]), z, shading="flat", cmap="viridis", norm=norm)
     unit = UNITS.get(metric, "")
-    fig.colorbar(im, ax=ax, label=f"{metric} [{unit}]" if unit else metric)
+    bar = fig.colorbar(im, ax=ax, label=f"{metric} [{unit}]" if unit else metric)
+    if norm is not None:
+        bar.ax.minorticks_off()  # its labelled decades are enough; 8 ticks a decade were a sixth of a map's drawing
     if div.any():
         gx, gy = np.meshgrid(xs, ys)
         ax.scatter(gx[div], gy[div], marker="x", c="white", s=max(8.0, 900.0 / max(xs.size, ys.size)), linewidths=1.2)
@@ -281,10 +285,18 @@ def draw_map_panel(fig, ax, m: dict[str, Any], metric: str) -> None:
 
 
 def load_plotting() -> None:
-    """Import what ``plot_map`` draws with (matplotlib: ~0.4 s): a thread can do it while a batch computes (the
-    compiled batch releases the GIL), instead of after it."""
+    """Import what ``plot_map`` draws with (matplotlib: ~0.4 s), before the map is there to draw."""
     import matplotlib.backends.backend_agg
     import matplotlib.figure  # noqa: F401
+
+
+def plotting_process():
+    """A process that draws maps (``plot_map`` through its ``apply_async``) and imports matplotlib as soon as it
+    starts, on a core this one leaves idle while it loads the compiled batch and builds the cells; or None on one
+    core. Forked, so call it before this process starts any thread (the batch's among them)."""
+    if (os.cpu_count() or 1) < 2:
+        return None
+    return multiprocessing.get_context("fork").Pool(1, initializer=load_plotting)
 
 
 def plot_map(m: dict[str, Any], path, title: str = "") -> None:
