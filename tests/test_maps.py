@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import os
 
 import numpy as np
 import pytest
@@ -98,7 +99,9 @@ def test_keys_are_the_numeric_fields_and_e0():
     assert "structure" not in keys and "ideal_slave" not in keys
 
 
-def test_cli_map_writes_csv_and_png(tmp_path, capsys):
+@pytest.mark.parametrize("cores", [2, 1])  # the figure drawn by a forked process, or (one core) in this one
+def test_cli_map_writes_csv_and_png(tmp_path, capsys, monkeypatch, cores):
+    monkeypatch.setattr(os, "cpu_count", lambda: cores)
     rc = main(
         [
             "map",
@@ -147,3 +150,14 @@ def test_cli_map_refusals_exit_2_and_write_nothing(tmp_path, capsys, argv, needl
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
     assert not out.exists()
+
+
+def test_the_drawing_process_draws_what_this_process_would(tmp_path, monkeypatch):
+    pngs = []
+    for cores in (2, 1):
+        monkeypatch.setattr(os, "cpu_count", lambda n=cores: n)
+        out = tmp_path / str(cores)
+        args = ["map", "--x", "delay_s:0.01:0.05:3", "--y", "b:10:40:2", "--duration", "0.3", "--out", str(out)]
+        assert main(args) == 0
+        pngs.append((out / "map_wvc_delay_s_b.png").read_bytes())
+    assert pngs[0] == pngs[1]
