@@ -157,8 +157,8 @@ def _finish(fig, axes, tr: Trace, path: Path, figure, extra: str) -> Path:
 
 TEXT_LINE_IN = 10 * 1.4 / 72
 """Height of one line of 10 pt text with its spacing, in inches (``_layout``)."""
-TICK_LABELS_IN = 0.62
-"""Width of a y axis' tick labels (up to 7 characters, e.g. -0.0025) with the ticks and pads, in inches."""
+TICK_LABELS_IN = 0.7
+"""Width of a y axis' tick labels (up to 7 characters, e.g. -0.0010) with the ticks and pads, in inches."""
 
 
 def _lines(text: str) -> int:
