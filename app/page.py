@@ -1,6 +1,7 @@
 """The page as served: viser's own client, with one script added that runs before the client starts. It picks the
-3-D view's render scale and multisampling (``docs/live-page.md``, "Where a render's time goes"), and it skips
-viser's background-image draw while no image is set (``_BACKGROUND``).
+3-D view's render scale and multisampling (``docs/live-page.md``, "Where a render's time goes"), it holds the 3-D
+view to about one render per publisher frame in software WebGL (``_RENDER_RATE``), and it skips viser's
+background-image draw while no image is set (``_BACKGROUND``).
 
 A browser without a GPU driver draws WebGL in software (SwiftShader, llvmpipe: headless Chromium, many school
 laptops and virtual machines). There each render of the scene costs the page's main thread tens of milliseconds at
@@ -34,7 +35,7 @@ MARK = ("fixedDprBy", "wvc-demo")
 address's own choice, so a reload (or the same address on another machine) detects the renderer again."""
 
 BACKGROUND_POLL_MS, BACKGROUND_WAIT_MS = 100, 60_000
-"""How often, and how long, the script looks for viser's background material once the page loads."""
+"""How often, and how long, the script looks for viser's background material and renderer once the page loads."""
 
 _BACKGROUND = """(function () {
   var tries = 0;
@@ -52,6 +53,47 @@ _BACKGROUND = """(function () {
 """viser draws a background-image quad over the whole view at every render, its shader discarding each pixel
 while no image is set (never, in the demo): in software WebGL 2 ms of a 9 ms render here. The script makes its
 material visible only while an image is enabled, so three.js skips the draw otherwise (every browser)."""
+
+MIN_RENDER_INTERVAL_MS = 30
+"""Least time between two renders of the 3-D view in a browser that draws WebGL in software: about one render per
+publisher frame (30 Hz), instead of one at every display frame."""
+
+_RENDER_RATE = """(function () {
+  var tries = 0;
+  var wait = setInterval(function () {
+    var m = window.__viserMutable;
+    var root = m && m.scene && m.scene.__r3f && m.scene.__r3f.root;
+    if (!root && ++tries < %(tries)s) return;
+    clearInterval(wait);
+    if (!root) return;
+    var state = root.getState(), gl = state.gl, ctx = gl.getContext();
+    var info = ctx.getExtension("WEBGL_debug_renderer_info");
+    var name = String(ctx.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : ctx.RENDERER));
+    if (!new RegExp(%(pattern)s, "i").test(name)) return;
+    var render = gl.render.bind(gl), last = -Infinity, size = "", later = null;
+    var throttled = function (scene, camera) {
+      var c = gl.domElement, now = performance.now(), left = %(ms)s - (now - last);
+      var same = c.width + "x" + c.height === size && gl.getRenderTarget() === null;
+      if (left > 0 && same && m.getRenderRequestState !== "capture") {
+        if (later === null) later = setTimeout(function () { later = null; state.invalidate(); }, left);
+        return;
+      }
+      last = now;
+      size = c.width + "x" + c.height;
+      return render(scene, camera);
+    };
+    throttled.unthrottled = render;
+    gl.render = throttled;
+  }, %(poll_ms)s);
+})();"""
+"""viser renders the 3-D view on demand, but each update it applies asks for every display frame of the next
+250 ms (its "settle window"), and React-driven updates (line points, mesh props) ask for frames of their own: while
+the sim runs the page rendered at every display frame, ~55 a second, for 30 publisher frames. In software WebGL a
+render costs ~17 ms of CPU in the GPU process, so the page lost frames to renders of an unchanged scene. In such a
+browser the script lets a render through only ``MIN_RENDER_INTERVAL_MS`` after the last one and moves a render
+asked for sooner to that time (a timer asks for a frame then), so the newest state is always drawn. Renders to a
+render target, of a resized canvas and viser's own captures (``get_render``) are never held.
+``gl.render.unthrottled`` draws at once."""
 
 _RENDER_SCALE = """(function () {
   var q = new URLSearchParams(location.search);
@@ -93,17 +135,24 @@ def check_scale(scale: float) -> float:
 
 
 def script(scale: float) -> str:
-    """The page's script: the background fix, and below full scale the render-scale part for ``scale``
-    (checked: ``check_scale``)."""
+    """The page's script: the background fix, the render rate in software WebGL, and below full scale the
+    render-scale part for ``scale`` (checked: ``check_scale``)."""
     check_scale(scale)
-    background = _BACKGROUND % {"bg_tries": BACKGROUND_WAIT_MS // BACKGROUND_POLL_MS, "bg_poll_ms": BACKGROUND_POLL_MS}
+    tries = BACKGROUND_WAIT_MS // BACKGROUND_POLL_MS
+    background = _BACKGROUND % {"bg_tries": tries, "bg_poll_ms": BACKGROUND_POLL_MS}
+    rate = _RENDER_RATE % {
+        "tries": tries,
+        "poll_ms": BACKGROUND_POLL_MS,
+        "pattern": json.dumps(SOFTWARE_RENDERERS),
+        "ms": MIN_RENDER_INTERVAL_MS,
+    }
     render_scale = _RENDER_SCALE % {
         "pattern": json.dumps(SOFTWARE_RENDERERS),
         "scale": repr(float(scale)),
         "mark_key": json.dumps(MARK[0]),
         "mark_value": json.dumps(MARK[1]),
     }
-    return "<script>" + background + ("\n" + render_scale if scale < 1.0 else "") + "</script>"
+    return "<script>" + background + "\n" + rate + ("\n" + render_scale if scale < 1.0 else "") + "</script>"
 
 
 class IndexPage:

@@ -72,7 +72,7 @@ def test_the_background_image_draw_is_skipped_while_no_image_is_set(page, demo):
     assert wait_for(lambda: page.evaluate(hidden), 10.0)  # the script looks for it every 100 ms after a load
     count = f"""() => {{
       const m = window.__viserMutable, gl = m.scene.__r3f.root.getState().gl;
-      gl.render(m.scene, m.camera);
+      (gl.render.unthrottled || gl.render)(m.scene, m.camera);  // now, whatever the page's render rate
       return [{bg}.visible, gl.info.render.calls];
     }}"""
     visible, calls = page.evaluate(count)
@@ -84,6 +84,37 @@ def test_the_background_image_draw_is_skipped_while_no_image_is_set(page, demo):
         page.evaluate(f"() => {{ {enabled}.value = false; }}")
     assert (visible, shown) == (False, True)
     assert calls_shown == calls + 1
+
+
+_RENDERS = """() => {
+  const m = window.__viserMutable, gl = m.scene.__r3f.root.getState().gl, frame = () => gl.info.render.frame;
+  const before = frame();
+  for (let i = 0; i < 3; i++) gl.render(m.scene, m.camera);
+  const now = frame();
+  return new Promise((done) => setTimeout(() => done([now - before, frame() - now]), 150));
+}"""
+"""Three renders asked for at once, then 150 ms: [renders drawn at once, renders drawn in the 150 ms after]."""
+
+
+def test_software_webgl_draws_at_most_one_render_of_three_asked_at_once_and_the_next_soon_after(page, demo):
+    """In software WebGL the page's script lets a render through only MIN_RENDER_INTERVAL_MS after the last one
+    (viser otherwise renders at every display frame while the sim runs) and draws one asked for sooner at that
+    time, so the newest state is shown."""
+    from wvc_demo.page import MIN_RENDER_INTERVAL_MS
+    from wvc_sim.realtime import Pause, Resume
+
+    ready = "() => !!window.__viserMutable && !!window.__viserMutable.scene.__r3f.root.getState().gl.render.unthrottled"
+    assert wait_for(lambda: page.evaluate(ready), 10.0)  # the script looks for the renderer every 100 ms
+    demo.runner.submit(Pause())  # no updates: what renders is what the check asks for (and viser's 1 Hz heartbeat)
+    try:
+        assert wait_for(lambda: demo.runner.snapshot.paused, 10.0)
+        page.wait_for_timeout(400)  # past viser's settle window of the last update
+        at_once, after = page.evaluate(_RENDERS)
+    finally:
+        demo.runner.submit(Resume())
+    assert at_once <= 1  # unthrottled: 3
+    assert after >= 1  # the held one, MIN_RENDER_INTERVAL_MS later
+    assert MIN_RENDER_INTERVAL_MS < 150
 
 
 def test_k_p_slider_changes_the_running_simulation(page, demo):
