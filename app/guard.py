@@ -143,6 +143,7 @@ class _Client:
     logged: set[str] = field(default_factory=set)
     told_at: float = -1e9
     refused: int = 0
+    sending_since: float | None = None  # monotonic time the send in progress began (None: none in progress)
 
 
 _BY_CONNECTION: weakref.WeakKeyDictionary[Any, _Client] = weakref.WeakKeyDictionary()
@@ -316,13 +317,18 @@ class Guard:
 
         return guarded
 
-    def _bounded_send(self, c: _Client, send: Callable) -> Callable:
+    @staticmethod
+    def _bounded_send(c: _Client, send: Callable) -> Callable:
+        """``send`` that marks when it began (``c.sending_since``): the client's watchdog drops a client whose
+        send has waited ``send_stall_s`` (a timeout per send, ``asyncio.wait_for``, was a tenth of the server's
+        CPU per viewer at 30 sends a second)."""
+
         async def bounded_send(message, *args, **kwargs):
+            c.sending_since = time.monotonic()
             try:
-                await asyncio.wait_for(send(message, *args, **kwargs), self.send_stall_s)
-            except TimeoutError:
-                self._drop_stuck(c, f"a send stalled for {self.send_stall_s:g} s")
-                raise websockets.exceptions.ConnectionClosedError(None, None) from None
+                await send(message, *args, **kwargs)
+            finally:
+                c.sending_since = None
 
         return bounded_send
 
@@ -343,12 +349,17 @@ class Guard:
         return pings
 
     async def _watch_pings(self, c: _Client, pings: collections.deque) -> None:
-        """Drop the client once its oldest unanswered ping is older than ``send_stall_s``."""
+        """Drop the client once its oldest unanswered ping, or the send in progress, is older than
+        ``send_stall_s`` (checked every quarter of it, at most every second)."""
         while True:
             await asyncio.sleep(min(1.0, self.send_stall_s / 4))
             while pings and pings[0][1].done():
                 pings.popleft()
-            if pings and time.monotonic() - pings[0][0] > self.send_stall_s:
+            now, since = time.monotonic(), c.sending_since
+            if since is not None and now - since > self.send_stall_s:
+                self._drop_stuck(c, f"a send stalled for {self.send_stall_s:g} s")
+                return
+            if pings and now - pings[0][0] > self.send_stall_s:
                 self._drop_stuck(c, f"no answer to pings for {self.send_stall_s:g} s")
                 return
 

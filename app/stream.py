@@ -147,6 +147,8 @@ class _GatedBuffer:
     """The broadcast buffer as the producer sees it: its windows are taken only while the client keeps up."""
 
     def __init__(self, buffer, stats: ClientStream, stream: Stream):
+        if not buffer.persistent_messages:
+            raise ValueError("the gate walks viser's persistent broadcast buffer only")
         self._buffer, self._stats, self._stream = buffer, stats, stream
 
     @property
@@ -154,29 +156,73 @@ class _GatedBuffer:
         return self._buffer.done
 
     def window_generator(self, client_id, backlog_done_message=None):
-        return self._gated(self._buffer.window_generator(client_id, backlog_done_message=backlog_done_message))
+        """viser's ``window_generator``: the end of the backlog is the newest message now."""
+        return self._windows(client_id, self._buffer.message_counter - 1, backlog_done_message)
 
-    async def _gated(self, inner):
+    async def _hold(self) -> None:
+        """Wait while the client is behind (``ClientStream.open``), counting the frames it skips meanwhile."""
         s = self._stats
+        s.held += 1
+        s.held_since = self._stream.frames
+        while not s.open() and not self._buffer.done:
+            if s._pending:
+                await asyncio.wait([s._pending[0][1]], timeout=WAIT_POLL_S)
+            else:  # (only unpinged bytes: a window above PING_EVERY_BYTES is always pinged)
+                await asyncio.sleep(WAIT_POLL_S)
+        s.frames_skipped += self._stream.skipped_since(s.held_since)
+        s.held_since = None
+
+    async def _windows(self, client_id, backlog_last_id, backlog_done_message):
+        """viser 1.1.1's window loop (``AsyncMessageBuffer._window_loop``, persistent buffer) with the gate before
+        each window. viser waits ``window_duration_sec`` (1/60 s) or a flush after every window and after every
+        wake, to batch what comes next: a timer per window and client (a third of the server's CPU per viewer),
+        and 1/60 s added to every frame. Here a window waits only when it would follow the last one sooner than
+        that, so windows keep at most 60 a second and the publisher's 30 a second go out at once."""
+        b, s = self._buffer, self._stats
+        loop = asyncio.get_running_loop()
+        last_sent_id, last_window = -1, -float("inf")
+        backlog_pending = backlog_done_message is not None
+        flush = None
+        b.generator_cursors[client_id] = last_sent_id
         try:
-            while not self._buffer.done:
+            while not b.done:
                 if not s.open():
-                    s.held += 1
-                    s.held_since = self._stream.frames
-                    while not s.open() and not self._buffer.done:
-                        if s._pending:
-                            await asyncio.wait([s._pending[0][1]], timeout=WAIT_POLL_S)
-                        else:  # (only unpinged bytes: a window above PING_EVERY_BYTES is always pinged)
-                            await asyncio.sleep(WAIT_POLL_S)
-                    s.frames_skipped += self._stream.skipped_since(s.held_since)
-                    s.held_since = None
-                try:
-                    window = await inner.__anext__()
-                except StopAsyncIteration:
-                    return
-                yield window
+                    await self._hold()
+                    continue
+                newest = b.message_counter - 1
+                if backlog_pending:
+                    newest = min(newest, backlog_last_id)
+                if last_sent_id >= newest and not (backlog_pending and b.atomic_counter == 0):
+                    await b.message_event.wait()  # set by viser at each push outside atomic(), and at its end
+                    b.message_event.clear()
+                    continue
+                early = b.window_duration_sec - (loop.time() - last_window)
+                if early > 0 and not b.flush_event.is_set():
+                    if flush is None or flush.done():
+                        flush = asyncio.ensure_future(b.flush_event.wait())
+                    await asyncio.wait([flush], timeout=early)
+                if b.flush_event.is_set():
+                    b.flush_event.clear()
+                window = []
+                while last_sent_id < newest and len(window) < b.max_window_size and b.atomic_counter == 0:
+                    last_sent_id += 1
+                    message = b.message_from_id.get(last_sent_id)
+                    if message is not None and message.excluded_self_client != client_id:
+                        window.append(message)
+                b.generator_cursors[client_id] = last_sent_id
+                if backlog_pending and last_sent_id >= backlog_last_id and b.atomic_counter == 0:
+                    backlog_pending = False
+                    window.append(backlog_done_message)
+                if window:
+                    last_window = loop.time()
+                    yield window
+                elif b.atomic_counter != 0:  # a frame being written: its end sets the event
+                    await b.message_event.wait()
+                    b.message_event.clear()
         finally:
-            await inner.aclose()
+            b.generator_cursors.pop(client_id, None)
+            if flush is not None:
+                flush.cancel()
 
 
 class SharedEncoder:
