@@ -9,7 +9,7 @@ import time
 import pytest
 
 from tests.browser import running_demo
-from tests.viewers import RawViewer, StalledViewer, wait_for
+from tests.viewers import RawViewer, ReadingViewers, StalledViewer, wait_for
 from wvc_demo.main import FRAME_HZ, WINDOW_S, Demo
 from wvc_demo.stream import MAX_IN_FLIGHT, PING_EVERY_BYTES, PING_EVERY_S, _LoopOnlyEvent
 
@@ -99,6 +99,35 @@ def test_viewers_sent_the_same_window_share_one_encoding_and_decode_it_alike(tmp
     finally:
         for v in viewers:
             v.close()
+        demo.close()
+
+
+def test_the_classrooms_reading_viewers_read_every_frame_each_is_sent(tmp_path):
+    """The classroom benchmark's viewers (one thread, plain sockets): each reads all the bytes and frames the
+    server sent it, so the kB/s they report is the stream's."""
+    demo = Demo(port=0, recordings_dir=str(tmp_path))
+    demo.start()
+    viewers = None
+    try:
+        assert wait_for(lambda: demo.runner.snapshot.ring_count > demo.runner.snapshot.epoch_start, 60)
+        viewers = ReadingViewers(demo.port, 3)
+        assert wait_for(lambda: len(demo.stream.clients) == 3)
+        buf = demo.server._websock_server._broadcast_buffer
+
+        def delivered() -> bool:
+            sent = sorted((s.windows, s.bytes_sent) for s in demo.stream.clients.values())
+            return (
+                all(c >= buf.message_counter - 1 for c in buf.generator_cursors.values())
+                and sorted(viewers.counts()) == sent
+            )
+
+        for _ in range(30):
+            demo.frame()
+            assert wait_for(delivered)
+        assert min(frames for frames, _ in viewers.counts()) >= 30
+    finally:
+        if viewers is not None:
+            viewers.close()
         demo.close()
 
 

@@ -3,6 +3,7 @@ demo that read (and can decode) every frame the server sends, or stop reading al
 
 from __future__ import annotations
 
+import selectors
 import socket
 import threading
 import time
@@ -92,13 +93,15 @@ class RawViewer:
         self._thread.join(10)
 
 
-class StalledViewer:
-    """A client over a plain socket: the websocket handshake, its camera, then it reads nothing (a tiny receive
-    buffer, so the kernel holds little for it) unless ``read_slowly`` runs it as a viewer on a slow link."""
+class _RawSocket:
+    """A websocket client over a plain socket: the handshake and the camera message; ``_frames`` cuts what was read
+    into (opcode, payload) frames and counts their data ``bytes`` (what the server counts as sent), ``_send`` sends
+    one (masked, with a zero mask: the payload goes as it is)."""
 
-    def __init__(self, port: int):
+    def __init__(self, port: int, rcvbuf: int | None = None):
         self.sock = socket.socket()
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        if rcvbuf is not None:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         self.sock.connect(("127.0.0.1", port))
         self.sock.sendall(
             (
@@ -115,16 +118,47 @@ class StalledViewer:
             head += chunk
         assert head.startswith(b"HTTP/1.1 101"), head[:100]
         self._send(0x2, msgspec.msgpack.encode(CAMERA))
-        self.lags: list[float] = []  # per frame read: now - the server's timestampSec (same process, same clock)
+        self._buf = bytearray()
         self.bytes = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     def _send(self, opcode: int, payload: bytes) -> None:
-        """A client frame: masked, with a zero mask (the payload goes as it is)."""
         n = len(payload)
         size = bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + n.to_bytes(2, "big")
         self.sock.sendall(bytes([0x80 | opcode]) + size + b"\x00\x00\x00\x00" + payload)
+
+    def _frames(self, data: bytes) -> list[tuple[int, bytes]]:
+        """The whole server frames (unmasked) that ``data`` completes; pings are answered here."""
+        buf = self._buf
+        buf += data
+        out, pos = [], 0
+        while len(buf) - pos >= 2:
+            n, off = buf[pos + 1] & 0x7F, pos + 2
+            if n == 126:
+                n, off = int.from_bytes(buf[pos + 2 : pos + 4], "big"), pos + 4
+            elif n == 127:
+                n, off = int.from_bytes(buf[pos + 2 : pos + 10], "big"), pos + 10
+            if len(buf) < off + n:
+                break
+            opcode, payload = buf[pos] & 0x0F, bytes(buf[off : off + n])
+            pos = off + n
+            if opcode == 0x9:
+                self._send(0xA, payload)
+            elif opcode < 0x8:
+                self.bytes += n
+            out.append((opcode, payload))
+        del buf[:pos]
+        return out
+
+
+class StalledViewer(_RawSocket):
+    """A client that reads nothing (a tiny receive buffer, so the kernel holds little for it) unless
+    ``read_slowly`` runs it as a viewer on a slow link."""
+
+    def __init__(self, port: int):
+        super().__init__(port, rcvbuf=4096)
+        self.lags: list[float] = []  # per frame read: now - the server's timestampSec (same process, same clock)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
 
     def read_slowly(self, bytes_per_s: float) -> None:
         """From now on read at most ``bytes_per_s`` (in 20 ms slices), answer pings, note each frame's lag."""
@@ -132,25 +166,12 @@ class StalledViewer:
         self._thread.start()
 
     def _run(self, bytes_per_s: float) -> None:
-        buf = b""
         slice_s = 0.02
         t_next = time.perf_counter()
         try:
             while not self._stop.is_set():
-                buf += self.sock.recv(max(1, int(bytes_per_s * slice_s)))
-                while len(buf) >= 2:
-                    n, off = buf[1] & 0x7F, 2
-                    if n == 126:
-                        n, off = int.from_bytes(buf[2:4], "big"), 4
-                    elif n == 127:
-                        n, off = int.from_bytes(buf[2:10], "big"), 10
-                    if len(buf) < off + n:
-                        break
-                    opcode, payload, buf = buf[0] & 0x0F, buf[off : off + n], buf[off + n :]
-                    self.bytes += off + n
-                    if opcode == 0x9:
-                        self._send(0xA, payload)
-                    elif opcode == 0x2:
+                for opcode, payload in self._frames(self.sock.recv(max(1, int(bytes_per_s * slice_s)))):
+                    if opcode == 0x2:
                         n_comp = int.from_bytes(payload[8:16], "little")
                         inner = zstandard.ZstdDecompressor().decompress(
                             payload[16 : 16 + n_comp], max_output_size=int.from_bytes(payload[:8], "little")
@@ -168,6 +189,50 @@ class StalledViewer:
             self._thread.join(10)
 
 
+class ReadingViewers:
+    """N clients that read every frame as soon as it comes and discard it, all in one thread (a selector over
+    plain sockets; pings answered): a classroom's viewers, at a small share of this machine's CPU, which in a
+    classroom would be the students' own."""
+
+    def __init__(self, port: int, n: int):
+        self.viewers = [_RawSocket(port) for _ in range(n)]
+        self.frames = [0] * n
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        for i, v in enumerate(self.viewers):
+            v.sock.setblocking(False)
+            sel.register(v.sock, selectors.EVENT_READ, i)
+        while not self._stop.is_set():
+            for key, _ in sel.select(0.1):
+                v = self.viewers[key.data]
+                try:
+                    data = v.sock.recv(1 << 18)
+                except BlockingIOError:
+                    continue
+                if not data:
+                    sel.unregister(v.sock)
+                    continue
+                with self._lock:
+                    self.frames[key.data] += sum(op == 0x2 for op, _ in v._frames(data))
+        sel.close()
+
+    def counts(self) -> list[tuple[int, int]]:
+        """Per viewer: (binary frames, bytes) so far."""
+        with self._lock:
+            return [(f, v.bytes) for f, v in zip(self.frames, self.viewers)]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(10)
+        for v in self.viewers:
+            v.sock.close()
+
+
 def wait_for(cond, timeout: float = 20.0, poll: float = 0.01) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -178,18 +243,17 @@ def wait_for(cond, timeout: float = 20.0, poll: float = 0.01) -> bool:
 
 
 def main(argv: list[str]) -> None:
-    """``python -m tests.viewers PORT N SETTLE_S SECONDS``: N raw viewers; after SETTLE_S, count SECONDS; print
+    """``python -m tests.viewers PORT N SETTLE_S SECONDS``: N reading viewers; after SETTLE_S, count SECONDS; print
     each viewer's kB/s and frames/s as JSON (the classroom benchmark runs this in its own process)."""
     import json
 
     port, n, settle_s, seconds = int(argv[0]), int(argv[1]), float(argv[2]), float(argv[3])
-    viewers = [RawViewer(port) for _ in range(n)]
+    viewers = ReadingViewers(port, n)
     time.sleep(settle_s)
-    c0, t0 = [v.counts() for v in viewers], time.perf_counter()
+    c0, t0 = viewers.counts(), time.perf_counter()
     time.sleep(seconds)
-    c1, t1 = [v.counts() for v in viewers], time.perf_counter()
-    for v in viewers:
-        v.close()
+    c1, t1 = viewers.counts(), time.perf_counter()
+    viewers.close()
     dt = t1 - t0
     print(
         json.dumps(
