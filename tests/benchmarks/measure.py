@@ -22,6 +22,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import statistics
@@ -538,20 +539,23 @@ def main(argv: list[str] | None = None) -> int:
     cl.add_argument("--soak-min", type=float, default=5.0, help="minutes the largest phase runs (RSS sampled)")
     cl.add_argument("--slow-kbps", type=float, default=100.0, help="link of one more viewer in the largest phase")
     args = ap.parse_args(argv)
-    if args.what == "ghosts":
-        print(json.dumps(ghosts(args.phase, args.pairs), indent=1))
-        return 0
-    if CHROMIUM is None:
+    if args.what != "ghosts" and CHROMIUM is None:
         print("tests.benchmarks.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
         return 2
-    if args.what == "page":
-        result = page_bench(args.phase, args.pairs, args.presses, args.software_render_scale)
-    elif args.what == "classroom":
-        result = classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
-    else:
-        result = tab(args.duration) if args.what == "tab" else latency(args.presses)
+    with contextlib.redirect_stdout(sys.stderr):  # viser prints its address banner to stdout; the JSON goes there alone
+        result = _measure(args)
     print(json.dumps(result, indent=1))
     return 0
+
+
+def _measure(args) -> dict:
+    if args.what == "ghosts":
+        return ghosts(args.phase, args.pairs)
+    if args.what == "page":
+        return page_bench(args.phase, args.pairs, args.presses, args.software_render_scale)
+    if args.what == "classroom":
+        return classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
+    return tab(args.duration) if args.what == "tab" else latency(args.presses)
 
 
 if __name__ == "__main__":
