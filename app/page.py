@@ -1,6 +1,7 @@
 """The page as served: viser's own client, with one script added that runs before the client starts. It picks the
 3-D view's render scale and multisampling (``docs/live-page.md``, "Where a render's time goes"), it holds the 3-D
-view to about one render per publisher frame in software WebGL (``_RENDER_RATE``), and it skips viser's
+view to about one render per publisher frame in software WebGL (``_RENDER_RATE``), fewer on a machine too slow
+for that (``_GOVERNOR``), and it skips viser's
 background-image draw while no image is set (``_BACKGROUND``).
 
 A browser without a GPU driver draws WebGL in software (SwiftShader, llvmpipe: headless Chromium, many school
@@ -58,6 +59,54 @@ MIN_RENDER_INTERVAL_MS = 30
 """Least time between two renders of the 3-D view in a browser that draws WebGL in software: about one render per
 publisher frame (30 Hz), instead of one at every display frame."""
 
+MAX_RENDER_INTERVAL_MS = 100
+"""The most the render governor (``_GOVERNOR``) stretches that interval to: 10 renders a second."""
+
+DISPLAY_FPS = 60
+"""What the governor takes the display's frame rate to be until the page shows otherwise."""
+
+GOVERNOR_LOW = 0.85
+"""A second in which the page drew fewer than this share of the display's frames stretches the render interval."""
+
+GOVERNOR_WAIT = (3, 32)
+"""Seconds at the display's rate before the governor shortens the interval, at first and at most."""
+
+_GOVERNOR = """window.__wvcGovernor = function (base, most, display, low, wait0, waitMax) {
+  var g = {interval: base, display: display, calm: 0, wait: wait0, sinceShorter: Infinity, fpsAtBase: null};
+  g.step = function (fps) {
+    g.sinceShorter += 1;
+    if (fps >= low * g.display) {
+      g.display = Math.max(g.display, fps);
+      if (++g.calm >= g.wait && g.interval > base) {
+        g.interval = Math.max(base, g.interval / 1.5);
+        g.calm = 0;
+        g.sinceShorter = 0;
+      }
+      return g.interval;
+    }
+    g.calm = 0;
+    if (g.interval === base) {
+      g.fpsAtBase = fps;
+    } else if (g.interval >= most && fps < 1.1 * g.fpsAtBase) {
+      g.display = fps;  // fewer renders drew no more frames: this is the display's rate (or another limit)
+      g.interval = base;
+      return g.interval;
+    }
+    if (g.sinceShorter <= 2) g.wait = Math.min(2 * g.wait, waitMax);
+    g.interval = Math.min(most, g.interval * Math.min(2, Math.max(1.5, g.display / fps)));
+    g.sinceShorter = Infinity;
+    return g.interval;
+  };
+  return g;
+};"""
+"""The render governor, ``window.__wvcGovernor(base, most, display, low, wait0, waitMax)``: ``step(fps)`` takes the
+frames the page drew in the last second and returns the least interval between renders for the next. A second
+below ``low`` of the display's rate stretches the interval 1.5 to 2 times (by the frames missed), up to ``most``;
+``wait`` seconds at the display's rate shorten it 1.5 times, and a shortening the page could not keep up with (a
+drop within 2 s) makes the next one wait twice as long, up to ``waitMax``. If the page draws no more frames at
+``most`` than it did at ``base`` (within 10 %), the renders were not what held it: the governor takes that rate as
+the display's (a laptop's energy saver halves requestAnimationFrame to 30 fps) and goes back to ``base``."""
+
 _RENDER_RATE = """(function () {
   var tries = 0;
   var wait = setInterval(function () {
@@ -70,9 +119,20 @@ _RENDER_RATE = """(function () {
     var info = ctx.getExtension("WEBGL_debug_renderer_info");
     var name = String(ctx.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : ctx.RENDERER));
     if (!new RegExp(%(pattern)s, "i").test(name)) return;
+    var gov = window.__wvcGovernor(%(ms)s, %(max_ms)s, %(display)s, %(low)s, %(wait0)s, %(wait_max)s);
+    var frames = 0, since = performance.now();
+    requestAnimationFrame(function count(now) {
+      frames += 1;
+      if (now - since >= 1000) {
+        if (now - since < 2000) gov.step(1000 * frames / (now - since));  // longer: the tab was hidden
+        frames = 0;
+        since = now;
+      }
+      requestAnimationFrame(count);
+    });
     var render = gl.render.bind(gl), last = -Infinity, size = "", later = null;
     var throttled = function (scene, camera) {
-      var c = gl.domElement, now = performance.now(), left = %(ms)s - (now - last);
+      var c = gl.domElement, now = performance.now(), left = gov.interval - (now - last);
       var same = c.width + "x" + c.height === size && gl.getRenderTarget() === null;
       if (left > 0 && same && m.getRenderRequestState !== "capture") {
         if (later === null) later = setTimeout(function () { later = null; state.invalidate(); }, left);
@@ -83,6 +143,7 @@ _RENDER_RATE = """(function () {
       return render(scene, camera);
     };
     throttled.unthrottled = render;
+    throttled.governor = gov;
     gl.render = throttled;
   }, %(poll_ms)s);
 })();"""
@@ -90,10 +151,14 @@ _RENDER_RATE = """(function () {
 250 ms (its "settle window"), and React-driven updates (line points, mesh props) ask for frames of their own: while
 the sim runs the page rendered at every display frame, ~55 a second, for 30 publisher frames. In software WebGL a
 render costs ~17 ms of CPU in the GPU process, so the page lost frames to renders of an unchanged scene. In such a
-browser the script lets a render through only ``MIN_RENDER_INTERVAL_MS`` after the last one and moves a render
-asked for sooner to that time (a timer asks for a frame then), so the newest state is always drawn. Renders to a
-render target, of a resized canvas and viser's own captures (``get_render``) are never held.
-``gl.render.unthrottled`` draws at once."""
+browser the script lets a render through only an interval after the last one and moves a render asked for sooner
+to that time (a timer asks for a frame then), so the newest state is always drawn. Renders to a render target, of
+a resized canvas and viser's own captures (``get_render``) are never held. ``gl.render.unthrottled`` draws at once.
+
+The interval is ``MIN_RENDER_INTERVAL_MS`` while the page keeps up with its display; on a machine too slow for
+that (a slowed VM here: 0.44–0.55 of the paused frame rate) the governor (``_GOVERNOR``, ``gl.render.governor``),
+fed the page's frames each second, stretches it, so the panel, the plots and the controls keep their rate and
+the 3-D view drops to what the machine can draw, back to 30 Hz when it can."""
 
 _RENDER_SCALE = """(function () {
   var q = new URLSearchParams(location.search);
@@ -135,8 +200,8 @@ def check_scale(scale: float) -> float:
 
 
 def script(scale: float) -> str:
-    """The page's script: the background fix, the render rate in software WebGL, and below full scale the
-    render-scale part for ``scale`` (checked: ``check_scale``)."""
+    """The page's script: the background fix, the render rate and its governor in software WebGL, and below full
+    scale the render-scale part for ``scale`` (checked: ``check_scale``)."""
     check_scale(scale)
     tries = BACKGROUND_WAIT_MS // BACKGROUND_POLL_MS
     background = _BACKGROUND % {"bg_tries": tries, "bg_poll_ms": BACKGROUND_POLL_MS}
@@ -145,6 +210,11 @@ def script(scale: float) -> str:
         "poll_ms": BACKGROUND_POLL_MS,
         "pattern": json.dumps(SOFTWARE_RENDERERS),
         "ms": MIN_RENDER_INTERVAL_MS,
+        "max_ms": MAX_RENDER_INTERVAL_MS,
+        "display": DISPLAY_FPS,
+        "low": GOVERNOR_LOW,
+        "wait0": GOVERNOR_WAIT[0],
+        "wait_max": GOVERNOR_WAIT[1],
     }
     render_scale = _RENDER_SCALE % {
         "pattern": json.dumps(SOFTWARE_RENDERERS),
@@ -152,7 +222,8 @@ def script(scale: float) -> str:
         "mark_key": json.dumps(MARK[0]),
         "mark_value": json.dumps(MARK[1]),
     }
-    return "<script>" + background + "\n" + rate + ("\n" + render_scale if scale < 1.0 else "") + "</script>"
+    parts = [background, _GOVERNOR, rate] + ([render_scale] if scale < 1.0 else [])
+    return "<script>" + "\n".join(parts) + "</script>"
 
 
 class IndexPage:

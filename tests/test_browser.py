@@ -100,7 +100,7 @@ def test_software_webgl_draws_at_most_one_render_of_three_asked_at_once_and_the_
     """In software WebGL the page's script lets a render through only MIN_RENDER_INTERVAL_MS after the last one
     (viser otherwise renders at every display frame while the sim runs) and draws one asked for sooner at that
     time, so the newest state is shown."""
-    from wvc_demo.page import MIN_RENDER_INTERVAL_MS
+    from wvc_demo.page import MAX_RENDER_INTERVAL_MS, MIN_RENDER_INTERVAL_MS
     from wvc_sim.realtime import Pause, Resume
 
     ready = "() => !!window.__viserMutable && !!window.__viserMutable.scene.__r3f.root.getState().gl.render.unthrottled"
@@ -113,8 +113,39 @@ def test_software_webgl_draws_at_most_one_render_of_three_asked_at_once_and_the_
     finally:
         demo.runner.submit(Resume())
     assert at_once <= 1  # unthrottled: 3
-    assert after >= 1  # the held one, MIN_RENDER_INTERVAL_MS later
-    assert MIN_RENDER_INTERVAL_MS < 150
+    assert after >= 1  # the held one, MIN_RENDER_INTERVAL_MS later (at most MAX_RENDER_INTERVAL_MS on a slow machine)
+    assert MIN_RENDER_INTERVAL_MS < MAX_RENDER_INTERVAL_MS < 150
+
+
+_GOVERN = """([args, fps]) => {
+  const g = window.__wvcGovernor(...args);
+  return fps.map((f) => { g.step(f); return {interval: g.interval, display: g.display, wait: g.wait}; });
+}"""
+"""A new governor of the page's script fed one second's frame rate at a time: its state after each."""
+
+
+def test_the_render_governor_stretches_renders_only_while_they_cost_frames(page):
+    """The page's own governor function (``app/page.py`` ``_GOVERNOR``), fed frame rates: a machine whose renders
+    cost it frames gets fewer renders until it keeps up, then 30 Hz again; a page held to 30 fps by something else
+    (an energy saver) goes back to 30 Hz renders and takes 30 fps as its display's rate; a fast page is untouched."""
+    from wvc_demo.page import DISPLAY_FPS, GOVERNOR_LOW, GOVERNOR_WAIT, MAX_RENDER_INTERVAL_MS, MIN_RENDER_INTERVAL_MS
+
+    args = [MIN_RENDER_INTERVAL_MS, MAX_RENDER_INTERVAL_MS, DISPLAY_FPS, GOVERNOR_LOW, *GOVERNOR_WAIT]
+    base, most, wait0 = MIN_RENDER_INTERVAL_MS, MAX_RENDER_INTERVAL_MS, GOVERNOR_WAIT[0]
+
+    def steps(fps):
+        return page.evaluate(_GOVERN, [args, fps])
+
+    assert [s["interval"] for s in steps([59, 60, 58, 60, 59])] == [base] * 5
+    slow = steps([26, 45, 50, 50] + [60] * 9)
+    assert [s["interval"] for s in slow[:4]] == [2 * base, 3 * base, most, most]  # 26 fps: x2, 45: x1.5, capped
+    assert base < slow[6]["interval"] < most  # three seconds at the display's rate: shorter
+    assert slow[-1]["interval"] == base  # and back to 30 Hz
+    saver = steps([30, 30, 30, 30, 30])
+    assert [s["interval"] for s in saver[:3]] == [2 * base, most, base]  # no more frames at the most: not renders
+    assert saver[2]["display"] == 30 and saver[-1]["interval"] == base
+    fell = steps([26, 60, 60, 60, 40])
+    assert fell[3]["interval"] < fell[4]["interval"] and fell[4]["wait"] == 2 * wait0  # shortened too soon
 
 
 def test_k_p_slider_changes_the_running_simulation(page, demo):
