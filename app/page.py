@@ -72,8 +72,9 @@ GOVERNOR_WAIT = (3, 32)
 """Seconds at the display's rate before the governor shortens the interval, at first and at most."""
 
 _GOVERNOR = """window.__wvcGovernor = function (base, most, display, low, wait0, waitMax) {
-  var g = {interval: base, display: display, calm: 0, wait: wait0, sinceShorter: Infinity, fpsAtBase: null};
+  var g = {interval: base, display: display, calm: 0, wait: wait0, sinceShorter: Infinity, fpsAtBase: null, seconds: 0};
   g.step = function (fps) {
+    g.seconds += 1;
     g.sinceShorter += 1;
     if (fps >= low * g.display) {
       g.display = Math.max(g.display, fps);
@@ -120,8 +121,12 @@ _RENDER_RATE = """(function () {
     var name = String(ctx.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : ctx.RENDERER));
     if (!new RegExp(%(pattern)s, "i").test(name)) return;
     var gov = window.__wvcGovernor(%(ms)s, %(max_ms)s, %(display)s, %(low)s, %(wait0)s, %(wait_max)s);
-    var frames = 0, since = performance.now();
-    requestAnimationFrame(function count(now) {
+    var frames = 0, since = 0, asked = -Infinity, counting = false;
+    var count = function (now) {  // the page's frames, while the view is asked for renders
+      if (now - asked > 1000) {
+        counting = false;  // an idle page (the sim paused): nothing to judge, and no frame asked for
+        return;
+      }
       frames += 1;
       if (now - since >= 1000) {
         if (now - since < 2000) gov.step(1000 * frames / (now - since));  // longer: the tab was hidden
@@ -129,10 +134,17 @@ _RENDER_RATE = """(function () {
         since = now;
       }
       requestAnimationFrame(count);
-    });
+    };
     var render = gl.render.bind(gl), last = -Infinity, size = "", later = null;
     var throttled = function (scene, camera) {
       var c = gl.domElement, now = performance.now(), left = gov.interval - (now - last);
+      asked = now;
+      if (!counting) {
+        counting = true;
+        frames = 0;
+        since = now;
+        requestAnimationFrame(count);
+      }
       var same = c.width + "x" + c.height === size && gl.getRenderTarget() === null;
       if (left > 0 && same && m.getRenderRequestState !== "capture") {
         if (later === null) later = setTimeout(function () { later = null; state.invalidate(); }, left);
@@ -157,8 +169,9 @@ a resized canvas and viser's own captures (``get_render``) are never held. ``gl.
 
 The interval is ``MIN_RENDER_INTERVAL_MS`` while the page keeps up with its display; on a machine too slow for
 that (a slowed VM here: 0.44–0.55 of the paused frame rate) the governor (``_GOVERNOR``, ``gl.render.governor``),
-fed the page's frames each second, stretches it, so the panel, the plots and the controls keep their rate and
-the 3-D view drops to what the machine can draw, back to 30 Hz when it can."""
+fed the page's frames each second while renders are asked for (not while the sim is paused), stretches it, so
+the panel, the plots and the controls keep their rate and the 3-D view drops to what the machine can draw, back
+to 30 Hz when it can."""
 
 _RENDER_SCALE = """(function () {
   var q = new URLSearchParams(location.search);

@@ -124,6 +124,17 @@ _GOVERN = """([args, fps]) => {
 """A new governor of the page's script fed one second's frame rate at a time: its state after each."""
 
 
+def test_the_page_feeds_its_render_governor_a_frame_rate_each_second_while_the_sim_runs(page):
+    """In software WebGL the live governor (``gl.render.governor``) is stepped once per second of the page's frames
+    while the view is asked for renders, and its interval stays within its bounds."""
+    from wvc_demo.page import MAX_RENDER_INTERVAL_MS, MIN_RENDER_INTERVAL_MS
+
+    governor = "() => window.__viserMutable.scene.__r3f.root.getState().gl.render.governor"
+    assert wait_for(lambda: page.evaluate(f"() => !!window.__viserMutable && !!({governor})()"), 10.0)
+    assert wait_for(lambda: page.evaluate(f"() => ({governor})().seconds") >= 2, 30.0)
+    assert MIN_RENDER_INTERVAL_MS <= page.evaluate(f"() => ({governor})().interval") <= MAX_RENDER_INTERVAL_MS
+
+
 def test_the_render_governor_stretches_renders_only_while_they_cost_frames(page):
     """The page's own governor function (``app/page.py`` ``_GOVERNOR``), fed frame rates: a machine whose renders
     cost it frames gets fewer renders until it keeps up, then 30 Hz again; a page held to 30 fps by something else
