@@ -71,6 +71,9 @@ GOVERNOR_LOW = 0.85
 GOVERNOR_WAIT = (3, 32)
 """Seconds at the display's rate before the governor shortens the interval, at first and at most."""
 
+GOVERNOR_ARGS = (MIN_RENDER_INTERVAL_MS, MAX_RENDER_INTERVAL_MS, DISPLAY_FPS, GOVERNOR_LOW, *GOVERNOR_WAIT)
+"""The arguments of ``window.__wvcGovernor`` (``_GOVERNOR``), in its order."""
+
 _GOVERNOR = """window.__wvcGovernor = function (base, most, display, low, wait0, waitMax) {
   var g = {interval: base, display: display, calm: 0, wait: wait0, sinceShorter: Infinity, fpsAtBase: null, seconds: 0};
   g.step = function (fps) {
@@ -120,7 +123,7 @@ _RENDER_RATE = """(function () {
     var info = ctx.getExtension("WEBGL_debug_renderer_info");
     var name = String(ctx.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : ctx.RENDERER));
     if (!new RegExp(%(pattern)s, "i").test(name)) return;
-    var gov = window.__wvcGovernor(%(ms)s, %(max_ms)s, %(display)s, %(low)s, %(wait0)s, %(wait_max)s);
+    var gov = window.__wvcGovernor.apply(null, %(governor_args)s);
     var frames = 0, since = 0, asked = -Infinity, counting = false;
     var count = function (now) {  // the page's frames, while the view is asked for renders
       if (now - asked > 1000) {
@@ -222,12 +225,7 @@ def script(scale: float) -> str:
         "tries": tries,
         "poll_ms": BACKGROUND_POLL_MS,
         "pattern": json.dumps(SOFTWARE_RENDERERS),
-        "ms": MIN_RENDER_INTERVAL_MS,
-        "max_ms": MAX_RENDER_INTERVAL_MS,
-        "display": DISPLAY_FPS,
-        "low": GOVERNOR_LOW,
-        "wait0": GOVERNOR_WAIT[0],
-        "wait_max": GOVERNOR_WAIT[1],
+        "governor_args": json.dumps(GOVERNOR_ARGS),
     }
     render_scale = _RENDER_SCALE % {
         "pattern": json.dumps(SOFTWARE_RENDERERS),

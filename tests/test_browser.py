@@ -86,6 +86,9 @@ def test_the_background_image_draw_is_skipped_while_no_image_is_set(page, demo):
     assert calls_shown == calls + 1
 
 
+_GL_RENDER = "window.__viserMutable.scene.__r3f.root.getState().gl.render"
+"""The 3-D view's render function, as the page's script wraps it."""
+
 _RENDERS = """() => {
   const m = window.__viserMutable, gl = m.scene.__r3f.root.getState().gl, frame = () => gl.info.render.frame;
   const before = frame();
@@ -103,7 +106,7 @@ def test_software_webgl_draws_at_most_one_render_of_three_asked_at_once_and_the_
     from wvc_demo.page import MAX_RENDER_INTERVAL_MS, MIN_RENDER_INTERVAL_MS
     from wvc_sim.realtime import Pause, Resume
 
-    ready = "() => !!window.__viserMutable && !!window.__viserMutable.scene.__r3f.root.getState().gl.render.unthrottled"
+    ready = f"() => !!window.__viserMutable && !!{_GL_RENDER}.unthrottled"
     assert wait_for(lambda: page.evaluate(ready), 10.0)  # the script looks for the renderer every 100 ms
     demo.runner.submit(Pause())  # no updates: what renders is what the check asks for (and viser's 1 Hz heartbeat)
     try:
@@ -129,23 +132,22 @@ def test_the_page_feeds_its_render_governor_a_frame_rate_each_second_while_the_s
     while the view is asked for renders, and its interval stays within its bounds."""
     from wvc_demo.page import MAX_RENDER_INTERVAL_MS, MIN_RENDER_INTERVAL_MS
 
-    governor = "() => window.__viserMutable.scene.__r3f.root.getState().gl.render.governor"
-    assert wait_for(lambda: page.evaluate(f"() => !!window.__viserMutable && !!({governor})()"), 10.0)
-    assert wait_for(lambda: page.evaluate(f"() => ({governor})().seconds") >= 2, 30.0)
-    assert MIN_RENDER_INTERVAL_MS <= page.evaluate(f"() => ({governor})().interval") <= MAX_RENDER_INTERVAL_MS
+    governor = f"{_GL_RENDER}.governor"
+    assert wait_for(lambda: page.evaluate(f"() => !!window.__viserMutable && !!{governor}"), 10.0)
+    assert wait_for(lambda: page.evaluate(f"() => {governor}.seconds") >= 2, 30.0)
+    assert MIN_RENDER_INTERVAL_MS <= page.evaluate(f"() => {governor}.interval") <= MAX_RENDER_INTERVAL_MS
 
 
 def test_the_render_governor_stretches_renders_only_while_they_cost_frames(page):
     """The page's own governor function (``app/page.py`` ``_GOVERNOR``), fed frame rates: a machine whose renders
     cost it frames gets fewer renders until it keeps up, then 30 Hz again; a page held to 30 fps by something else
     (an energy saver) goes back to 30 Hz renders and takes 30 fps as its display's rate; a fast page is untouched."""
-    from wvc_demo.page import DISPLAY_FPS, GOVERNOR_LOW, GOVERNOR_WAIT, MAX_RENDER_INTERVAL_MS, MIN_RENDER_INTERVAL_MS
+    from wvc_demo.page import GOVERNOR_ARGS, GOVERNOR_WAIT, MAX_RENDER_INTERVAL_MS, MIN_RENDER_INTERVAL_MS
 
-    args = [MIN_RENDER_INTERVAL_MS, MAX_RENDER_INTERVAL_MS, DISPLAY_FPS, GOVERNOR_LOW, *GOVERNOR_WAIT]
     base, most, wait0 = MIN_RENDER_INTERVAL_MS, MAX_RENDER_INTERVAL_MS, GOVERNOR_WAIT[0]
 
     def steps(fps):
-        return page.evaluate(_GOVERN, [args, fps])
+        return page.evaluate(_GOVERN, [list(GOVERNOR_ARGS), fps])
 
     assert [s["interval"] for s in steps([59, 60, 58, 60, 59])] == [base] * 5
     slow = steps([26, 45, 50, 50] + [60] * 9)
