@@ -174,6 +174,19 @@ def test_batch_lanes_equal_single_runs_in_every_setup(structure):
         np.testing.assert_allclose(res.kept["f_s"][i][: (tr.steps + 2) // 3], tr["f_s"][::3], rtol=1e-12, atol=0)
 
 
+@pytest.mark.parametrize(
+    ("features", "width"), [("+avx2,+fma,+avx512f,+avx512dq", 8), ("+avx2,+fma,-avx512f", 4), ("+neon", 4)]
+)
+def test_the_batch_loop_is_vectorised_at_the_width_of_the_cpus_registers(features, width):
+    """Eight float64 lanes where the CPU numba compiles for has AVX-512, four elsewhere; ``NUMBA_CPU_FEATURES``
+    (what numba then compiles for) decides it in place of the host."""
+    assert kernel._vector_width(features) == width
+    code = "from wvc_sim import kernel; print(kernel.VECTOR_WIDTH)"
+    env = {**os.environ, "NUMBA_CPU_FEATURES": features}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True, env=env)
+    assert int(out.stdout) == width
+
+
 def test_compiled_loops_load_from_the_disk_cache_in_a_fresh_process():
     """After one process compiled the loops, a fresh one loads them: cache hits and no cache miss (the batch
     loop twice: its specialisations without and with kept signals)."""

@@ -15,7 +15,7 @@ loop before a real-time loop starts.
 A batch runs its lanes in blocks of ``BLOCK`` that share their delays and duration, in lockstep (step k of
 every lane of the block, then step k + 1), the blocks in parallel over the cores (``prange``). The laws' ``exp``
 and ``sin`` are ``vecmath``'s inline arithmetic, not calls into libm, so a step over a block's lanes compiles
-to vector instructions, four lanes at a time (``_block_run``; docs/performance.md).
+to vector instructions, ``VECTOR_WIDTH`` lanes at a time (``_block_run``; docs/performance.md).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ import llvmlite.binding as llvm
 import numba
 import numpy as np
 from numba import njit, prange
+from numba.core.codegen import get_host_cpu_features
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
 
 from . import channel, pipeline, vecmath
@@ -87,8 +88,8 @@ def _column_reader(name: str, record, stride: int):
 
 
 BLOCK = 16
-"""Lanes of one block (``_block_run``), the row stride of its flat arrays: four vectors of four lanes at a time,
-their rings and histories in cache."""
+"""Lanes of one block (``_block_run``), the row stride of its flat arrays: four vectors of four lanes (AVX2) or
+two of eight (AVX-512) at a time, their rings and histories in cache."""
 N_STATE = len(pipeline.STATE)
 N_COEFF = len(pipeline.COEFF_DTYPE)
 LANE_FIELDS = ("nf", "nb", "sf", "sb", "steps")
@@ -388,11 +389,19 @@ def batch(structure: str, cs, lanes, limit, f_ext, keep, decimate: int, out_sums
         out_sums[:, c], out_dstep[c], out_kept[:, c] = sums[b, :, :n], dstep[b, :n], kept[b, :, :n]
 
 
-VECTOR_WIDTH = 4
-"""Lanes per vector instruction in the batch's loop (four float64 in AVX2's 256 bits). LLVM vectorises
-``_block_run``'s lane loop by itself only for AVX-512 CPUs: for AVX2 ones (haswell, znver3) its cost model
-rejects it and leaves the loop scalar. Forced, the loop is vectorised there too, with the same doubles: a
-100 x 100 map of 10 s runs on one core of an AMD EPYC took 8.5 s scalar and 3.3 s forced (docs/performance.md)."""
+def _vector_width(features: str) -> int:
+    """Lanes per vector instruction in the batch's loop for a CPU with LLVM's ``features`` ("+avx2,+avx512f,..."):
+    eight float64 in AVX-512's 512 bits, else four in AVX2's 256."""
+    return 8 if "+avx512f" in features.split(",") else 4
+
+
+VECTOR_WIDTH = _vector_width(numba.config.CPU_FEATURES or get_host_cpu_features())
+"""Lanes per vector instruction in the batch's loop, for the CPU numba compiles for (``NUMBA_CPU_FEATURES`` or
+the host's). LLVM vectorises ``_block_run``'s lane loop by itself only for AVX-512 CPUs: for AVX2 ones (haswell,
+znver3) its cost model leaves it scalar. Forced, the loop is vectorised on both, with the same doubles, at the
+width the CPU's registers hold: a 100 x 100 map of 10 s runs on one core of an AMD EPYC znver3 took 8.5 s scalar
+and 3.3 s at four lanes; on a znver5 (AVX-512) eight lanes instead of four made the batch 1.3-1.65x faster
+(docs/performance.md)."""
 _FORCING = threading.Lock()
 
 
