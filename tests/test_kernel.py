@@ -222,3 +222,24 @@ def test_a_cold_warm_up_spreads_the_compiling_over_a_second_process_and_leaves_a
     assert warm.returncode == 0, warm.stderr
     assert json.loads(warm.stdout.splitlines()[-1]) == {s: [0, 0] for s in structures}
     assert not any("compiling" in line for line in warm.stdout.splitlines()[:-1])
+
+
+def test_llvm_remarks_are_held_back_and_everything_else_written_to_stderr_is_passed_on(capfd):
+    """What the file descriptor 2 receives while the batch compiles: LLVM's "remark:" lines are dropped, every
+    other line (a warning, an error) reaches stderr after the compile."""
+    with kernel._without_llvm_remarks():
+        os.write(2, b"remark: <unknown>:0:0: loop not vectorized: call instruction cannot be vectorized\n")
+        os.write(2, b"a warning the user must see\n")
+        print("from Python", file=sys.stderr)
+    err = capfd.readouterr().err
+    assert "remark:" not in err
+    assert "a warning the user must see\n" in err and "from Python\n" in err
+
+
+@pytest.mark.slow
+def test_compiling_the_batch_prints_no_llvm_remark(tmp_path):
+    """A cold compile of the batch loop (empty cache), in a fresh process: nothing on stderr."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    code = "from wvc_sim import kernel; kernel.load_batch('wvt')"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True, env=env)
+    assert "remark" not in out.stderr, out.stderr[:500]

@@ -25,8 +25,10 @@ import itertools
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -412,12 +414,36 @@ def _compile_vectorised(dispatcher, args) -> None:
     sig = tuple(numba.typeof(a) for a in args)
     if sig in dispatcher.overloads:
         return
-    with _FORCING:
+    with _FORCING, _without_llvm_remarks():
         llvm.set_option("wvc-sim", f"--force-vector-width={VECTOR_WIDTH}")
         try:
             dispatcher.compile(sig)
         finally:
             llvm.set_option("wvc-sim", "--force-vector-width=0")
+
+
+@contextmanager
+def _without_llvm_remarks():
+    """Hold back what is written to stderr (the file descriptor: LLVM writes there directly) and then pass on
+    every line but LLVM's remarks. With the vector width forced, LLVM prints a "remark: ... loop not vectorized"
+    for each loop it leaves scalar (a compile of the batch: ~26 lines of noise for the user)."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no stderr to hold back
+        yield
+        return
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            held.seek(0)
+            lines = held.read().decode(errors="replace").splitlines(keepends=True)
+            sys.stderr.write("".join(line for line in lines if not line.startswith("remark: ")))
 
 
 def set_threads(workers: int) -> None:
