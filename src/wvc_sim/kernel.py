@@ -468,6 +468,10 @@ _LOOPS = (  # (function, njit options), each bound to the ones before it
     (_block_run, {"error_model": "numpy", "pipeline_class": _NoAlias}),  # called, not inlined: see _NoAlias
     (run_lanes, {"error_model": "numpy", "cache": True, "parallel": True, "nogil": True}),  # see maps.load_plotting
 )
+_ONE_LANE = (_fifo_step, advance_net)
+"""The loops that step one lane (``advance_lane`` through ``_fifo_step``): their tick calls ``vecmath.CALLED``'s exp
+and sin instead of inlining them, which is a third less to compile for the same doubles and speed; the batch's
+``_block_run`` inlines them, so that its loop over a block's lanes vectorises."""
 _BUILT: dict[str, SimpleNamespace] = {}
 
 
@@ -478,8 +482,10 @@ def loops(structure: str) -> SimpleNamespace:
     if ns is None:
         tag = f"{structure}_{_SOURCE}"
         g = pipeline.bind(structure, tag, vecmath, njit(**_INLINE))
+        lane_tick = pipeline.bind(structure, f"{tag}_lane", vecmath.CALLED, njit(**_INLINE))["tick"]
         for fn, opts in _LOOPS:
-            g[fn.__name__] = njit(**opts)(pipeline.with_globals(fn, tag, **g))
+            scope = {**g, "tick": lane_tick} if fn in _ONE_LANE else g
+            g[fn.__name__] = njit(**opts)(pipeline.with_globals(fn, tag, **scope))
         ns = _BUILT[structure] = SimpleNamespace(**g)
     return ns
 

@@ -18,7 +18,8 @@ sinusoid's argument omega t stays far below it).
 
 from __future__ import annotations
 
-from math import inf, sqrt  # noqa: F401 (the laws' other ``math`` names, so that this module can stand in for it)
+from math import inf, sqrt  # the laws' other ``math`` names, so that this module can stand in for it
+from types import ModuleType
 
 from llvmlite import ir
 from numba import njit, types
@@ -106,3 +107,12 @@ def sin(x):
     n = _integer(t) & 3  # q mod 4
     v = c if n & 1 else s
     return -v if n & 2 else v
+
+
+CALLED = ModuleType(f"{__name__}.called")
+"""This module's ``exp`` and ``sin`` compiled as functions that a loop calls instead of inlining, with ``inf`` and
+``sqrt``: the one-lane loops' ``math`` (``kernel.loops``). They give the same doubles; each loop that inlines
+both has ~40 % more to compile (numba copies their IR into it at every call site), and a loop over one lane gains
+nothing from it."""
+CALLED.exp, CALLED.sin = (njit(error_model="numpy")(f.py_func) for f in (exp, sin))
+CALLED.inf, CALLED.sqrt = inf, sqrt
