@@ -65,7 +65,6 @@ watches only this file) never serves a loop compiled from other equations."""
 
 
 _OPTS = {"error_model": "numpy", "inline": "always"}
-_INLINE = {**_OPTS, "inline": "always"}
 """Compiled as numpy arithmetic (a division by zero gives inf/NaN, no exception check per division), and every
 step's functions inlined into the loop."""
 _initial_state = njit(pipeline.initial_state)
@@ -481,8 +480,8 @@ def loops(structure: str) -> SimpleNamespace:
     ns = _BUILT.get(structure)
     if ns is None:
         tag = f"{structure}_{_SOURCE}"
-        g = pipeline.bind(structure, tag, vecmath, njit(**_INLINE))
-        lane_tick = pipeline.bind(structure, f"{tag}_lane", vecmath.CALLED, njit(**_INLINE))["tick"]
+        g = pipeline.bind(structure, tag, vecmath, njit(**_OPTS))
+        lane_tick = pipeline.bind(structure, f"{tag}_lane", vecmath.CALLED, njit(**_OPTS))["tick"]
         for fn, opts in _LOOPS:
             scope = {**g, "tick": lane_tick} if fn in _ONE_LANE else g
             g[fn.__name__] = njit(**opts)(pipeline.with_globals(fn, tag, **scope))
