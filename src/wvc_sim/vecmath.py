@@ -4,9 +4,9 @@ The laws and the tick call ``math.exp`` (the regulator gains, Eqs. 25-26) and ``
 sinusoid, §5.2). Compiled as they are, each is a call into libm: a call clobbers every vector register, and a
 loop over lanes with a call in it does not vectorise (numba's pip build has no vector math library). The kernel
 binds this module in their place (``kernel.loops``), so both become straight-line arithmetic that the compiler
-inlines and vectorises across the lanes of a block (``kernel.run_lanes``). The oracle tests hold the compiled
-loops to the plain-Python tick stepped with this module to 1e-12, and with ``math`` to 1e-10
-(``pipeline.bound_tick``, ``tests/test_kernel.py``, ``docs/performance.md``).
+inlines and vectorises across the lanes of a block (``kernel.run_lanes``); the one-lane loops call them instead
+(``CALLED``). The oracle tests hold the compiled loops to the plain-Python tick stepped with this module to 1e-12,
+and with ``math`` to 1e-10 (``pipeline.bound_tick``, ``tests/test_kernel.py``, ``docs/performance.md``).
 
 Both follow fdlibm's algorithms (Sun Microsystems, 1993; the coefficients are fdlibm's) without its branches:
     exp(x) = 2^k exp(r),  x = k ln2 + r, |r| <= ln2/2, exp(r) = 1 + 2r/(2 - R(r)) with fdlibm's rational R;
