@@ -263,20 +263,24 @@ def test_ghost_checkboxes_add_side_by_side_lanes(page, demo):
     boxes = demo.ui.compare.boxes
     by_id(page, boxes["wvt"]).click()
     by_id(page, boxes["tdpa"]).click()
-    assert wait_for(lambda: tuple(s for s, _ in demo.runner.snapshot.ghosts) == ("wvt", "tdpa"))
-    assert wait_for(
-        lambda: any(isinstance(c, SetGhosts) and c.structures == ("wvt", "tdpa") for _, c in demo.runner.log)
-    )
-    page.get_by_text("WVT (ghost)").first.wait_for(timeout=GUARD_MS)
-    page.get_by_text("TDPA (ghost)").first.wait_for(timeout=GUARD_MS)
-    n0 = demo.scores.ghosts["wvt"].rows
-    assert wait_for(lambda: demo.scores.ghosts["wvt"].rows > n0 + 200 and demo.scores.ghosts["tdpa"].rows > 200)
-    g, _ = demo.runner.ghost_ring.read(demo.runner.snapshot.ring_count - 300, demo.runner.snapshot.ring_count)
-    x_s = g[:, GHOST_SLOT["tdpa"]]
-    assert np.isfinite(x_s).all() and np.ptp(x_s) > 0  # the ghost tool moves
-    assert "tdpa" in demo._ghost_xs and demo.scene._ghost_shown["tdpa"]
-    by_id(page, boxes["wvt"]).click()
-    by_id(page, boxes["tdpa"]).click()
+    try:
+        assert wait_for(lambda: tuple(s for s, _ in demo.runner.snapshot.ghosts) == ("wvt", "tdpa"))
+        assert wait_for(
+            lambda: any(isinstance(c, SetGhosts) and c.structures == ("wvt", "tdpa") for _, c in demo.runner.log)
+        )
+        page.get_by_text("WVT (ghost)").first.wait_for(timeout=GUARD_MS)
+        page.get_by_text("TDPA (ghost)").first.wait_for(timeout=GUARD_MS)
+        n0 = demo.scores.ghosts["wvt"].rows
+        # the scores count rows the UI has read from the ring, so the ring holds at least as many: once TDPA's
+        # score has more than 300 rows, the ring's last 300 are all TDPA's own (none from before it started)
+        assert wait_for(lambda: demo.scores.ghosts["wvt"].rows > n0 + 300 and demo.scores.ghosts["tdpa"].rows > 300)
+        g, _ = demo.runner.ghost_ring.read(demo.runner.snapshot.ring_count - 300, demo.runner.snapshot.ring_count)
+        x_s = g[:, GHOST_SLOT["tdpa"]]
+        assert np.isfinite(x_s).all() and np.ptp(x_s) > 0  # the ghost tool moves
+        assert "tdpa" in demo._ghost_xs and demo.scene._ghost_shown["tdpa"]
+    finally:  # untick, so that the next tests find the session as it was, whatever happened here
+        by_id(page, boxes["wvt"]).click()
+        by_id(page, boxes["tdpa"]).click()
     assert wait_for(lambda: demo.runner.snapshot.ghosts == ())
     assert advancing(demo)
 
