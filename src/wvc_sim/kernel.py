@@ -469,7 +469,7 @@ _LOOPS = (  # (function, njit options), each bound to the ones before it
 )
 _ONE_LANE = (_fifo_step, advance_net)
 """The loops that step one lane (``advance_lane`` through ``_fifo_step``): their tick calls ``vecmath.CALLED``'s exp
-and sin instead of inlining them, which is a third less to compile for the same doubles and speed; the batch's
+and sin instead of inlining them, 20-30 % less to compile for the same doubles and speed; the batch's
 ``_block_run`` inlines them, so that its loop over a block's lanes vectorises."""
 _BUILT: dict[str, SimpleNamespace] = {}
 

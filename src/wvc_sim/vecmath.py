@@ -111,8 +111,8 @@ def sin(x):
 
 CALLED = ModuleType(f"{__name__}.called")
 """This module's ``exp`` and ``sin`` compiled as functions that a loop calls instead of inlining, with ``inf`` and
-``sqrt``: the one-lane loops' ``math`` (``kernel.loops``). They give the same doubles; each loop that inlines
-both has ~40 % more to compile (numba copies their IR into it at every call site), and a loop over one lane gains
-nothing from it."""
+``sqrt``: the one-lane loops' ``math`` (``kernel.loops``). They give the same doubles; inlined, the one-lane loops
+took 25-45 % longer to compile (numba copies their IR into every call site: docs/performance.md), and a loop over
+one lane gains nothing from it."""
 CALLED.exp, CALLED.sin = (njit(error_model="numpy")(f.py_func) for f in (exp, sin))
 CALLED.inf, CALLED.sqrt = inf, sqrt
