@@ -7,7 +7,6 @@ Skipped without Chromium, except under CI, where a missing browser fails.
 from __future__ import annotations
 
 import io
-import time
 
 import pytest
 
@@ -27,9 +26,11 @@ def test_page_connects_and_canvas_renders(page, demo):
     import numpy as np
     from PIL import Image
 
-    time.sleep(1.0)
-    img = np.asarray(Image.open(io.BytesIO(page.locator("canvas").first.screenshot())).convert("L"), dtype=float)
-    assert img.std() > 5.0, "3-D canvas looks blank"
+    def drawn() -> bool:
+        shot = page.locator("canvas").first.screenshot()
+        return np.asarray(Image.open(io.BytesIO(shot)).convert("L"), dtype=float).std() > 5.0
+
+    assert wait_for(drawn, 30.0), "3-D canvas looks blank"
     assert demo.server.get_clients()
     assert advancing(demo)
 
@@ -66,22 +67,26 @@ def test_software_webgl_renders_the_3d_view_at_the_software_render_scale(page, d
 def test_the_background_image_draw_is_skipped_while_no_image_is_set(page, demo):
     """viser draws a full-view background quad at every render, discarding each pixel while no image is set; the
     page's script makes its material visible only while an image is enabled, so three.js leaves it out of the
-    render's draw calls (with it, the same render makes one call more)."""
+    render's draw calls (with it, the same render makes one call more). Both renders run in one script task, so
+    the live scene cannot change between them (between two tasks the page applies the server's updates)."""
     bg = "window.__viserMutable.backgroundMaterial"
     hidden = f"() => !!(window.__viserMutable && {bg}) && {bg}.visible === false"
     assert wait_for(lambda: page.evaluate(hidden), 10.0)  # the script looks for it every 100 ms after a load
-    count = f"""() => {{
-      const m = window.__viserMutable, gl = m.scene.__r3f.root.getState().gl;
-      (gl.render.unthrottled || gl.render)(m.scene, m.camera);  // now, whatever the page's render rate
-      return [{bg}.visible, gl.info.render.calls];
+    both = f"""() => {{
+      const m = window.__viserMutable, gl = m.scene.__r3f.root.getState().gl, enabled = {bg}.uniforms.enabled;
+      const draw = () => {{
+        (gl.render.unthrottled || gl.render)(m.scene, m.camera);  // now, whatever the page's render rate
+        return [{bg}.visible, gl.info.render.calls];
+      }};
+      const off = draw();
+      enabled.value = true;  // as when an image is set
+      try {{
+        return [off, draw()];
+      }} finally {{
+        enabled.value = false;
+      }}
     }}"""
-    visible, calls = page.evaluate(count)
-    enabled = f"{bg}.uniforms.enabled"
-    try:
-        page.evaluate(f"() => {{ {enabled}.value = true; }}")  # as when an image is set
-        shown, calls_shown = page.evaluate(count)
-    finally:
-        page.evaluate(f"() => {{ {enabled}.value = false; }}")
+    (visible, calls), (shown, calls_shown) = page.evaluate(both)
     assert (visible, shown) == (False, True)
     assert calls_shown == calls + 1
 

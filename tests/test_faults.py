@@ -9,7 +9,6 @@ import socket
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
@@ -186,7 +185,7 @@ def test_wvc_demo_survives_kill_9_of_its_sim_child(tmp_path):
                 break
         assert port, "wvc-demo never served"
         c = Client(port)
-        time.sleep(2.0)  # the camera message registers the client with viser
+        assert c.wait_registered(port), "the server never counted the client as connected"  # notes reach it
         children = psutil.Process(proc.pid).children()
         sim = next(ch for ch in children if "spawn_main" in " ".join(ch.cmdline()))  # not the resource tracker
         sim.kill()

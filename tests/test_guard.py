@@ -18,6 +18,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from wvc_demo.guard import MAX_FRAME_BYTES, MAX_TEXT, Guard
+from wvc_sim.realtime import SetParams
 
 from .browser import running_demo, wait_for
 from .wsclient import Client
@@ -85,6 +86,12 @@ def sim(demo, field):
     return getattr(demo.runner.snapshot.params, field)
 
 
+def shown(demo, field):
+    """The value the panel's widgets show (the parameters the publisher last wrote back)."""
+    p = demo.ui.shown
+    return None if p is None else getattr(p, field)
+
+
 def test_a_client_cannot_remove_or_rewire_an_element(demo, client):
     client.send({"type": "GuiUpdateMessage", "uuid": demo.ui.pause._impl.uuid, "updates": {"removed": True}})
     client.send({"type": "GuiUpdateMessage", "uuid": demo.ui.k_p._impl.uuid, "updates": {"update_cb": []}})
@@ -94,7 +101,7 @@ def test_a_client_cannot_remove_or_rewire_an_element(demo, client):
     assert serving(demo)
     client.value(demo.ui.k_p, 0.7)  # k_p still reaches the sim
     assert wait_for(lambda: sim(demo, "k_p") == 0.7)
-    time.sleep(0.2)  # let the publisher's write-back pass (see settle)
+    assert wait_for(lambda: shown(demo, "k_p") == 0.7)  # the publisher has written it back into the panel
     client.value(demo.ui.k_p, 0.5)
     assert wait_for(lambda: sim(demo, "k_p") == 0.5)
 
@@ -109,8 +116,8 @@ def test_values_of_the_wrong_type_or_range_are_refused(demo, client):
     client.value(demo.ui.delay, -5.0)  # right type: refused by the demo's own validation (delay_s range)
     client.send({"type": "GuiUpdateMessage", "uuid": "not-an-element", "updates": {"value": 1.0}})
     assert wait_for(lambda: client.wait_note("delay_s", 10) is not None)
+    # one connection's frames are screened in order: once the last one is logged, the earlier ones were dropped
     assert wait_for(lambda: demo.records.has("outside [0.0, 2.0]") and demo.records.has("no such input"))
-    time.sleep(0.3)
     p = demo.runner.snapshot.params
     assert (p.k_p, p.delay_s, p.ideal_slave, p.structure) == (before.k_p, before.delay_s, False, before.structure)
     assert demo.ui.k_p.value == before.k_p and wait_for(lambda: demo.ui.delay.value == before.delay_s * 1e3)
@@ -120,8 +127,7 @@ def test_a_client_without_a_camera_message_changes_nothing(demo):
     c = Client(demo.port, camera=False)
     try:
         c.value(demo.ui.k_p, 1.9)
-        assert wait_for(lambda: demo.records.has("before the page's first camera message"))
-        time.sleep(0.3)
+        assert wait_for(lambda: demo.records.has("before the page's first camera message"))  # dropped, not queued
         assert sim(demo, "k_p") == 0.5 and demo.ui.k_p.value == 0.5
     finally:
         c.close()
@@ -163,7 +169,7 @@ def test_oversized_and_malformed_frames(demo, client):
     assert wait_for(lambda: demo.records.has("malformed frame") and demo.records.has("a text frame"))
     client.value(demo.ui.k_f, 2.5)  # the connection that sent garbage still works
     assert wait_for(lambda: sim(demo, "k_f") == 2.5)
-    time.sleep(0.2)
+    assert wait_for(lambda: shown(demo, "k_f") == 2.5)
     client.value(demo.ui.k_f, 2.0)
     assert wait_for(lambda: sim(demo, "k_f") == 2.0), (sim(demo, "k_f"), demo.ui.k_f.value, client.notes()[-3:])
     assert serving(demo)
@@ -173,8 +179,7 @@ def test_share_and_other_messages_are_refused(demo, client):
     client.send({"type": "ShareUrlRequest"})
     client.send({"type": "GuiFormSubmitMessage", "uuid": demo.ui.k_p._impl.uuid})
     assert wait_for(lambda: demo.records.has("ShareUrlRequest (not something this page sends)"))
-    assert wait_for(lambda: demo.records.has("GuiFormSubmitMessage"))
-    time.sleep(0.5)
+    assert wait_for(lambda: demo.records.has("GuiFormSubmitMessage"))  # screened and dropped, never dispatched
     assert demo.server._share_tunnel is None
     themes = [m for m in client.messages if m.get("type") == "ThemeConfigurationMessage"]
     assert themes and themes[-1]["show_share_button"] is False  # the button is hidden, too
@@ -242,18 +247,19 @@ def test_a_flood_of_valid_changes_keeps_the_sim_consistent_and_memory_bounded(de
     t0 = time.monotonic()
     for i in range(20000):
         client.value(demo.ui.k_p, round(0.4 + (i % 100) * 0.001, 3))
-    client.value(demo.ui.k_p, 0.55)
-    wall = time.monotonic() - t0
     assert wait_for(lambda: demo.records.has("controls/s"))
-    time.sleep(1.0)
-    accepted = len(demo.runner.log) - log0
+    # a last value, sent again until a bucket with a token again lets it through: one connection's frames are
+    # screened and applied in order, so once it is applied every accepted value of the flood was too
+    last = 0.55
+    assert wait_for(lambda: client.value(demo.ui.k_p, last) or sim(demo, "k_p") == last)
+    done = time.monotonic() - t0
+    values = [dict(c.changes).get("k_p") for _, c in demo.runner.log[log0:] if isinstance(c, SetParams)]
+    accepted = sum(v is not None and v != last for v in values)
     rate = demo.guard.control_rate
-    assert accepted <= rate * (wall + 2.0) + 2 * rate  # the bucket, not the flood, sets the pace
-    p = demo.runner.snapshot.params
-    assert demo.ui.k_p.value == p.k_p and 0.4 <= p.k_p <= 0.55  # the panel shows what the sim has
+    assert 0 < accepted <= rate * done + 2 * rate  # the bucket, not the flood, sets the pace
+    assert wait_for(lambda: demo.ui.k_p.value == last)  # the panel shows what the sim has
     assert proc.memory_info().rss - rss0 < 60e6
-    client.value(demo.ui.k_p, 0.5)
-    assert wait_for(lambda: sim(demo, "k_p") == 0.5, 15)
+    assert wait_for(lambda: client.value(demo.ui.k_p, 0.5) or sim(demo, "k_p") == 0.5)  # (the bucket may be empty)
 
 
 def test_a_viewer_without_the_token_cannot_change_anything():
@@ -270,8 +276,7 @@ def test_a_viewer_without_the_token_cannot_change_anything():
             viewer.value(d.ui.k_p, 1.2)
             viewer.value(d.ui.reset, True)
             assert wait_for(lambda: d.records.has("from a viewer (no presenter token)"))
-            assert viewer.wait_note("from a viewer") is not None
-            time.sleep(0.3)
+            assert viewer.wait_note("from a viewer") is not None  # both refused by the guard, never dispatched
             assert sim(d, "k_p") == 0.5 and d.ui.k_p.value == 0.5
             presenter.value(d.ui.k_p, 1.2)
             assert wait_for(lambda: sim(d, "k_p") == 1.2)

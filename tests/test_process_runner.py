@@ -35,7 +35,7 @@ def test_commands_reach_the_child_and_the_session_replays_exactly():
         assert first == 0
         np.testing.assert_array_equal(rows, replay(r.initial_params, r.log, 4000))
         stats = r.stats()
-        assert stats["steps"] == 4000 and stats["overruns"] >= 0 and stats["cpu_percent"] > 0
+        assert stats["steps"] == 4000 and 0 <= stats["overruns"] <= 4000 and stats["cpu_percent"] > 0
     finally:
         r.close()
 
@@ -44,12 +44,14 @@ def test_stop_before_the_end_keeps_every_row_written():
     r = ProcessRunner(Params())
     try:
         r.start()
-        time.sleep(1.0)
+        deadline = time.monotonic() + 60
+        while r.snapshot.steps <= 100 and time.monotonic() < deadline:
+            time.sleep(0.01)
         r.stop()
         n = r.ring.count
         assert n == r.snapshot.steps > 100
-        time.sleep(0.1)
-        assert r.ring.count == n  # the child has stopped writing
+        assert r._proc.exitcode == 0  # the child has ended: nothing writes the ring any more
+        assert r.ring.count == n
     finally:
         r.close()
 

@@ -49,7 +49,10 @@ def session(tmp_path_factory):
     _wait_steps(r, 3000)
     r.set_params(hand_k=200.0, hand_b=5.0, hand_x=0.01)
     r.submit(Pause())
-    time.sleep(0.05)
+    t_end = time.monotonic() + 60
+    while not r.snapshot.paused:  # applied between two steps
+        assert time.monotonic() < t_end, "the pause was never applied"
+        time.sleep(0.002)
     r.submit(Resume())
     _wait_steps(r, 5000)
     r.set_params(f_bias=0.5)

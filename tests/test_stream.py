@@ -19,10 +19,9 @@ BUDGET = 300e3
 
 
 def _delivered(demo: Demo, viewer: RawViewer, cid: int) -> bool:
-    """Every message pushed so far went out in a window to ``cid``, and the viewer read all that was sent."""
-    buf = demo.server._websock_server._broadcast_buffer
-    sent = demo.stream.clients[cid].bytes_sent
-    return buf.generator_cursors.get(cid, -1) >= buf.message_counter - 1 and viewer.counts()[1] == sent
+    """Every message pushed so far went out in a window to ``cid`` (sent, not only taken into a window), and the
+    viewer read all that was sent."""
+    return demo.stream.delivered(cid) and viewer.counts()[1] == demo.stream.clients[cid].bytes_sent
 
 
 def test_bytes_per_second_of_sim_at_the_defaults_stay_under_the_budget(tmp_path):
@@ -93,10 +92,9 @@ def test_viewers_sent_the_same_window_share_one_encoding_and_decode_it_alike(tmp
             demo.frame()
             assert wait_for(delivered)
         encoded, shared = demo.stream.encoder.encoded - enc0, demo.stream.encoder.shared - shared0
-        # One encoding per frame, sent to both. Once, in a loaded CI run, the two clients were sent a frame in
-        # different windows, each then encoded (32 encodings for 30 frames; the cause is not pinned down: a
-        # producer taking part of a frame is the guess). A few such frames are allowed; no sharing (60) is not.
-        assert shared >= n - 3 and encoded <= n + 6, (encoded, shared)
+        # each window (a frame, or a frame's windows when it holds more than viser's window of messages) is
+        # encoded once and shared with the other viewer: without sharing, 0 shared and twice the encodings
+        assert shared == encoded >= n, (encoded, shared)
         got = [{k: v - k0.get(k, 0) for k, v in viewer.by_type.items()} for viewer, k0 in zip(viewers, kinds0)]
         assert got[0] == got[1] and got[0]["SetPositionMessage"] > 0 and got[0]["GuiUpdateMessage.data"] > 0
     finally:
@@ -115,14 +113,10 @@ def test_the_classrooms_reading_viewers_read_every_frame_each_is_sent(tmp_path):
         assert wait_for(lambda: demo.runner.snapshot.ring_count > demo.runner.snapshot.epoch_start, 60)
         viewers = ReadingViewers(demo.port, 3)
         assert wait_for(lambda: len(demo.stream.clients) == 3)
-        buf = demo.server._websock_server._broadcast_buffer
 
         def delivered() -> bool:
             sent = sorted((s.windows, s.bytes_sent) for s in demo.stream.clients.values())
-            return (
-                all(c >= buf.message_counter - 1 for c in buf.generator_cursors.values())
-                and sorted(viewers.counts()) == sent
-            )
+            return all(demo.stream.delivered(c) for c in list(demo.stream.clients)) and sorted(viewers.counts()) == sent
 
         for _ in range(30):
             demo.frame()

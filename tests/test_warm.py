@@ -25,6 +25,17 @@ def _stats_after(r: ProcessRunner, steps: int, timeout: float = 60.0) -> dict:
     raise AssertionError(f"the sim did not pass step {steps} in {timeout} s")
 
 
+def _applied(r: ProcessRunner, timeout: float = 60.0, **values) -> int:
+    """The step count once the sim runs with ``values`` (its snapshot says so)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        snap = r.snapshot
+        if all(getattr(snap.params, k) == v for k, v in values.items()):
+            return snap.steps
+        time.sleep(0.01)
+    raise AssertionError(f"the sim did not apply {values} in {timeout} s")
+
+
 def test_live_structure_switches_and_ghosts_compile_nothing():
     r = ProcessRunner(Params(structure="wvc"))
     try:
@@ -33,9 +44,9 @@ def test_live_structure_switches_and_ghosts_compile_nothing():
         assert before["compiled_loops"] == 2 * len(STRUCTURES)  # constant and network lane loops, all structures
         for structure in (*STRUCTURES, "wvc"):
             r.set_params(structure=structure)
-            time.sleep(0.1)
+            _stats_after(r, _applied(r, structure=structure) + 100)  # stepped a while with it
         r.set_params(jitter_model="uniform", jitter_s=0.005, loss=0.1)  # the network channel, live
-        time.sleep(0.3)
+        _stats_after(r, _applied(r, loss=0.1) + 300)
         r.set_ghosts(("wvt", "tdpa", "direct"))
         after = _stats_after(r, before["steps"] + 1500)
         assert r.snapshot.params.structure == "wvc" and r.snapshot.params.network and r.snapshot.diverged is None

@@ -88,6 +88,42 @@ class Client:
             time.sleep(0.05)
         return None
 
+    def uuid_of(self, label: str) -> str | None:
+        """The uuid of the page's element labelled ``label``, from the state the server sent."""
+        for m in list(self.messages):
+            if m.get("props", {}).get("label") == label and "uuid" in m:
+                return m["uuid"]
+        return None
+
+    def wait_registered(self, port: int, timeout: float = 60.0) -> bool:
+        """Wait until the server counts this client as connected (viser does at its first camera message; the
+        guard drops a control sent before): a text it types into the "KEY=VALUE" box then reaches another page."""
+        observer = Client(port, camera=False)
+        try:
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                uuid = self.uuid_of("KEY=VALUE")
+                if uuid is not None:
+                    probe = f"probe {time.monotonic()}"
+                    self.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": probe}})
+                    if observer.wait_message(lambda m, p=probe: m.get("updates", {}).get("value") == p, 0.5):
+                        self.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": ""}})
+                        return True
+                else:
+                    time.sleep(0.05)
+            return False
+        finally:
+            observer.close()
+
+    def wait_message(self, match, timeout: float = 15.0) -> bool:
+        """Wait for a server message for which ``match(message)`` is true."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if any(match(m) for m in list(self.messages)):
+                return True
+            time.sleep(0.02)
+        return False
+
     def close(self) -> None:
         self.ws.close()
         self._thread.join(10)
