@@ -15,6 +15,7 @@ from wvc_sim.lessons import LessonRun, lesson_names, load_lesson
 from wvc_sim.params import ParamError
 
 NONE = "(no lessons shipped)"
+CHOOSE = "Choose a lesson and press Start: its captions appear at the top."
 
 
 class LessonPanel:
@@ -33,7 +34,7 @@ class LessonPanel:
         self.start_button = gui.add_button("Start lesson (resets)", icon=viser.Icon.SCHOOL, disabled=not names)
         self.back_button = gui.add_button("Back", icon=viser.Icon.PLAYER_TRACK_PREV, disabled=True)
         self.next_button = gui.add_button("Next", icon=viser.Icon.PLAYER_TRACK_NEXT, disabled=True)
-        self.progress = gui.add_markdown("Choose a lesson and press Start: its captions appear at the top.")
+        self.progress = gui.add_markdown(CHOOSE)
         self.start_button.on_click(lambda e: self._act(e.client, lambda: self.start(self.choice.value)))
         self.back_button.on_click(lambda e: self._act(e.client, self.back))
         self.next_button.on_click(lambda e: self._act(e.client, self.next))
@@ -60,6 +61,14 @@ class LessonPanel:
             if self.run is not None:
                 self._send(self.run.back(self.runner.snapshot, len(self.runner.log)))
         self.show()
+
+    def stop(self) -> None:
+        """End the lesson where it is: its caption goes, the session keeps its parameters."""
+        with self._lock:
+            self.run, self._shown = None, None
+        self.caption.visible = False
+        self.back_button.disabled = self.next_button.disabled = True
+        self.progress.content = CHOOSE
 
     def tick(self, snap) -> None:
         """Publisher thread, a few times a second: advance a timed step whose time is up."""

@@ -82,7 +82,16 @@ def by_id(page, handle):
     return page.locator(f'[id="{handle._impl.uuid}"]')
 
 
-__all__ = ["GUARD_MS", "advancing", "browser_page", "by_id", "require_browser", "running_demo", "wait_for"]
+__all__ = [
+    "GUARD_MS",
+    "advancing",
+    "browser_page",
+    "by_id",
+    "require_browser",
+    "restore_session",
+    "running_demo",
+    "wait_for",
+]
 
 
 def require_browser() -> None:
@@ -110,6 +119,38 @@ def running_demo(recordings_dir: str = "recordings", **kw):
         stop.set()
         th.join(5)
         d.close()
+
+
+def restore_session(demo, timeout: float = GUARD_MS / 1000) -> None:
+    """Put a demo shared by a module's tests back as it started (its initial parameters at 1x, running, no ghosts,
+    no lesson, no recording) and wait until the sim runs so: what one test changed never reaches the next."""
+    import dataclasses
+
+    from wvc_sim.realtime import Reset
+
+    demo.ui.lesson.stop()
+    demo.ui.record.stop()
+    r = demo.runner
+    init, snap = r.initial_params, r.snapshot
+    changes = {
+        f.name: getattr(init, f.name)
+        for f in dataclasses.fields(init)
+        if f.init and getattr(snap.params, f.name) != getattr(init, f.name)
+    }
+    if changes:
+        r.set_params(**changes)
+    if snap.rate != 1.0:
+        r.set_rate(1.0)
+    if snap.ghosts:
+        r.set_ghosts(())
+    if snap.paused or snap.diverged:
+        r.submit(Reset())  # also resumes; the only way out of a diverged run
+
+    def restored() -> bool:
+        s = r.snapshot
+        return s.params == init and s.rate == 1.0 and not s.ghosts and not s.paused and s.diverged is None
+
+    assert wait_for(restored, timeout), f"the shared demo was not restored: {r.snapshot}"
 
 
 def wait_for(cond, timeout=GUARD_MS / 1000) -> bool:

@@ -21,6 +21,16 @@ def demo(tmp_path_factory):
         yield d
 
 
+@pytest.fixture(autouse=True)
+def _fresh_demo(request):
+    """After each test that used a module's shared ``demo``: that demo as it started (``restore_session``)."""
+    yield
+    if "demo" in request.fixturenames:
+        from .browser import restore_session
+
+        restore_session(request.getfixturevalue("demo"))
+
+
 def shifted(a: np.ndarray, n: int) -> np.ndarray:
     """a(k - n), zero before the start."""
     out = np.zeros_like(a)
