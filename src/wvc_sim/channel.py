@@ -1,6 +1,6 @@
 """Packet network models for the delayed channel: time-varying delay (jitter, random walk, recorded trace),
 packet loss (Bernoulli, Gilbert-Elliott bursts) and reordering, plus the wave energy limiter that keeps the
-wave channel passive under them. The issue's item "Real networks" (the paper's own future work, §6).
+wave channel passive under them: real networks are the paper's own future work (§6).
 
 Packet semantics (one packet per tick and direction, the 1 kHz packet rate of the paper's experiments §5.1):
 

@@ -565,7 +565,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def script() -> int:
     """The ``wvc-sim`` command: ``main``, then what is still alive is left to the process's exit (``gc.freeze``):
-    the collector's last pass over a map's or a study's ~10^5 objects took 0.4 s of a 3 s map."""
+    a last collector pass over a map's or a study's many objects would only delay the exit (docs/performance.md)."""
     rc = main()
     gc.freeze()
     return rc

@@ -4,7 +4,7 @@
 Every lane is independent of the others (its own delay rings, state and sums), so a chunk's lanes give on a
 worker exactly what they give inside one big batch: the cluster's result equals the single-machine run bit for
 bit. Optional: ``pip install 'wvc-sim[dask]'`` (``dask[distributed]``); the workers need wvc-sim installed (the
-same version) and load its compiled loops from their own disk cache (or compile them once, ~1 s a structure).
+same version) and load its compiled loops from their own disk cache (or compile them once, on their first task).
 docs/cluster.md says how to start a scheduler and workers and point ``wvc-sim map --scheduler`` at it.
 """
 
@@ -18,8 +18,8 @@ import numpy as np
 from .params import ParamError, Params
 
 CHUNK_LANES = 1000
-"""Lanes per task: 1000 lanes of 10 s are ~1e7 lane-steps (~0.5 s of a core), large next to a task's ~1 ms
-overhead, small enough to spread 10 000 lanes over 10 workers."""
+"""Lanes per task: 1000 lanes of 10 s are 1e7 lane-steps, a fraction of a second of a core but large next to a
+task's overhead (of the order of a millisecond), and small enough to spread 10 000 lanes over 10 workers."""
 
 
 CONNECT_TIMEOUT_S = 5

@@ -55,7 +55,8 @@ LINEAR_STRUCTURES = ("direct", "wvt", "wvc")
 
 def tissue_impedance(p: Params, omega) -> np.ndarray:
     """Z_e(i w) = F/Xdot of the Kelvin-Boltzmann tissue: Z(s)/s with Z(s) = (a_1 s + b_1)/(g_1 s + 1), s = i w
-    (evaluated as written: scipy.signal.freqs gives the same numbers and takes 0.8 s to import)."""
+    (evaluated as written: scipy.signal.freqs gives the same numbers, but importing scipy.signal costs the paper's
+    study far more than this does: docs/performance.md)."""
     s = 1j * np.asarray(omega, dtype=float)
     return (p.kb_alpha1 * s + p.kb_beta1) / (p.kb_gamma1 * s + 1.0) / s
 

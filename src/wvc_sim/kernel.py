@@ -71,9 +71,9 @@ _initial_state = njit(pipeline.initial_state)
 
 
 def _column_store(name: str, n: int, stride: int | None = None):
-    """``name(a, i, t)``: column i of a <- the n-tuple t, as one unpacking assignment (straight stores; a loop
-    over a tuple's index is ~3x slower). a: (n, columns), or with ``stride`` a flat array whose row q starts at
-    q * stride (a compile-time stride: see ``_block_run``)."""
+    """``name(a, i, t)``: column i of a <- the n-tuple t, as one unpacking assignment (straight stores, which
+    compile to faster code than a loop over the tuple's index: docs/performance.md). a: (n, columns), or with
+    ``stride`` a flat array whose row q starts at q * stride (a compile-time stride: see ``_block_run``)."""
     targets = ", ".join(f"a[{q}, i]" if stride is None else f"a[{q * stride} + i]" for q in range(n))
     ns: dict = {}
     exec(compile(f"def {name}(a, i, t):\n    {targets} = t\n", f"<{__name__}.{name}>", "exec"), ns)
@@ -400,9 +400,8 @@ VECTOR_WIDTH = _vector_width(numba.config.CPU_FEATURES or get_host_cpu_features(
 """Lanes per vector instruction in the batch's loop, for the CPU numba compiles for (``NUMBA_CPU_FEATURES`` or
 the host's). LLVM vectorises ``_block_run``'s lane loop by itself only for AVX-512 CPUs: for AVX2 ones (haswell,
 znver3) its cost model leaves it scalar. Forced, the loop is vectorised on both, with the same doubles, at the
-width the CPU's registers hold: a 100 x 100 map of 10 s runs on one core of an AMD EPYC znver3 took 8.5 s scalar
-and 3.3 s at four lanes; on a znver5 (AVX-512) eight lanes instead of four made the batch 1.3-1.65x faster
-(docs/performance.md)."""
+width the CPU's registers hold, which is where the batch runs fastest (the figures of each width:
+docs/performance.md)."""
 _FORCING = threading.Lock()
 
 
@@ -425,7 +424,7 @@ def _compile_vectorised(dispatcher, args) -> None:
 def _without_llvm_remarks():
     """Hold back what is written to stderr (the file descriptor: LLVM writes there directly) and then pass on
     every line but LLVM's remarks. With the vector width forced, LLVM prints a "remark: ... loop not vectorized"
-    for each loop it leaves scalar (a compile of the batch: ~26 lines of noise for the user)."""
+    for each loop it leaves scalar: noise for the user, who can do nothing about it."""
     try:
         sys.stderr.flush()
         saved = os.dup(2)
@@ -469,8 +468,9 @@ _LOOPS = (  # (function, njit options), each bound to the ones before it
 )
 _ONE_LANE = (_fifo_step, advance_net)
 """The loops that step one lane (``advance_lane`` through ``_fifo_step``): their tick calls ``vecmath.CALLED``'s exp
-and sin instead of inlining them, 20-30 % less to compile for the same doubles and speed; the batch's
-``_block_run`` inlines them, so that its loop over a block's lanes vectorises."""
+and sin instead of inlining them: a loop over one lane gains nothing from inlining, which copies their IR into
+every call site and makes each loop longer to compile (docs/performance.md); the doubles and the speed are the
+same. The batch's ``_block_run`` inlines them, so that its loop over a block's lanes vectorises."""
 _BUILT: dict[str, SimpleNamespace] = {}
 
 
@@ -531,12 +531,14 @@ def _on_disk(structure: str, batch: bool) -> bool:
 
 
 HELPER_TIMEOUT_S = 600.0
-"""How long ``warm`` waits for its helper process (it compiles a few loops: ~1-2 s each)."""
+"""How long ``warm`` waits for its helper process: a hang guard, far longer than its share of the loops takes to
+compile."""
 
 
 def load_batch(structure: str) -> None:
     """Load (or compile) the batch loop of ``structure`` without kept signals, what a map runs: a thread can do
-    it while the caller builds the map's cells (most of a load is numba's first-use set-up: 0.3-0.45 s)."""
+    it while the caller builds the map's cells (most of a load is numba's first-use set-up, which then overlaps
+    the cells' Python work: docs/performance.md)."""
     from .params import Params
     from .simulate import run_batch
 

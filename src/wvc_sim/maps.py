@@ -272,7 +272,7 @@ def draw_map_panel(fig, ax, m: dict[str, Any], metric: str) -> None:
     unit = UNITS.get(metric, "")
     bar = fig.colorbar(im, ax=ax, label=f"{metric} [{unit}]" if unit else metric)
     if norm is not None:
-        bar.ax.minorticks_off()  # its labelled decades are enough; 8 ticks a decade were a sixth of a map's drawing
+        bar.ax.minorticks_off()  # its labelled decades are enough; minor ticks (8 a decade) are costly to draw
     if div.any():
         gx, gy = np.meshgrid(xs, ys)
         ax.scatter(gx[div], gy[div], marker="x", c="white", s=max(8.0, 900.0 / max(xs.size, ys.size)), linewidths=1.2)
@@ -285,7 +285,7 @@ def draw_map_panel(fig, ax, m: dict[str, Any], metric: str) -> None:
 
 
 def load_plotting() -> None:
-    """Import what ``plot_map`` draws with (matplotlib: ~0.4 s), before the map is there to draw."""
+    """Import what ``plot_map`` draws with (matplotlib, a slow import), before the map is there to draw."""
     import matplotlib.backends.backend_agg
     import matplotlib.figure  # noqa: F401
 
@@ -321,7 +321,7 @@ def plot_map(m: dict[str, Any], path, title: str = "") -> None:
         or f"{m['structure']}: {m['y_key']} vs {m['x_key']}, {m['duration_s']:g} s runs, {n_div}/{div.size} diverged",
         fontsize=10,
     )
-    # fixed margins: tight_layout draws the figure once more to measure it (0.4 s of a 1.5 s 4-panel plot)
+    # fixed margins: tight_layout would draw the figure once more to measure it
     h = 0.8 + 4.0 * rows
     fig.subplots_adjust(left=0.09, right=0.95, bottom=0.45 / h, top=1.0 - 0.55 / h, wspace=0.38, hspace=0.3)
     fig.savefig(path)

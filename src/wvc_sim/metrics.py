@@ -55,7 +55,8 @@ _V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD = (INDEX[k] for k in ("xm_dot", "x_m", "xs
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
-    """sum(a b) by numpy's pairwise summation (BLAS's dot spins up its threads: ~10x the CPU for these sizes)."""
+    """sum(a b) by numpy's pairwise summation (BLAS's dot spins up its threads, which for these sizes costs
+    more CPU than the product itself: docs/performance.md)."""
     return float(np.multiply(a, b).sum())
 
 

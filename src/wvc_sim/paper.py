@@ -132,7 +132,7 @@ def _finish(fig, axes, tr: Trace, path: Path, figure, extra: str) -> Path:
         if ax.get_legend_handles_labels()[0]:
             lo, hi = ax.get_ylim()
             ax.set_ylim(lo, hi + 0.3 * (hi - lo))  # headroom so the legend does not cover the curves
-            # inside the axes, so tight_layout need not measure it (its mathtext: ~10 % of the drawing)
+            # inside the axes, so no margin is kept for it (``_layout`` reads titles and labels only)
             ax.legend(loc="upper right", fontsize=8, framealpha=0.9, ncol=2).set_in_layout(False)
     for ax in axes[-1]:
         ax.set_xlabel("time t [s]")
@@ -167,8 +167,9 @@ def _lines(text: str) -> int:
 
 def _layout(fig) -> None:
     """Margins and gaps, in inches, from the text the figure carries: the lines of its title, of the axes' titles
-    and of their y labels. ``tight_layout`` measures them by drawing the whole figure once more (a quarter of each
-    figure's time); these figures' tick labels are all at most ``TICK_LABELS_IN`` wide, and their rows share x."""
+    and of their y labels. ``tight_layout`` would measure them by drawing the whole figure once more
+    (docs/performance.md); these figures' tick labels are all at most ``TICK_LABELS_IN`` wide, and their rows
+    share x."""
     width, height = fig.get_size_inches()
     axes = [ax for ax in fig.axes if ax.get_visible()]
     rows, cols = axes[0].get_subplotspec().get_gridspec().get_geometry()
@@ -645,7 +646,7 @@ def reproduce(out_dir: Path, log: Callable[[str], Any] = print) -> list[Path]:
             pending.append((draw(_draw, (job,)) if draw else _draw(job), note))
 
         figure("", _plot_fig5, out_dir)  # needs no run: a worker draws it meanwhile
-        # the longest drawing (~1/6 of all) next, not last, so that the workers finish together
+        # the longest drawing next, not last, so that the workers finish together
         figure("Eq. 41 measured by a frequency sweep", _plot_felt_impedance, out_dir, felt_sweeps(log))
         traces: dict[str, Trace] = {}
         for spec in RUNS:

@@ -211,7 +211,8 @@ class Params:
 
     def replace_numbers(self, changes: dict[str, float]) -> Params:
         """``replace`` for many cells: numeric fields only, each value already passed ``check_value``; only the
-        rules between fields run (a map's 10 000 cells in ~20 ms instead of ~0.5 s)."""
+        rules between fields run (what a map's many cells need: ``replace`` checks every field of every cell
+        again)."""
         p = object.__new__(Params)
         for name in FIELDS:
             object.__setattr__(p, name, getattr(self, name))

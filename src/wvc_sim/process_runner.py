@@ -1,12 +1,12 @@
 """The 1 kHz runner in a process of its own, so no thread of the UI can hold its GIL.
 
 In one process, a busy publisher (viser's serialisation, numpy over a plot window) holds the interpreter
-lock for a millisecond or more at a time and the sim thread's wake-ups wait behind it (lateness p99 ~2 ms
-on 2 cores). Here the ``Runner`` runs in a child process; the parent keeps the same surface the app and
+lock for a millisecond or more at a time and the sim thread's wake-ups wait behind it (docs/performance.md).
+Here the ``Runner`` runs in a child process; the parent keeps the same surface the app and
 the recorder use:
 
 - ``ring``, ``ghost_ring``: ``SignalRing``s over shared memory (the child is their one writer, parent threads read);
-- ``log``, ``snapshot``, ``stats()``: mirrored from messages the child sends every ~10 ms (the log is
+- ``log``, ``snapshot``, ``stats()``: mirrored from messages the child sends every ``SEND_EVERY_S`` (the log is
   complete and in order: every entry the child appended, with its step index);
 - ``submit``, ``set_params``, ``set_rate``: validated here, then piped to the child, applied at a step
   boundary there.

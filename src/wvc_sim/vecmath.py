@@ -65,8 +65,8 @@ def _to_bits(typingctx, x):
 ROUND_BITS = 0x4338000000000000
 """The bits of ``ROUND``. For |n| < 2^51, ROUND + n lies in [2^52, 2^53), where the spacing is 1, so its bits are
 ``ROUND_BITS + n``: the rounded integer read from the bits, without a float-to-integer conversion. (AVX2 has no
-vector conversion of float64 to int64, AVX-512 has: with ``np.int64(k)`` LLVM left the batch's loop scalar on an
-AVX2 CPU and vectorised it only for AVX-512; docs/performance.md.)"""
+vector conversion of float64 to int64, AVX-512 has: with ``np.int64(k)`` LLVM leaves the batch's loop scalar on an
+AVX2 CPU and vectorises it only for AVX-512; docs/performance.md.)"""
 
 
 @njit(**_OPTS)
@@ -111,8 +111,8 @@ def sin(x):
 
 CALLED = ModuleType(f"{__name__}.called")
 """This module's ``exp`` and ``sin`` compiled as functions that a loop calls instead of inlining, with ``inf`` and
-``sqrt``: the one-lane loops' ``math`` (``kernel.loops``). They give the same doubles; inlined, the one-lane loops
-took 25-45 % longer to compile (numba copies their IR into every call site: docs/performance.md), and a loop over
-one lane gains nothing from it."""
+``sqrt``: the one-lane loops' ``math`` (``kernel.loops``). They give the same doubles; inlined, they would make
+the one-lane loops longer to compile (numba copies their IR into every call site: docs/performance.md), and a
+loop over one lane gains nothing from it."""
 CALLED.exp, CALLED.sin = (njit(error_model="numpy")(f.py_func) for f in (exp, sin))
 CALLED.inf, CALLED.sqrt = inf, sqrt
