@@ -5,15 +5,24 @@ from __future__ import annotations
 
 import gzip
 import http
+import json
 
 import pytest
 from websockets.datastructures import Headers
 from websockets.http11 import Response
 
 from wvc_demo.main import _parse
-from wvc_demo.page import SCALE_RANGE, IndexPage, script
+from wvc_demo.page import GOVERNOR_ARGS, MARK, PAGE_JS, SCALE_RANGE, SOFTWARE_RENDERERS, IndexPage, script
 
 HTML = b"<!doctype html><html><head><title>viser</title></head><body></body></html>"
+
+
+def _served(tag: bytes) -> tuple[dict, str]:
+    """The ``window.__wvcConfig`` a served script tag sets, and the script that follows it."""
+    text = tag.decode()
+    assert text.startswith("<script>window.__wvcConfig = ") and text.endswith("</script>")
+    head, _, js = text.removeprefix("<script>window.__wvcConfig = ").removesuffix("</script>").partition(";\n")
+    return json.loads(head), js
 
 
 def _response(body: bytes, kind: str, zipped: bool) -> Response:
@@ -32,14 +41,18 @@ def test_index_html_gets_the_script_first_in_its_head(zipped):
     assert body == HTML.replace(b"<head>", b"<head>" + tag)
     assert out.headers.get_all("Content-Length") == [str(len(out.body))]
     assert (out.headers.get("Content-Encoding") == "gzip") is zipped
-    assert b"0.5 * (window.devicePixelRatio" in tag and b'"fixedDpr"' in tag
+    cfg, js = _served(tag)
+    assert cfg["scale"] == 0.5 and cfg["governor"] == list(GOVERNOR_ARGS) and cfg["mark"] == list(MARK)
+    assert cfg["softwareRenderers"] == SOFTWARE_RENDERERS and cfg["pollMs"] > 0 and cfg["pollTries"] > 0
+    assert js == PAGE_JS and "cfg.scale * (window.devicePixelRatio" in js  # the shipped file, as it is
 
 
-def test_other_files_and_errors_pass_unchanged_and_full_scale_gets_only_the_background_fix():
+def test_other_files_and_errors_pass_unchanged_and_full_scale_sets_no_render_scale():
     js = _response(b"console.log(1)", "application/javascript", True)
     assert IndexPage(0.5)(js) is js
     full = IndexPage(1.0)(_response(HTML, "text/html; charset=utf-8", False)).body
-    assert b"backgroundMaterial" in full and b"fixedDpr" not in full  # at full scale only the background fix
+    cfg, _ = _served(full[full.index(b"<script>") : full.index(b"</script>") + len(b"</script>")])
+    assert cfg["scale"] is None  # at full scale the render-scale part does nothing (the background fix runs)
     missing = Response(http.HTTPStatus.NOT_FOUND, "NOT FOUND", Headers(), b"")
     assert IndexPage(0.5)(missing) is missing
     assert IndexPage(0.5)(None) is None
