@@ -17,12 +17,11 @@ Every browser (or anything else that speaks the protocol) is a *client*. The gua
   reconnect;
 - **which files**: the UI names delay traces and operator traces by name only (``ui_file``).
 
-The page it serves is viser's, with the render-scale script of ``app/page.py`` added.
+The page it serves is viser's, with the page's script (``app/page.js``, added by ``app/page.py``).
 
-Hooks into viser 1.1.1 (pinned in ``pyproject.toml``; each is a module attribute of ``viser.infra._infra``,
-replaced once, and a server built outside ``Guard.serving()`` keeps viser's behaviour):
-``websockets`` (its ``asyncio.server.serve`` gets our handshake check, frame cap and handler wrapper) and
-``_message_consumer`` (each received frame is screened before it is deserialized and dispatched).
+Hooks into viser (``app/viser_compat.py``; a server built outside ``Guard.serving()`` keeps viser's behaviour):
+``install_serve`` (viser's server thread calls ``_serve``: our handshake check, frame cap and handler wrapper) and
+``screen_messages`` (each received frame is screened before it is deserialized and dispatched).
 """
 
 from __future__ import annotations
@@ -30,6 +29,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import functools
 import hmac
 import http
 import ipaddress
@@ -49,21 +49,21 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import viser
-import viser.infra._infra as _infra
 import websockets
 import websockets.asyncio.server
-from viser import _messages
 from websockets.http11 import Request
 
 from wvc_sim import resources
 from wvc_sim.params import ParamError
 
+from . import viser_compat
 from .page import SOFTWARE_RENDER_SCALE, IndexPage
 
 log = logging.getLogger("wvc_demo.guard")
 
 MAX_CLIENTS = 64
-"""Connections served at once (the sim held p99 lateness < 0.4 ms with 60 viewers)."""
+"""Connections served at once: a classroom with room to spare, and a bound on the work of the UI process, which
+serves every viewer (what 60 viewers cost the sim: docs/security.md)."""
 MAX_FRAME_BYTES = 64 * 1024
 """Largest frame a client may send: the page's own messages are a few hundred bytes."""
 MAX_TEXT = 200
@@ -87,13 +87,8 @@ FILE_FIELDS = {"delay_trace": "delay_traces", "trace_file": None}
 """Parameters naming a file, and the shipped asset kind each may also name (``wvc_sim.resources``)."""
 
 PRESENTER, VIEWER = "presenter", "viewer"
-_CONTROL = (
-    _messages.GuiUpdateMessage,
-    _messages.TransformControlsUpdateMessage,
-    _messages.TransformControlsDragStartMessage,
-    _messages.TransformControlsDragEndMessage,
-)
-_ALLOWED = (_messages.ViewerCameraMessage, *_CONTROL)
+_CONTROL = (viser_compat.GuiUpdateMessage, *viser_compat.GIZMO_MESSAGES)
+_ALLOWED = (viser_compat.ViewerCameraMessage, *_CONTROL)
 
 
 def quote(value: Any, n: int = QUOTE) -> str:
@@ -150,7 +145,6 @@ _BY_CONNECTION: weakref.WeakKeyDictionary[Any, _Client] = weakref.WeakKeyDiction
 _PENDING: list[Guard] = []  # the guard of the server being built (Guard.serving)
 _BUILD_LOCK = threading.Lock()
 _REAL_SERVE = websockets.asyncio.server.serve
-_REAL_CONSUMER = _infra._message_consumer
 
 
 class Guard:
@@ -227,9 +221,8 @@ class Guard:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         if self.is_presenter(client):
             return
-        gui = self.server.gui
-        for uuid in list(gui._gui_input_handle_from_uuid):
-            client._websock_connection.queue_message(_messages.GuiUpdateMessage(uuid, {"disabled": True}))
+        for uuid in viser_compat.gui_input_ids(self.server):
+            viser_compat.send_gui_update(client, uuid, {"disabled": True})
         client.add_notification(
             "Watching",
             "You are a viewer: everything is live, the controls are the presenter's.",
@@ -320,8 +313,8 @@ class Guard:
     @staticmethod
     def _bounded_send(c: _Client, send: Callable) -> Callable:
         """``send`` that marks when it began (``c.sending_since``): the client's watchdog drops a client whose
-        send has waited ``send_stall_s`` (a timeout per send, ``asyncio.wait_for``, was a tenth of the server's
-        CPU per viewer at 30 sends a second)."""
+        send has waited ``send_stall_s``. (Not a timeout per send, ``asyncio.wait_for``: that is a timer and a task
+        per send and client, dear at 30 sends a second per viewer.)"""
 
         async def bounded_send(message, *args, **kwargs):
             c.sending_since = time.monotonic()
@@ -371,60 +364,59 @@ class Guard:
 
     def _client_id(self, c: _Client) -> int | None:
         if c.client_id is None and self.server is not None:
-            for cid, conn in list(self.server._websock_server._live_connections.items()):
-                if conn is c.connection:
-                    c.client_id = cid
+            c.client_id = viser_compat.client_id_of(self.server, c.connection)
         return c.client_id
 
     # --- each frame -------------------------------------------------------------------------------------
 
-    def screen(self, c: _Client, raw: Any, message_class: type) -> Any:
+    def screen(self, c: _Client, raw: Any, deserialize: Callable[[bytes], Any]) -> Any:
         """The message to dispatch, or None (dropped, logged once per client and kind)."""
         if not isinstance(raw, bytes):
             return self._drop(c, "text frame", "a text frame (the protocol is binary msgpack)")
         if not c.messages.take():
             return self._drop(c, "flood", f"more than {self.message_rate:g} messages/s", tell=True)
         try:
-            msg = message_class.deserialize(raw)
+            msg = deserialize(raw)
         except Exception:
             return self._drop(c, "malformed", f"a malformed frame of {len(raw)} bytes")
         kind = type(msg).__name__
         if not isinstance(msg, _ALLOWED):
             return self._drop(c, kind, f"{kind} (not something this page sends)")
-        if isinstance(msg, _messages.ViewerCameraMessage):
+        if isinstance(msg, viser_compat.ViewerCameraMessage):
             return msg
         if c.role != PRESENTER:
             self._restore(c, msg)
             return self._drop(c, "viewer control", f"{kind} from a viewer (no presenter token)", tell=True)
-        if self.server is None or self._client_id(c) not in self.server._connected_clients:
+        if self.server is None or self._client_id(c) not in self.server.get_clients():
             return self._drop(c, "early control", f"{kind} before the page's first camera message")
         if not c.controls.take():
             self._restore(c, msg)
             return self._drop(c, "control flood", f"more than {self.control_rate:g} controls/s", tell=True)
-        why = self._check_gui(msg) if isinstance(msg, _messages.GuiUpdateMessage) else self._check_gizmo(msg)
+        gui = isinstance(msg, viser_compat.GuiUpdateMessage)
+        why = self._check_gui(msg) if gui else self._check_gizmo(msg)
         if why is not None:
             self._restore(c, msg)
-            target = msg.uuid if isinstance(msg, _messages.GuiUpdateMessage) else msg.name
+            target = msg.uuid if gui else msg.name
             return self._drop(c, f"{kind} {target}", f"{kind} refused: {why}")
         return msg
 
-    def _check_gui(self, msg: _messages.GuiUpdateMessage) -> str | None:
-        handle = self.server.gui._gui_input_handle_from_uuid.get(msg.uuid)
-        if handle is None or handle._impl.removed:
+    def _check_gui(self, msg: Any) -> str | None:
+        handle = viser_compat.gui_input(self.server, msg.uuid)
+        state = None if handle is None else viser_compat.input_state(handle)
+        if state is None or state.removed:
             return f"no such input {quote(msg.uuid)}"
         if not isinstance(msg.updates, dict) or list(msg.updates) != ["value"]:
             keys = list(msg.updates) if isinstance(msg.updates, dict) else msg.updates
             return f"only 'value' may come from a client, not {quote(keys)}"
-        impl, v = handle._impl, msg.updates["value"]
-        props = impl.props
+        props = state.props
         if getattr(props, "disabled", False):
             return f"{quote(getattr(props, 'label', msg.uuid))} is disabled"
-        return value_error(impl.value, v, impl.is_button, props)
+        return value_error(state.value, msg.updates["value"], state.is_button, props)
 
     def _check_gizmo(self, msg: Any) -> str | None:
-        if msg.name not in self.server.scene._handle_from_transform_controls_name:
+        if not viser_compat.has_gizmo(self.server, msg.name):
             return f"no such gizmo {quote(msg.name)}"
-        if isinstance(msg, _messages.TransformControlsUpdateMessage):
+        if isinstance(msg, viser_compat.TransformControlsUpdateMessage):
             for part, n in (("wxyz", 4), ("position", 3)):
                 vals = getattr(msg, part)
                 if not (isinstance(vals, (list, tuple)) and len(vals) == n and all(_finite(x) for x in vals)):
@@ -434,13 +426,13 @@ class Guard:
     def _restore(self, c: _Client, msg: Any) -> None:
         """After a refused input: send that client the value the server kept, so its page does not show the
         refused one."""
-        if not isinstance(msg, _messages.GuiUpdateMessage) or self.server is None:
+        if not isinstance(msg, viser_compat.GuiUpdateMessage) or self.server is None:
             return
-        handle = self.server.gui._gui_input_handle_from_uuid.get(msg.uuid)
-        client = self.server._connected_clients.get(self._client_id(c))
-        if handle is not None and client is not None and not handle._impl.is_button:
-            update = _messages.GuiUpdateMessage(msg.uuid, {"value": handle._impl.value})
-            client._websock_connection.queue_message(update)
+        handle = viser_compat.gui_input(self.server, msg.uuid)
+        client = self.server.get_clients().get(self._client_id(c))
+        state = None if handle is None else viser_compat.input_state(handle)
+        if state is not None and client is not None and not state.is_button:
+            viser_compat.send_gui_update(client, msg.uuid, {"value": state.value})
 
     def _drop(self, c: _Client, key: str, what: str, tell: bool = False) -> None:
         c.refused += 1
@@ -449,7 +441,7 @@ class Guard:
             log.warning("refused from %s %s: %s (logged once per client)", c.role, c.address, what)
         now = time.monotonic()
         if tell and self.server is not None and now - c.told_at > NOTIFY_EVERY_S:
-            client = self.server._connected_clients.get(self._client_id(c))
+            client = self.server.get_clients().get(self._client_id(c))
             if client is not None:
                 c.told_at = now
                 client.add_notification("Refused", f"{what}.", auto_close_seconds=5.0, color="red")
@@ -525,7 +517,7 @@ def _peer(connection) -> str:
     return f"{addr[0]}:{addr[1]}" if addr else "?"
 
 
-# --- the hooks (viser 1.1.1) ----------------------------------------------------------------------------------
+# --- the hooks (installed through app/viser_compat.py) -----------------------------------------------------------
 
 
 def _serve(handler, host, port, **kwargs):
@@ -538,31 +530,13 @@ def _serve(handler, host, port, **kwargs):
     return _REAL_SERVE(guard._wrap(handler), host, port, **kwargs)
 
 
-async def _consumer(websocket, handle_message, message_class) -> None:
-    """viser's ``_message_consumer`` with each frame screened by the connection's guard."""
-    c = _BY_CONNECTION.get(websocket)
-    if c is None:
-        return await _REAL_CONSUMER(websocket, handle_message, message_class)
-    while True:
-        msg = c.guard.screen(c, await websocket.recv(), message_class)
-        if msg is not None:
-            handle_message(msg)
-
-
-class _Websockets:
-    """Stands for the ``websockets`` package inside ``viser.infra._infra``: the same, but ``serve`` is ours."""
-
-    def __init__(self, real):
-        self._real = real
-        server = {"serve": staticmethod(_serve), "ServerConnection": real.asyncio.server.ServerConnection}
-        self.asyncio = type("asyncio", (), {"server": type("server", (), server)})
-
-    def __getattr__(self, name: str):
-        return getattr(self._real, name)
+def _screen_for(connection) -> Callable[[Any, Callable[[bytes], Any]], Any] | None:
+    """The screen of a guarded connection's frames (None: a server without a guard, viser's own consumer)."""
+    c = _BY_CONNECTION.get(connection)
+    return None if c is None else functools.partial(c.guard.screen, c)
 
 
 def install() -> None:
     """Put the hooks in place (idempotent)."""
-    if not isinstance(_infra.websockets, _Websockets):
-        _infra.websockets = _Websockets(_infra.websockets)
-    _infra._message_consumer = _consumer
+    viser_compat.install_serve(_serve)
+    viser_compat.screen_messages(_screen_for)

@@ -11,21 +11,19 @@ when its pongs come back it gets the newest state in one window: fewer frames, n
 near ``MAX_IN_FLIGHT`` / link rate, and what the server holds for it is at most that plus one window. Other
 clients and the sim do not wait on it.
 
-The hook: ``install()`` wraps viser 1.1.1's per-connection producer (``viser.infra._infra._message_producer``,
-called once for the client's own buffer and once for the broadcast buffer) and hands it a websocket whose
-``send`` counts bytes and pings, and a broadcast buffer whose window generator waits at the gate. It wraps
-whatever producer is installed, so another wrapper (e.g. a server guard) can chain with it in either order.
-A client that stops reading altogether stays held (dropping it is the server guard's job).
+The hook: ``install()`` wraps viser's per-connection producer (``viser_compat.wrap_producer``; viser calls it once
+for the client's own buffer and once for the broadcast buffer) and hands it a websocket whose ``send`` counts bytes
+and pings, and a broadcast buffer whose windows wait at the gate (``viser_compat.windows``). It wraps whatever
+producer is installed, so another wrapper (e.g. a server guard) can chain with it in either order. A client that
+stops reading altogether stays held (dropping it is the server guard's job).
 
 Each broadcast window is encoded once for every client that is sent it (``SharedEncoder``): viser encodes a
-window per client (each message to a dict, msgpack, zstd), so thirty viewers cost thirty encodings of the same
-frame; clients at the same cursor get the same window, the same message objects, and now the same bytes. The
-broadcast producer is this module's copy of viser's loop around that encoder (its wire format: 16-byte header,
-zstd msgpack, 8-byte-aligned raw buffers); the per-client buffer still goes through viser's producer.
+window per client (each message to a dict, msgpack, zstd), so N viewers would cost N encodings of the same frame;
+clients at the same cursor get the same window, the same message objects, and so the same bytes. The per-client
+buffer still goes through viser's producer.
 
-One more fix of viser's buffers (``_LoopOnlyEvent``): ``push()`` sets their asyncio event from the publisher's
-thread, which races the event loop's list of waiters; with 30 viewers waiting it raised "deque mutated during
-iteration" in the publisher within a minute and the demo stopped.
+viser's buffers get a ``viser_compat.LoopOnlyEvent``: ``push()`` sets their asyncio event from the publisher's
+thread, which races the event loop's list of waiters (asyncio is not thread-safe).
 """
 
 from __future__ import annotations
@@ -41,7 +39,8 @@ from collections.abc import Iterator
 
 import numpy as np
 import viser
-from viser.infra import _infra
+
+from . import viser_compat
 
 MAX_IN_FLIGHT = 48_000
 """Bytes sent to a client and not yet acknowledged by a pong, beyond which its next window waits."""
@@ -58,26 +57,6 @@ CACHE_WINDOWS = 8
 """Encoded broadcast windows kept for the clients still to be sent them."""
 
 
-class _LoopOnlyEvent(asyncio.Event):
-    """An asyncio.Event whose ``set()`` from another thread does nothing. viser's ``push()`` calls ``set()`` in
-    the caller's thread (asyncio is not thread-safe) and also has it called on the loop (at once outside
-    ``atomic()``, else at ``atomic_end``): that second call is the one that wakes the producers."""
-
-    def __init__(self, loop_thread: int):
-        super().__init__()
-        self._loop_thread = loop_thread
-
-    def set(self) -> None:
-        if threading.get_ident() == self._loop_thread:
-            super().set()
-
-
-def _loop_only(buffer, loop_thread: int) -> None:
-    """Give a viser message buffer a _LoopOnlyEvent (before any producer waits on its event)."""
-    if not isinstance(buffer.message_event, _LoopOnlyEvent):
-        buffer.message_event = _LoopOnlyEvent(loop_thread)
-
-
 @dataclasses.dataclass
 class ClientStream:
     """What one connection was sent and how far behind it is (updated on viser's event loop thread)."""
@@ -92,6 +71,7 @@ class ClientStream:
     lag_s: float = 0.0  # the newest pong's round trip: send of a frame -> its pong
     lag_max_s: float = 0.0
     pings: int = 0
+    sent_through: int = -1  # the newest broadcast message id whose window has gone out (its bytes counted)
     _pending: collections.deque = dataclasses.field(default_factory=collections.deque)  # (bytes, pong, sent at)
     _unpinged: int = 0  # bytes sent after the last ping
     _last_ping: float = 0.0
@@ -125,6 +105,10 @@ class _CountingSocket:
     def __init__(self, ws, stats: ClientStream):
         self._ws, self._stats = ws, stats
 
+    @property
+    def stats(self) -> ClientStream:
+        return self._stats
+
     async def send(self, data) -> None:
         await self._ws.send(data)
         s = self._stats
@@ -144,85 +128,39 @@ class _CountingSocket:
 
 
 class _GatedBuffer:
-    """The broadcast buffer as the producer sees it: its windows are taken only while the client keeps up."""
+    """The broadcast buffer as the producer sees it: its windows are taken only while the client keeps up (the
+    gate of ``viser_compat.windows``: ``open``, ``hold``)."""
 
     def __init__(self, buffer, stats: ClientStream, stream: Stream):
-        if not buffer.persistent_messages:
-            raise ValueError("the gate walks viser's persistent broadcast buffer only")
         self._buffer, self._stats, self._stream = buffer, stats, stream
 
     @property
     def done(self) -> bool:
-        return self._buffer.done
+        return viser_compat.buffer_done(self._buffer)
+
+    def cursor(self, client_id) -> int:
+        """The newest message id this client's walk has taken into a window (-1: none yet)."""
+        return viser_compat.window_cursor(self._buffer, client_id)
 
     def window_generator(self, client_id, backlog_done_message=None):
-        """viser's ``window_generator``: the end of the backlog is the newest message now."""
-        return self._windows(client_id, self._buffer.message_counter - 1, backlog_done_message)
+        """viser's ``window_generator`` with the gate before each window."""
+        return viser_compat.windows(self._buffer, client_id, backlog_done_message, self)
 
-    async def _hold(self) -> None:
+    def open(self) -> bool:
+        return self._stats.open()
+
+    async def hold(self) -> None:
         """Wait while the client is behind (``ClientStream.open``), counting the frames it skips meanwhile."""
         s = self._stats
         s.held += 1
         s.held_since = self._stream.frames
-        while not s.open() and not self._buffer.done:
+        while not s.open() and not self.done:
             if s._pending:
                 await asyncio.wait([s._pending[0][1]], timeout=WAIT_POLL_S)
             else:  # (only unpinged bytes: a window above PING_EVERY_BYTES is always pinged)
                 await asyncio.sleep(WAIT_POLL_S)
         s.frames_skipped += self._stream.skipped_since(s.held_since)
         s.held_since = None
-
-    async def _windows(self, client_id, backlog_last_id, backlog_done_message):
-        """viser 1.1.1's window loop (``AsyncMessageBuffer._window_loop``, persistent buffer) with the gate before
-        each window. viser waits ``window_duration_sec`` (1/60 s) or a flush after every window and after every
-        wake, to batch what comes next: a timer per window and client (a third of the server's CPU per viewer),
-        and 1/60 s added to every frame. Here a window waits only when it would follow the last one sooner than
-        that, so windows keep at most 60 a second and the publisher's 30 a second go out at once."""
-        b, s = self._buffer, self._stats
-        loop = asyncio.get_running_loop()
-        last_sent_id, last_window = -1, -float("inf")
-        backlog_pending = backlog_done_message is not None
-        flush = None
-        b.generator_cursors[client_id] = last_sent_id
-        try:
-            while not b.done:
-                if not s.open():
-                    await self._hold()
-                    continue
-                newest = b.message_counter - 1
-                if backlog_pending:
-                    newest = min(newest, backlog_last_id)
-                if last_sent_id >= newest and not (backlog_pending and b.atomic_counter == 0):
-                    await b.message_event.wait()  # set by viser at each push outside atomic(), and at its end
-                    b.message_event.clear()
-                    continue
-                early = b.window_duration_sec - (loop.time() - last_window)
-                if early > 0 and not b.flush_event.is_set():
-                    if flush is None or flush.done():
-                        flush = asyncio.ensure_future(b.flush_event.wait())
-                    await asyncio.wait([flush], timeout=early)
-                if b.flush_event.is_set():
-                    b.flush_event.clear()
-                window = []
-                while last_sent_id < newest and len(window) < b.max_window_size and b.atomic_counter == 0:
-                    last_sent_id += 1
-                    message = b.message_from_id.get(last_sent_id)
-                    if message is not None and message.excluded_self_client != client_id:
-                        window.append(message)
-                b.generator_cursors[client_id] = last_sent_id
-                if backlog_pending and last_sent_id >= backlog_last_id and b.atomic_counter == 0:
-                    backlog_pending = False
-                    window.append(backlog_done_message)
-                if window:
-                    last_window = loop.time()
-                    yield window
-                elif b.atomic_counter != 0:  # a frame being written: its end sets the event
-                    await b.message_event.wait()
-                    b.message_event.clear()
-        finally:
-            b.generator_cursors.pop(client_id, None)
-            if flush is not None:
-                flush.cancel()
 
 
 class SharedEncoder:
@@ -231,7 +169,7 @@ class SharedEncoder:
 
     def __init__(self):
         self._cache: collections.OrderedDict[tuple[int, ...], tuple[tuple, bytes]] = collections.OrderedDict()
-        self._zstd = _infra.zstandard.ZstdCompressor(level=1)
+        self._wire = viser_compat.WindowEncoder()
         self.encoded = 0
         self.shared = 0
 
@@ -241,31 +179,17 @@ class SharedEncoder:
         if hit is not None and all(a is b for a, b in zip(hit[0], outgoing)):
             self.shared += 1
             return hit[1]
-        data = self._encode(outgoing)
+        data = self._wire.encode(outgoing)
         self.encoded += 1
         self._cache[key] = (tuple(outgoing), data)  # the messages held: their ids are not reused meanwhile
         while len(self._cache) > CACHE_WINDOWS:
             self._cache.popitem(last=False)
         return data
 
-    def _encode(self, outgoing) -> bytes:
-        """viser 1.1.1's wire format (``_infra._message_producer``): sizes, zstd msgpack, aligned buffers."""
-        binary_buffers: list[memoryview] = []
-        messages = tuple(m.as_serializable_dict(binary_buffers) for m in outgoing)
-        inner = _infra.msgspec.msgpack.encode(
-            {
-                "messages": messages,
-                "timestampSec": time.perf_counter(),
-                "binaryBufferLengths": tuple(b.nbytes for b in binary_buffers),
-            }
-        )
-        compressed = self._zstd.compress(inner)
-        parts: list = [len(inner).to_bytes(8, "little"), len(compressed).to_bytes(8, "little"), compressed]
-        _infra._append_aligned_buffers(parts, binary_buffers, 16 + len(compressed))
-        return b"".join(parts)
 
-
-async def _broadcast_producer(websocket, buffer, client_id, backlog_done_message, encoder: SharedEncoder) -> None:
+async def _broadcast_producer(
+    websocket, buffer: _GatedBuffer, client_id, backlog_done_message, encoder: SharedEncoder, stats: ClientStream
+) -> None:
     """viser's producer loop for the broadcast buffer, each window's bytes from the shared encoder."""
     windows = buffer.window_generator(client_id, backlog_done_message=backlog_done_message)
     try:
@@ -274,7 +198,9 @@ async def _broadcast_producer(websocket, buffer, client_id, backlog_done_message
                 outgoing = await windows.__anext__()
             except StopAsyncIteration:
                 break
+            through = buffer.cursor(client_id)  # the window's last id (set before the window is yielded)
             await websocket.send(encoder.encode(outgoing))
+            stats.sent_through = through
     finally:
         await windows.aclose()
 
@@ -288,9 +214,9 @@ class Stream:
         self.frames = 0
         self.encoder = SharedEncoder()
         install()
-        ws = server._websock_server
-        _loop_only(ws._broadcast_buffer, ws._server_thread.ident)  # no client yet: nobody waits on it
-        _STREAMS[id(ws)] = self
+        buffer = viser_compat.broadcast_buffer(server)  # no client yet: nobody waits on its event
+        viser_compat.loop_only(buffer, viser_compat.loop_thread(server))
+        _STREAMS[id(server)] = self
 
     @contextlib.contextmanager
     def frame(self) -> Iterator[None]:
@@ -298,6 +224,13 @@ class Stream:
         with self.server.atomic():
             yield
         self.frames += 1
+
+    def delivered(self, client_id: int) -> bool:
+        """Has every broadcast message pushed so far gone out to ``client_id`` in a window whose bytes are counted
+        in its ``bytes_sent`` (not merely been taken into a window still being sent)?"""
+        s = self.clients.get(client_id)
+        newest = viser_compat.newest_id(viser_compat.broadcast_buffer(self.server))
+        return s is not None and s.sent_through >= newest
 
     def skipped_since(self, frame: int) -> int:
         """Frames a client held since ``frame`` did not get (the newest one it gets when released)."""
@@ -313,10 +246,10 @@ class Stream:
         if stats is None:
             stats = self.clients[client_id] = ClientStream(client_id)
         sock = _CountingSocket(websocket, stats)
-        if buffer is self.server._websock_server._broadcast_buffer:
+        if buffer is viser_compat.broadcast_buffer(self.server):
             buffer = _GatedBuffer(buffer, stats, self)
         else:  # the client's own buffer, new with the connection: this runs on the loop's thread
-            _loop_only(buffer, threading.get_ident())
+            viser_compat.loop_only(buffer, threading.get_ident())
         return sock, buffer
 
     def summary(self) -> dict[int, dict]:
@@ -345,7 +278,12 @@ def install() -> None:
     global _INSTALLED
     if _INSTALLED:
         return
-    inner = _infra._message_producer
+    viser_compat.wrap_producer(_wrap)
+    _INSTALLED = True
+
+
+def _wrap(inner: viser_compat.Producer) -> viser_compat.Producer:
+    """viser's producer ``inner``, for a Stream's server: its broadcast windows gated, counted and shared."""
 
     async def producer(websocket, buffer, client_id, backlog_done_message=None):
         stream = next((s for s in list(_STREAMS.values()) if _serves(s, buffer, client_id)), None)
@@ -354,30 +292,25 @@ def install() -> None:
         sock, buf = stream._producer_args(websocket, buffer, client_id)
         try:
             if buf is not buffer:  # the broadcast buffer, gated: one encoding per window for all clients
-                return await _broadcast_producer(sock, buf, client_id, backlog_done_message, stream.encoder)
+                return await _broadcast_producer(sock, buf, client_id, backlog_done_message, stream.encoder, sock.stats)
             return await inner(sock, buf, client_id, backlog_done_message)
         finally:
             if buf is not buffer:  # the broadcast producer ends with the connection
                 stream.clients.pop(client_id, None)
 
-    _infra._message_producer = producer
-    _INSTALLED = True
+    return producer
 
 
 def _serves(stream: Stream, buffer, client_id) -> bool:
-    ws = stream.server._websock_server
-    if buffer is ws._broadcast_buffer:
-        return True
-    state = ws._client_state_from_id.get(client_id)
-    return state is not None and state.message_buffer is buffer
+    server = stream.server
+    return buffer is viser_compat.broadcast_buffer(server) or buffer is viser_compat.client_buffer(server, client_id)
 
 
 def set_plot_data(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...]) -> None:
     """``handle.data = data`` as float32 on the wire (viser's setter casts to float64, twice the bytes): the
     page builds its arrays from the dtype it is sent, and uPlot reads any typed array."""
     data = tuple(np.ascontiguousarray(a, dtype=np.float32) for a in data)
-    old = handle._impl.props.data
+    old = handle.data
     if len(old) == len(data) and all(a.dtype == b.dtype and np.array_equal(a, b) for a, b in zip(old, data)):
         return  # unchanged (paused): nothing to send
-    handle._impl.props.data = data  # what a late joiner is sent comes from the buffer, not from here
-    handle._queue_update("data", data)
+    viser_compat.set_prop_uncast(handle, "data", data)

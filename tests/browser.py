@@ -79,7 +79,9 @@ def browser_page(demo, width: int, height: int, css: str | None = None):
 
 def by_id(page, handle):
     """An input's DOM id is its viser handle's uuid (text inputs excepted)."""
-    return page.locator(f'[id="{handle._impl.uuid}"]')
+    from wvc_demo.viser_compat import element_id
+
+    return page.locator(f'[id="{element_id(handle)}"]')
 
 
 __all__ = [

@@ -18,6 +18,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from wvc_demo.guard import MAX_FRAME_BYTES, MAX_TEXT, Guard
+from wvc_demo.viser_compat import element_id, input_state, share_tunnel, update_callbacks
 from wvc_sim.realtime import SetParams
 
 from .browser import running_demo, wait_for
@@ -93,11 +94,12 @@ def shown(demo, field):
 
 
 def test_a_client_cannot_remove_or_rewire_an_element(demo, client):
-    client.send({"type": "GuiUpdateMessage", "uuid": demo.ui.pause._impl.uuid, "updates": {"removed": True}})
-    client.send({"type": "GuiUpdateMessage", "uuid": demo.ui.k_p._impl.uuid, "updates": {"update_cb": []}})
-    client.send({"type": "GuiUpdateMessage", "uuid": demo.ui.k_f._impl.uuid, "updates": {"value": 3.0, "label": "x"}})
+    ui = demo.ui
+    client.send({"type": "GuiUpdateMessage", "uuid": element_id(ui.pause), "updates": {"removed": True}})
+    client.send({"type": "GuiUpdateMessage", "uuid": element_id(ui.k_p), "updates": {"update_cb": []}})
+    client.send({"type": "GuiUpdateMessage", "uuid": element_id(ui.k_f), "updates": {"value": 3.0, "label": "x"}})
     assert wait_for(lambda: demo.records.has("only 'value' may come from a client"))
-    assert not demo.ui.pause._impl.removed and demo.ui.k_p._impl.update_cb and sim(demo, "k_f") == 2.0
+    assert not input_state(ui.pause).removed and update_callbacks(ui.k_p) and sim(demo, "k_f") == 2.0
     assert serving(demo)
     client.value(demo.ui.k_p, 0.7)  # k_p still reaches the sim
     assert wait_for(lambda: sim(demo, "k_p") == 0.7)
@@ -177,10 +179,10 @@ def test_oversized_and_malformed_frames(demo, client):
 
 def test_share_and_other_messages_are_refused(demo, client):
     client.send({"type": "ShareUrlRequest"})
-    client.send({"type": "GuiFormSubmitMessage", "uuid": demo.ui.k_p._impl.uuid})
+    client.send({"type": "GuiFormSubmitMessage", "uuid": element_id(demo.ui.k_p)})
     assert wait_for(lambda: demo.records.has("ShareUrlRequest (not something this page sends)"))
     assert wait_for(lambda: demo.records.has("GuiFormSubmitMessage"))  # screened and dropped, never dispatched
-    assert demo.server._share_tunnel is None
+    assert share_tunnel(demo.server) is None
     themes = [m for m in client.messages if m.get("type") == "ThemeConfigurationMessage"]
     assert themes and themes[-1]["show_share_button"] is False  # the button is hidden, too
 

@@ -11,7 +11,8 @@ import pytest
 from tests.browser import running_demo
 from tests.viewers import RawViewer, ReadingViewers, StalledViewer, wait_for
 from wvc_demo.main import FRAME_HZ, WINDOW_S, Demo
-from wvc_demo.stream import MAX_IN_FLIGHT, PING_EVERY_BYTES, PING_EVERY_S, _LoopOnlyEvent
+from wvc_demo.stream import MAX_IN_FLIGHT, PING_EVERY_BYTES, PING_EVERY_S
+from wvc_demo.viser_compat import LoopOnlyEvent, connection_of, is_loop_only, message_buffers
 
 pytestmark = pytest.mark.slow
 BUDGET = 300e3
@@ -146,12 +147,11 @@ def test_a_client_that_stops_reading_gets_frames_skipped_and_a_bounded_queue(tmp
             assert (s.windows, s.bytes_sent) == (windows, sent)  # no frame went to it ...
             assert demo.stream.skipped(sid) >= 90  # ... all were skipped
             assert s.queued <= MAX_IN_FLIGHT + s.max_window  # what it holds unacknowledged, bounded
-            transport = demo.server._websock_server._live_connections[sid].transport
+            transport = connection_of(demo.server, sid).transport
             assert transport.get_write_buffer_size() <= s.queued
             assert reader.counts()[0] - r1 >= 15  # the other viewer kept getting frames
-            ws = demo.server._websock_server
-            buffers = [ws._broadcast_buffer, *(c.message_buffer for c in ws._client_state_from_id.values())]
-            assert all(isinstance(b.message_event, _LoopOnlyEvent) for b in buffers)
+            buffers = message_buffers(demo.server)
+            assert len(buffers) == 3 and all(is_loop_only(b) for b in buffers)  # broadcast + one per client
         finally:
             stalled.close()
             if reader is not None:
@@ -163,7 +163,7 @@ def test_a_buffer_event_is_set_only_on_the_loop_thread():
     waiters: it crashed the publisher with 30 viewers); off the loop's thread that set does nothing."""
     import threading
 
-    off, on = _LoopOnlyEvent(loop_thread=-1), _LoopOnlyEvent(loop_thread=threading.get_ident())
+    off, on = LoopOnlyEvent(loop_thread=-1), LoopOnlyEvent(loop_thread=threading.get_ident())
     off.set()
     on.set()
     assert not off.is_set() and on.is_set()

@@ -13,6 +13,8 @@ import viser
 import zstandard
 from websockets.sync.client import connect
 
+from wvc_demo.viser_compat import element_id
+
 CAMERA = {
     "type": "ViewerCameraMessage",
     "wxyz": [1.0, 0.0, 0.0, 0.0],
@@ -68,7 +70,7 @@ class Client:
         self.ws.send(msgspec.msgpack.encode(msg))
 
     def value(self, handle, value: Any) -> None:
-        self.send({"type": "GuiUpdateMessage", "uuid": handle._impl.uuid, "updates": {"value": value}})
+        self.send({"type": "GuiUpdateMessage", "uuid": element_id(handle), "updates": {"value": value}})
 
     def notes(self) -> list[str]:
         """Titles and bodies of the notifications this client was shown."""

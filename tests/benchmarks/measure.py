@@ -258,7 +258,7 @@ def _bare_latency(browser, server, slider, presses: int) -> list[float]:
     page = browser.new_page(viewport={"width": 1400, "height": 850})
     page.goto(f"http://127.0.0.1:{server.get_port()}/")
     page.get_by_text("bare k_p").wait_for(timeout=60000)
-    thumb = page.locator(f'[id="{slider._impl.uuid}"]').get_by_role("slider")
+    thumb = by_id(page, slider).get_by_role("slider")
     try:
         return _press_latency(page, thumb, presses, "bare k_p = ")
     finally:
