@@ -20,6 +20,14 @@ import sys
 import time
 from collections.abc import Callable
 
+try:  # first: viser's version is checked at this import, before anything of the demo is loaded or started
+    from . import viser_compat  # noqa: F401
+except ImportError as e:
+    if getattr(e, "viser_found", None) is None:
+        raise
+    print(f"wvc-demo: {e}", file=sys.stderr)  # one line, not a traceback
+    raise SystemExit(2) from None
+
 import numpy as np
 import viser
 
@@ -256,8 +264,8 @@ class Demo:
             )
 
     def _score(self, snap, active: tuple[str, ...]) -> None:
-        """Feed the scores every ring row since the last call (at the text rate: a call costs about the same
-        for 30 rows or 300, so scoring 5x a second instead of 30x is the cheap way)."""
+        """Feed the scores every ring row since the last call (at the text rate: a call's cost is mostly per call,
+        not per row, so fewer calls with more rows each cost less)."""
         if snap.epoch_start != self._epoch:
             self._epoch, self._score_pos = snap.epoch_start, snap.epoch_start
             self.scores.reset()
