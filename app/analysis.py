@@ -157,7 +157,7 @@ class Latest:
         """Queue ``build`` as the pending ``kind`` (replacing the one there), called in the dispatcher when due
         (None: nothing to run). A request built from the widgets then reads them as they are when it runs, not
         as they were when an edit's callback ran: viser runs callbacks in a thread pool, so two quick edits'
-        callbacks can finish out of order, and the older values had won."""
+        callbacks can finish out of order, and the older values would then win."""
         with self._cv:
             self._pending[kind] = (time.monotonic() + delay_s, build)
             self._cv.notify()

@@ -35,7 +35,7 @@ def floor_lines(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The floor grid as line segments ((n, 2, 3) float32 and their (n, 2, 3) uint8 colours; lines through the
     centre darker), one draw of thin lines. viser's ``add_grid`` is a shader over the plane's whole area, lit
-    and shadow-receiving: in software WebGL it cost the running page a tenth of its frame rate (docs/live-page.md)."""
+    and shadow-receiving: in software WebGL, where a render costs per pixel, that is dear (docs/live-page.md)."""
     xs = np.linspace(-width / 2, width / 2, round(width / cell) + 1)
     ys = np.linspace(-height / 2, height / 2, round(height / cell) + 1)
     segments = [[[x, -height / 2, z], [x, height / 2, z]] for x in xs]
@@ -71,8 +71,8 @@ class Scene:
         server.initial_camera.up = (0.0, 0.0, 1.0)
         sc.set_up_direction("+z")
         # The page renders every frame that moves something, in software on a machine without a GPU driver:
-        # no shadow maps (one more pass each) and no environment map (its per-pixel image lighting cost the
-        # running page most of its frame rate): docs/live-page.md.
+        # no shadow maps (one more pass each) and no environment map (image lighting at every pixel, dear in
+        # software): docs/live-page.md.
         sc.configure_default_lights(enabled=True, cast_shadow=False)
         sc.configure_environment_map(None)
         sc.add_light_ambient("/ambient", intensity=1.5)  # what the environment map lit: the sides in shade

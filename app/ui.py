@@ -97,8 +97,8 @@ class Ui:
         self._sine_amp = runner.initial_params.amplitude or 1.0
         self.drag_time = 0.0
         gui = server.gui
-        # The panel beside the 3-D view, not over it: the view renders only the pixels a user sees (a third fewer
-        # at 1400 px wide; docs/live-page.md) and the tissue is no longer under the panel's edge.
+        # The panel beside the 3-D view, not over it: the view renders only the pixels a user sees (docs/live-page.md,
+        # "What a render drew that no one saw") and the tissue is not under the panel's edge.
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
         gui.main_panel.dock_right()
         self.lesson = LessonPanel(gui, runner)  # its caption first: at the top for every viewer
@@ -203,7 +203,7 @@ class Ui:
     def _bind(self, handle, field: str, to_sim: Callable, from_sim: Callable) -> None:
         """Input ``handle`` sets ``field``. Its value is read on viser's event loop the moment it arrives (an
         async callback runs there, before any other message): read later, from a worker thread, the publisher's
-        write-back of the previous applied value (``sync``) could replace it first and the new value was lost.
+        write-back of the previous applied value (``sync``) could replace it first, and the new value would be lost.
         The rest runs on the UI's own single worker thread, in the order the values came."""
         self._bound.append((handle, field, from_sim))
 
