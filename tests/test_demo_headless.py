@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import threading
-import time
 
 import numpy as np
 import pytest
+
+from .wsclient import Client
 
 pytestmark = pytest.mark.slow
 
@@ -31,6 +33,12 @@ KEYS = {
     "sim_cpu_percent",
     "ui_cpu_percent",
 }
+
+
+def _steps_in(message: dict) -> int:
+    """The step count of the status line ("... · step N") in a server message, else -1."""
+    found = re.search(r"· step (\d+)", str(message.get("updates", {}).get("_markdown", "")))
+    return int(found.group(1)) if found else -1
 
 
 def demo(*args: str) -> list[str]:
@@ -75,14 +83,22 @@ def test_sigterm_stops_cleanly(tmp_path):
     try:
         serving = threading.Event()
 
+        port: list[int] = []
+
         def watch() -> None:
             for line in proc.stdout:
                 if "serving http://" in line:
+                    port.extend(int(p) for p in re.findall(r"127\.0\.0\.1:(\d+)", line)[:1])
                     serving.set()
 
         threading.Thread(target=watch, daemon=True).start()
         assert serving.wait(120), "wvc-demo never printed its URL"  # a hang guard, >= 10x the usual ~2 s
-        time.sleep(1.0)
+        assert port, "no port in the URL"
+        page = Client(port[0], camera=False)  # the status line every page is sent says how far the sim is
+        try:
+            assert page.wait_message(lambda m: _steps_in(m) > 300, 60), "the sim never passed step 300"
+        finally:
+            page.close()
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(timeout=60)
         assert code == 0, proc.stderr.read()
