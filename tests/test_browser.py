@@ -116,13 +116,28 @@ def test_software_webgl_draws_at_most_one_render_of_three_asked_at_once_and_the_
     demo.runner.submit(Pause())  # no updates: what renders is what the check asks for (and viser's 1 Hz heartbeat)
     try:
         assert wait_for(lambda: demo.runner.snapshot.paused, 10.0)
-        page.wait_for_timeout(400)  # past viser's settle window of the last update
+        page.evaluate(_IDLE)  # past viser's settle window of the last update: the page has stopped rendering
         at_once, after = page.evaluate(_RENDERS)
     finally:
         demo.runner.submit(Resume())
     assert at_once <= 1  # unthrottled: 3
     assert after >= 1  # the held one, MIN_RENDER_INTERVAL_MS later (at most MAX_RENDER_INTERVAL_MS on a slow machine)
     assert MIN_RENDER_INTERVAL_MS < MAX_RENDER_INTERVAL_MS < 150
+
+
+_IDLE = """() => new Promise((done) => {
+  const gl = window.__viserMutable.scene.__r3f.root.getState().gl;
+  let last = gl.info.render.frame;
+  const poll = setInterval(() => {
+    const now = gl.info.render.frame;
+    if (now === last) {
+      clearInterval(poll);
+      done(now);
+    }
+    last = now;
+  }, 300);
+})"""
+"""Resolves once the page has drawn no render for 300 ms (viser renders for 250 ms after each update it applies)."""
 
 
 _GOVERN = """([args, fps]) => {

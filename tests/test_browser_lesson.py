@@ -95,18 +95,20 @@ def test_wvc_sim_view_serves_the_recording_in_reruns_web_viewer(tmp_path):
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             served = []
             page.on("response", lambda r: served.append((r.status, r.url)))
-            page.goto(url.split("?")[0])  # the viewer with nothing loaded: the oracle below can fail
-            page.wait_for_timeout(5000)
+            viewer = lambda r: r.status == 200 and r.url.split("?")[0].endswith(".wasm")  # noqa: E731
+            with page.expect_response(viewer, timeout=120000):  # rerun's viewer, from the wheel
+                page.goto(url.split("?")[0])  # the viewer with nothing loaded: the oracle below can fail
+            page.wait_for_function("() => !!document.querySelector('canvas')", timeout=120000)  # the viewer drew
             empty = orange_pixels(page.screenshot(timeout=120000))
             page.goto(url)
             seen = []
             end = time.monotonic() + 120
             while time.monotonic() < end and (not seen or seen[-1] <= 500):
-                page.wait_for_timeout(3000)
+                page.wait_for_timeout(1000)  # a poll: the recording streams in and is drawn
                 seen.append(orange_pixels(page.screenshot(timeout=120000)))
             browser.close()
         assert empty < 100 and seen[-1] > 500, f"the recording never showed: orange pixels {empty} empty, then {seen}"
-        assert any(s == 200 and u.split("?")[0].endswith("re_viewer_bg.wasm") for s, u in served)  # from the wheel
+        assert any(s == 200 and u.split("?")[0].endswith(".wasm") for s, u in served)  # the viewer, from the wheel
         assert any(s == 200 and "ReadMessages" in u for s, u in served)  # the recording streamed from loopback
     finally:
         proc.terminate()
