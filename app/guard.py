@@ -482,6 +482,8 @@ class Guard:
 def value_error(current: Any, v: Any, is_button: bool, props: Any) -> str | None:
     """Why ``v`` cannot be what a person set on an input now holding ``current`` (None: it can)."""
     options = getattr(props, "options", None)
+    if is_button and options is not None:  # a button group: a click sends the label of the button clicked
+        return None if isinstance(v, str) and v in options else f"{quote(v)} is not one of the buttons"
     if is_button:
         return None if v is True else "a click is value true"
     if isinstance(current, bool):

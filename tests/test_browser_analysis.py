@@ -71,7 +71,8 @@ def test_invalid_network_entries_are_refused_and_snap_back(page, demo):
     enter(page, net.loss, "0.95")
     page.get_by_text("Value refused").first.wait_for(timeout=GUARD_MS)
     assert page.get_by_text("allowed [0, 0.9]").first.is_visible()
-    assert wait_for(lambda: by_id(page, net.loss).input_value() == str(before.loss)), "loss did not snap back"
+    shown = lambda: float(by_id(page, net.loss).input_value() or "nan")  # noqa: E731  (the box shows 0 for 0.0)
+    assert wait_for(lambda: shown() == before.loss), f"loss did not snap back: {shown()} for {before.loss}"
     enter(page, net.loss_burst, "0.5")  # cross-field: a burst must be 0 or >= max(1, loss/(1-loss)) packets
     page.get_by_text("[1, 10000] packets").first.wait_for(timeout=GUARD_MS)
     assert wait_for(lambda: net.loss_burst.value == before.loss_burst)

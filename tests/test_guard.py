@@ -108,6 +108,15 @@ def test_a_client_cannot_remove_or_rewire_an_element(demo, client):
     assert wait_for(lambda: sim(demo, "k_p") == 0.5)
 
 
+def test_a_click_on_a_button_group_is_one_of_its_buttons(demo, client):
+    """The real-time factor is a button group: a click sends the label of the button, which the guard passes (and
+    the sim runs at that factor); a label that is not one of the buttons is refused."""
+    client.value(demo.ui.rate, "nonsense")
+    assert wait_for(lambda: demo.records.has("is not one of the buttons"))
+    client.value(demo.ui.rate, "2×")
+    assert wait_for(lambda: demo.runner.snapshot.rate == 2.0)
+
+
 def test_values_of_the_wrong_type_or_range_are_refused(demo, client):
     before = demo.runner.snapshot.params
     client.value(demo.ui.k_p, 1e9)  # outside the slider's [0, 2]
