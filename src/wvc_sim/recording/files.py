@@ -58,8 +58,9 @@ def prepare(path: Path, overwrite: bool) -> Path:
 
 def salvage(path: str | os.PathLike) -> int:
     """Cut an .rrd back to its last complete message; returns the bytes removed. A write that failed in the middle
-    of a message (a full disk) leaves a partial one that no reader accepts. The framing is rerun 0.41's: a 12-byte
-    ``RRF2`` header, then messages of (kind u64, length u64, payload); kind 0 ends the stream (a footer follows)."""
+    of a message (a full disk) leaves a partial one that no reader accepts. The framing is rerun's (the same in 0.41
+    and 0.47): a 12-byte ``RRF2`` header, then messages of (kind u64, length u64, payload); kind 0 ends the stream
+    (a footer follows)."""
     size = os.path.getsize(path)
     with open(path, "rb") as fh:
         if fh.read(12)[:4] != b"RRF2":
