@@ -77,11 +77,35 @@ CASES = [
 ]
 
 
+def _in_process(args: list[str], cwd, capsys, monkeypatch) -> subprocess.CompletedProcess:
+    """``wvc-sim ARGS`` run by its own ``main`` in this process (as the command runs it, without the interpreter's
+    start): its exit status and what it printed."""
+    from wvc_sim.cli import main
+
+    monkeypatch.chdir(cwd)
+    capsys.readouterr()
+    try:
+        code = main(args)
+    except SystemExit as e:  # argparse's refusals
+        code = e.code
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(["wvc-sim", *args], code, out.out, out.err)
+
+
 @pytest.mark.parametrize("args,needles", CASES, ids=[" ".join(a)[:60] for a, _ in CASES])
-def test_bad_input_is_one_line_exit_2_nothing_written(files, args, needles):
+def test_bad_input_is_one_line_exit_2_nothing_written(files, args, needles, capsys, monkeypatch):
+    before = sorted(os.listdir(files))
+    _refused(_in_process(args, files, capsys, monkeypatch), *needles)
+    assert sorted(os.listdir(files)) == before and os.listdir(files / "work") == []
+
+
+@pytest.mark.parametrize("k", [0, 8, 16])  # a file, an argparse type, a memory estimate
+def test_the_command_itself_refuses_in_one_line(files, k):
+    """The same refusals from the installed command's process: no traceback from the interpreter's side either."""
+    args, needles = CASES[k]
     before = sorted(os.listdir(files))
     _refused(_cli(*args, cwd=files), *needles)
-    assert sorted(os.listdir(files)) == before and os.listdir(files / "work") == []
+    assert sorted(os.listdir(files)) == before
 
 
 def test_non_realisable_tissue_refused_in_the_library_too():

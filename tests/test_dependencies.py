@@ -6,6 +6,7 @@ every runtime dependency is imported somewhere. Modules are mapped to distributi
 from __future__ import annotations
 
 import ast
+import functools
 import re
 import sys
 from importlib.metadata import packages_distributions
@@ -67,6 +68,7 @@ def distributions_of(module: str, index: dict[str, list[str]]) -> set[str]:
     return {normalise(d) for d in index.get(module, [module])}
 
 
+@functools.cache
 def collect() -> dict[str, list[tuple[set[str], bool, str]]]:
     """module -> [(its distributions, inside a function?, 'file:line')] over every .py of src/ and app/."""
     index = packages_distributions()
