@@ -3,14 +3,16 @@ session through them, and each shipped lesson shows what its captions claim (off
 
 from __future__ import annotations
 
-import itertools
+import functools
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from wvc_sim.lessons import LessonRun, lesson_names, load_lesson, plan_log
+from wvc_sim.lessons import LessonRun, Played, lesson_names, load_lesson, play
 from wvc_sim.params import ParamError, Params
-from wvc_sim.realtime import Note, Pause, Reset, Resume, SetGhosts, SetParams, replay_session
+from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, Note, Pause, Reset, Resume, SetGhosts, SetParams
 from wvc_sim.signals import INDEX
 
 GOOD = """
@@ -163,41 +165,198 @@ def test_with_next_after_a_headless_run_holds_next_steps_and_skips_a_stopped_sim
     assert run.done
 
 
-def outcome(name: str) -> list[np.ndarray]:
-    """Each step's rows of the lesson run offline (Next steps held 8 s)."""
-    p, log, steps = plan_log(load_lesson(name), 8.0)
-    rows = replay_session(p, log, steps)[0]
-    cuts = [at for at, c in log if isinstance(c, Note)] + [steps]
-    return [rows[a:b] for a, b in itertools.pairwise(cuts)]
+HOLD_S = 8.0
+"""A Next step's hold in these checks (``--next-after``'s default)."""
 
 
-def col(seg, name):
-    return seg[:, INDEX[name]]
+@functools.cache
+def played(name: str, next_after: float = HOLD_S) -> tuple[Played, ...]:
+    """The lesson played offline, as ``wvc-demo --headless --lesson`` plays it (``lessons.play``)."""
+    return tuple(play(load_lesson(name), next_after))
+
+
+def col(seg: Played, name: str) -> np.ndarray:
+    return seg.rows[:, INDEX[name]]
+
+
+def ghost(seg: Played, structure: str, name: str) -> np.ndarray:
+    return seg.ghosts[:, GHOST_SLOT[structure] + GHOST_INDEX[name]]
+
+
+def peak(x: np.ndarray) -> float:
+    return float(np.abs(x).max())
+
+
+def shifted_errors(xm_dot, xsd_dot, f_s, f_md, p: Params) -> tuple[float, float]:
+    """RMS of the velocity error ẋ_sd(t) − k_p·ẋ_m(t − T) and the force error f_md(t) − f_s(t − T)."""
+    ev = xsd_dot[p.n_fwd :] - p.k_p * xm_dot[: -p.n_fwd]
+    ef = f_md[p.n_back :] - f_s[: -p.n_back]
+    return float(np.sqrt(np.mean(ev**2))), float(np.sqrt(np.mean(ef**2)))
+
+
+def errors(seg: Played, structure: str | None = None) -> tuple[float, float]:
+    """The step's shifted errors (velocity, force), of the main lane or of a ghost."""
+    get = (lambda n: col(seg, n)) if structure is None else (lambda n: ghost(seg, structure, n))
+    return shifted_errors(get("xm_dot"), get("xsd_dot"), get("f_s"), get("f_md"), seg.params)
+
+
+def says(seg: Played, *texts: str) -> None:
+    """The step's caption states each text (so a check below is of what the class reads)."""
+    flat = " ".join(seg.step.caption.split())
+    for t in texts:
+        assert t in flat, f"step {seg.step.title!r} no longer says {t!r}"
+
+
+def test_play_runs_each_step_its_time_from_the_lessons_commands():
+    L = load_lesson("b_wvc_reservoirs")
+    s = played(L.name)
+    assert [p.step for p in s] == list(L.steps)
+    assert [p.rows.shape[0] for p in s] == [round((st.advance or HOLD_S) * 1000) for st in L.steps]
+    assert [p.params for p in s] == [L.params_at(i) for i in range(len(L.steps))]
+    assert [p.start_s for p in s[:3]] == [0.0, 15.0, 23.0] and s[3].start_s == 0.0  # step 4 resets
+
+
+def test_the_captions_name_plots_and_tabs_that_exist():
+    """Every **bold** name a caption calls a plot starts one of the panel's plot titles, every one it calls a tab
+    is one of the panel's tabs."""
+    from wvc_demo.plots import PLOTS
+
+    titles = [title for title, _, _ in PLOTS]
+    ui = (Path(__file__).parents[1] / "app" / "ui.py").read_text()
+    tabs = re.findall(r'add_tab\("([^"]+)"', ui)
+    assert "Plots" in tabs and len(titles) == 4
+    named = {"plot": 0, "tab": 0}
+    for n in lesson_names():
+        for st in load_lesson(n).steps:
+            text = " ".join(st.caption.split())
+            for names, kind in re.findall(r"((?:\*\*[^*]+\*\*(?:, | and | or )?)+) (plot|tab)s?\b", text):
+                for name in re.findall(r"\*\*([^*]+)\*\*", names):
+                    named[kind] += 1
+                    ok = any(t.startswith(name) for t in titles) if kind == "plot" else name in tabs
+                    assert ok, f"{n}: step {st.title!r} names a {kind} {name!r} the panel does not have"
+    assert named["plot"] >= 6 and named["tab"] >= 4  # the check saw the captions' names
 
 
 def test_lesson_a_direct_makes_energy_the_wave_channel_stays_passive():
-    s = outcome("a_delay_and_wave_variables")
+    s = played("a_delay_and_wave_variables")
+    assert peak(col(s[0], "f_s")[-3000:]) > 1.5 * peak(col(s[0], "f_s")[:3000])  # "not settling, it is growing"
     assert col(s[1], "E_ch").min() < -10.0  # the channel generated energy
-    assert np.abs(col(s[1], "f_s")).max() > 10 * np.abs(col(s[0], "f_s")[:2000]).max()  # and it grows
+    assert peak(col(s[1], "f_s")) > 10 * peak(col(s[0], "f_s")[:2000])  # and it grows
     assert col(s[2], "E_ch").min() >= 0.0 and col(s[3], "E_ch").min() >= 0.0
-    assert np.abs(col(s[2], "f_s")).max() < 2.0
+    assert peak(col(s[2], "f_s")) < 2.0
+    v, f = errors(s[3])  # "both carry a bias term"
+    assert v > 0.1 * np.sqrt(np.mean(col(s[3], "xm_dot") ** 2)) * s[3].params.k_p
+    assert f > 0.1 * np.sqrt(np.mean(col(s[3], "f_s") ** 2))
+    says(s[4], "velocity about half", "force nearly 3×")
+    v5, f5 = errors(s[4])
+    assert 0.4 < v5 / v < 0.65 and 2.4 < f5 / f < 3.0
+
+
+def test_lesson_a_direct_feedback_stops_at_the_force_limit_when_the_class_waits():
+    s = played("a_delay_and_wave_variables", 30.0)  # the presenter waits on step 2
+    says(s[1], "100 N safety limit (about t = 23 s)")
+    assert s[1].diverged is not None and "safety limit 100 N" in s[1].diverged
+    assert 22.0 < col(s[1], "t")[-1] < 24.0
 
 
 def test_lesson_b_the_slave_reservoir_drains_and_the_gain_chokes_off():
-    s = outcome("b_wvc_reservoirs")
-    assert abs(col(s[0], "k_s")[-1] - (1 - np.exp(-2.0))) < 0.01  # beta E' = 2
+    s = played("b_wvc_reservoirs")
+    k = 1 - np.exp(-2.0)  # beta E' = 2
+    says(s[0], "k = 0.865, ρ = 0.072, 14× less than WVT", "about 6× smaller in velocity and 13× in force")
+    assert abs(col(s[0], "k_s")[-1] - k) < 0.01
+    assert abs((1 - k) / (1 + k) - 0.072) < 0.001 and abs((1 + k) / (1 - k) - 14) < 0.5
+    (v, f), (gv, gf) = errors(s[0]), errors(s[0], "wvt")
+    assert 5.0 < gv / v < 7.5 and 11.0 < gf / f < 16.0
+    says(s[2], "k ≈ 0.26", "ρ ≈ 0.59")
     assert col(s[2], "k_s").max() <= 0.3 + 1e-12  # alpha caps the gain
+    assert abs(col(s[2], "k_s")[-1] - 0.26) < 0.01
+    (v, f), (gv, gf) = errors(s[2]), errors(s[2], "wvt")
+    assert v / gv > 0.5 and f / gf > 0.5  # toward the WVT ghost
     assert col(s[3], "k_s")[0] > 0.9999
-    assert col(s[4], "E_s")[-1] < 1.0 and col(s[4], "k_s")[-1] < 0.5  # drained, choked off
-    assert col(s[6], "k_s")[0] == 0.0 and col(s[6], "E_ch").min() >= 0.0  # empty: WVT
+    assert col(s[3], "E_s")[-1] < col(s[3], "E_s")[0] - 0.5  # "watch E'_s fall"
+    assert peak(col(s[3], "f_s")[-3000:]) > 2 * peak(col(s[3], "f_s")[:3000])  # "grows again"
+
+
+def test_lesson_b_the_loop_calms_down_once_the_reservoir_is_spent():
+    seg = played("b_wvc_reservoirs")[4]
+    says(seg, "peaks near 28 N about 4 s into this step", "about 0.3 J", "under 2 N for the last 5 s")
+    f, t = np.abs(col(seg, "f_s")), col(seg, "t") - seg.start_s
+    assert 26.0 < f.max() < 30.0 and 3.0 < t[f.argmax()] < 5.0
+    assert abs(col(seg, "E_s")[-1] - 0.3) < 0.05 and abs(col(seg, "k_s")[-1] - 0.3) < 0.05
+    assert f[-5000:].max() < 2.0 < f[:-5000].max() / 10  # calms down: the last 5 s peak far below the earlier one
+    assert seg.diverged is None
+
+
+def test_lesson_b_a_large_allowance_is_direct_feedback_until_the_force_limit():
+    seg = played("b_wvc_reservoirs", 30.0)[5]  # the presenter waits on the 500 J step
+    says(seg, "at about t = 23 s as in lesson (a), with about 400 J still in `E'_s`")
+    assert seg.diverged is not None and "safety limit 100 N" in seg.diverged
+    assert 22.0 < col(seg, "t")[-1] < 24.0 and 380.0 < col(seg, "E_s")[-1] < 420.0
+
+
+def test_lesson_b_empty_reservoirs_start_as_wvt_and_the_reservoirs_count_twice_the_energy():
+    s = played("b_wvc_reservoirs")
+    says(s[1], 'its "10 J" is 5 J')
+    seg = s[6]
+    assert col(seg, "k_s")[0] == 0.0 and col(seg, "E_ch").min() >= 0.0  # empty: WVT
+    assert peak(col(seg, "x_s") - ghost(seg, "wvt", "x_s")) < 0.01 * peak(col(seg, "x_s"))  # follows the ghost
+    absorbed = float(np.sum(col(seg, "f_s") * col(seg, "xsd_dot")) * seg.params.dt)  # the slave side's energy [J]
+    gained = col(seg, "E_s")[-1] - col(seg, "E_s")[0]
+    assert absorbed > 0 and abs(gained / absorbed - 2.0) < 0.03  # dE'_s/dt = 2 f_s ẋ_sd: twice the energy
+    p, dt = seg.params, seg.params.dt
+    u, v, n = col(seg, "u_m"), col(seg, "v_s"), p.n_fwd
+    waves = float(np.sum(u[:-n] ** 2 - v[n:] ** 2) * dt)  # Eq. 23's integral, no ½
+    assert abs(col(seg, "E_s")[-1] - col(seg, "E_s")[n] - waves) < 1e-9
+    assert col(seg, "E_m").min() < 0.0 and col(seg, "k_m").max() == 0.0  # E'_m in debt, its gain stays 0
 
 
 def test_lesson_c_only_the_product_sets_the_loop():
-    s = outcome("c_scaling_microsurgery")
-    xm = [np.abs(col(seg, "x_m")).max() for seg in s]
+    s = played("c_scaling_microsurgery")
+    xm = [peak(col(seg, "x_m")) for seg in s]
+    says(s[0], "about half as far", "about twice the contact force")
+    assert 0.4 < peak(col(s[0], "x_s")) / xm[0] < 0.55 and 1.8 < peak(col(s[0], "fp_md")) / peak(col(s[0], "f_s")) < 2.1
+    says(s[1], "about 20× less than the hand", "about 20× the contact force", "exactly as with (0.5, 2)")
+    assert (
+        1 / 25 < peak(col(s[1], "x_s")) / xm[1] < 1 / 18 and 18 < peak(col(s[1], "fp_md")) / peak(col(s[1], "f_s")) < 21
+    )
     assert abs(xm[1] / xm[0] - 1) < 0.01 and abs(xm[4] / xm[0] - 1) < 0.01  # k_p k_f = 1 three ways
-    assert xm[2] > 10 * xm[0]  # k_p k_f = 4 (k_f >= k_p holds) swings far
-    assert abs(np.abs(col(s[4], "x_s")).max() / np.abs(col(s[0], "x_s")).max() - 4.0) < 0.05
+    says(s[2], "more than 50× as far", "from 10 J to about 1 J")
+    assert xm[2] > 50 * xm[0]  # k_p k_f = 4 (k_f >= k_p holds) swings far
+    assert col(s[2], "E_m").min() < 1.5 and s[2].params.k_f >= s[2].params.k_p
+    says(s[4], "to a few µm")
+    assert peak(col(s[4], "x_m") - col(s[0], "x_m")) < 5e-6
+    assert abs(peak(col(s[4], "x_s")) / peak(col(s[0], "x_s")) - 4.0) < 0.05
+
+
+def test_lesson_c_the_felt_impedance_under_wvc_is_measured_off_eq_41():
+    from wvc_sim.impedance import SWEEP_DEFAULT, agreement, check_sweep, felt_impedance
+
+    L = load_lesson("c_scaling_microsurgery")
+    says(played(L.name)[1], "Eq. 41) is the relation for direct feedback with an ideal slave", "up to 34 % and 24°")
+    w, settle = check_sweep(**SWEEP_DEFAULT)  # the Analysis tab's sweep
+    z = [felt_impedance(L.params_at(i), w, settle_s=settle, min_periods=2) for i in (0, 1)]
+    for r in z:
+        a = agreement(r["Z_measured"], r["Z_theory"])
+        assert r["params"].structure == "wvc" and not r["params"].ideal_slave
+        assert 0.32 < a["max_abs_mag_err"] < 0.36 and 22.0 < a["max_abs_phase_deg"] < 26.0
+    assert np.max(np.abs(z[1]["Z_measured"] / z[0]["Z_measured"] - 1)) < 0.01  # the same for both pairs
+
+
+def test_lesson_c_the_hand_feels_about_kp_kf_times_the_tissue():
+    from wvc_sim import run
+
+    seg = played("c_scaling_microsurgery")[5]
+    says(seg, "about 91 N/m against the tissue's 100 N/m", "half as stiff", "k_f = 8 does not feel 4× stiffer")
+
+    def felt(p) -> tuple[float, float, float]:  # settled f'_md/x_m, tissue f_s/x_s, largest |x_m|
+        r = run(p.replace(duration_s=12.0))
+        return r["fp_md"][-1] / r["x_m"][-1], r["f_s"][-1] / r["x_s"][-1], float(np.abs(r["x_m"]).max())
+
+    felt2, tissue, _ = felt(seg.params)
+    assert abs(felt2 - 91.0) < 1.5 and abs(tissue - 100.0) < 1.0
+    assert abs(col(seg, "fp_md")[-1] / col(seg, "x_m")[-1] - felt2) < 0.5  # the lesson's own step settles there
+    assert abs(felt(seg.params.replace(k_f=1.0))[0] / felt2 - 0.5) < 0.02
+    assert felt(seg.params.replace(k_f=8.0))[2] > 10 * seg.params.hand_x  # swings, far past the hand's target
 
 
 def test_wvc_demo_refuses_a_malformed_lesson_before_starting(tmp_path, capsys):

@@ -24,30 +24,42 @@ A malformed lesson is refused with one ``ParamError`` line naming the file, the 
 they go to (the caption first, as a ``Note``, so the recording holds it at the step it was shown), and ``tick``
 advances a timed step once the sim has run its ``advance`` seconds since the step's caption was applied (sim
 steps, so time paused does not count). Going back restarts the earlier step from t = 0 with its parameters.
+``prepare`` holds a session at step 1's set-up, paused at t = 0, until the presenter's Start (``wvc-demo --lesson``).
+
+``play`` runs a lesson offline as ``wvc-demo --headless --lesson`` plays it (each step's commands from
+``LessonRun``, each step held its sim time), so a test can check what each caption claims.
 """
 
 from __future__ import annotations
 
+import array
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from . import resources
 from .params import FIELDS, ParamError, Params
 from .presets import make_params
 from .realtime import (
+    GHOST_WIDTH,
     Command,
+    Ghosts,
     Note,
     Pause,
     Reset,
     Resume,
     SetParams,
+    SignalRing,
+    apply_to_lane,
     note_command,
     set_ghosts_command,
     set_params_command,
     set_rate_command,
 )
+from .simulate import Lane
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -247,6 +259,7 @@ class LessonRun:
         self.lesson = lesson
         self.next_after = next_after
         self.index = -1  # not started
+        self.waiting = False  # prepared: step 1's set-up, paused at t = 0, until Start
         self.began: int | None = None  # runner step at which the shown caption was applied
         self.done = False  # the last step's time is up (a timed step or next_after)
         self._caption: Note | None = None
@@ -257,8 +270,19 @@ class LessonRun:
     def step(self) -> Step | None:
         return self.lesson.steps[self.index] if self.index >= 0 else None
 
+    def prepare(self) -> list[Command]:
+        """Before Start: step 1's set-up (parameters, ghosts, rate) at t = 0, paused, so nothing runs until the
+        presenter starts the lesson. No caption goes to the log: the lesson's first caption is Start's."""
+        L = self.lesson
+        self.index, self.waiting, self.done = -1, True, False
+        cmds: list[Command] = [Reset(L.params_at(0)), set_ghosts_command(L.ghosts_at(0))]
+        if L.rate_at(0) is not None:
+            cmds.append(set_rate_command(L.rate_at(0)))
+        cmds.append(Pause())
+        return cmds
+
     def start(self, snap, log_len: int) -> list[Command]:
-        """The commands of step 1, from t = 0 with the lesson's set-up."""
+        """The commands of step 1, from t = 0 with the lesson's set-up (the Reset also resumes a prepared run)."""
         return self._go(0, snap, log_len, restart=True)
 
     def next(self, snap, log_len: int) -> list[Command]:
@@ -278,6 +302,7 @@ class LessonRun:
     def _go(self, i: int, snap, log_len: int, restart: bool) -> list[Command]:
         L, s = self.lesson, self.lesson.steps[i]
         self.index, self.began, self.done, self._log_pos = i, None, False, log_len
+        self.waiting = False
         self._caption = Note("caption", s.text)
         cmds: list[Command] = [self._caption]
         if restart or s.reset:
@@ -351,3 +376,38 @@ class _Snap:
     params: Params
     paused: bool = False
     diverged: str | None = None
+
+
+@dataclass(frozen=True)
+class Played:
+    """One step of a lesson played offline (``play``)."""
+
+    step: Step
+    params: Params  # the parameters the step ran with
+    start_s: float  # the lane's sim time when the step was shown
+    rows: np.ndarray  # (steps run, len(NAMES)): every signal at every step the step ran
+    ghosts: np.ndarray  # (steps run, GHOST_WIDTH): the ghost lanes' signals, NaN outside live ghosts
+    diverged: str | None  # why the run stopped during the step (then ``rows`` ends there)
+
+
+def play(lesson: Lesson, next_after: float = 8.0) -> list[Played]:
+    """The lesson played offline as ``wvc-demo --headless --lesson`` plays it: each step's commands (``LessonRun``,
+    the caption first) applied to one lane and its ghosts, then the step held its sim time (a Next step
+    ``next_after`` s) or until the run diverges (a live lesson then waits for Next; a headless one moves on at
+    once). A pause step is held running, as ``plan_log`` does."""
+    lane, ghosts, run = Lane(lesson.params), Ghosts(), LessonRun(lesson)
+    out = []
+    for i, s in enumerate(lesson.steps):
+        snap = _Snap(lane.p, paused=lane.diverged is not None, diverged=lane.diverged)
+        for c in run.start(snap, 0) if i == 0 else run.next(snap, 0):
+            if not isinstance(c, Pause):
+                apply_to_lane(lane, c)
+                ghosts.apply(lane, c)
+        start_s = lane.k * lane.p.dt
+        n = round((s.advance if s.advance is not None else next_after) / lane.p.dt)
+        rows, gring = array.array("d"), SignalRing(max(n, 1), GHOST_WIDTH)
+        done = lane.advance(n, rows)
+        ghosts.advance(done, gring)
+        main = np.frombuffer(rows).reshape(done, -1).copy()
+        out.append(Played(s, lane.p, start_s, main, gring.buf[:done].copy(), lane.diverged))
+    return out
