@@ -1,5 +1,7 @@
 """The regulator tuner: the search finds a known constrained optimum, tune matches a brute-force grid of real lanes,
-flatness, refusals (CLI exit 2, one line naming the field and its range)."""
+flatness, refusals (CLI exit 2, one line naming the field and its range); the default energy rule is the paper's
+accounting (reservoirs never negative, no more generated than allowed), checked against full traces; at T = 200 ms
+the default tune is real compensation, not WVT, and a degenerate optimum is said."""
 
 from __future__ import annotations
 
@@ -8,11 +10,13 @@ import json
 import numpy as np
 import pytest
 
-from wvc_sim import Params
+from wvc_sim import Params, run
 from wvc_sim.cli import main
 from wvc_sim.maps import batch_metrics
+from wvc_sim.metrics import Stream
 from wvc_sim.params import ParamError
-from wvc_sim.tune import PENALTY, flat_range, make_bound, score, search, tune
+from wvc_sim.signals import INDEX
+from wvc_sim.tune import DEGENERATE_GAIN, PENALTY, feasible, flat_range, lane_figures, make_bound, score, search, tune
 
 
 def test_search_finds_known_optimum_of_synthetic_case():
@@ -87,3 +91,91 @@ def test_cli_tune_json(capsys):
     out = json.loads(capsys.readouterr().out)
     assert set(out["best"]) == {"reg_beta", "E0"} and out["metric"] == "rmse_force" and out["feasible"]
     assert set(out["flat_within_5pct"]) == {"reg_beta", "E0"}
+    assert out["constraint"] == {"max_energy": 0.05} and out["figures"]["energy_generated"] <= 0.05 + 1e-9
+
+
+def _accounting_from_trace(p: Params) -> dict[str, float]:
+    """The oracle of ``tune.allowance`` for WVC, from every step of a full trace: what the reservoirs collected is
+    the sum of their step increases, the allowance ½(E'_m(0) + E'_s(0) + C(t)), the energy generated −E_ch(t)."""
+    d = run(p).data
+    em, es, ech = d[:, INDEX["E_m"]], d[:, INDEX["E_s"]], d[:, INDEX["E_ch"]]
+    c = np.cumsum(np.maximum(np.diff(em, prepend=p.E_m0), 0) + np.maximum(np.diff(es, prepend=p.E_s0), 0))
+    allowed = 0.5 * (p.E_m0 + p.E_s0 + c)
+    return {
+        "energy_allowed": allowed[-1],
+        "allowance_margin": np.min(allowed + ech),
+        "reservoirs_min": min(em.min(), es.min()),
+        "gain_mean": np.mean(0.5 * (d[:, INDEX["k_m"]] + d[:, INDEX["k_s"]])),
+        "energy_generated": max(0.0, -ech.min()),
+    }
+
+
+def test_default_rule_is_the_papers_accounting_of_each_lane():
+    """T = 200 ms, 20 s: the paper's choice keeps it; beta = 1, E'(0) = 10 J oscillates (k ~ 1 is direct feedback)
+    and generates far more than its reservoirs allowed while they stay positive; reservoirs of 0.01 J go into debt
+    even with the compensation off (beta = 0), though nothing is generated; direct feedback has no allowance, WVT
+    needs none. Each lane's figures (batch and streaming paths) equal the full trace's."""
+    base = Params(delay_s=0.2, duration_s=20.0)
+    ps = [
+        base,
+        base.replace(reg_beta=1.0),
+        base.replace(reg_beta=0.0, E_m0=0.01, E_s0=0.01),
+        base.replace(structure="direct"),
+        base.replace(structure="wvt"),
+    ]
+    met = lane_figures(ps)
+    for i, p in enumerate(ps[:3]):
+        want = _accounting_from_trace(p)
+        for key, v in want.items():
+            assert met[key][i] == pytest.approx(v, rel=1e-9, abs=1e-12), (i, key)
+        st = Stream(p)
+        d = run(p).data
+        for a in range(0, d.shape[0], 777):
+            st.update(d[a : a + 777])
+        got = st.finish(None)
+        for key in ("E_m_min", "E_s_min", "reservoirs_collected", "channel_energy_collected_min", "gain_mean"):
+            assert got[key] == pytest.approx(met[key][i], rel=1e-9, abs=1e-12), (i, key)
+    assert met["energy_generated"][1] > 3 * met["energy_allowed"][1] and met["reservoirs_min"][1] > 0
+    assert met["reservoirs_min"][2] < 0 and met["energy_generated"][2] == 0.0
+    assert met["energy_allowed"][3] == 0.0 and met["energy_generated"][3] > 1.0
+    assert met["energy_generated"][4] == 0.0 and met["allowance_margin"][4] >= 0.0
+    assert list(feasible(met)) == [True, False, False, False, True]
+    assert list(feasible(met, max_energy=0.0)) == [False, False, True, False, True]  # the old rule: 0 J generated
+    assert met["energy_generated"][0] > 0.01  # the paper's choice does generate some energy, within its allowance
+
+
+def test_default_tune_at_200ms_compensates_and_is_no_worse_than_the_papers_choice(capsys):
+    """``wvc-sim tune --set delay_s=0.2`` at its defaults (40 s runs): the setting it returns keeps the regulator
+    gain well above 0.5 over the whole run (a full trace of it, not the tuner's own figures) and its force error is
+    no worse than the paper's beta = 0.2, E'(0) = 10 J. (With the old default, 0 J generated, it returned
+    beta ~ 0.003, k ~ 0.003: WVT, with 16x the paper's error.)"""
+    assert main(["tune", "--set", "delay_s=0.2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["constraint"] == "reservoirs" and out["feasible"] and out["paper_feasible"]
+    best = Params(delay_s=0.2).replace_numbers(
+        {"reg_beta": out["best"]["reg_beta"], "E_m0": out["best"]["E0"], "E_s0": out["best"]["E0"]}
+    )
+    d = run(best).data
+    assert min(d[:, INDEX["k_m"]].min(), d[:, INDEX["k_s"]].min()) > 0.75
+    mine, papers = run(best).metrics, run(Params(delay_s=0.2)).metrics
+    assert mine["rmse_force"] == pytest.approx(out["value"], rel=1e-12)
+    assert mine["rmse_force"] <= papers["rmse_force"] == pytest.approx(out["paper_value"], rel=1e-12)
+    assert not out["degenerate"] and out["figures"]["gain_mean"] > 0.75
+
+
+def test_a_degenerate_optimum_is_said_with_its_cost_against_the_papers_choice():
+    """With 0 J allowed (--max-energy 0) only beta ~ 0 is feasible at T = 200 ms: the result is marked degenerate
+    (mean gain below DEGENERATE_GAIN) and its lines say WVT and give the paper's choice's error and energy beside
+    the optimum's, as ratios; the default rule's optimum at the same set-up is not degenerate."""
+    base = Params(delay_s=0.2, duration_s=5.0)
+    r = tune(base, max_energy=0.0, maxiter=5)
+    assert r.feasible and r.degenerate and r.figures["gain_mean"] < DEGENERATE_GAIN
+    assert not r.paper_feasible and r.paper_figures["energy_generated"] > 0.0
+    text = "\n".join(r.lines())
+    assert "DEGENERATE" in text and "plain WVT" in text
+    ratio = r.value / r.paper_figures["rmse_force"]
+    assert ratio > 5 and f"{ratio:.3g}x the paper's choice's" in text
+    assert f"rmse_force = {r.paper_figures['rmse_force']:.4g}" in text
+    d = tune(base, maxiter=5)
+    assert d.feasible and not d.degenerate and "DEGENERATE" not in "\n".join(d.lines())
+    assert d.value < r.value / 5
