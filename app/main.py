@@ -36,14 +36,16 @@ from wvc_sim.inputs import check_files
 from wvc_sim.lessons import load_lesson
 from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
 from wvc_sim.process_runner import ProcessRunner
-from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, Runner, read_with_ghosts, set_ghosts_command
+from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, RATE_RANGE, Runner, read_with_ghosts, set_ghosts_command
 from wvc_sim.recording import RecordingError
 from wvc_sim.signals import INDEX
 from wvc_sim.structures import LABELS
 
 from .compare import COLORS, SHORT, Scores
+from .flags import MAX_CLIENTS_RANGE, FlagError, Parser, PortBusy, check_port
+from .flags import check as check_flags
 from .guard import MAX_CLIENTS, Guard
-from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE, check_scale
+from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE
 from .plots import BUCKETS, GHOST_COLS, MAIN_COLS, PlotWindow
 from .scene import Scene
 from .stream import Stream
@@ -60,23 +62,6 @@ RESTARTS = 3
 """Sim child deaths survived (restarted from the last parameters) before the demo gives up."""
 
 log = logging.getLogger("wvc_demo")
-
-
-class PortBusy(OSError):
-    """The requested port is taken (viser would silently serve on the next one)."""
-
-
-def check_port(host: str, port: int) -> None:
-    """Raise ``PortBusy`` naming the port if ``host:port`` cannot be bound now (port 0: any port, no check)."""
-    if port == 0:
-        return
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as asyncio's server does
-        try:
-            s.bind((host, port))
-        except OSError as e:
-            raise PortBusy(f"port {port} on {host} is busy ({e.strerror}): stop the other server, or --port 0") from e
 
 
 def finite_rows(rows: np.ndarray) -> np.ndarray:
@@ -126,7 +111,7 @@ class Demo:
             self.server = viser.ViserServer(host=host, port=port, verbose=False)
         if port and self.server.get_port() != port:  # taken between the check and the bind
             self.server.stop()
-            raise PortBusy(f"port {port} on {host} is busy: stop the other server or use --port 0")
+            raise PortBusy(f"--port={port} refused: port {port} on {host} is busy: stop the other server, or --port 0")
         self.guard.attach(self.server)
         self.server.gui.set_panel_label("wvc-sim: scaled WVC, live at 1 kHz")
         self.stream = Stream(self.server)
@@ -297,13 +282,13 @@ class Demo:
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="wvc-demo", description=__doc__.splitlines()[0])
+    ap = Parser(prog="wvc-demo", description=__doc__.splitlines()[0])
     ap.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback only)")
-    ap.add_argument("--port", type=int, default=8080, help="port (0: any free port; a busy port is an error)")
+    ap.add_argument("--port", default=8080, help="port, 0..65535 (0: any free port; a busy port is an error)")
     ap.add_argument("--headless", action="store_true", help="no browser needed: run, publish, write stats, exit")
-    ap.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
+    ap.add_argument("--duration", default=None, help="stop after this many sim seconds (> 0)")
     ap.add_argument("--stats-json", default=None, help="write pacing statistics here at exit")
-    ap.add_argument("--rate", type=float, default=1.0, help="real-time factor at start (0.05..20)")
+    ap.add_argument("--rate", default=1.0, help="real-time factor at start ({:g}..{:g})".format(*RATE_RANGE))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter")
     ap.add_argument("--in-process", action="store_true", help="run the 1 kHz sim as a thread of this process")
     ap.add_argument("--record", metavar="FILE.rrd", help="record the session (rerun) from the start to the stop")
@@ -321,10 +306,13 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         help="folder whose .csv delay/operator traces the UI may pick by name (default: shipped traces only)",
     )
-    ap.add_argument("--max-clients", type=int, default=MAX_CLIENTS, help=f"connections at once (default {MAX_CLIENTS})")
+    ap.add_argument(
+        "--max-clients",
+        default=MAX_CLIENTS,
+        help="connections at once ({}..{}; default {})".format(*MAX_CLIENTS_RANGE, MAX_CLIENTS),
+    )
     ap.add_argument(
         "--software-render-scale",
-        type=float,
         default=SOFTWARE_RENDER_SCALE,
         metavar="S",
         help=f"3-D view's render scale in a browser without a GPU ({SCALE_RANGE[0]:g}..1; 1: full resolution; "
@@ -333,7 +321,6 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--lesson", metavar="NAME|FILE.toml", help="start this lesson (shipped name or TOML file)")
     ap.add_argument(
         "--next-after",
-        type=float,
         default=8.0,
         metavar="S",
         help="--headless --lesson: hold each Next step this many sim seconds (no presenter; default 8)",
@@ -341,12 +328,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     if args.headless and args.duration is None and not args.lesson:
         ap.error("--headless needs --duration (or --lesson: then the lesson's length)")
-    if not 0 < args.next_after <= 3600:
-        ap.error(f"--next-after={args.next_after:g} refused: allowed (0, 3600] s")
-    try:
-        check_scale(args.software_render_scale)
-    except ValueError as e:
-        ap.error(f"--software-render-scale={args.software_render_scale:g} refused: {e}")
+    try:  # each flag's range, before anything starts
+        check_flags(args)
+    except FlagError as e:
+        ap.error(str(e))
     return args
 
 
@@ -367,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wvc-demo: --lesson refused: {e}", file=sys.stderr)
             return 2
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # run the finally below, as Ctrl-C does
-    max_steps = round(args.duration / params.dt) if args.duration is not None else None
+    max_steps = max(1, round(args.duration / params.dt)) if args.duration is not None else None
     guard = Guard(
         args.host,
         max_clients=args.max_clients,
@@ -377,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         demo = Demo(params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process, guard)
     except PortBusy as e:
-        print(f"wvc-demo: {e}", file=sys.stderr)
+        print(f"wvc-demo: error: {e}", file=sys.stderr)
         return 2
     if args.record:
         try:
@@ -387,10 +372,9 @@ def main(argv: list[str] | None = None) -> int:
             demo.close()
             return 2
         print(f"wvc-demo: recording to {rec.path}", flush=True)
-    if args.ghosts:
-        names = STRUCTURES if args.ghosts == "all" else [g.strip() for g in args.ghosts.split(",") if g.strip()]
+    if args.ghost_names:  # checked by check_flags
         try:
-            demo.runner.submit(set_ghosts_command(names))
+            demo.runner.submit(set_ghosts_command(args.ghost_names))
         except ParamError as e:
             print(f"wvc-demo: --ghosts refused: {e}", file=sys.stderr)
             demo.close()

@@ -140,4 +140,5 @@ def test_record_flag_refuses_an_unwritable_place(tmp_path):
         text=True,
         timeout=60,
     )
-    assert proc.returncode == 2 and "--record refused" in proc.stderr and str(blocker) in proc.stderr
+    assert proc.returncode == 2 and "--record " in proc.stderr and "refused" in proc.stderr
+    assert str(blocker) in proc.stderr and len(proc.stderr.splitlines()) == 1
