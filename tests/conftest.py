@@ -6,6 +6,16 @@ import pytest
 from wvc_sim import Params, run
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_loops():
+    """Every loop loaded, or on a cold cache compiled into the disk cache (over both cores), once before the first
+    test: else each process a test starts meanwhile (the demo's sim, the analysis worker, a CLI run) compiles the
+    same loops again on a cold cache."""
+    from wvc_sim import kernel
+
+    kernel.warm()
+
+
 @pytest.fixture(scope="session")
 def paper_runs():
     """The paper's set-up under each structure, 40 s (each run ~0.2 s)."""
