@@ -49,12 +49,12 @@ from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE
 from .plots import BUCKETS, GHOST_COLS, MAIN_COLS, PlotWindow
 from .scene import Scene
 from .stream import Stream
-from .ui import Ui
+from .ui import Ui, panel_label
 
 DEFAULT = Params(structure="wvc", k_p=0.5, k_f=2.0)
 """The paper's set-up, scaled WVC (k_p, k_f) = (0.5, 2), scripted sinusoid f_h = sin(t)."""
 FRAME_HZ = 30.0
-PLOT_GROUPS = ((0, 1), (2,), (3,))
+PLOT_GROUPS = ((0, 1), (2, 4), (3,))
 """The plots each frame refreshes, in turn: every plot at FRAME_HZ / 3 = 10 Hz, the bytes spread over frames."""
 TEXT_EVERY = 6  # frames
 WINDOW_S = 10.0
@@ -113,7 +113,7 @@ class Demo:
             self.server.stop()
             raise PortBusy(f"--port={port} refused: port {port} on {host} is busy: stop the other server, or --port 0")
         self.guard.attach(self.server)
-        self.server.gui.set_panel_label("wvc-sim: scaled WVC, live at 1 kHz")
+        self.server.gui.set_panel_label(panel_label(params.structure))  # Ui.sync follows a new structure
         self.stream = Stream(self.server)
         self.scene = Scene(self.server)
         self.ui = Ui(self.server, self.runner, self.scene, recordings_dir, self.guard)

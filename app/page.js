@@ -8,6 +8,8 @@
 // Four parts: the background draw left out while no image is set (every browser); in a browser that draws WebGL
 // in software, the render rate and its governor, and the render scale without multisampling.
 
+// And, in every browser, the sliders' accessible names (the part that names them is below the render scale's).
+
 // viser draws a background-image quad over the whole view at every render, its shader discarding each pixel while
 // no image is set (never, in the demo). Its material is made visible only while an image is enabled, so three.js
 // leaves the draw out otherwise.
@@ -166,3 +168,36 @@ window.__wvcGovernor = function (base, most, display, low, wait0, waitMax) {
   };
   console.log("wvc-demo: software WebGL (" + name + "): 3-D view rendered at scale " + cfg.scale + ", not multisampled");
 })(window.__wvcConfig);
+
+// The sliders' accessible names. viser labels each input with a <label for=its id>, but a slider's id is that of
+// its root <div>, which a label cannot name, and Mantine gives the thumb (role=slider) an empty aria-label and the
+// number box beside it none: a screen reader announced "slider" alone. Here each thumb and its number box are named
+// by the slider's label text (aria-label), checked whenever the panel changes (at most every 100 ms): a tab shown
+// mounts its sliders anew.
+(function () {
+  var name = function (el, text) {
+    if (el && el.getAttribute("aria-label") !== text) el.setAttribute("aria-label", text);
+  };
+  var sync = function () {
+    var roots = document.querySelectorAll(".mantine-Slider-root[id]");
+    for (var i = 0; i < roots.length; i++) {
+      var label = document.querySelector('label[for="' + CSS.escape(roots[i].id) + '"]');
+      var text = label ? label.textContent.trim() : "";
+      if (!text) continue;
+      name(roots[i].querySelector('[role="slider"]'), text);
+      var row = roots[i].parentElement;
+      name(row ? row.querySelector("input.mantine-NumberInput-input") : null, text);
+    }
+  };
+  var timer = null;
+  var later = function () {
+    if (timer === null) timer = setTimeout(function () { timer = null; sync(); }, 100);
+  };
+  var start = function () {
+    var what = {subtree: true, childList: true, characterData: true, attributes: true, attributeFilter: ["aria-label"]};
+    new MutationObserver(later).observe(document.body, what);
+    sync();
+  };
+  if (document.body) start();
+  else document.addEventListener("DOMContentLoaded", start);
+})();

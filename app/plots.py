@@ -2,8 +2,11 @@
 
 A plot shows its 10 s window as ``BUCKETS`` min/max buckets (about two of its 292 drawn pixels each in the
 default panel): two points per bucket and series, float32 on the wire (``docs/live-page.md``). The publisher
-refreshes each plot at 10 Hz, the four plots spread over three frames.
+refreshes each plot at 10 Hz, the five plots spread over three frames.
 Ghost lanes (``app.compare``) add one dashed series each to the velocity (ẋsd/k_p) and force (f_s) plots.
+The plots follow the structure (``Plots.set_structure``): the reservoirs E'_m, E'_s and the regulator gains are
+WVC's (TDPA's observed energies take the reservoirs' place), so for the others the energy plot shows E_ch alone
+and the gains plot is hidden.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from .stream import set_plot_data
 
 BUCKETS = 150
 """Buckets per plot window (min and max of each): the plot draws 292 px wide in the default panel."""
-MAIN = ("E_m", "E_s", "E_ch", "xm_dot", "xsd_dot", "f_s", "fp_md", "k_m", "k_s")
+MAIN = ("E_m", "E_s", "E_ch", "x_m", "x_s", "xm_dot", "xsd_dot", "f_s", "fp_md", "k_m", "k_s")
 MAIN_COLS = tuple(INDEX[k] for k in MAIN)
 _BLUE, _RED, _GREY, _GREEN = "#1f77b4", "#d62728", "#7f7f7f", "#2ca02c"
 
@@ -37,6 +40,11 @@ PLOTS = (
         "Energy: reservoirs E'_m, E'_s and channel E_ch [J]",
         (_series("E'_m", _BLUE), _series("E'_s", _RED), _series("E_ch", _GREY, (5.0, 3.0))),
         lambda c, p: (c["E_m"], c["E_s"], c["E_ch"]),
+    ),
+    (
+        "Scaled position tracking [mm]",
+        (_series("k_p·x_m", _BLUE), _series("x_s", _RED)),
+        lambda c, p: (1e3 * p.k_p * c["x_m"], 1e3 * c["x_s"]),
     ),
     (
         "Scaled velocity tracking [m/s]",
@@ -56,7 +64,30 @@ PLOTS = (
 )
 
 
-GHOST_SERIES = {1: ("xsd_dot", "ẋsd/k_p"), 2: ("f_s", "f_s")}
+ENERGY, GAINS = 0, 4
+"""The plots that follow the structure (``layout``)."""
+TDPA_ENERGY = (
+    "Energy: TDPA's observed W_M, W_S and channel E_ch [J]",
+    (_series("W_M", _BLUE), _series("W_S", _RED), _series("E_ch", _GREY, (5.0, 3.0))),
+    PLOTS[ENERGY][2],
+)
+CHANNEL_ENERGY = (
+    "Energy: channel E_ch [J] (no energy reservoirs in this structure)",
+    (_series("E_ch", _GREY, (5.0, 3.0)),),
+    lambda c, p: (c["E_ch"],),
+)
+
+
+def layout(i: int, structure: str):
+    """Plot ``i``'s (title, series, y arrays) under ``structure``, or None where it is hidden."""
+    if i == ENERGY and structure != "wvc":
+        return TDPA_ENERGY if structure == "tdpa" else CHANNEL_ENERGY
+    if i == GAINS and structure != "wvc":
+        return None
+    return PLOTS[i]
+
+
+GHOST_SERIES = {2: ("xsd_dot", "ẋsd/k_p"), 3: ("f_s", "f_s")}
 """Plot index -> (ghost signal, label): one extra series per ghost lane (the velocity plot divides by k_p)."""
 GHOST_PLOTTED = tuple(sig for sig, _ in GHOST_SERIES.values())
 GHOST_COLS = tuple(GHOST_SLOT[g] + GHOST_INDEX[sig] for g in STRUCTURES for sig in GHOST_PLOTTED)
@@ -152,7 +183,7 @@ class PlotWindow:
 
 
 class Plots:
-    """The plot panel: four uPlots and a readout line."""
+    """The plot panel: five uPlots and a readout line."""
 
     def __init__(self, gui: viser.GuiApi):
         empty = np.zeros(1)
@@ -169,6 +200,29 @@ class Plots:
         ]
         self.readout = gui.add_markdown("")
         self._ghosts = {i: () for i in GHOST_SERIES}  # plot -> the ghost lanes its series show
+        self.layouts = list(PLOTS)  # each plot's (title, series, y arrays) for the structure shown; None: hidden
+        self._due: set[int] = set()  # plots whose series changed: sent their data at the next update
+        self.structure: str | None = None
+
+    def set_structure(self, structure: str) -> None:
+        """Titles, series and visibility for ``structure`` (``layout``); a plot whose series changed gets its data
+        at the next ``update``, whichever plots that one refreshes (in the same frame, the page never holds a
+        series list and data of different lengths for long)."""
+        if structure == self.structure:
+            return
+        self.structure = structure
+        for i, h in enumerate(self.handles):
+            new = layout(i, structure)
+            h.visible = new is not None
+            if new is None or new is self.layouts[i]:
+                self.layouts[i] = new or self.layouts[i]
+                continue
+            old, self.layouts[i] = self.layouts[i], new
+            h.title = new[0]
+            if new[1] != old[1]:
+                h.series = (uplot.Series(label="t [s]"), *new[1])
+                self._ghosts[i] = ()
+                self._due.add(i)
 
     def update(
         self,
@@ -179,18 +233,23 @@ class Plots:
         active: tuple[str, ...] = (),
         colors: dict[str, str] | None = None,
         names: dict[str, str] | None = None,
-        which: tuple[int, ...] = (0, 1, 2, 3),
+        which: tuple[int, ...] = (0, 1, 2, 3, 4),
     ) -> None:
         """Plots ``which`` from a PlotWindow's buckets: t (n,), main (n, len(MAIN)), ghost (n, len(GHOST_COLS));
-        the ``active`` ghost lanes get their dashed series. Points where a main signal is not finite are left out."""
+        the ``active`` ghost lanes get their dashed series. Points where a main signal is not finite are left out.
+        A hidden plot is sent nothing."""
         ok = np.isfinite(main).all(axis=1)
         if not ok.all():
             t, main, ghost = t[ok], main[ok], ghost[ok]
         if t.shape[0] == 0:
             return
         c = {k: main[:, i] for i, k in enumerate(MAIN)}
-        for i in which:
-            h, (_, series, cols) = self.handles[i], PLOTS[i]
+        due, self._due = self._due, set()
+        for i in sorted(set(which) | due):
+            h = self.handles[i]
+            if not h.visible:
+                continue
+            _, series, cols = self.layouts[i]
             ys = list(cols(c, p))
             extra = GHOST_SERIES.get(i)
             if extra is not None:

@@ -16,6 +16,18 @@ Z_FWD, Z_BACK = 0.52, 0.36  # the two channel lanes
 N_DOTS = 24  # samples per lane: the wave in flight is a line through them
 WAVE_PX = 4.0  # its thickness on screen
 MIN_DENT = 1e-4  # display m: the dent's z scale never reaches 0 (a singular scale has no normals)
+DENT_MAX = 0.9 * TISSUE_DEPTH
+"""The deepest indentation drawn, either way (display m): a dent never pokes out through the block's bottom, and
+the tool's tip is drawn at most this far from the rest surface (past it, the scene says so)."""
+SURFACE_MAX = 0.2
+"""The furthest the rest surface is drawn from z = 0 (display m; the Plant tab's surface slider spans it)."""
+BASE_TOP = -0.22
+"""The master base's top face (display m)."""
+HANDLE_LOW, HANDLE_HIGH = BASE_TOP + 0.06, 0.40
+"""The master handle's travel along its rail (display m): its grip rests on the base at the low end, its knob at
+the rail's top at the high end. x_m beyond it is drawn at the end it passed (and the scene says so)."""
+RAIL_TOP = HANDLE_HIGH + 0.05
+CLAMP_LABEL_Z = -0.4  # where the scene says a position is drawn clamped: under the master's and the slave's names
 GHOST_DY = (-0.2, -0.14, -0.08, 0.09, 0.15, 0.21, -0.26)  # ghost tools across the tissue (main tool at 0)
 PEAK_DECAY = 0.997  # per frame of sim: the waves' height scale forgets an old peak in a few seconds
 ARROW_PER_N = 0.12  # display metres per newton, clamped at ARROW_MAX
@@ -79,8 +91,10 @@ class Scene:
         floor, floor_colors = floor_lines()
         sc.add_line_segments("/floor", floor, colors=floor_colors, thickness=FLOOR_PX, thickness_units="screen")
         # Master console: base, rail, the handle (actual x_m) and a draggable hand target (hand_x).
-        sc.add_box("/master/base", color=(70, 75, 85), dimensions=(0.22, 0.22, 0.04), position=(0, Y_MASTER, -0.24))
-        sc.add_cylinder("/master/rail", radius=0.008, height=0.5, color=(150, 150, 160), position=(0, Y_MASTER, 0.0))
+        base = (0, Y_MASTER, BASE_TOP - 0.02)
+        sc.add_box("/master/base", color=(70, 75, 85), dimensions=(0.22, 0.22, 0.04), position=base)
+        rail = (0, Y_MASTER, (BASE_TOP + RAIL_TOP) / 2)
+        sc.add_cylinder("/master/rail", radius=0.008, height=RAIL_TOP - BASE_TOP, color=(150, 150, 160), position=rail)
         self.handle = sc.add_frame("/master/handle", show_axes=False, position=(0, Y_MASTER, Z_HANDLE))
         sc.add_icosphere("/master/handle/knob", radius=0.045, color=(40, 110, 200), position=(0, 0, 0.03))
         sc.add_cylinder("/master/handle/grip", radius=0.02, height=0.08, color=(30, 60, 110), position=(0, 0, -0.02))
@@ -90,18 +104,29 @@ class Scene:
             active_axes=(False, False, True),
             disable_rotations=True,
             disable_sliders=True,
-            translation_limits=((-1, 1), (-1, 1), (Z_HANDLE - 0.6, Z_HANDLE + 0.3)),
+            translation_limits=((-1, 1), (-1, 1), (HANDLE_LOW, HANDLE_HIGH)),  # the hand target stays on the rail
             position=(0.0, Y_MASTER - 0.13, Z_HANDLE),
         )
         sc.add_icosphere("/master/hand/marker", radius=0.018, color=(250, 200, 60), opacity=0.8)
         sc.add_label("/master/label", "master (operator)", position=(0, Y_MASTER, -0.32), anchor="top-center")
+        lo, hi = (Z_HANDLE - HANDLE_HIGH) / GAIN * 1e3, (Z_HANDLE - HANDLE_LOW) / GAIN * 1e3
+        self.master_clamped = sc.add_label(
+            "/master/clamped",
+            f"⚠ x_m or the hand target past the rail ({lo:.0f}..{hi:.0f} mm): drawn at its end",
+            position=(0, Y_MASTER, CLAMP_LABEL_Z),
+            anchor="top-center",
+            visible=False,
+        )
         # Slave: tool (shaft + tip) above the tissue block.
         self.tool = sc.add_frame("/slave/tool", show_axes=False, position=(0, Y_SLAVE, 0.0))
         sc.add_cylinder("/slave/tool/shaft", radius=0.012, height=0.55, color=(190, 195, 205), position=(0, 0, 0.305))
         sc.add_icosphere("/slave/tool/tip", radius=0.02, color=(120, 125, 135), position=(0, 0, 0.02))
-        # Tissue: a body scaled to the block's height and a dent sheet scaled by the indentation (geometry sent
-        # once; a frame sends their poses and scales).
+        # Tissue: a body scaled to the block's height and a top sheet scaled by the indentation (geometry sent
+        # once; a frame sends their poses and scales). Pressed, the top is the dent sheet (z = -profile); pulled up
+        # (bonded contact), the bulge sheet (z = +profile), each scaled by a positive depth: a negative scale would
+        # turn the sheet's faces away from the camera, and the page culls back faces (the top would vanish).
         body, body_faces, dent, dent_faces = tissue_parts()
+        bulge = dent * np.array([1.0, 1.0, -1.0], np.float32)
         rest = tuple(int(c) for c in _TISSUE)
         self.tissue = sc.add_mesh_simple(
             "/slave/tissue", body, body_faces, color=rest, scale=(1.0, 1.0, TISSUE_DEPTH), position=(0, Y_SLAVE, 0.0)
@@ -109,6 +134,23 @@ class Scene:
         self.dent = sc.add_mesh_simple(
             "/slave/tissue_top", dent, dent_faces, color=rest, scale=(1.0, 1.0, MIN_DENT), position=(0, Y_SLAVE, 0.0)
         )
+        self.bulge = sc.add_mesh_simple(
+            "/slave/tissue_bulge",
+            bulge,
+            dent_faces,
+            color=rest,
+            scale=(1.0, 1.0, MIN_DENT),
+            position=(0, Y_SLAVE, 0.0),
+            visible=False,
+        )
+        self.slave_clamped = sc.add_label(
+            "/slave/clamped",
+            f"⚠ x_s past ±{DENT_MAX / GAIN * 1e3:.0f} mm of the surface: drawn at the block's edge",
+            position=(0, Y_SLAVE, CLAMP_LABEL_Z),
+            anchor="top-center",
+            visible=False,
+        )
+        self._tip_range = (-DENT_MAX, DENT_MAX)  # display z the tool's tip is drawn within (follows the surface)
         sc.add_label("/slave/label", "slave tool + tissue", position=(0, Y_SLAVE, -0.32), anchor="top-center")
         # Channel: two lanes; a sample's place along its lane is how long ago its value was sent.
         line = np.array([[[0, Y_MASTER + 0.1, z], [0, Y_SLAVE - 0.1, z]] for z in (Z_FWD, Z_BACK)], dtype=np.float32)
@@ -196,9 +238,10 @@ class Scene:
         shown = tuple(s in x_s for s in self._ghost_order)
         if any(shown):
             pos = self._ghost_base.copy()
+            lo, hi = self._tip_range
             for i, s in enumerate(self._ghost_order):
                 if shown[i]:
-                    pos[i, 2] = -GAIN * x_s[s]
+                    pos[i, 2] = min(max(-GAIN * x_s[s], lo), hi)  # as the main tool's tip is clamped
             self.ghost_mesh.batched_positions = pos
         if shown != tuple(self._ghost_shown[s] for s in self._ghost_order):
             self.ghost_mesh.batched_scales = np.array(shown, dtype=np.float32)
@@ -209,6 +252,7 @@ class Scene:
                     self._ghost_shown[s] = on
 
     def hand_z(self, hand_x: float) -> float:
+        """The hand marker's height for hand target ``hand_x`` (unclamped)."""
         return Z_HANDLE - GAIN * hand_x
 
     def hand_x_from_z(self, z: float) -> float:
@@ -220,22 +264,34 @@ class Scene:
         p = snap.params
         row = history[-1]
         x_m, x_s, f_s, fp_md = (float(row[_I[k]]) for k in ("x_m", "x_s", "f_s", "fp_md"))
+        # The master: the handle (and the hand marker) drawn within the rail's travel.
         z_m = Z_HANDLE - GAIN * x_m
+        clamped = not HANDLE_LOW <= z_m <= HANDLE_HIGH
+        z_m = min(max(z_m, HANDLE_LOW), HANDLE_HIGH)
         self.handle.position = (0.0, Y_MASTER, z_m)
-        surface = p.surface if p.contact == "unilateral" else 0.0
-        z_tip = -GAIN * x_s
-        self.tool.position = (0.0, Y_SLAVE, z_tip)
         if show_gizmo_at is not None:
-            self.gizmo.position = (0.0, Y_MASTER - 0.13, self.hand_z(show_gizmo_at))
-        # Tissue: rest surface at -GAIN*surface; the tip indents it (bonded contact also pulls it up).
-        indent = x_s - surface if p.contact == "bonded" else max(0.0, x_s - surface)
-        top = -GAIN * surface
-        self.tissue.position = self.dent.position = (0.0, Y_SLAVE, top)
+            z_hand = self.hand_z(show_gizmo_at)
+            clamped |= not HANDLE_LOW <= z_hand <= HANDLE_HIGH
+            self.gizmo.position = (0.0, Y_MASTER - 0.13, min(max(z_hand, HANDLE_LOW), HANDLE_HIGH))
+        self.master_clamped.visible = clamped
+        # Tissue: rest surface at -GAIN*surface; the tip indents it (bonded contact also pulls it up). The tip is
+        # drawn within DENT_MAX of the surface, and the surface within the block's travel.
+        surface = p.surface if p.contact == "unilateral" else 0.0
+        top = min(max(-GAIN * surface, -SURFACE_MAX), SURFACE_MAX)
+        self._tip_range = lo, hi = top - DENT_MAX, top + DENT_MAX
+        z_tip = -GAIN * x_s
+        self.slave_clamped.visible = not lo <= z_tip <= hi or abs(GAIN * surface) > SURFACE_MAX
+        z_tip = min(max(z_tip, lo), hi)
+        self.tool.position = (0.0, Y_SLAVE, z_tip)
+        dent = top - z_tip if p.contact == "bonded" else max(0.0, top - z_tip)  # > 0 pressed, < 0 pulled up
+        self.tissue.position = self.dent.position = self.bulge.position = (0.0, Y_SLAVE, top)
         self.tissue.scale = (1.0, 1.0, top - (min(top, 0.0) - TISSUE_DEPTH))
-        dent = GAIN * indent
-        self.dent.scale = (1.0, 1.0, dent if abs(dent) > MIN_DENT else MIN_DENT)
+        pulled = dent < -MIN_DENT
+        self.dent.visible, self.bulge.visible = not pulled, pulled
+        sheet = self.bulge if pulled else self.dent  # only the sheet shown is sent its scale and colour
+        sheet.scale = (1.0, 1.0, max(abs(dent), MIN_DENT))
         s = min(abs(f_s) / 3.0, 1.0)
-        self.tissue.color = self.dent.color = tuple(
+        self.tissue.color = sheet.color = tuple(
             int(c) for c in _TISSUE + s * ((_PRESS if f_s >= 0 else _PULL) - _TISSUE)
         )
         self.arrow_s.points = _arrow(np.array([0.0, Y_SLAVE + 0.05, z_tip]), f_s)

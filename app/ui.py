@@ -60,6 +60,11 @@ MID_RUN = (
 )
 
 
+def panel_label(structure: str) -> str:
+    """The panel's title: the structure running (short: the panel's header is one line)."""
+    return f"wvc-sim: {LABELS[structure]}"
+
+
 def restart_note(before: Params, after: Params, changes: dict[str, Any]) -> str | None:
     """What the "Channel restarted" notification says, if going from before to after restarts the channel by the
     library's rule (``params.restarts_channel``: a new structure, or a new delay in steps either way); else None."""
@@ -122,7 +127,7 @@ class Ui:
             self.k_p = gui.add_slider("k_p (motion scale)", min=0.0, max=2.0, step=0.01, initial_value=0.5)
             self.k_f = gui.add_slider("k_f (force scale)", min=0.0, max=25.0, step=0.05, initial_value=2.0)
             self.indicators = gui.add_markdown("")
-            with gui.add_folder("WVC regulator"):
+            with gui.add_folder("WVC regulator") as self.regulator:  # shown for WVC only (``_follow_structure``)
                 self.reg_alpha = gui.add_number("α (gain cap)", 1.0, step=0.01)
                 self.reg_beta = gui.add_number("β [1/J]", 0.2, step=0.01)
                 self.E_m0 = gui.add_number("E'_m(0) [J]", 10.0, step=1.0)
@@ -322,7 +327,15 @@ class Ui:
         mode = MODES[1] if p.hand_k > 0 else MODES[0]
         if self.mode.value != mode:
             self.mode.value = mode
+        if old is None or old.structure != p.structure:
+            self._follow_structure(p.structure)
         self.shown = p
+
+    def _follow_structure(self, structure: str) -> None:
+        """The panel's title names the structure; WVC's regulator controls and plots show for WVC only."""
+        self.server.gui.set_panel_label(panel_label(structure))
+        self.regulator.visible = structure == "wvc"
+        self.plots.set_structure(structure)
 
     def refresh(self, snap, row, e_sc: float | None = None) -> None:
         """Status, indicators and labels (a few Hz). ``row``: the newest finite signal row, or None; ``e_sc``: the

@@ -7,6 +7,7 @@ Skipped without Chromium, except under CI, where a missing browser fails.
 from __future__ import annotations
 
 import io
+import time
 
 import pytest
 
@@ -305,10 +306,10 @@ def test_ghost_checkboxes_add_side_by_side_lanes(page, demo):
     assert advancing(demo)
 
 
-def test_page_shows_the_moving_tool_the_four_plots_and_the_live_indicators(page, demo):
+def test_page_shows_the_moving_tool_the_five_plots_and_the_live_indicators(page, demo):
     """What the bounded stream must still show: the tool's pose as the page applies it, the tissue's dent, the
-    waves in flight, four
-    uPlots fed float32 min/max buckets whose window advances, and the status line's sim time."""
+    waves in flight, five uPlots (energy, position, velocity, force, regulator gains) fed float32 min/max buckets
+    whose window advances, and the status line's sim time."""
     from wvc_demo.plots import BUCKETS
     from wvc_demo.scene import N_DOTS
 
@@ -321,7 +322,7 @@ def test_page_shows_the_moving_tool_the_four_plots_and_the_live_indicators(page,
         created: u.createCount}))"""
     status = "() => document.body.textContent.match(/t = ([0-9.]+) s/)?.[1] ?? null"
     wave = "() => Array.from(window.__viserSceneTree.getState()['/channel/waves']?.message?.props?.points ?? [])"
-    assert wait_for(lambda: page.evaluate(tool) is not None and len(page.evaluate(plots)) == 4, 10.0)
+    assert wait_for(lambda: page.evaluate(tool) is not None and len(page.evaluate(plots)) == 5, 10.0)
     z0, p0, s0 = page.evaluate(tool), page.evaluate(plots), page.evaluate(status)
     zs = {z0}
     assert wait_for(lambda: zs.add(page.evaluate(tool)) or len(zs) >= 5, 10.0), "the tool does not move"
@@ -331,8 +332,96 @@ def test_page_shows_the_moving_tool_the_four_plots_and_the_live_indicators(page,
     assert wait_for(lambda: page.evaluate(wave) != w0, 10.0), "the waves in flight do not move"
     assert wait_for(lambda: all(b["x_end"] > a["x_end"] for a, b in zip(p0, page.evaluate(plots))), 10.0)
     p1 = page.evaluate(plots)
-    assert [p["series"] for p in p1] == [4, 3, 3, 3]
+    assert [p["series"] for p in p1] == [4, 3, 3, 3, 3]
     for p in p1:
         assert p["f32"] and 2 <= p["n"] <= 2 * (BUCKETS + 1)
     assert [p["created"] for p in p1] == [p["created"] for p in p0]  # data pushed, charts not rebuilt
     assert wait_for(lambda: page.evaluate(status) != s0, 5.0), "the status line is not live"
+
+
+TISSUE_TOP = ((0.15, 0.1), (0.15, -0.12), (0.08, 0.18), (-0.1, -0.15), (0.0, -0.18))
+"""Points of the tissue's top face (the block's frame, on its rest surface), clear of the tool, the tip's arrow
+and the labels in the initial view."""
+PROJECT = """(pts) => { const m = window.__viserMutable, cam = m.camera, obj = m.nodeRefFromName['/slave/tissue'];
+    if (!cam || !obj || !m.canvas) return null;
+    obj.updateWorldMatrix(true, false);
+    const r = m.canvas.getBoundingClientRect();
+    return pts.map(([x, y]) => { const v = cam.position.clone().set(x, y, 0); obj.localToWorld(v); v.project(cam);
+      return [r.left + (v.x + 1) / 2 * r.width, r.top + (1 - v.y) / 2 * r.height]; }); }"""
+
+
+def test_the_tissue_top_is_drawn_pressed_and_pulled_through_a_whole_cycle(page, demo):
+    """Screenshots of the page over one period of the operator's sinusoid: at every one, pressed or pulled up
+    (bonded contact), each point of the tissue's top face shows the tissue's colour (red over green and blue),
+    not the floor behind it (grey: the top's faces turned away and culled, as a negative scale did). The sim's
+    x_s before and after each screenshot tells its phase; the cycle must have been seen both ways."""
+    import math
+
+    import numpy as np
+    from PIL import Image
+
+    from wvc_sim.signals import INDEX
+
+    assert wait_for(lambda: page.evaluate(PROJECT, TISSUE_TOP) is not None, 10.0)
+    points = page.evaluate(PROJECT, TISSUE_TOP)
+    r = demo.runner
+    p = r.snapshot.params
+    period = 2 * math.pi / p.omega
+    t0 = r.snapshot.sim_time
+    phases = {"pressed": 0, "pulled": 0}
+    end = time.monotonic() + GUARD_MS / 1000
+    while r.snapshot.sim_time < t0 + period or min(phases.values()) < 2:
+        assert time.monotonic() < end, f"one cycle with both phases not seen: {phases}"
+        x0 = r.snapshot.row[INDEX["x_s"]]
+        shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"), dtype=float)
+        x1 = r.snapshot.row[INDEX["x_s"]]
+        tissue = []
+        for x, y in points:
+            patch = shot[round(y) - 3 : round(y) + 4, round(x) - 3 : round(x) + 4]
+            tissue.append(float(np.median(patch[..., 0] - patch[..., 1:].mean(axis=-1))))
+        assert min(tissue) > 15, f"the tissue's top is missing at x_s = {x0 * 1e3:.2f}..{x1 * 1e3:.2f} mm: {tissue}"
+        if min(x0, x1) > 1.5e-3:
+            phases["pressed"] += 1
+        elif max(x0, x1) < -1.5e-3:
+            phases["pulled"] += 1
+
+
+def test_the_panel_title_plots_and_controls_follow_the_structure(page, demo):
+    """WVT: the title names it, the energy plot shows E_ch alone, the regulator gains plot and the WVC regulator's
+    controls are gone; back to WVC, all of them return."""
+    plots = "() => Object.values(window.__viserTestpoints?.uplots ?? {}).map((u) => u.chart.series.length)"
+    text = "(s) => document.body.textContent.includes(s)"
+    page.get_by_role("tab", name="Plots").click()
+    for structure, title, series in (
+        ("wvt", "wvc-sim: WVT (wave variables)", [2, 3, 3, 3]),
+        ("wvc", "wvc-sim: WVC (this paper)", [4, 3, 3, 3, 3]),
+    ):
+        demo.runner.set_params(structure=structure)
+        assert wait_for(lambda s=series: sorted(page.evaluate(plots)) == sorted(s), 20.0), page.evaluate(plots)
+        assert page.evaluate(text, title)
+        page.get_by_role("tab", name="Method").click()
+        regulator = page.get_by_text("α (gain cap)")
+        if structure == "wvc":
+            regulator.first.wait_for(state="visible")
+        else:
+            regulator.first.wait_for(state="detached")
+        page.get_by_role("tab", name="Plots").click()
+
+
+def test_every_slider_is_named_by_its_label(page, demo):
+    """Each slider's thumb (role=slider) and its number box carry the slider's label as their accessible name."""
+    names = """() => [...document.querySelectorAll('.mantine-Slider-root[id]')].map((root) => [
+        document.querySelector(`label[for="${CSS.escape(root.id)}"]`)?.textContent.trim() ?? null,
+        root.querySelector('[role="slider"]')?.getAttribute('aria-label') ?? null,
+        root.parentElement.querySelector('input.mantine-NumberInput-input')?.getAttribute('aria-label') ?? null])"""
+
+    def named() -> bool:
+        found = page.evaluate(names)
+        return bool(found) and all(label and label == thumb == box for label, thumb, box in found)
+
+    for tab in ("Method", "Operator", "Plant"):
+        page.get_by_role("tab", name=tab).click()
+        assert wait_for(named, 10.0), page.evaluate(names)
+    page.get_by_role("tab", name="Method").click()
+    page.get_by_role("slider", name="k_p (motion scale)").wait_for()
+    page.get_by_role("textbox", name="k_f (force scale)").wait_for()

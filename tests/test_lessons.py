@@ -224,7 +224,7 @@ def test_the_captions_name_plots_and_tabs_that_exist():
     titles = [title for title, _, _ in PLOTS]
     ui = (Path(__file__).parents[1] / "app" / "ui.py").read_text()
     tabs = re.findall(r'add_tab\("([^"]+)"', ui)
-    assert "Plots" in tabs and len(titles) == 4
+    assert "Plots" in tabs and len(titles) == 5
     named = {"plot": 0, "tab": 0}
     for n in lesson_names():
         for st in load_lesson(n).steps:
