@@ -11,6 +11,8 @@ while recording, the recorder, one more reader of ``runner.ring`` and ``runner.l
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import logging
 import math
@@ -45,6 +47,8 @@ from .compare import COLORS, SHORT, Scores
 from .flags import MAX_CLIENTS_RANGE, FlagError, Parser, PortBusy, check_port
 from .flags import check as check_flags
 from .guard import MAX_CLIENTS, Guard
+from .lesson import LAYOUTS
+from .notices import Notices
 from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE
 from .plots import BUCKETS, GHOST_COLS, MAIN_COLS, PlotWindow
 from .scene import Scene
@@ -102,12 +106,15 @@ class Demo:
         recordings_dir: str = "recordings",
         in_process: bool = False,
         guard: Guard | None = None,
+        layout: str = "default",
     ):
         check_port(host, port)
         self.guard = guard or Guard(host)
         runner_type = Runner if in_process else ProcessRunner
         self.runner = runner_type(params, rate=rate, max_steps=max_steps)
-        with self.guard.serving():
+        # viser prints its banner (its plain URL: a viewer's, beyond loopback) even with verbose=False; main() prints
+        # the demo's own URLs, the presenter's first.
+        with self.guard.serving(), contextlib.redirect_stdout(io.StringIO()):
             self.server = viser.ViserServer(host=host, port=port, verbose=False)
         if port and self.server.get_port() != port:  # taken between the check and the bind
             self.server.stop()
@@ -116,7 +123,10 @@ class Demo:
         self.server.gui.set_panel_label(panel_label(params.structure))  # Ui.sync follows a new structure
         self.stream = Stream(self.server)
         self.scene = Scene(self.server)
-        self.ui = Ui(self.server, self.runner, self.scene, recordings_dir, self.guard)
+        self.ui = Ui(self.server, self.runner, self.scene, recordings_dir, self.guard, layout)
+        self.notices = Notices()  # the lasting ones, taken down at each lesson step and once a run is reset
+        self.ui.lesson.on_step = self.notices.clear
+        self.server.on_client_disconnect(self.notices.forget)
         self.restarts = 0
         self.errors: dict[str, int] = {}  # publisher exceptions by message (each logged once)
         self.scores = Scores()
@@ -138,7 +148,8 @@ class Demo:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         snap = self.runner.snapshot
         if snap.diverged:
-            client.add_notification(
+            self.notices.show(
+                client,
                 "Unstable: the simulation paused itself",
                 divergence_message(snap, snap.row),
                 color="red",
@@ -212,7 +223,9 @@ class Demo:
         if snap.diverged and self._notified != snap.diverged:
             body = divergence_message(snap, row)
             for client in self.server.get_clients().values():
-                client.add_notification("Unstable: the simulation paused itself", body, color="red")
+                self.notices.show(client, "Unstable: the simulation paused itself", body, color="red")
+        elif self._notified and not snap.diverged:  # reset: its "press Reset" is done with
+            self.notices.clear()
         self._notified = snap.diverged
         self._frame += 1
         self.last_frame_wall = time.perf_counter()
@@ -318,7 +331,19 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help=f"3-D view's render scale in a browser without a GPU ({SCALE_RANGE[0]:g}..1; 1: full resolution; "
         f"default {SOFTWARE_RENDER_SCALE:g})",
     )
-    ap.add_argument("--lesson", metavar="NAME|FILE.toml", help="start this lesson (shipped name or TOML file)")
+    ap.add_argument(
+        "--lesson",
+        metavar="NAME|FILE.toml",
+        help="load this lesson (shipped name or TOML file): it waits at step 1, paused, for the presenter's Start "
+        "(--headless: it runs at once)",
+    )
+    ap.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        default=LAYOUTS[0],
+        help="presenter: the lesson's caption in a narrow panel left of the 3-D view and the panel's folders closed, "
+        "so caption, scene and a plot fit a 1280x720 projector",
+    )
     ap.add_argument(
         "--next-after",
         default=8.0,
@@ -360,7 +385,9 @@ def main(argv: list[str] | None = None) -> int:
         software_render_scale=args.software_render_scale,
     )
     try:
-        demo = Demo(params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process, guard)
+        demo = Demo(
+            params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process, guard, args.layout
+        )
     except PortBusy as e:
         print(f"wvc-demo: error: {e}", file=sys.stderr)
         return 2
@@ -381,7 +408,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     code = 0
     if lesson is not None:
-        demo.ui.lesson.start(args.lesson, args.next_after if args.headless else None)
+        if args.headless:  # nobody presents: the lesson runs at once
+            demo.ui.lesson.start(args.lesson, args.next_after)
+        else:  # step 1's set-up, paused at t = 0, until the presenter's Start
+            demo.ui.lesson.prepare(args.lesson)
     sim_s = args.duration
     if sim_s is None and args.headless:  # the lesson's length (a diverged Next step advances at once)
         sim_s = lesson.sim_seconds(args.next_after)
@@ -389,10 +419,12 @@ def main(argv: list[str] | None = None) -> int:
         demo.start()  # returns once the sim is stepping
         shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
         presenter, viewer = guard.urls(shown, demo.port)
-        print(f"wvc-demo: serving http://{args.host}:{demo.port}/", flush=True)
-        if viewer is not None:
-            print(f"wvc-demo: presenter (full control, keep private): {presenter}", flush=True)
+        if viewer is None:  # loopback: every page of this machine presents
+            print(f"wvc-demo: serving http://{args.host}:{demo.port}/", flush=True)
+        else:  # the presenter's URL first: the one to open at the lectern
+            print(f"wvc-demo: presenter (controls): {presenter}", flush=True)
             print(f"wvc-demo: viewers (watch only): {viewer}", flush=True)
+            print(f"wvc-demo: serving on {args.host} port {demo.port}; keep the presenter URL private", flush=True)
         t_end = time.monotonic() + (sim_s / args.rate * 1.5 + 5.0 if sim_s is not None else 1e18)
         lesson_over = (lambda: demo.ui.lesson.done) if args.headless and lesson is not None else (lambda: False)
         demo.publish(until=lambda: demo.runner.finished.is_set() or lesson_over() or time.monotonic() > t_end)

@@ -8,7 +8,8 @@
 // Four parts: the background draw left out while no image is set (every browser); in a browser that draws WebGL
 // in software, the render rate and its governor, and the render scale without multisampling.
 
-// And, in every browser, the sliders' accessible names (the part that names them is below the render scale's).
+// And, in every browser, the sliders' accessible names (the part that names them is below the render scale's), and
+// a disabled slider's number box disabled too (the last part).
 
 // viser draws a background-image quad over the whole view at every render, its shader discarding each pixel while
 // no image is set (never, in the demo). Its material is made visible only while an image is enabled, so three.js
@@ -195,6 +196,33 @@ window.__wvcGovernor = function (base, most, display, low, wait0, waitMax) {
   };
   var start = function () {
     var what = {subtree: true, childList: true, characterData: true, attributes: true, attributeFilter: ["aria-label"]};
+    new MutationObserver(later).observe(document.body, what);
+    sync();
+  };
+  if (document.body) start();
+  else document.addEventListener("DOMContentLoaded", start);
+})();
+
+// A disabled slider's number box. viser's slider draws a number box beside its track but passes `disabled` to the
+// track only, so on a viewer's page (every input disabled by the guard, app/guard.py) the box looked editable and
+// answered a typed value with a refusal. Here each box follows its slider: disabled while the slider is, checked
+// whenever the panel changes (at most every 100 ms).
+(function () {
+  var sync = function () {
+    var sliders = document.querySelectorAll(".mantine-Slider-root");
+    for (var i = 0; i < sliders.length; i++) {
+      var off = sliders[i].querySelector(".mantine-Slider-trackContainer[data-disabled]") !== null;
+      var row = sliders[i].parentElement;
+      var boxes = row ? row.querySelectorAll("input.mantine-NumberInput-input") : [];
+      for (var j = 0; j < boxes.length; j++) if (boxes[j].disabled !== off) boxes[j].disabled = off;
+    }
+  };
+  var timer = null;
+  var later = function () {
+    if (timer === null) timer = setTimeout(function () { timer = null; sync(); }, 100);
+  };
+  var start = function () {
+    var what = {subtree: true, childList: true, attributes: true, attributeFilter: ["data-disabled"]};
     new MutationObserver(later).observe(document.body, what);
     sync();
   };

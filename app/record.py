@@ -25,6 +25,25 @@ def _mb(n: int) -> str:
     return f"{n / 1e6:.2f} MB"
 
 
+def shown_name(path: str | Path, folder: str | Path) -> str:
+    """A recording as the panel names it to every page: relative to the recordings folder when inside it, else
+    its file name. A viewer never sees where the server keeps its files (the presenter's notifications do)."""
+    p, d = Path(path).resolve(), Path(folder).resolve()
+    return str(p.relative_to(d)) if p.is_relative_to(d) else p.name
+
+
+def public(text: str, paths: list[Path], folder: str | Path) -> str:
+    """``text`` (a recorder's error) with each of ``paths`` and the folder named as ``shown_name`` does."""
+    subs = {}
+    for p in paths:
+        subs[str(p.parent.resolve())] = subs[str(p.parent)] = "its folder"
+        subs[str(p.resolve())] = subs[str(p)] = shown_name(p, folder)
+    subs[str(Path(folder).resolve())] = subs[str(folder)] = "the recordings folder"
+    for server_path in sorted(subs, key=len, reverse=True):  # the longest first: a file before its folder
+        text = text.replace(server_path, subs[server_path])
+    return text
+
+
 class RecordPanel:
     """Widgets in the Session folder; ``start``/``stop`` are also used by ``wvc-demo --record``."""
 
@@ -150,23 +169,26 @@ class RecordPanel:
             self.button.label = "Stop recording"
             self.button.icon = viser.Icon.PLAYER_STOP
             gaps = f", {s['lost_rows']} rows LOST" if s["gaps"] else ""
-            lines.append(f"● recording `{s['path']}` — {_mb(s['bytes'])}, {s['sim_seconds']:.1f} s{gaps}")
+            shown = shown_name(rec.path, self.folder)
+            lines.append(f"● recording `{shown}` — {_mb(s['bytes'])}, {s['sim_seconds']:.1f} s{gaps}")
         else:
             self.button.label = "Record"
             self.button.icon = viser.Icon.PLAYER_RECORD
             if rec is not None and rec.error:
-                lines.append(f"⚠️ {rec.error}")
+                error = public(rec.error, [rec.path], self.folder)
+                lines.append(f"⚠️ {error}")
                 if self._failed_shown != rec.error:
                     for c in clients:
-                        c.add_notification("Recording stopped", rec.error, color="red", with_close_button=True)
+                        c.add_notification("Recording stopped", error, color="red", with_close_button=True)
                     self._failed_shown = rec.error
         now = time.monotonic()
         if now - self._recent_at > 2.0:
             files = sorted(self.folder.glob("*.rrd"), key=lambda f: f.stat().st_mtime, reverse=True)[:RECENT]
-            self._recent = "  \n".join(f"`{f}` {_mb(f.stat().st_size)}" for f in files)
+            self._recent = "  \n".join(f"`{f.name}` {_mb(f.stat().st_size)}" for f in files)
             self._recent_at = now
         if self._recent:
-            lines.append("**Recent** (view: `rerun FILE`, re-run: `wvc-sim replay FILE`):  \n" + self._recent)
+            head = "**Recent**, in the recordings folder (view: `wvc-sim view FILE`, re-run: `wvc-sim replay FILE`):"
+            lines.append(f"{head}  \n" + self._recent)
         text = "  \n".join(lines)
         if self.status.content != text:
             self.status.content = text

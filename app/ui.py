@@ -93,6 +93,7 @@ class Ui:
         scene: Scene,
         recordings_dir: str = "recordings",
         guard: Guard | None = None,
+        layout: str = "default",
     ):
         self.server, self.runner, self.scene = server, runner, scene
         self.guard = guard or Guard("127.0.0.1")
@@ -106,8 +107,9 @@ class Ui:
         # "What a render drew that no one saw") and the tissue is not under the panel's edge.
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
         gui.main_panel.dock_right()
-        self.lesson = LessonPanel(gui, runner)  # its caption first: at the top for every viewer
-        with gui.add_folder("Session"):
+        self.lesson = LessonPanel(gui, runner, layout)  # its caption first: at the top for every viewer
+        open_folders = layout != "presenter"  # a projector's 720 px: closed, so the Plots tab shows below them
+        with gui.add_folder("Session", expand_by_default=open_folders):
             self.status = gui.add_markdown("")
             self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
             self.reset = gui.add_button("Reset", color="red", icon=viser.Icon.REFRESH)
@@ -116,7 +118,7 @@ class Ui:
             start = DEMO_PRESET if DEMO_PRESET in names else None  # the set-up the demo starts in
             self.preset = gui.add_dropdown("Preset", names or ("(none)",), initial_value=start, disabled=not names)
             self.load = gui.add_button("Load preset (resets)", disabled=not names)
-        with gui.add_folder("Record (rerun)"):
+        with gui.add_folder("Record (rerun)", expand_by_default=open_folders):
             self.record = RecordPanel(gui, runner, recordings_dir)
         tabs = gui.add_tab_group()
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):

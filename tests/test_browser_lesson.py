@@ -1,6 +1,7 @@
 """Teaching in a real browser: ``wvc-sim view`` serves rerun's web viewer with the recording loaded (no network
 beyond loopback); a second page on the same demo follows the lesson's captions as the presenter advances; the
-Record panel's Play back links to the served viewer."""
+Record panel's Play back links to the served viewer; a viewer's every input is disabled, the slider's number boxes
+too; the presenter layout shows the caption, the 3-D view and a plot together at 1280x720."""
 
 from __future__ import annotations
 
@@ -15,8 +16,20 @@ import time
 import numpy as np
 import pytest
 
-from tests.browser import ARGS, CHROMIUM, PlaywrightTimeout, by_id, require_browser, sync_playwright, wait_for
+from tests.browser import (
+    ARGS,
+    CHROMIUM,
+    PlaywrightTimeout,
+    browser_page,
+    by_id,
+    require_browser,
+    running_demo,
+    sync_playwright,
+    wait_for,
+)
 from tests.test_demo_headless import ENV
+from wvc_demo.guard import Guard
+from wvc_demo.lesson import BACK, NEXT, START, WAITING
 from wvc_sim.lessons import load_lesson, plan_log
 from wvc_sim.realtime import replay_session
 from wvc_sim.recording import write_recording
@@ -146,13 +159,13 @@ def test_a_viewer_page_follows_the_presenters_lesson_and_play_back_links(demo):
 
         assert wait_for(follows, 30.0), "the viewer never showed the first caption"
         first = panel.run.index
-        press(by_id(presenter, panel.next_button))
+        press(presenter.get_by_role("button", name=NEXT, exact=True))  # the row under the caption
         assert wait_for(lambda: panel.run.index > first, 20.0)
         assert wait_for(follows, 30.0), "the viewer did not follow Next"
         assert not viewer.get_by_text(lesson.steps[first].title).first.is_visible()
         assert f"step {panel.run.index + 1}/{len(lesson.steps)}" in panel.caption.content
         now = panel.run.index
-        press(by_id(presenter, panel.back_button))
+        press(presenter.get_by_role("button", name=BACK, exact=True))
         assert wait_for(lambda: panel.run.index == now - 1, 20.0)
         assert wait_for(follows, 30.0), "the viewer did not follow Back"
         # Record a moment, stop, play it back: the panel links to rerun's viewer on loopback.
@@ -169,3 +182,94 @@ def test_a_viewer_page_follows_the_presenters_lesson_and_play_back_links(demo):
     assert demo.ui.record.viewer.running
     demo.ui.record.viewer.stop()
     assert not demo.ui.record.viewer.running
+
+
+ENABLED = """() => {
+  const out = [];
+  for (const el of document.querySelectorAll('input, textarea, button, [role=slider]')) {
+    const r = el.getBoundingClientRect();
+    if (r.width === 0 || r.height === 0 || el.type === 'hidden') continue;
+    if (el.closest('.mantine-Notification-root') || el.classList.contains('mantine-ActionIcon-root')) continue;
+    const off = el.disabled || el.hasAttribute('data-disabled') || el.getAttribute('aria-disabled') === 'true';
+    if (!off) out.push(el.getAttribute('aria-label') || el.textContent.trim() || el.tagName + '.' + el.className);
+  }
+  return out;
+}"""
+"""The page's inputs a person could use (visible, not disabled), but viser's own chrome (a notification's close
+button, the panel's header icons)."""
+
+
+def test_a_viewer_sees_every_input_disabled(tmp_path):
+    """On a viewer's page (no presenter token) no input of any tab, nor the lesson's row, can be used: buttons,
+    sliders and their number boxes, number and text boxes, dropdowns, checkboxes. A presenter's are live."""
+    with running_demo(str(tmp_path), guard=Guard("127.0.0.1", token=True)) as d, sync_playwright() as pw:
+        d.ui.lesson.prepare("b_wvc_reservoirs")
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            base = f"http://127.0.0.1:{d.port}"
+            pages = {}
+            for role, path in (("viewer", "/"), ("presenter", f"/{d.guard.token}/")):  # one at a time
+                ctx = browser.new_context(viewport={"width": 1280, "height": 900})
+                ctx.add_init_script(HIDE_CANVAS)
+                pg = ctx.new_page()
+                pg.set_default_timeout(60000)
+                pg.goto(base + path)
+                pg.get_by_text(WAITING.split(":")[0].strip("*")).first.wait_for()
+                pages[role] = pg
+            viewer, presenter = pages["viewer"], pages["presenter"]
+            assert wait_for(lambda: d.guard.counts() == {"presenter": 1, "viewer": 1}, 30)
+            assert wait_for(lambda: viewer.get_by_role("button", name=START, exact=True).is_disabled(), 20)
+            assert not presenter.get_by_role("button", name=START, exact=True).is_disabled()
+            d.ui.lesson.next()  # the lesson starts: Back and Next replace Start on every page
+            viewer.get_by_role("button", name=NEXT, exact=True).wait_for()
+            tabs = [t.inner_text().strip() for t in viewer.get_by_role("tab").all()]
+            assert {"Plots", "Method", "Operator", "Plant", "Lesson"} <= set(tabs)
+            live = {}
+            for tab in tabs:
+                select_tab(viewer, tab)
+                assert wait_for(lambda: viewer.evaluate(ENABLED) == [], 10), f"{tab}: {viewer.evaluate(ENABLED)}"
+                select_tab(presenter, tab)
+                live[tab] = presenter.evaluate(ENABLED)
+            assert "k_p (motion scale)" in live["Method"]  # the presenter's slider box is live (the check sees it)
+            assert NEXT in live["Plots"] and "Reset" in live["Plots"]
+        finally:
+            browser.close()
+
+
+def test_the_presenter_layout_shows_caption_scene_and_a_plot_at_1280x720(tmp_path):
+    """``--layout presenter`` on a projector's 1280x720: the caption whole beside the 3-D view (in its panel on the
+    left), the view between the panels, and a whole plot (the Plots tab) in the panel on the right, at once. (The
+    default layout fails this: its plots start below the caption and the open folders, past 720 px.)"""
+    with running_demo(str(tmp_path), layout="presenter") as d:
+        d.ui.lesson.prepare("b_wvc_reservoirs")
+        with browser_page(d, 1280, 720) as pg:
+            caption = pg.get_by_text(WAITING.split(":")[0].strip("*")).first
+            caption.wait_for()
+            d.ui.lesson.next()  # step 1 runs: the plots draw
+            first = load_lesson("b_wvc_reservoirs").steps[0]
+            pg.get_by_text(first.title).first.wait_for()
+            pg.wait_for_function("() => document.querySelectorAll('.uplot canvas').length > 0")
+            pg.screenshot(path=str(tmp_path / "presenter-1280x720.png"))
+            boxes = pg.evaluate(
+                """(TITLE) => {
+              const box = (el) => { const r = el.getBoundingClientRect();
+                return {x: r.left, y: r.top, r: r.right, b: r.bottom, w: r.width, h: r.height}; };
+              const md = [...document.querySelectorAll('*')].filter((el) => el.textContent.includes(TITLE)
+                && el.textContent.includes("Fig. 14's set-up")).map(box).sort((a, b) => a.w * a.h - b.w * b.h);
+              const scene = [...document.querySelectorAll('canvas')].filter((c) => !c.closest('.uplot')).map(box)
+                .sort((a, b) => b.w * b.h - a.w * a.h)[0];
+              const plots = [...document.querySelectorAll('.uplot')].map(box);
+              return {caption: md[0], scene: scene, plots: plots, W: innerWidth, H: innerHeight};
+            }""",
+                first.title,
+            )
+        W, H = boxes["W"], boxes["H"]
+        assert (W, H) == (1280, 720)
+        cap = boxes["caption"]  # the caption's text, title to its last line ("... Fig. 14's set-up ...")
+        scene = boxes["scene"]
+        beside = cap["r"] <= scene["x"] + 1 or cap["x"] >= scene["r"] - 1  # not over the view
+        assert beside and cap["y"] >= 0 and cap["b"] <= H, f"the caption is not whole beside the view: {boxes}"
+        assert scene["w"] >= 0.4 * W and scene["h"] >= 0.9 * H, f"the 3-D view is squeezed: {scene}"
+        whole = [p for p in boxes["plots"] if p["x"] >= scene["r"] - 1 and p["y"] >= 0 and p["b"] <= H]
+        assert whole, f"no whole plot on screen beside the view: {boxes['plots']}"
+        assert whole[0]["h"] >= 100

@@ -150,6 +150,25 @@ def test_back_restarts_the_previous_step_and_resume_follows_a_pause(tmp_path):
     assert isinstance(resumed[-1], Resume)
 
 
+def test_prepare_holds_step_one_paused_until_start_next_or_resume(tmp_path):
+    L = load_lesson(write(tmp_path, GOOD))
+    run, log = LessonRun(L), [(0, SetParams((("b", 30.0),)))]
+    held = run.prepare(len(log))
+    assert held == [Reset(L.params_at(0)), SetGhosts(("wvt",)), Pause()]  # no caption: the lesson has not begun
+    assert run.waiting and run.index == -1 and run.step is None
+    applied(held, log, 5)
+    assert run.tick(Snap(L.params_at(0), 10**6, len(log), paused=True), log) == []  # waits, however long
+    assert run.back(Snap(L.params_at(0), paused=True), len(log)) == [] and run.waiting
+    log.append((5, Resume()))  # the Session folder's Resume: that is Start
+    started = run.tick(Snap(L.params_at(0), 5, len(log)), log)
+    assert started[:3] == [Note("caption", L.steps[0].text), Reset(L.params_at(0)), SetGhosts(("wvt",))]
+    assert not run.waiting and run.index == 0
+    again = LessonRun(L)
+    applied(again.prepare(0), log := [], 0)
+    assert again.next(Snap(L.params_at(0), paused=True), len(log))[0] == Note("caption", L.steps[0].text)  # Start
+    assert not again.waiting and again.index == 0
+
+
 def test_with_next_after_a_headless_run_holds_next_steps_and_skips_a_stopped_sim(tmp_path):
     L = load_lesson(write(tmp_path, GOOD))
     run, log = LessonRun(L, next_after=3.0), []

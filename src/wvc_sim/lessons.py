@@ -59,6 +59,7 @@ from .realtime import (
     set_params_command,
     set_rate_command,
 )
+from .signals import NAMES
 from .simulate import Lane
 
 if sys.version_info >= (3, 11):
@@ -265,16 +266,19 @@ class LessonRun:
         self._caption: Note | None = None
         self._log_pos = 0  # where to look for the caption in the log; then: the log length the step reaches
         self._n_cmds = 0
+        self._held = False  # prepared: its pause is in the log
 
     @property
     def step(self) -> Step | None:
         return self.lesson.steps[self.index] if self.index >= 0 else None
 
-    def prepare(self) -> list[Command]:
+    def prepare(self, log_len: int = 0) -> list[Command]:
         """Before Start: step 1's set-up (parameters, ghosts, rate) at t = 0, paused, so nothing runs until the
-        presenter starts the lesson. No caption goes to the log: the lesson's first caption is Start's."""
+        presenter starts the lesson (Start, Next, or Resume: see ``tick``). No caption goes to the log: the lesson's
+        first caption is Start's."""
         L = self.lesson
         self.index, self.waiting, self.done = -1, True, False
+        self._log_pos, self._held = log_len, False
         cmds: list[Command] = [Reset(L.params_at(0)), set_ghosts_command(L.ghosts_at(0))]
         if L.rate_at(0) is not None:
             cmds.append(set_rate_command(L.rate_at(0)))
@@ -329,6 +333,8 @@ class LessonRun:
         """Called a few times a second with the runner's snapshot and command log: the commands of the next step
         once the shown one's time is up, else []. A sim that stopped (paused, or diverged) waits for the presenter;
         with ``next_after`` (nobody presenting) it moves on at once."""
+        if self.waiting:
+            return self._resumed(snap, log)
         s = self.step
         if s is None or self.done:
             return []
@@ -347,6 +353,17 @@ class LessonRun:
         hold = s.advance if s.advance is not None else self.next_after
         if hold is not None and snap.steps - self.began >= round(hold / snap.params.dt):
             return self.next(snap, len(log))
+        return []
+
+    def _resumed(self, snap, log) -> list[Command]:
+        """A prepared lesson whose paused sim was resumed (the Session folder's Resume): that is Start."""
+        for j in range(self._log_pos, len(log)):
+            cmd = log[j][1]
+            if isinstance(cmd, Pause):
+                self._held = True  # the prepared pause (or a later one) is applied
+            elif isinstance(cmd, Resume) and self._held:
+                return self.start(snap, len(log))
+        self._log_pos = len(log)
         return []
 
 
@@ -408,6 +425,6 @@ def play(lesson: Lesson, next_after: float = 8.0) -> list[Played]:
         rows, gring = array.array("d"), SignalRing(max(n, 1), GHOST_WIDTH)
         done = lane.advance(n, rows)
         ghosts.advance(done, gring)
-        main = np.frombuffer(rows).reshape(done, -1).copy()
+        main = np.frombuffer(rows).reshape(done, len(NAMES)).copy()
         out.append(Played(s, lane.p, start_s, main, gring.buf[:done].copy(), lane.diverged))
     return out
