@@ -236,17 +236,19 @@ def test_play_runs_each_step_its_time_from_the_lessons_commands():
 
 
 def test_the_captions_name_plots_and_tabs_that_exist():
-    """Every **bold** name a caption calls a plot starts one of the panel's plot titles, every one it calls a tab
-    is one of the panel's tabs."""
-    from wvc_demo.plots import PLOTS
+    """Every **bold** name a caption calls a plot starts the title of a plot the panel shows for that step's
+    structure (``plots.layout``), every one it calls a tab is one of the panel's tabs."""
+    from wvc_demo.plots import PLOTS, layout
 
-    titles = [title for title, _, _ in PLOTS]
     ui = (Path(__file__).parents[1] / "app" / "ui.py").read_text()
     tabs = re.findall(r'add_tab\("([^"]+)"', ui)
-    assert "Plots" in tabs and len(titles) == 5
+    assert "Plots" in tabs
     named = {"plot": 0, "tab": 0}
     for n in lesson_names():
-        for st in load_lesson(n).steps:
+        L = load_lesson(n)
+        for i, st in enumerate(L.steps):
+            structure = L.params_at(i).structure
+            titles = [p[0] for p in (layout(j, structure) for j in range(len(PLOTS))) if p is not None]
             text = " ".join(st.caption.split())
             for names, kind in re.findall(r"((?:\*\*[^*]+\*\*(?:, | and | or )?)+) (plot|tab)s?\b", text):
                 for name in re.findall(r"\*\*([^*]+)\*\*", names):
