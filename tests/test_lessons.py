@@ -230,6 +230,8 @@ def test_play_runs_each_step_its_time_from_the_lessons_commands():
     L = load_lesson("b_wvc_reservoirs")
     s = played(L.name)
     assert [p.step for p in s] == list(L.steps)
+    stopped = [(i + 1, p.diverged) for i, p in enumerate(s) if p.diverged]
+    assert not stopped, f"steps stop themselves, which no caption says: {stopped}"
     assert [p.rows.shape[0] for p in s] == [round((st.advance or HOLD_S) * 1000) for st in L.steps]
     assert [p.params for p in s] == [L.params_at(i) for i in range(len(L.steps))]
     assert [p.start_s for p in s[:3]] == [0.0, 15.0, 23.0] and s[3].start_s == 0.0  # step 4 resets
@@ -300,12 +302,12 @@ def test_lesson_b_the_slave_reservoir_drains_and_the_gain_chokes_off():
 
 def test_lesson_b_the_loop_calms_down_once_the_reservoir_is_spent():
     seg = played("b_wvc_reservoirs")[4]
+    assert seg.diverged is None, f"the run stops itself here ({seg.diverged}): the caption says the loop calms down"
     says(seg, "peaks near 28 N about 4 s into this step", "about 0.3 J", "under 2 N for the last 5 s")
     f, t = np.abs(col(seg, "f_s")), col(seg, "t") - seg.start_s
     assert 26.0 < f.max() < 30.0 and 3.0 < t[f.argmax()] < 5.0
     assert abs(col(seg, "E_s")[-1] - 0.3) < 0.05 and abs(col(seg, "k_s")[-1] - 0.3) < 0.05
     assert f[-5000:].max() < 2.0 < f[:-5000].max() / 10  # calms down: the last 5 s peak far below the earlier one
-    assert seg.diverged is None
 
 
 def test_lesson_b_a_large_allowance_is_direct_feedback_until_the_force_limit():
@@ -333,6 +335,8 @@ def test_lesson_b_empty_reservoirs_start_as_wvt_and_the_reservoirs_count_twice_t
 
 def test_lesson_c_only_the_product_sets_the_loop():
     s = played("c_scaling_microsurgery")
+    stopped = [(i + 1, seg.diverged) for i, seg in enumerate(s) if seg.diverged]
+    assert not stopped, f"steps stop themselves, which no caption says: {stopped}"
     xm = [peak(col(seg, "x_m")) for seg in s]
     says(s[0], "about half as far", "about twice the contact force")
     assert 0.4 < peak(col(s[0], "x_s")) / xm[0] < 0.55 and 1.8 < peak(col(s[0], "fp_md")) / peak(col(s[0], "f_s")) < 2.1
