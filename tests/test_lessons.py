@@ -308,6 +308,9 @@ def test_lesson_b_the_loop_calms_down_once_the_reservoir_is_spent():
     assert 26.0 < f.max() < 30.0 and 3.0 < t[f.argmax()] < 5.0
     assert abs(col(seg, "E_s")[-1] - 0.3) < 0.05 and abs(col(seg, "k_s")[-1] - 0.3) < 0.05
     assert f[-5000:].max() < 2.0 < f[:-5000].max() / 10  # calms down: the last 5 s peak far below the earlier one
+    says(seg, "`E'_s` fell by 9 J", "`E'_m` filled to about 20 J", "generated about 55 J", "−55 J")
+    assert 8.5 < col(seg, "E_s")[0] - col(seg, "E_s")[-1] < 9.5 and 19.0 < col(seg, "E_m")[-1] < 20.5
+    assert col(seg, "k_m").min() > 0.999 and -58.0 < col(seg, "E_ch")[-1] < -52.0  # far beyond what E'(0) held
 
 
 def test_lesson_b_a_large_allowance_is_direct_feedback_until_the_force_limit():
