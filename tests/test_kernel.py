@@ -12,11 +12,11 @@ import sys
 import numpy as np
 import pytest
 
-from wvc_sim import Params, channel, kernel, pipeline, run, run_batch, vecmath
+from wvc_sim import Params, channel, kernel, pipeline, run, run_batch, stability, vecmath
 from wvc_sim.params import STRUCTURES
 from wvc_sim.realtime import GHOST_SIGNALS
 from wvc_sim.signals import INDEX
-from wvc_sim.simulate import Lane, divergence_reason
+from wvc_sim.simulate import Lane
 from wvc_sim.structures import REGISTRY
 
 SETUPS = {
@@ -35,14 +35,26 @@ SETUPS = {
 }
 
 
+def watch(p: Params, c) -> stability.Watch:
+    """The plain-Python stability rule's state at the start (``stability``)."""
+    allow = stability.allowance(p.structure, c.E_m0, c.E_s0)
+    return stability.start(0.0, c.E_m0, c.E_s0, allow, float(stability.window_steps(p.n_fwd, p.n_back, p.dt)))
+
+
+def verdict(p: Params, w: stability.Watch, row) -> tuple[stability.Watch, str | None]:
+    """The plain-Python stability rule after a step: (its new state, why the step counts as unstable or None)."""
+    w, code = stability.step(w, row, p.force_limit)
+    return w, stability.reason(code, w, row.f_s, row.f_md, row.E_ch, p.force_limit, p.dt) if code else None
+
+
 def reference(p: Params, steps: int, f_ext: list | None = None, elementary=vecmath):
-    """The plain-Python tick stepped over six FIFO lists: its rows (array) and the divergence reason; its exp and
-    sin from ``elementary`` (the compiled loops': ``vecmath``)."""
+    """The plain-Python tick stepped over six FIFO lists: its rows (array) and the divergence reason (the plain
+    stability rule); its exp and sin from ``elementary`` (the compiled loops': ``vecmath``)."""
     c = pipeline.coefficients(p)
     tick = pipeline.bound_tick(p.structure, elementary)
     nf, nb = p.n_fwd, p.n_back
     rings = [[0.0] * n for n in (nf, nf, nb, nb, nf + nb, nf + nb)]
-    x, rows = pipeline.initial_state(c), []
+    x, rows, w = pipeline.initial_state(c), [], watch(p, c)
     for k in range(steps):
         idx = (k % nf, k % nf, k % nb, k % nb, k % (nf + nb), k % (nf + nb))
         fe = 0.0 if f_ext is None else f_ext[min(k, len(f_ext) - 1)]
@@ -50,7 +62,7 @@ def reference(p: Params, steps: int, f_ext: list | None = None, elementary=vecma
         for r, i, v in zip(rings, idx, tx):
             r[i] = v
         rows.append(row)
-        why = divergence_reason(row.f_s, row.f_md, p.force_limit)
+        w, why = verdict(p, w, row)
         if why:
             return np.array(rows), why
     return np.array(rows), None
@@ -64,7 +76,7 @@ def reference_net(p: Params, steps: int):
     cap, nr = net.cap, p.n_fwd + p.n_back
     lim = p.wave_energy_limit and REGISTRY[p.structure].WAVE_CHANNEL
     hm, hs = [0.0] * nr, [0.0] * nr
-    x, rows = pipeline.initial_state(c), []
+    x, rows, w = pipeline.initial_state(c), [], watch(p, c)
     for k in range(steps):
         got = []
         for side in (net.fwd, net.bwd):
@@ -86,7 +98,7 @@ def reference_net(p: Params, steps: int):
             if a >= 0:
                 side.arr[a % cap] = k
         rows.append(row)
-        why = divergence_reason(row.f_s, row.f_md, p.force_limit)
+        w, why = verdict(p, w, row)
         if why:
             return np.array(rows), why
     return np.array(rows), None

@@ -3,8 +3,9 @@ every run steps through (single runs, batches, maps with mixed delays, ghosts an
 
 The equations have one source, the plain Python of ``pipeline`` and ``structures``; this module only compiles
 those same functions (``numba.njit`` of each) and writes the loops around them: FIFO rings of each lane's own
-delays (so lanes of one batch may differ in their delays, structure and duration), the divergence test, and
-the metrics' running sums (``metrics.SUMS``, the sums ``metrics.from_trace`` takes from a full trace).
+delays (so lanes of one batch may differ in their delays, structure and duration), the divergence test
+(``stability``'s rule: the force limit, energy beyond the allowance, growth), and the metrics' running sums
+(``metrics.SUMS``, the sums ``metrics.from_trace`` takes from a full trace).
 
 The structure is a run-time number (``SID``), the coefficients a run-time record (``pipeline.COEFF_DTYPE``),
 so each loop is compiled once for every structure and parameter value: a live structure or parameter switch
@@ -39,13 +40,13 @@ from numba import njit, prange
 from numba.core.codegen import get_host_cpu_features
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
 
-from . import channel, pipeline, vecmath
+from . import channel, pipeline, stability, vecmath
 from .metrics import SUMS, Sums
 from .signals import NAMES
 from .structures import REGISTRY
 
-BLOWUP = 1e12
-"""|f_md| past this counts as non-finite: the run has blown up (``simulate.divergence_reason``)."""
+BLOWUP = stability.BLOWUP
+"""|f_md| past this counts as non-finite: the run has blown up (``stability.limit_reason``)."""
 SID = {name: i for i, name in enumerate(REGISTRY)}
 """The run-time structure number of each structure (REGISTRY order)."""
 N_SIG = len(NAMES)
@@ -56,6 +57,7 @@ _FILES = (
     "vecmath.py",
     "channel.py",
     "signals.py",
+    "stability.py",
     "structures/outputs.py",
     *(f"structures/{n}.py" for n in REGISTRY),
 )
@@ -102,9 +104,11 @@ _store = _column_store("_store", N_SIG)
 """Rows are stored signal-major, (signals, steps): each signal's trace is contiguous for the metrics and plots."""
 _store_state = _column_store("_store_state", N_STATE, BLOCK)
 _store_sums = _column_store("_store_sums", len(SUMS), BLOCK)
+_store_watch = _column_store("_store_watch", len(stability.WATCH), BLOCK)
 _coefficients = _column_reader("_coefficients", pipeline.Coefficients, BLOCK)
 _state = _column_reader("_state", pipeline.State, BLOCK)
 _sums = _column_reader("_sums", Sums, BLOCK)
+_watch_row = _column_reader("_watch_row", stability.Watch, BLOCK)
 
 
 @njit(**_OPTS)
@@ -145,9 +149,10 @@ def _force(f_ext, k):
     return f_ext[n - 1] if n else 0.0
 
 
-@njit(**_OPTS)
-def _ok(row, limit):
-    return -limit <= row.f_s <= limit and -BLOWUP < row.f_md < BLOWUP
+_watch = njit(**_OPTS)(stability.step)
+"""The divergence test after each step (``stability.step``): (the lane's new ``Watch``, its code; 0: none)."""
+_start = njit(**_OPTS)(stability.start)
+_window_steps = njit(**_OPTS)(stability.window_steps)
 
 
 def _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext):
@@ -161,11 +166,11 @@ def _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext):
     return x, row
 
 
-def advance_lane(c, x, rings, nf, nb, k, j, n, f_ext, rows, limit):
-    """One lane (the offline run, the live lane, a ghost): up to n steps from step k, state x, over the FIFO
-    rings (``_fifo_step``) at phase j = k - k0; column i of ``rows`` (signals x steps) <- step k + i. Stops
-    after a step whose |f_s| passes ``limit`` or whose f_md is not finite. Returns (steps done, next k, state,
-    diverged)."""
+def advance_lane(c, x, w, rings, nf, nb, k, j, n, f_ext, rows, limit):
+    """One lane (the offline run, the live lane, a ghost): up to n steps from step k, state x, watch w
+    (``stability.Watch``), over the FIFO rings (``_fifo_step``) at phase j = k - k0; column i of ``rows``
+    (signals x steps) <- step k + i. Stops after a step that counts as unstable (``stability.step``, force
+    limit ``limit``). Returns (steps done, next k, state, watch, the stopping step's code or 0)."""
     nr = nf + nb
     i_f, i_b, i_r = j % nf, j % nb, j % nr
     for i in range(n):
@@ -175,9 +180,10 @@ def advance_lane(c, x, rings, nf, nb, k, j, n, f_ext, rows, limit):
         i_f = 0 if i_f + 1 == nf else i_f + 1
         i_b = 0 if i_b + 1 == nb else i_b + 1
         i_r = 0 if i_r + 1 == nr else i_r + 1
-        if not _ok(row, limit):
-            return i + 1, k, x, True
-    return n, k, x, False
+        w, code = _watch(w, row, limit)
+        if code:
+            return i + 1, k, x, w, code
+    return n, k, x, w, 0
 
 
 _limit_wave = njit(**_OPTS)(channel.limit_wave)
@@ -211,7 +217,7 @@ def _send(h, arr, held, link, tab, slot, k, v1, v2, dt):
 
 
 def advance_net(
-    c, x, rings, nf, nb, k, j, n, f_ext, rows, limit, lim, fh, farr, fheld, flink, ftab, bh, barr, bheld, blink, btab
+    c, x, w, rings, nf, nb, k, j, n, f_ext, rows, limit, lim, fh, farr, fheld, flink, ftab, bh, barr, bheld, blink, btab
 ):
     """``advance_lane`` over the network channel (``channel`` module doc): per-packet delay and loss, newest
     packet kept, hold when nothing new, the wave energy limiter on the primary waves if ``lim``. Each direction:
@@ -235,9 +241,10 @@ def advance_net(
         _store(rows, i, row)
         k += 1
         i_r = 0 if i_r + 1 == nr else i_r + 1
-        if not _ok(row, limit):
-            return i + 1, k, x, True
-    return n, k, x, False
+        w, code = _watch(w, row, limit)
+        if code:
+            return i + 1, k, x, w, code
+    return n, k, x, w, 0
 
 
 @njit(**_OPTS)
@@ -291,13 +298,14 @@ def _add_sample(a, row, k, k_p, dt, nf, nb, dv, dx, df):
 
 
 def _block_run(
-    C, n, nf, nb, sf, sb, steps, f_ext, limit, keep, decimate, kept, sums, dstep,
-    X, f1, f2, b1, b2, hm, hs, hv, hx, hf, alive,
+    C, n, nf, nb, sf, sb, steps, f_ext, limit, allow, keep, decimate, kept, sums, dstep,
+    X, WT, f1, f2, b1, b2, hm, hs, hv, hx, hf, alive,
 ):  # fmt: skip
     """The first n lanes of a block, which share their delays (nf, nb), metric shifts (sf, sb) and steps, from
     rest in lockstep: step k of every lane, then step k + 1. C: the lanes' coefficients (``COEFF_DTYPE`` fields
     x BLOCK, flat); out: metric sums (SUMS x BLOCK, flat), the diverging steps (-1: never), kept signals (kept x lanes x
-    samples, every ``decimate``-th step; NaN after a divergence); work arrays: X the states, alive (lanes), the
+    samples, every ``decimate``-th step; NaN after a divergence); limit, allow: the lanes' force limits and
+    ``stability.allowance``; work arrays: X the states, WT their watches (``stability``), alive (lanes), the
     FIFO rings f1, f2 (nf x lanes), b1, b2 (nb), hm, hs (nf + nb) and the metrics' histories hv, hx (sf), hf (sb).
 
     A step over the lanes is a loop over contiguous columns without a call in it (``vecmath``'s exp and sin are
@@ -308,9 +316,11 @@ def _block_run(
     step.
     ``keep=None`` (nothing kept) compiles a loop without the keeping branches (numba prunes a branch on an
     argument that is None): the row's signals that no metric reads are then never computed."""
+    length = float(_window_steps(nf, nb, _coefficients(C, 0).dt))
     for l in range(n):
         c = _coefficients(C, l)
         _store_state(X, l, _initial_state(c))
+        _store_watch(WT, l, _start(0.0, c.E_m0, c.E_s0, allow[l], length))
         _store_sums(sums, l, _no_sums(c))
         dstep[l] = -1
         alive[l] = True
@@ -327,7 +337,9 @@ def _block_run(
             now = _add_sample(was, row, k, c.k_p, c.dt, sf, sb, hv[iv, l], hx[iv, l], hf[jf, l])
             live = alive[l]
             _store_sums(sums, l, now if live else was)
-            ok = _ok(row, limit[l])
+            wn, code = _watch(_watch_row(WT, l), row, limit[l])
+            _store_watch(WT, l, wn)
+            ok = code == 0
             dstep[l] = dstep[l] if ok or not live else k
             alive[l] = live and ok
             hv[iv, l], hx[iv, l], hf[jf, l] = row.xm_dot, row.x_m, row.f_s
@@ -347,27 +359,31 @@ def _block_run(
                 kept[:, l, dstep[l] // decimate + 1 :] = np.nan
 
 
-def run_lanes(C, blocks, f_ext, limit, keep, decimate, kept, sums, dstep):
+def run_lanes(C, blocks, f_ext, limit, allow, keep, decimate, kept, sums, dstep):
     """Many blocks of lanes from rest (``_block_run``), in parallel over the cores: block b has the lanes'
     coefficients C[b] (fields x BLOCK, flat), its delays, metric shifts and steps in the record blocks[b]
-    (``BLOCK_DTYPE``), force limits limit[b]; out: sums[b] (SUMS x
+    (``BLOCK_DTYPE``), force limits limit[b] and allowances allow[b] (``stability.allowance``); out: sums[b] (SUMS x
     BLOCK, flat), dstep[b], kept[b] (kept x BLOCK x samples); keep: the kept signals' indices, or None for none."""
     for b in prange(C.shape[0]):
         r = blocks[b]
         nf, nb, sf, sb, steps, n = r.nf, r.nb, r.sf, r.sb, r.steps, r.lanes
         X, alive = np.empty(N_STATE * BLOCK), np.empty(BLOCK, dtype=np.bool_)
+        WT = np.empty(len(stability.WATCH) * BLOCK)
         f1, f2, b1, b2 = np.zeros((nf, BLOCK)), np.zeros((nf, BLOCK)), np.zeros((nb, BLOCK)), np.zeros((nb, BLOCK))
         hm, hs = np.zeros((nf + nb, BLOCK)), np.zeros((nf + nb, BLOCK))
         hv, hx, hf = np.zeros((sf, BLOCK)), np.zeros((sf, BLOCK)), np.zeros((sb, BLOCK))
         _block_run(
-            C[b], n, nf, nb, sf, sb, steps, f_ext, limit[b], keep, decimate, kept[b], sums[b], dstep[b],
-            X, f1, f2, b1, b2, hm, hs, hv, hx, hf, alive
+            C[b], n, nf, nb, sf, sb, steps, f_ext, limit[b], allow[b], keep, decimate, kept[b], sums[b], dstep[b],
+            X, WT, f1, f2, b1, b2, hm, hs, hv, hx, hf, alive
         )  # fmt: skip
 
 
-def batch(structure: str, cs, lanes, limit, f_ext, keep, decimate: int, out_sums, out_dstep, out_kept, cols) -> None:
+def batch(
+    structure: str, cs, lanes, limit, allow, f_ext, keep, decimate: int, out_sums, out_dstep, out_kept, cols
+) -> None:
     """Run lanes of one structure from rest through ``run_lanes``: cs their coefficients (``COEFF_DTYPE``
-    records), lanes their rows of ``LANE_FIELDS``, limit their force limits; lane i's results go into column
+    records), lanes their rows of ``LANE_FIELDS``, limit their force limits, allow their allowances
+    (``stability.allowance``); lane i's results go into column
     cols[i] of out_sums (SUMS x ...), out_dstep and out_kept (kept x ... x samples). Lanes that share a row go
     into blocks of up to ``BLOCK``, which the threads take one at a time (so a thread whose core another process
     holds takes fewer)."""
@@ -381,8 +397,8 @@ def batch(structure: str, cs, lanes, limit, f_ext, keep, decimate: int, out_sums
     nb, n_keep = len(starts), 0 if keep is None else len(keep)
     col = np.arange(n) - np.repeat(starts, ends - starts)  # each sorted lane's column in its block
     blk = np.repeat(np.arange(nb), ends - starts)
-    C, limits = np.zeros((nb, N_COEFF, BLOCK)), np.zeros((nb, BLOCK))
-    C[blk, :, col], limits[blk, col] = flat[order], limit[order]
+    C, limits, allows = np.zeros((nb, N_COEFF, BLOCK)), np.zeros((nb, BLOCK)), np.zeros((nb, BLOCK))
+    C[blk, :, col], limits[blk, col], allows[blk, col] = flat[order], limit[order], allow[order]
     where = np.full((nb, BLOCK), -1, dtype=np.int64)  # the lane in each column of each block (-1: padding)
     where[blk, col] = order
     blocks = np.empty(nb, dtype=BLOCK_DTYPE)
@@ -392,7 +408,7 @@ def batch(structure: str, cs, lanes, limit, f_ext, keep, decimate: int, out_sums
     sums, dstep = np.zeros((nb, len(SUMS), BLOCK)), np.full((nb, BLOCK), -1, dtype=np.int64)
     kept = np.zeros((nb, n_keep, BLOCK, out_kept.shape[2]))
     run = loops(structure).run_lanes
-    args = (C.reshape(nb, -1), blocks, f_ext, limits, keep, decimate, kept, sums.reshape(nb, -1), dstep)
+    args = (C.reshape(nb, -1), blocks, f_ext, limits, allows, keep, decimate, kept, sums.reshape(nb, -1), dstep)
     _compile_vectorised(run, args)
     with numba.parallel_chunksize(1):
         run(*args)

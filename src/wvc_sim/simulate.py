@@ -19,14 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import channel, kernel, metrics, pipeline
+from . import channel, kernel, metrics, pipeline, stability
 from .params import ParamError, Params, restarts_channel
 from .signals import INDEX, NAMES
 from .structures import REGISTRY
 
 _FS = INDEX["f_s"]
 _FMD = INDEX["f_md"]
-_BLOWUP = kernel.BLOWUP
+_ECH = INDEX["E_ch"]
 
 
 @lru_cache(maxsize=16)
@@ -72,20 +72,17 @@ def trace_samples(p: Params, steps: int, trace: tuple[np.ndarray, np.ndarray] | 
     return np.interp(t, trace[0], trace[1])
 
 
-def divergence_reason(fs: float, fmd: float, limit: float) -> str | None:
-    """Why a step counts as diverged: a non-finite signal or the contact force past the safety limit."""
-    if not (np.isfinite(fs) and np.isfinite(fmd) and abs(fmd) < _BLOWUP):
-        return "a signal became non-finite (the loop is unstable)"
-    if abs(fs) > limit:
-        return f"contact force |f_s| = {abs(fs):.4g} N passed the safety limit {limit:g} N"
-    return None
+divergence_reason = stability.limit_reason
+"""Why a step passed the force limit or blew up (``stability.limit_reason``; the whole rule: ``stability``)."""
 
 
 class Lane:
     """One simulated set-up stepped from tick to tick; the offline run, the 1 kHz runner and its ghosts use it.
 
     Its rows hold ``signals`` (default: all of SIGNALS). It steps with its structure's compiled loops
-    (``kernel.loops``): ``advance_lane`` over the constant channel, ``advance_net`` over the network channel."""
+    (``kernel.loops``): ``advance_lane`` over the constant channel, ``advance_net`` over the network channel,
+    and stops at a step that counts as unstable (``stability``; ``watch`` is the rule's state since the channel
+    started, ``diverged`` says why)."""
 
     def __init__(
         self,
@@ -127,8 +124,21 @@ class Lane:
         self.k = 0
         self.x = pipeline.initial_state(self.c)
         self.reset_channel()
+        self._start_watch()
         self.diverged: str | None = None
         self.last_row: tuple[float, ...] | None = None
+
+    def _start_watch(self) -> None:
+        """The stability rule's state for a channel that starts now (a reset or a restart: ``stability``)."""
+        p, x = self.p, self.x
+        allow = stability.allowance(p.structure, x.E_m, x.E_s)
+        length = stability.window_steps(p.n_fwd, p.n_back, p.dt)
+        self.watch = stability.start(float(x.E_ch), float(x.E_m), float(x.E_s), allow, float(length))
+
+    def energy(self) -> tuple[float, float]:
+        """(G, A): the energy the channel has generated since it started and what the compensation was allowed
+        so far (J; A = inf for a structure without reservoirs), as the stability rule counts them."""
+        return stability.generated(self.watch, float(self.x.E_ch)), stability.allowed(self.watch)
 
     def reset_channel(self) -> None:
         """Empty delay lines and histories (a new delay or structure restarts the channel)."""
@@ -155,6 +165,7 @@ class Lane:
         if restart_channel or restarts_channel(old, p):
             self.reset_channel()
             self.x = self.x._replace(E_m=float(p.E_m0), Ein_m=0.0, Eout_m=0.0, E_s=float(p.E_s0), Ein_s=0.0, Eout_s=0.0)
+            self._start_watch()
             return
         self._limit = p.wave_energy_limit and REGISTRY[p.structure].WAVE_CHANNEL
         if p.network and self.net is None:
@@ -185,12 +196,13 @@ class Lane:
     def step_into(self, n: int, out: np.ndarray) -> int:
         """``advance``, column i of ``out`` (every signal x steps) <- step i. Returns the steps run."""
         p, net = self.p, self.net
-        args = (self._rec, self.x, self.rings, p.n_fwd, p.n_back, self.k, self.k - self.k0, n, self.f_ext, out)
+        args = (self._rec, self.x, self.watch, self.rings, p.n_fwd, p.n_back, self.k, self.k - self.k0, n, self.f_ext)
+        args = (*args, out)
         if net is None:
-            done, self.k, self.x, bad = self._loops.advance_lane(*args, float(p.force_limit))
+            done, self.k, self.x, self.watch, code = self._loops.advance_lane(*args, float(p.force_limit))
         else:
             F, B = net.fwd, net.bwd
-            done, self.k, self.x, bad = self._loops.advance_net(
+            done, self.k, self.x, self.watch, code = self._loops.advance_net(
                 *args,
                 float(p.force_limit),
                 bool(self._limit),
@@ -208,8 +220,9 @@ class Lane:
         if done:
             row = out[:, done - 1]
             self.last_row = tuple(row.tolist()) if self._pick is None else self._pick(row.tolist())
-        if bad:
-            self.diverged = divergence_reason(row[_FS], row[_FMD], p.force_limit) or "diverged"
+        if code:
+            why = stability.reason(code, self.watch, row[_FS], row[_FMD], row[_ECH], p.force_limit, p.dt)
+            self.diverged = why
         return done
 
 
@@ -363,8 +376,9 @@ def lane_metrics(
         rows = [(p.n_fwd, p.n_back, *metrics.shift_steps(p), p.steps) for p in sub]  # kernel.LANE_FIELDS
         lanes = np.array(rows, dtype=np.int64)
         limit = np.array([p.force_limit for p in sub], dtype=float)
+        allow = np.array([stability.allowance(p.structure, p.E_m0, p.E_s0) for p in sub])
         cs = pipeline.coefficient_array(sub)
-        kernel.batch(structure, cs, lanes, limit, f_ext, keep, decimate, sums, dstep, kept, np.array(idx))
+        kernel.batch(structure, cs, lanes, limit, allow, f_ext, keep, decimate, sums, dstep, kept, np.array(idx))
     s = dict(zip(metrics.SUMS, sums))
     s["steps"] = s["steps"].astype(int)
     k_p, k_f = np.array([p.k_p for p in ps]), np.array([p.k_f for p in ps])

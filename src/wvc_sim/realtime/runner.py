@@ -246,4 +246,5 @@ class Runner(CommandSender):
             epoch_start=self._epoch_start,
             n_commands=len(self.log),
             ghosts=self.ghosts.state(),
+            energy=lane.energy(),
         )

@@ -23,3 +23,4 @@ class Snapshot:
     epoch_start: int  # ring index of the first row after the last reset
     n_commands: int
     ghosts: tuple[tuple[str, str | None], ...] = ()  # (structure, why it diverged or None) per ghost lane
+    energy: tuple[float, float] | None = None  # (generated, allowed) J since the channel started (stability)
