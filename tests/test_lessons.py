@@ -267,6 +267,14 @@ def test_lesson_a_direct_makes_energy_the_wave_channel_stays_passive():
     assert peak(col(s[1], "f_s")) > 10 * peak(col(s[0], "f_s")[:2000])  # and it grows
     assert col(s[2], "E_ch").min() >= 0.0 and col(s[3], "E_ch").min() >= 0.0
     assert peak(col(s[2], "f_s")) < 2.0
+    says(s[0], "`f_h = sin t`")
+    assert (s[0].params.amplitude, s[0].params.omega, s[0].params.delay_s) == (1.0, 1.0, 0.2)
+    says(s[2], "b = 40 N·s/m", "`E_ch(t) = ½ ∫_{t−T}^{t} (u_m² + v_s²) dτ ≥ 0` (Eq. 11)")
+    p, dt = s[2].params, s[2].params.dt
+    u2, v2 = (np.concatenate([[0.0], np.cumsum(col(s[2], n) ** 2)]) for n in ("u_m", "v_s"))
+    for j in (5000, 10000, s[2].rows.shape[0] - 1):  # the channel holds exactly the waves in flight
+        in_flight = 0.5 * dt * ((u2[j + 1] - u2[j + 1 - p.n_fwd]) + (v2[j + 1] - v2[j + 1 - p.n_back]))
+        assert abs(col(s[2], "E_ch")[j] - in_flight) < 1e-12
     v, f = errors(s[3])  # "both carry a bias term"
     assert v > 0.1 * np.sqrt(np.mean(col(s[3], "xm_dot") ** 2)) * s[3].params.k_p
     assert f > 0.1 * np.sqrt(np.mean(col(s[3], "f_s") ** 2))
@@ -286,6 +294,9 @@ def test_lesson_b_the_slave_reservoir_drains_and_the_gain_chokes_off():
     s = played("b_wvc_reservoirs")
     k = 1 - np.exp(-2.0)  # beta E' = 2
     says(s[0], "k = 0.865, ρ = 0.072, 14× less than WVT", "about 6× smaller in velocity and 13× in force")
+    says(s[0], "α = 1, β = 0.2, E'_m(0) = E'_s(0) = 10 J")
+    p = s[0].params
+    assert (p.reg_alpha, p.reg_beta, p.E_m0, p.E_s0) == (1.0, 0.2, 10.0, 10.0)
     assert abs(col(s[0], "k_s")[-1] - k) < 0.01
     assert abs((1 - k) / (1 + k) - 0.072) < 0.001 and abs((1 + k) / (1 - k) - 14) < 0.5
     (v, f), (gv, gf) = errors(s[0]), errors(s[0], "wvt")
@@ -295,7 +306,8 @@ def test_lesson_b_the_slave_reservoir_drains_and_the_gain_chokes_off():
     assert abs(col(s[2], "k_s")[-1] - 0.26) < 0.01
     (v, f), (gv, gf) = errors(s[2]), errors(s[2], "wvt")
     assert v / gv > 0.5 and f / gf > 0.5  # toward the WVT ghost
-    assert col(s[3], "k_s")[0] > 0.9999
+    says(s[3], "`k ≈ 0.99995`")
+    assert abs(col(s[3], "k_s")[0] - 0.99995) < 1e-5 and col(s[3], "k_m")[0] > 0.9999
     assert col(s[3], "E_s")[-1] < col(s[3], "E_s")[0] - 0.5  # "watch E'_s fall"
     assert peak(col(s[3], "f_s")[-3000:]) > 2 * peak(col(s[3], "f_s")[:3000])  # "grows again"
 
@@ -337,7 +349,11 @@ def test_lesson_b_empty_reservoirs_start_as_wvt_and_the_reservoirs_count_twice_t
 
 
 def test_lesson_c_only_the_product_sets_the_loop():
-    s = played("c_scaling_microsurgery")
+    from wvc_sim import run
+    from wvc_sim.params import condition_notes
+
+    L = load_lesson("c_scaling_microsurgery")
+    s = played(L.name)
     stopped = [(i + 1, seg.diverged) for i, seg in enumerate(s) if seg.diverged]
     assert not stopped, f"steps stop themselves, which no caption says: {stopped}"
     xm = [peak(col(seg, "x_m")) for seg in s]
@@ -351,8 +367,11 @@ def test_lesson_c_only_the_product_sets_the_loop():
     says(s[2], "more than 50× as far", "from 10 J to about 1 J")
     assert xm[2] > 50 * xm[0]  # k_p k_f = 4 (k_f >= k_p holds) swings far
     assert col(s[2], "E_m").min() < 1.5 and s[2].params.k_f >= s[2].params.k_p
-    says(s[4], "to a few µm")
+    says(s[4], "to a few µm", "exactly in WVT", "the panel warns: Eq. 33 fails")
     assert peak(col(s[4], "x_m") - col(s[0], "x_m")) < 5e-6
+    wvt = [run(L.params_at(i).replace(structure="wvt", duration_s=12.0)) for i in (0, 4)]
+    assert np.array_equal(wvt[0]["x_m"], wvt[1]["x_m"])
+    assert any(n.startswith("warning") and "(Eq. 33) fails" in n for n in condition_notes(s[4].params))
     assert abs(peak(col(s[4], "x_s")) / peak(col(s[0], "x_s")) - 4.0) < 0.05
 
 
@@ -380,6 +399,8 @@ def test_lesson_c_the_hand_feels_about_kp_kf_times_the_tissue():
         r = run(p.replace(duration_s=12.0))
         return r["fp_md"][-1] / r["x_m"][-1], r["f_s"][-1] / r["x_s"][-1], float(np.abs(r["x_m"]).max())
 
+    says(seg, "about `k_p` times the hand's travel")
+    assert 0.4 < col(seg, "x_s")[-1] / col(seg, "x_m")[-1] < 0.5
     felt2, tissue, _ = felt(seg.params)
     assert abs(felt2 - 91.0) < 1.5 and abs(tissue - 100.0) < 1.0
     assert abs(col(seg, "fp_md")[-1] / col(seg, "x_m")[-1] - felt2) < 0.5  # the lesson's own step settles there
