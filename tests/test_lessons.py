@@ -230,11 +230,25 @@ def test_play_runs_each_step_its_time_from_the_lessons_commands():
     L = load_lesson("b_wvc_reservoirs")
     s = played(L.name)
     assert [p.step for p in s] == list(L.steps)
-    stopped = [(i + 1, p.diverged) for i, p in enumerate(s) if p.diverged]
-    assert not stopped, f"steps stop themselves, which no caption says: {stopped}"
-    assert [p.rows.shape[0] for p in s] == [round((st.advance or HOLD_S) * 1000) for st in L.steps]
+    ran = [p.rows.shape[0] for p in s]
+    assert [n for p, n in zip(s, ran) if not p.diverged] == [
+        round((p.step.advance or HOLD_S) * 1000) for p in s if not p.diverged
+    ]
+    assert [n < round((p.step.advance or HOLD_S) * 1000) for p, n in zip(s, ran) if p.diverged] == [True]
     assert [p.params for p in s] == [L.params_at(i) for i in range(len(L.steps))]
     assert [p.start_s for p in s[:3]] == [0.0, 15.0, 23.0] and s[3].start_s == 0.0  # step 4 resets
+
+
+@pytest.mark.parametrize("name", lesson_names())
+def test_a_step_whose_run_stops_says_so_and_waits_for_next(name):
+    """A step in which the run diverges (the demo stops it: the force limit, the energy or the growth rule) says
+    that the demo stops it, and is a Next step: a timed step would wait anyway, its time never up."""
+    for p in played(name, 30.0):
+        if p.diverged and p.rows.shape[0]:  # stopped during this step
+            says(p, "Press **Next**")
+            text = " ".join(p.step.caption.split())
+            assert "stops the run" in text or "stops itself" in text, f"{p.step.title!r} does not say the run stops"
+            assert p.step.advance is None, f"{p.step.title!r} stops its run but is timed"
 
 
 def test_the_captions_name_plots_and_tabs_that_exist():
@@ -312,17 +326,22 @@ def test_lesson_b_the_slave_reservoir_drains_and_the_gain_chokes_off():
     assert peak(col(s[3], "f_s")[-3000:]) > 2 * peak(col(s[3], "f_s")[:3000])  # "grows again"
 
 
-def test_lesson_b_the_loop_calms_down_once_the_reservoir_is_spent():
-    seg = played("b_wvc_reservoirs")[4]
-    assert seg.diverged is None, f"the run stops itself here ({seg.diverged}): the caption says the loop calms down"
-    says(seg, "peaks near 28 N about 4 s into this step", "about 0.3 J", "under 2 N for the last 5 s")
-    f, t = np.abs(col(seg, "f_s")), col(seg, "t") - seg.start_s
-    assert 26.0 < f.max() < 30.0 and 3.0 < t[f.argmax()] < 5.0
-    assert abs(col(seg, "E_s")[-1] - 0.3) < 0.05 and abs(col(seg, "k_s")[-1] - 0.3) < 0.05
-    assert f[-5000:].max() < 2.0 < f[:-5000].max() / 10  # calms down: the last 5 s peak far below the earlier one
-    says(seg, "`E'_s` fell by 9 J", "`E'_m` filled to about 20 J", "generated about 55 J", "−55 J")
-    assert 8.5 < col(seg, "E_s")[0] - col(seg, "E_s")[-1] < 9.5 and 19.0 < col(seg, "E_m")[-1] < 20.5
-    assert col(seg, "k_m").min() > 0.999 and -58.0 < col(seg, "E_ch")[-1] < -52.0  # far beyond what E'(0) held
+def test_lesson_b_unit_gain_wvc_makes_more_energy_than_allowed_and_is_stopped():
+    s = played("b_wvc_reservoirs")
+    seg = s[4]
+    says(seg, "fallen to about 8 J", "`k_m` stays 1", "About 2 s into this step", "generated 11.1 J")
+    says(seg, 'their "20 J" are 10 J', "The demo stops the run there")
+    assert seg.diverged is not None and "more energy than the compensation was allowed: 11.1 J" in seg.diverged
+    assert 1.5 < col(seg, "t")[-1] - seg.start_s < 2.5
+    assert abs(col(seg, "E_s")[-1] - 8.0) < 0.3 and col(seg, "E_m")[-1] > col(seg, "E_m")[0] + 1.0  # pays, fills
+    assert col(seg, "k_m").min() > 0.999
+    since = np.vstack([s[3].rows, seg.rows])  # since the channel started (step 4's reset)
+    held = since[0, INDEX["E_m"]] + since[0, INDEX["E_s"]]
+    collected = sum(np.clip(np.diff(since[:, INDEX[k]]), 0, None).sum() for k in ("E_m", "E_s"))
+    generated = since[0, INDEX["E_ch"]] - since[-1, INDEX["E_ch"]]
+    assert held == 20.0 and abs(generated - 11.1) < 0.05
+    assert generated > 0.5 * (held + collected)  # past the allowance: half the reservoirs' "J"
+    assert 0.5 * (held + collected) > generated - 0.01  # only just: the step before the stop was within it
 
 
 def test_lesson_b_a_large_allowance_is_direct_feedback_until_the_force_limit():
@@ -354,9 +373,7 @@ def test_lesson_c_only_the_product_sets_the_loop():
 
     L = load_lesson("c_scaling_microsurgery")
     s = played(L.name)
-    stopped = [(i + 1, seg.diverged) for i, seg in enumerate(s) if seg.diverged]
-    assert not stopped, f"steps stop themselves, which no caption says: {stopped}"
-    xm = [peak(col(seg, "x_m")) for seg in s]
+    xm = [peak(col(seg, "x_m")) if seg.rows.shape[0] else 0.0 for seg in s]
     says(s[0], "about half as far", "about twice the contact force")
     assert 0.4 < peak(col(s[0], "x_s")) / xm[0] < 0.55 and 1.8 < peak(col(s[0], "fp_md")) / peak(col(s[0], "f_s")) < 2.1
     says(s[1], "about 20× less than the hand", "about 20× the contact force", "exactly as with (0.5, 2)")
@@ -364,9 +381,14 @@ def test_lesson_c_only_the_product_sets_the_loop():
         1 / 25 < peak(col(s[1], "x_s")) / xm[1] < 1 / 18 and 18 < peak(col(s[1], "fp_md")) / peak(col(s[1], "f_s")) < 21
     )
     assert abs(xm[1] / xm[0] - 1) < 0.01 and abs(xm[4] / xm[0] - 1) < 0.01  # k_p k_f = 1 three ways
-    says(s[2], "more than 50× as far", "from 10 J to about 1 J")
+    says(s[2], "more than 50× as far", "from 10 J to about 3 J", "at about t = 3.3 s", "the demo stops the run")
     assert xm[2] > 50 * xm[0]  # k_p k_f = 4 (k_f >= k_p holds) swings far
-    assert col(s[2], "E_m").min() < 1.5 and s[2].params.k_f >= s[2].params.k_p
+    assert abs(col(s[2], "E_m")[-1] - 3.0) < 0.3 and s[2].params.k_f >= s[2].params.k_p
+    assert s[2].diverged is not None and "more energy than the compensation was allowed" in s[2].diverged
+    assert abs(col(s[2], "t")[-1] - 3.3) < 0.2
+    says(s[3], "the last step met it and still went unstable")
+    assert s[3].rows.shape[0] == 0 and s[3].diverged  # step 4 changes nothing: the run stays stopped
+    assert [seg.diverged for k, seg in enumerate(s) if k != 2 and k != 3] == [None] * 4
     says(s[4], "to a few µm", "exactly in WVT", "the panel warns: Eq. 33 fails")
     assert peak(col(s[4], "x_m") - col(s[0], "x_m")) < 5e-6
     wvt = [run(L.params_at(i).replace(structure="wvt", duration_s=12.0)) for i in (0, 4)]
@@ -405,7 +427,9 @@ def test_lesson_c_the_hand_feels_about_kp_kf_times_the_tissue():
     assert abs(felt2 - 91.0) < 1.5 and abs(tissue - 100.0) < 1.0
     assert abs(col(seg, "fp_md")[-1] / col(seg, "x_m")[-1] - felt2) < 0.5  # the lesson's own step settles there
     assert abs(felt(seg.params.replace(k_f=1.0))[0] / felt2 - 0.5) < 0.02
+    says(seg, "until the demo stops the run")
     assert felt(seg.params.replace(k_f=8.0))[2] > 10 * seg.params.hand_x  # swings, far past the hand's target
+    assert run(seg.params.replace(k_f=8.0, duration_s=12.0)).diverged is not None  # and is stopped
 
 
 def test_wvc_demo_refuses_a_malformed_lesson_before_starting(tmp_path, capsys):
