@@ -33,7 +33,6 @@ except ImportError as e:
 import numpy as np
 import viser
 
-from wvc_sim.impedance import divergence_hint
 from wvc_sim.inputs import check_files
 from wvc_sim.lessons import load_lesson
 from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
@@ -41,7 +40,7 @@ from wvc_sim.process_runner import ProcessRunner
 from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, RATE_RANGE, Runner, read_with_ghosts, set_ghosts_command
 from wvc_sim.recording import RecordingError
 from wvc_sim.signals import INDEX
-from wvc_sim.structures import LABELS
+from wvc_sim.stability import explain
 
 from .compare import COLORS, SHORT, Scores
 from .flags import MAX_CLIENTS_RANGE, FlagError, Parser, PortBusy, check_port
@@ -74,19 +73,10 @@ def finite_rows(rows: np.ndarray) -> np.ndarray:
 
 
 def divergence_message(snap, row) -> str:
-    p = snap.params
+    """Why the run stopped (``stability.explain``: the words come from the library) and what to do."""
     e_ch = row[INDEX["E_ch"]] if row is not None else 0.0
-    made = f"the channel generated {-e_ch:.3g} J of energy (E_ch < 0)" if e_ch < 0 else f"E_ch = {e_ch:.3g} J"
-    why = (
-        f"Direct force feedback with a {p.n_fwd * p.dt * 1e3:.0f} ms delay is not passive: {made}, "
-        "so every round trip pumps energy into the loop."
-        if p.structure == "direct"
-        else f"{LABELS[p.structure]} became unstable with these settings; {made}."
-    )
-    hint = divergence_hint(p)
-    if hint:
-        why += f" Note: {hint}."
-    return f"{why} Stopped because {snap.diverged}. The simulation paused itself; press Reset to recover."
+    why = explain(snap.params, snap.diverged, e_ch, snap.energy)
+    return f"{why} The simulation paused itself; press Reset to recover."
 
 
 class SimDied(RuntimeError):

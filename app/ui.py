@@ -28,6 +28,7 @@ from wvc_sim.params import (
 from wvc_sim.presets import make_params, preset_names
 from wvc_sim.realtime import Pause, Reset, Resume, Runner
 from wvc_sim.signals import INDEX
+from wvc_sim.stability import energy_line, passivity_note
 from wvc_sim.structures import LABELS
 
 from .analysis import AnalysisPanel
@@ -354,16 +355,20 @@ class Ui:
             if p.structure in RECONSTRUCTED
             else ""
         )
-        self.indicators.content = indicators(p, row, e_sc)
+        self.indicators.content = indicators(p, row, e_sc, snap.diverged, snap.energy)
         self.network.refresh(snap, row)
 
 
-def indicators(p: Params, row, e_sc: float | None = None) -> str:
+def indicators(p: Params, row, e_sc: float | None = None, diverged: str | None = None, energy=None) -> str:
     """Markdown: the scaling conditions (Eqs. 33, 42) and what governs stability in the model (the loop gain,
-    the scaling block's energy measured live: docs/passivity.md), each reservoir and its regulator, E_ch's sign."""
+    the scaling block's energy measured live: docs/passivity.md), each reservoir and its regulator, E_ch's sign.
+    ``diverged``, ``energy``: the run's stop reason and (generated, allowed) J (``Snapshot``): Eq. 33's mark then
+    says what was measured (``stability.passivity_note``); only a notable energy is in bold (``energy_line``)."""
     ok, bad = "✅", "⚠️"
+    measured = passivity_note(p, diverged, energy)
     lines = [
-        f"{ok if p.k_f >= p.k_p else bad} passivity k_f ≥ k_p (Eq. 33): k_f = {p.k_f:g}, k_p = {p.k_p:g}",
+        f"{ok if p.k_f >= p.k_p and measured is None else bad} passivity k_f ≥ k_p (Eq. 33): k_f = {p.k_f:g}, "
+        f"k_p = {p.k_p:g}" + (f" — {measured}" if measured else ""),
         f"{ok if abs(p.k_p * p.k_f - 1) < 1e-9 else bad} transparency k_p·k_f = 1 (Eq. 42): "
         f"k_p·k_f = {p.k_p * p.k_f:.3g}",
         f"ℹ️ stability is set by the loop gain k_p·k_f = {p.k_p * p.k_f:.3g}, not k_f/k_p; Eq. 33 needs Eq. 31 "
@@ -380,6 +385,6 @@ def indicators(p: Params, row, e_sc: float | None = None) -> str:
             lines.append(f"observed energy W_M = {E_m:.3g} J, W_S = {E_s:.3g} J; dampers α = {k_m:.3g}, β = {k_s:.3g}")
         else:
             lines.append("no energy reservoir in this structure")
-        sign = "≥ 0: passive so far" if E_ch >= 0 else f"**< 0: the channel has generated {-E_ch:.3g} J**"
-        lines.append(f"channel energy E_ch = {E_ch:.3g} J {sign}")
+        text, notable = energy_line(p.structure, E_ch, energy)
+        lines.append(f"**{text}**" if notable else text)
     return "  \n".join(lines)

@@ -185,3 +185,108 @@ def test_the_live_runner_pauses_and_says_why():
     assert not ok.snapshot.paused and ok.snapshot.diverged is None and ok.snapshot.steps == 6000
     g, a = ok.snapshot.energy
     assert g < 0.01 and a == pytest.approx(10.0, abs=0.01)
+
+
+# --- what is said: the marks, the demo's message, compare, Table 2, maps --------------------------------------
+
+
+def stopped(p: Params):
+    """(the live runner's snapshot, the newest row) of a run of p stepped until it paused itself."""
+    r = fake_runner(p, p.steps)
+    r.run()
+    return r.snapshot, r.snapshot.row
+
+
+def test_the_eq33_mark_says_what_was_measured():
+    """k_f >= k_p holds, so Eq. 33's mark was a ✅ beside a run that generated hundreds of J; now it is a ⚠️ saying
+    what the run generated and that the loop gain, not Eq. 33, sets stability. The words are the library's."""
+    from wvc_demo.ui import indicators
+
+    p = DEMO.replace(k_p=1.0, k_f=4.65)
+    snap, row = stopped(p)
+    text = indicators(p, row, -1.0, snap.diverged, snap.energy)
+    eq33 = next(line for line in text.split("  \n") if "(Eq. 33)" in line)
+    assert eq33.startswith("⚠️") and "Eq. 33 holds (k_f = 4.65 ≥ k_p = 1), yet this run generated" in eq33
+    assert f"generated {snap.energy[0]:.3g} J, more than its reservoirs allowed" in eq33
+    assert "the loop gain k_p·k_f = 4.65, the delay and the regulator are what set stability" in eq33
+    assert stability.passivity_note(p, snap.diverged, snap.energy) in eq33
+    ok = indicators(DEMO, row, -1.0, None, (1e-4, 10.0))
+    assert next(line for line in ok.split("  \n") if "(Eq. 33)" in line).startswith("✅")  # a stable run: as before
+
+
+def test_the_demos_message_comes_from_the_library():
+    from wvc_demo.main import divergence_message
+
+    p = DEMO.replace(k_p=1.0, k_f=4.65)
+    snap, row = stopped(p)
+    text = divergence_message(snap, row)
+    assert text.startswith(stability.explain(p, snap.diverged, row[-1], snap.energy))
+    assert snap.diverged in text and "Eq. 33 holds" in text and text.endswith("press Reset to recover.")
+
+
+def test_cli_run_says_what_eq33_did_not(capsys):
+    from wvc_sim.cli import main
+
+    assert main(["run", "--set", "k_p=1", "k_f=4.65", "--json"]) == 0
+    out = capsys.readouterr()
+    assert "Eq. 33 holds (k_f = 4.65 ≥ k_p = 1), yet this run generated more energy" in out.err
+    s = __import__("json").loads(out.out)
+    assert s["diverged"] and ENERGY in s["diverged_reason"] and s["rmse_force"] is None  # void once diverged
+    assert s["peak_contact_force"] > 0 and s["energy_generated"] > 10.0
+
+
+def test_tiny_energies_are_plain_text_and_the_allowance_sets_what_is_bold():
+    """The demo's set-up generates 7e-05 J in its first seconds: plain text. Bold once the channel has generated
+    more than 1 mJ and, with reservoirs, more than half of what they allow."""
+    from wvc_demo.ui import indicators
+
+    row = run(DEMO.replace(duration_s=3.0)).data[-1]
+    line = indicators(DEMO, row, 0.0, None, (7.22e-05, 10.0)).split("  \n")[-1]
+    assert "the channel has generated 7.22e-05 J of the 10 J its reservoirs allow" in line and "**" not in line
+    assert "**" not in indicators(DEMO, row, 0.0, None, (4.9, 10.0)).split("  \n")[-1]
+    assert indicators(DEMO, row, 0.0, None, (5.1, 10.0)).split("  \n")[-1].startswith("**")
+    wvt = Params(structure="wvt")
+    assert "passive so far" in indicators(wvt, run(wvt.replace(duration_s=1.0)).data[-1], 0.0, None, (-0.1, np.inf))
+    assert stability.energy_line("wvt", -0.5, (0.5, np.inf)) == (
+        "channel energy E_ch = -0.5 J: the channel has generated 0.5 J",
+        True,
+    )
+    assert not stability.energy_line("direct", -5e-4, (5e-4, np.inf))[1]
+
+
+def test_compare_voids_a_diverged_runs_tracking_and_says_who_generated_energy(capsys):
+    """At T = 400 ms WVC generated 36 J and ranked worst with nothing said; direct feedback had RMSE 0. Now both
+    stopped, their tracking is —, and the lines under the table say why and who else generated energy."""
+    from wvc_sim.cli import main
+
+    assert main(["compare", "--set", "delay_s=0.4", "duration_s=20"]) == 0
+    out = capsys.readouterr().out
+    rows = {line[:46].strip(): line[46:].split() for line in out.splitlines()[1:8]}
+    assert rows["direct force feedback"][1:5] == ["yes", "—", "—", "—"]
+    assert rows["WVC (this paper)"][1:5] == ["yes", "—", "—", "—"]
+    assert rows["WVT (wave variables)"][1] == "no" and float(rows["WVT (wave variables)"][2]) > 0
+    assert "unstable: WVC (this paper): " + stability.SAYS_ENERGY in out
+    assert "unstable: direct force feedback: contact force" in out
+    assert "generated energy: [37] Ye & Liu 2009, force (reconstructed): " in out
+    assert "generated energy: WVT" not in out and "generated energy: TDPA" not in out
+    assert main(["compare", "--set", "delay_s=0.4", "duration_s=20", "--json"]) == 0
+    js = {r["structure"]: r for r in __import__("json").loads(capsys.readouterr().out)}
+    assert js["wvc"]["diverged"] and js["wvc"]["rmse_velocity"] is None and js["wvc"]["energy_generated"] > 10
+    assert js["wvt"]["rmse_velocity"] > 0
+
+
+def test_table2_and_maps_void_a_diverged_runs_tracking():
+    from wvc_sim import paper
+    from wvc_sim.maps import compute_map
+
+    traces = {spec.key: run(params_for(spec)) for spec in RUNS}
+    table = paper._table(traces)
+    direct = next(r for r in table.splitlines() if r.startswith("| direct force feedback |"))
+    cells = [c.strip() for c in direct.split("|")[1:-1]]
+    assert cells[4:7] == ["—", "—", "—"] and cells[7] != "—" and cells[-1].startswith("yes")
+    wvt = next(r for r in table.splitlines() if r.startswith("| WVT |"))
+    assert "—" not in wvt.split("|")[5]
+    m = compute_map(DEMO, ("k_f", 2.0, 9.3, 2), ("k_p", 0.5, 0.5, 1), duration_s=10.0)  # k_p k_f = 1, 4.65
+    assert m["diverged"].tolist() == [[False, True]]
+    assert np.isnan(m["rmse_force"][0, 1]) and np.isfinite(m["rmse_force"][0, 0])
+    assert np.isfinite(m["peak_contact_force"]).all() and m["energy_generated"][0, 1] > 10.0

@@ -30,6 +30,7 @@ from .params import (
 )
 from .presets import make_params, preset_names
 from .simulate import run_streaming
+from .stability import E_TOL, RESERVOIRS, VOID, passivity_note, void_tracking
 from .structures import LABELS
 
 SUMMARY_KEYS = (
@@ -60,8 +61,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _summary(p: Params, m: dict) -> dict[str, Any]:
+    """One run's figures; a diverged run's tracking figures None (``stability.void_tracking``)."""
     out: dict[str, Any] = {"structure": p.structure, "label": LABELS[p.structure]}
     out["reconstructed"] = p.structure in RECONSTRUCTED
+    m = void_tracking(m, m["diverged"])
     for key in SUMMARY_KEYS:
         out[key] = m[key]
     out["diverged_reason"] = m["diverged"]
@@ -124,6 +127,9 @@ def cmd_run(args) -> int:
         hint = divergence_hint(p)
         if hint:
             print(f"note: {hint}", file=sys.stderr)
+        measured = passivity_note(p, s["diverged_reason"])
+        if measured:
+            print(f"note: {measured}", file=sys.stderr)
     if args.json:
         print(json.dumps(s, allow_nan=False, default=_finite))
     else:
@@ -171,7 +177,30 @@ def cmd_compare(args) -> int:
             + " ".join(f"{_fmt(r[c]):>18s}" for c in cols)
         )
     print("shifted RMSE: xdot_sd(i) - k_p xdot_m(i-N) [m/s], x_sd(i) - k_p x_m(i-N) [m], f_md(i) - f_s(i-N) [N]")
+    print(f"{VOID}: a diverged run has no tracking figures (its peak force and energy are those at its stop)")
+    for line in compare_notes(rows):
+        print(line)
     return 0
+
+
+def compare_notes(rows: list[dict[str, Any]]) -> list[str]:
+    """What ``compare`` says under its table: why each diverged structure stopped, and which of the others
+    generated energy (E_ch < 0; docs/passivity.md)."""
+    out = []
+    for r in rows:
+        if r.get("not_implemented"):
+            continue
+        g = r["energy_generated"]
+        if r["diverged"]:
+            out.append(f"unstable: {r['label']}: {r['diverged_reason']}")
+        elif g is not None and g > E_TOL:
+            within = (
+                ", within what its reservoirs allowed"
+                if r["structure"] in RESERVOIRS
+                else " (it has no reservoir: not passive, judged by growth and the force limit)"
+            )
+            out.append(f"generated energy: {r['label']}: {g:.3g} J{within}")
+    return out
 
 
 def cmd_paper(args) -> int:
@@ -427,7 +456,7 @@ def cmd_tune(args) -> int:
 
 def _fmt(v) -> str:
     if v is None:
-        return "-"
+        return VOID
     if isinstance(v, float):
         return f"{v:.6g}"
     return str(v)

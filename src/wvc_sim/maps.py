@@ -26,6 +26,7 @@ import numpy as np
 
 from .params import FIELDS, ParamError, Params, check_value
 from .simulate import lane_metrics
+from .stability import void_tracking
 
 ALIASES: dict[str, tuple[str, ...]] = {"E0": ("E_m0", "E_s0")}
 MAP_METRICS = ("peak_contact_force", "rmse_velocity", "rmse_force", "energy_generated")
@@ -184,8 +185,10 @@ def compute_map(
 
     ``x``, ``y``: ``(key, lo, hi, n)`` or ``"KEY:LO:HI:N"`` (see ``make_axis``). Returns a dict with
     ``x_key``, ``y_key``, ``x``, ``y`` (1-D axis values), ``diverged`` (bool, ``(ny, nx)``), ``diverged_t``
-    (seconds at which a cell diverged, NaN if never), one ``(ny, nx)`` float array per key of ``metric_keys``
-    (a diverged cell holds its figures up to the step it diverged), ``runs``, ``lane_steps``, ``wall_s``.
+    (seconds at which a cell diverged, NaN if never, by the stability rule of every run: ``stability``), one
+    ``(ny, nx)`` float array per key of ``metric_keys`` (a diverged cell: NaN tracking figures,
+    ``stability.TRACKING``; its peak force and energies up to the step it diverged), ``runs``, ``lane_steps``,
+    ``wall_s``.
     ``scheduler``: a Dask scheduler address or Client, the cells then run on that cluster (same results).
     ``cells``: ``cell_params(base, x, y, duration_s)`` when the caller built (validated) them already."""
     import time
@@ -220,8 +223,9 @@ def compute_map(
         "structure": base.structure,
         "duration_s": flat[0].duration_s,
     }
+    shown = void_tracking({key: met[key] for key in metric_keys}, ds >= 0)
     for key in metric_keys:
-        out[key] = np.asarray(met[key], dtype=float).reshape(shape)
+        out[key] = np.asarray(shown[key], dtype=float).reshape(shape)
     out["metrics"] = tuple(metric_keys)
     return out
 

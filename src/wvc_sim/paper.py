@@ -30,6 +30,7 @@ import numpy as np
 
 from .params import NOT_IMPLEMENTED, RECONSTRUCTED, Params
 from .simulate import Trace, run
+from .stability import VOID
 from .structures import LABELS
 
 DPI = 110
@@ -555,10 +556,10 @@ def _table(traces: dict[str, Trace]) -> str:
         if key == "fig14_wvc":
             fig = "14, 15"
         div = f"yes, at t = {tr['t'][-1]:.2f} s" if m["diverged"] else "no"
+        rmse = [VOID if m["diverged"] else _fmt(m[f"rmse_{q}"]) for q in ("velocity", "position", "force")]
         lines.append(
-            f"| {name} | {fig} | {b} | {p.k_p:g}, {p.k_f:g} | {_fmt(m['rmse_velocity'])} | "
-            f"{_fmt(m['rmse_position'])} | {_fmt(m['rmse_force'])} | {_fmt(m['peak_contact_force'])} | "
-            f"{_fmt(m['energy_generated'])} | {div} |"
+            f"| {name} | {fig} | {b} | {p.k_p:g}, {p.k_f:g} | {' | '.join(rmse)} | "
+            f"{_fmt(m['peak_contact_force'])} | {_fmt(m['energy_generated'])} | {div} |"
         )
     ripples = {specs[k].row: r for k in order if k in traces and (r := hf_ripple(traces[k])) is not None}
     red = reductions(traces)
@@ -583,10 +584,12 @@ def _table(traces: dict[str, Trace]) -> str:
         f"{traces['fig13_wvt'].params.n_fwd} steps: RMSE_v = rms(xsd_dot(i) \u2212 k_p xm_dot(i\u2212N)), "
         "RMSE_x = rms(x_sd(i) \u2212 k_p x_m(i\u2212N)), RMSE_f = rms(f_md(i) \u2212 f_s(i\u2212N)), over i \u2265 N. "
         "The paper's Eqs. 45\u201347 print (i\u22121); that is a typo for the delay shift.",
-        "- **Direct force feedback** only delays the signals, so its shifted RMSE is 0 by construction "
-        "(xsd_dot(t) = xm_dot(t\u2212T), f_md(t) = f_s(t\u2212T)) over the part that was simulated; it is not a good "
-        "result: the loop is unstable and the run stopped when |f_s| passed "
-        f"{traces['fig12_direct'].params.force_limit:g} N. Its peak force and generated energy are those at the stop.",
+        f"- **A diverged run** has no tracking figures ({VOID}): direct force feedback only delays the signals, so its "
+        "shifted RMSE would be 0 by construction (xsd_dot(t) = xm_dot(t\u2212T), f_md(t) = f_s(t\u2212T)) over the "
+        "part that was simulated, which is not a good result: the loop is unstable and the run stopped when |f_s| "
+        f"passed {traces['fig12_direct'].params.force_limit:g} N. Its peak force and generated energy are those at "
+        "the stop. A run also counts as unstable when its channel generates more energy than its reservoirs "
+        "allowed, or its oscillation grows (docs/passivity.md).",
         "- **Energy generated** = max(0, \u2212min_t E_ch(t)) with "
         "E_ch = \u222b(f_md k_p xm_dot \u2212 f_s xsd_dot) dt, "
         "the energy the channel put out beyond what entered it (0 for a passive channel).",

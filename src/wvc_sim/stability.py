@@ -25,6 +25,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
+
 BLOWUP = 1e12
 """|f_md| past this counts as non-finite: the run has blown up."""
 E_TOL = 1e-3
@@ -44,6 +46,9 @@ WINDOW_ROUND_TRIPS = 2
 
 OK, LIMIT, ENERGY, GROWN = 0, 1, 2, 3
 """``step``'s codes: no finding; force limit or blow-up; energy beyond the allowance; growth."""
+SAYS_ENERGY = "the channel generated more energy than the compensation was allowed"
+SAYS_GROWTH = "the oscillation grows"
+"""How ``reason`` begins for rules 2 and 3."""
 
 
 class Watch(NamedTuple):
@@ -120,13 +125,109 @@ def reason(code: int, w: Watch, fs: float, fmd: float, e_ch: float, limit: float
     """Why a step with ``code`` counts as unstable, in words with what was measured (w: the watch after it)."""
     if code == ENERGY:
         return (
-            f"the channel generated more energy than the compensation was allowed: {generated(w, e_ch):.3g} J, "
+            f"{SAYS_ENERGY}: {generated(w, e_ch):.3g} J, "
             f"the {w.allow:.3g} J its reservoirs held at the start plus the {w.half_c:.3g} J they collected since "
             "(docs/passivity.md)"
         )
     if code == GROWN:
         return (
-            f"the oscillation grows: the peak contact force rose by more than {GROWTH:g}x in each of "
+            f"{SAYS_GROWTH}: the peak contact force rose by more than {GROWTH:g}x in each of "
             f"{GROWTH_WINDOWS} successive {w.length * dt:g} s windows, to {w.prev:.3g} N (docs/passivity.md)"
         )
     return limit_reason(fs, fmd, limit) or "diverged"
+
+
+# --- in words: what a run measured, for the CLI, the paper's table and the demo -------------------------------
+
+TRACKING = (
+    "rmse_velocity",
+    "rmse_position",
+    "rmse_force",
+    "achieved_k_p_mean",
+    "achieved_k_p_std",
+    "achieved_k_f_mean",
+    "achieved_k_f_std",
+)
+"""A run's tracking figures (Eqs. 45-47, Table 4): void once it diverged (shown as "—"), since an unstable loop has
+no tracking to speak of (direct feedback's is 0 by construction up to its stop). Its peak force and energies
+stay: they are what it did until it stopped."""
+VOID = "\u2014"
+
+
+def void_tracking(metrics: dict, diverged) -> dict:
+    """``metrics`` with the ``TRACKING`` figures None (one run) or NaN (arrays over lanes, ``diverged`` a mask)
+    where the run diverged."""
+    out = dict(metrics)
+    for key in TRACKING:
+        if key not in out:
+            continue
+        if isinstance(diverged, (bool, str)) or diverged is None:
+            if diverged:
+                out[key] = None
+        else:
+            out[key] = np.where(np.asarray(diverged, bool), np.nan, np.asarray(out[key], float))
+    return out
+
+
+def passivity_note(p, diverged: str | None, energy: tuple[float, float] | None = None) -> str | None:
+    """What a scaled run that counted as unstable (``diverged``: its reason) measured against Eq. 33 (k_f >= k_p,
+    the scaling block's passivity), which says nothing of the loop's stability (docs/passivity.md); ``energy``:
+    (generated, allowed) J when known. None while the run is stable, or unscaled (k_p = k_f = 1)."""
+    if diverged is None or (p.k_p == 1.0 and p.k_f == 1.0):
+        return None
+    if diverged.startswith(SAYS_ENERGY):
+        what = (
+            f"generated {energy[0]:.3g} J, more than its reservoirs allowed"
+            if energy is not None
+            else "generated more energy than its reservoirs allowed"
+        )
+    elif diverged.startswith(SAYS_GROWTH):
+        what = "grew an oscillation"
+    else:
+        what = f"diverged ({diverged})"
+    kk = p.k_p * p.k_f
+    held = (
+        f"Eq. 33 holds (k_f = {p.k_f:g} \u2265 k_p = {p.k_p:g}), yet this run"
+        if p.k_f >= p.k_p
+        else f"Eq. 33 fails (k_f = {p.k_f:g} < k_p = {p.k_p:g}), and this run"
+    )
+    return (
+        f"{held} {what}: Eq. 33 is about the scaling block alone; the loop gain k_p\u00b7k_f = {kk:.3g}, the delay "
+        "and the regulator are what set stability"
+    )
+
+
+def energy_line(structure: str, e_ch: float, energy: tuple[float, float] | None) -> tuple[str, bool]:
+    """The channel's energy in words and whether it is worth a warning: (text, notable). Notable when the channel
+    has generated more than ``E_TOL`` and, for a structure with reservoirs, more than half its allowance."""
+    g, a = energy if energy is not None else (-e_ch, allowance(structure, math.inf, math.inf))
+    if g <= 0.0:
+        return f"channel energy E_ch = {e_ch:.3g} J \u2265 0: passive so far", False
+    budget = f" of the {a:.3g} J its reservoirs allow" if math.isfinite(a) else ""
+    notable = g > E_TOL and (not math.isfinite(a) or g > 0.5 * a)
+    return f"channel energy E_ch = {e_ch:.3g} J: the channel has generated {g:.3g} J{budget}", notable
+
+
+def explain(p, diverged: str, e_ch: float, energy: tuple[float, float] | None = None) -> str:
+    """Why a run stopped, in words for a person: the structure, what the channel did, what Eq. 33 did not say, a
+    hint about the slave's port where it applies (``impedance.divergence_hint``), and the rule that fired."""
+    from .impedance import divergence_hint
+    from .structures import LABELS
+
+    made = f"the channel generated {-e_ch:.3g} J of energy (E_ch < 0)" if e_ch < 0 else f"E_ch = {e_ch:.3g} J"
+    if p.structure == "direct":
+        why = (
+            f"Direct force feedback with a {p.n_fwd * p.dt * 1e3:.0f} ms delay is not passive: {made}, "
+            f"so every round trip pumps energy into the loop. It stopped because {diverged}."
+        )
+    else:
+        why = f"{LABELS[p.structure]} became unstable with these settings: it stopped because {diverged}."
+        if not diverged.startswith(SAYS_ENERGY):
+            why += f" Meanwhile {made}."
+        note = passivity_note(p, diverged, energy)
+        if note is not None:
+            why += f" {note}."
+    hint = divergence_hint(p)
+    if hint:
+        why += f" Note: {hint}."
+    return why
