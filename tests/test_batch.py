@@ -26,9 +26,6 @@ KEYS = (
     "achieved_k_f_std",
     "E_m_min",
     "E_s_min",
-    "reservoirs_collected",
-    "channel_energy_collected_min",
-    "gain_mean",
 )
 assert "s_ev" in SUMS
 

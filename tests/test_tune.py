@@ -16,7 +16,18 @@ from wvc_sim.maps import batch_metrics
 from wvc_sim.metrics import Stream
 from wvc_sim.params import ParamError
 from wvc_sim.signals import INDEX
-from wvc_sim.tune import DEGENERATE_GAIN, PENALTY, feasible, flat_range, lane_figures, make_bound, score, search, tune
+from wvc_sim.tune import (
+    DEGENERATE_GAIN,
+    PENALTY,
+    feasible,
+    flat_range,
+    lane_figures,
+    lane_report,
+    make_bound,
+    score,
+    search,
+    tune,
+)
 
 
 def test_search_finds_known_optimum_of_synthetic_case():
@@ -95,26 +106,31 @@ def test_cli_tune_json(capsys):
 
 
 def _accounting_from_trace(p: Params) -> dict[str, float]:
-    """The oracle of ``tune.allowance`` for WVC, from every step of a full trace: what the reservoirs collected is
-    the sum of their step increases, the allowance ½(E'_m(0) + E'_s(0) + C(t)), the energy generated −E_ch(t)."""
-    d = run(p).data
+    """The oracle of the paper's accounting for WVC, from every step of a full trace: what the reservoirs collected
+    is the sum of their step increases, the allowance ½(E'_m(0) + E'_s(0) + C(t)), the energy generated −E_ch(t)."""
+    tr = run(p)
+    d = tr.data
     em, es, ech = d[:, INDEX["E_m"]], d[:, INDEX["E_s"]], d[:, INDEX["E_ch"]]
     c = np.cumsum(np.maximum(np.diff(em, prepend=p.E_m0), 0) + np.maximum(np.diff(es, prepend=p.E_s0), 0))
     allowed = 0.5 * (p.E_m0 + p.E_s0 + c)
+    over = np.flatnonzero(-ech > allowed + 1e-3)  # the stability rule's tolerance (stability.E_TOL)
     return {
         "energy_allowed": allowed[-1],
-        "allowance_margin": np.min(allowed + ech),
         "reservoirs_min": min(em.min(), es.min()),
         "gain_mean": np.mean(0.5 * (d[:, INDEX["k_m"]] + d[:, INDEX["k_s"]])),
         "energy_generated": max(0.0, -ech.min()),
+        "first_over": int(over[0]) if over.size else -1,
+        "steps": tr.steps,
+        "unstable": tr.diverged,
     }
 
 
 def test_default_rule_is_the_papers_accounting_of_each_lane():
     """T = 200 ms, 20 s: the paper's choice keeps it; beta = 1, E'(0) = 10 J oscillates (k ~ 1 is direct feedback)
-    and generates far more than its reservoirs allowed while they stay positive; reservoirs of 0.01 J go into debt
-    even with the compensation off (beta = 0), though nothing is generated; direct feedback has no allowance, WVT
-    needs none. Each lane's figures (batch and streaming paths) equal the full trace's."""
+    and generates more than its reservoirs allowed while they stay positive: the run stops (stability's energy
+    rule) at the first step where it has, by the trace's own accounting; reservoirs of 0.01 J go into debt even with
+    the compensation off (beta = 0), though nothing is generated; direct feedback has no allowance, WVT needs none.
+    The reservoirs' minima of the batch and streaming paths and the reported figures equal the trace's."""
     base = Params(delay_s=0.2, duration_s=20.0)
     ps = [
         base,
@@ -124,24 +140,26 @@ def test_default_rule_is_the_papers_accounting_of_each_lane():
         base.replace(structure="wvt"),
     ]
     met = lane_figures(ps)
-    for i, p in enumerate(ps[:3]):
-        want = _accounting_from_trace(p)
-        for key, v in want.items():
-            assert met[key][i] == pytest.approx(v, rel=1e-9, abs=1e-12), (i, key)
+    want = [_accounting_from_trace(p) for p in ps[:3]]
+    for i, (p, w) in enumerate(zip(ps, want)):
+        rep = lane_report(p, "rmse_force")
+        for key in ("energy_allowed", "reservoirs_min", "gain_mean", "energy_generated", "unstable"):
+            assert rep[key] == pytest.approx(w[key], rel=1e-9, abs=1e-12), (i, key)
+        assert met["reservoirs_min"][i] == pytest.approx(w["reservoirs_min"], rel=1e-9, abs=1e-12)
         st = Stream(p)
         d = run(p).data
         for a in range(0, d.shape[0], 777):
             st.update(d[a : a + 777])
         got = st.finish(None)
-        for key in ("E_m_min", "E_s_min", "reservoirs_collected", "channel_energy_collected_min", "gain_mean"):
-            assert got[key] == pytest.approx(met[key][i], rel=1e-9, abs=1e-12), (i, key)
-    assert met["energy_generated"][1] > 3 * met["energy_allowed"][1] and met["reservoirs_min"][1] > 0
-    assert met["reservoirs_min"][2] < 0 and met["energy_generated"][2] == 0.0
-    assert met["energy_allowed"][3] == 0.0 and met["energy_generated"][3] > 1.0
-    assert met["energy_generated"][4] == 0.0 and met["allowance_margin"][4] >= 0.0
+        assert min(got["E_m_min"], got["E_s_min"]) == pytest.approx(w["reservoirs_min"], rel=1e-9, abs=1e-12)
+    paper, beta1, debt = want
+    assert paper["first_over"] == -1 and paper["unstable"] is None and paper["energy_generated"] > 0.01
+    assert beta1["first_over"] == beta1["steps"] - 1 == met["diverged_step"][1]  # stopped where G first passed A
+    assert "allowed" in beta1["unstable"] and beta1["reservoirs_min"] > 0
+    assert debt["reservoirs_min"] < 0 and debt["energy_generated"] == 0.0 and debt["unstable"] is None
+    assert met["energy_over"][3] > 1.0 and met["energy_over"][4] == 0.0 == met["energy_generated"][4]
     assert list(feasible(met)) == [True, False, False, False, True]
     assert list(feasible(met, max_energy=0.0)) == [False, False, True, False, True]  # the old rule: 0 J generated
-    assert met["energy_generated"][0] > 0.01  # the paper's choice does generate some energy, within its allowance
 
 
 def test_default_tune_at_200ms_compensates_and_is_no_worse_than_the_papers_choice(capsys):

@@ -133,9 +133,6 @@ def _no_sums(c):
         min_esc=np.inf,
         min_em=np.inf,
         min_es=np.inf,
-        collected=0.0,
-        min_ech_c=np.inf,
-        s_gain=0.0,
         steps=0.0,
     )
 
@@ -270,7 +267,6 @@ def _add_sample(a, row, k, k_p, dt, nf, nb, dv, dx, df):
         s_fdd += df * df
         n_f += 1.0
     E_sc = a.E_sc + dt * row.xm_dot * (row.fp_md - k_p * row.f_md)
-    collected = a.collected + (max(row.E_m - a.E_m, 0.0) + max(row.E_s - a.E_s, 0.0))  # metrics.collected_steps
     return Sums(
         n_v=n_v,
         n_f=n_f,
@@ -290,9 +286,6 @@ def _add_sample(a, row, k, k_p, dt, nf, nb, dv, dx, df):
         min_esc=min(a.min_esc, E_sc),
         min_em=min(a.min_em, row.E_m),
         min_es=min(a.min_es, row.E_s),
-        collected=collected,
-        min_ech_c=min(a.min_ech_c, row.E_ch + 0.5 * collected),
-        s_gain=a.s_gain + 0.5 * (row.k_m + row.k_s),
         steps=a.steps + 1.0,
     )
 

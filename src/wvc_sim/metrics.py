@@ -12,13 +12,9 @@ Scaling block energy (paper Eq. 30): E_sc = int (xdot_m f'_md - x'_m_dot f_md) d
 dt, the energy the scaling block absorbed; Eq. 33 (k_f >= k_p) makes it >= 0 only under Eq. 31 (int xdot_m f'_md
 >= 0), which an operator driving the master need not satisfy (docs/passivity.md). Reported final and minimum.
 
-Reservoirs (WVC, Eqs. 23-24, the paper's J): their minima E_m_min, E_s_min; what they collected, C(t) = the sum
-over steps of each reservoir's increase (its step's change where positive: int [dE'_m/dt]+ + [dE'_s/dt]+ dt);
-and min over t of E_ch(t) + C(t)/2 (physical J, as E_ch), from which ``tune.allowance`` says whether the channel
-generated more than the compensation was allowed. gain_mean: the mean over the run of (k_m + k_s)/2, the
-regulator gains (Eqs. 25-26; 0 for the structures without a regulator, TDPA's damping and admittance mixed for
-TDPA). For the other structures the reservoir figures are of what their E_m, E_s signals hold (E'(0) unchanged,
-or TDPA's observed energies).
+Reservoirs (WVC, Eqs. 23-24, the paper's J): their minima over the run, E_m_min and E_s_min (the tuner's "never
+negative", ``tune.allowance``). For the other structures they are of what their E_m, E_s signals hold (E'(0)
+unchanged, or TDPA's observed energies).
 
 The trace path (arrays over time, ``trace_sums``), the streaming path (``Stream``: chunks of one lane's rows,
 constant memory) and the compiled batch (running sums per lane, ``kernel``) produce the same SUMS, and ``finish``
@@ -55,9 +51,6 @@ SUMS = (
     "min_esc",
     "min_em",
     "min_es",
-    "collected",
-    "min_ech_c",
-    "s_gain",
     "steps",
 )
 
@@ -73,12 +66,8 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.multiply(a, b).sum())
 
 
-def _ratio(a, n):
-    return np.divide(a, n, out=np.full(np.shape(a), np.nan), where=np.asarray(n) > 0)
-
-
 def _sqrt_ratio(a, n):
-    return np.sqrt(_ratio(a, n))
+    return np.sqrt(np.divide(a, n, out=np.full(np.shape(a), np.nan), where=np.asarray(n) > 0))
 
 
 def finish(s: dict, k_p, k_f, diverged, scalar: bool) -> dict:
@@ -104,9 +93,6 @@ def finish(s: dict, k_p, k_f, diverged, scalar: bool) -> dict:
             "scaling_energy_min": s["min_esc"],
             "E_m_min": np.asarray(s["min_em"]) + 0.0,
             "E_s_min": np.asarray(s["min_es"]) + 0.0,
-            "reservoirs_collected": s["collected"],
-            "channel_energy_collected_min": np.asarray(s["min_ech_c"]) + 0.0,
-            "gain_mean": _ratio(s["s_gain"], s["steps"]),
             "achieved_k_p_mean": mv,
             "achieved_k_p_std": np.sqrt(np.maximum(var_v, 0.0)),
             "achieved_k_f_mean": mf,
@@ -140,7 +126,6 @@ def trace_sums(p: Params, data: np.ndarray) -> dict:
     """The SUMS of one lane's full trace."""
     (nf, nb), n = shift_steps(p), data.shape[0]
     v, x, xsdd, xsd, fs, fmd, fpmd, ech = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD, INDEX["E_ch"]))
-    em, es = data[:, INDEX["E_m"]], data[:, INDEX["E_s"]]
     with np.errstate(all="ignore"):  # a diverged run's last rows may overflow the sums: the figures say so
         dv = v[: max(n - nf, 0)]
         df = fs[: max(n - nb, 0)]
@@ -149,7 +134,6 @@ def trace_sums(p: Params, data: np.ndarray) -> dict:
         ex = xsd[nf:] - p.k_p * x[: max(n - nf, 0)]
         ef = fmd[nb:] - df
         esc = np.cumsum(scaling_power(p.dt, p.k_p, v, fmd, fpmd))
-        coll = np.cumsum(collected_steps(p.E_m0, p.E_s0, em, es))
         s = {
             "n_v": ev.size,
             "n_f": ef.size,
@@ -167,11 +151,8 @@ def trace_sums(p: Params, data: np.ndarray) -> dict:
             "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
             "E_sc": float(esc[-1]) if n else 0.0,
             "min_esc": float(esc.min()) if n else 0.0,
-            "min_em": float(np.min(em)) if n else p.E_m0,
-            "min_es": float(np.min(es)) if n else p.E_s0,
-            "collected": float(coll[-1]) if n else 0.0,
-            "min_ech_c": float(np.min(ech + 0.5 * coll)) if n else 0.0,
-            "s_gain": float(np.sum(0.5 * (data[:, INDEX["k_m"]] + data[:, INDEX["k_s"]]))),
+            "min_em": float(np.min(data[:, INDEX["E_m"]])) if n else p.E_m0,
+            "min_es": float(np.min(data[:, INDEX["E_s"]])) if n else p.E_s0,
             "steps": n,
         }
     return s
@@ -180,12 +161,6 @@ def trace_sums(p: Params, data: np.ndarray) -> dict:
 def scaling_power(p_dt: float, k_p, v, fmd, fpmd):
     """dt (xdot_m f'_md - x'_m_dot f_md): one step of the scaling block's absorbed energy (Eq. 30)."""
     return p_dt * v * (fpmd - k_p * fmd)
-
-
-def collected_steps(em0: float, es0: float, em: np.ndarray, es: np.ndarray) -> np.ndarray:
-    """What the reservoirs collected at each step (Eqs. 23-24): each one's increase where positive, from
-    E'_m(0), E'_s(0) before the first of the rows em, es."""
-    return np.maximum(np.diff(em, prepend=em0), 0.0) + np.maximum(np.diff(es, prepend=es0), 0.0)
 
 
 class Stream:
@@ -200,7 +175,7 @@ class Stream:
         self.k = 0
         self.s = dict.fromkeys(SUMS, 0.0)
         self.s.update(peak_fs=0.0, min_ech=math.inf, min_esc=math.inf, E_m=p.E_m0, E_s=p.E_s0)
-        self.s.update(min_em=math.inf, min_es=math.inf, min_ech_c=math.inf)
+        self.s.update(min_em=math.inf, min_es=math.inf)
 
     def retune(self, p: Params) -> None:
         """Score the next rows with p (a live change of delay, scales or step); the sums so far stay. After a
@@ -244,13 +219,8 @@ class Stream:
             s["peak_fs"] = float(np.maximum(s["peak_fs"], np.max(np.abs(rows[:, _FS]))))  # NaN stays, as from_trace
             s["min_ech"] = float(np.minimum(s["min_ech"], np.min(rows[:, INDEX["E_ch"]])))
             s["min_esc"] = float(np.minimum(s["min_esc"], esc.min()))
-            em, es = rows[:, INDEX["E_m"]], rows[:, INDEX["E_s"]]
-            coll = np.cumsum(np.r_[s["collected"], collected_steps(s["E_m"], s["E_s"], em, es)])[1:]
-            s["min_em"] = float(np.minimum(s["min_em"], np.min(em)))
-            s["min_es"] = float(np.minimum(s["min_es"], np.min(es)))
-            s["min_ech_c"] = float(np.minimum(s["min_ech_c"], np.min(rows[:, INDEX["E_ch"]] + 0.5 * coll)))
-            s["collected"] = float(coll[-1])
-            s["s_gain"] += float(np.sum(0.5 * (rows[:, INDEX["k_m"]] + rows[:, INDEX["k_s"]])))
+            s["min_em"] = float(np.minimum(s["min_em"], np.min(rows[:, INDEX["E_m"]])))
+            s["min_es"] = float(np.minimum(s["min_es"], np.min(rows[:, INDEX["E_s"]])))
         s["E_sc"] = float(esc[-1])
         s["E_m"], s["E_s"], s["E_ch"] = (float(rows[-1, INDEX[k]]) for k in ("E_m", "E_s", "E_ch"))
         self.k += m
@@ -260,6 +230,6 @@ class Stream:
     def finish(self, diverged: str | None) -> dict:
         s = dict(self.s)
         if not self.k:
-            s.update(min_ech=0.0, min_esc=0.0, min_em=self.p.E_m0, min_es=self.p.E_s0, min_ech_c=0.0)
+            s.update(min_ech=0.0, min_esc=0.0, min_em=self.p.E_m0, min_es=self.p.E_s0)
         with np.errstate(all="ignore"):
             return finish(s, self.p.k_p, self.p.k_f, diverged, scalar=True)

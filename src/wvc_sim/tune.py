@@ -11,10 +11,11 @@ every parameter over its bounds with the others fixed, and moves to a better poi
 Feasible (``feasible``), by default the paper's own accounting (``allowance``): the lane did not diverge, WVC's
 reservoirs never went negative (Eqs. 23-24), and the energy the channel generated (−E_ch, Eq. 11) never exceeded
 what the compensation was allowed, the reservoirs' initial energy plus what they collected (docs/analysis.md).
-A structure without reservoirs is allowed nothing: its channel energy never goes negative (Eq. 11). With
-``max_energy`` J instead: at most that much generated, whatever the reservoirs did (0 J leaves WVC only β ≈ 0,
-plain WVT, since WVC with β > 0 spends its reservoirs). An infeasible candidate scores ``PENALTY`` plus how far
-it broke the rule, in J (so the search is pulled back towards it).
+The last is ``stability``'s energy rule, which every lane steps through: a lane that breaks it diverges there. A
+structure without reservoirs is allowed nothing: its channel energy never goes negative (Eq. 11). With
+``max_energy`` J instead: stable, and at most that much generated whatever the reservoirs did (0 J leaves WVC only
+β ≈ 0, plain WVT, since WVC with β > 0 spends its reservoirs). An infeasible candidate scores ``PENALTY`` plus how
+far it broke the rule and, if it diverged, the energy it generated, in J (so the search is pulled back).
 
 Degenerate (``DEGENERATE_GAIN``): a WVC optimum whose regulator gain stayed near 0 over the run is WVT with
 another name; the result says so, and what it costs against the paper's choice.
@@ -39,7 +40,10 @@ from typing import Any
 import numpy as np
 
 from .maps import METRIC_CHOICES, batch_metrics, check_bounds, fields_of
+from .metrics import Stream
 from .params import ParamError, Params, check_value
+from .signals import INDEX, NAMES
+from .simulate import CHUNK, Lane
 
 DEFAULT_BOUNDS = {"reg_beta": (0.0, 2.0), "E0": (0.1, 50.0), "b": (1.0, 200.0)}
 """What ``tune`` searches when no bounds are given: β and E'(0) (b when asked)."""
@@ -48,6 +52,10 @@ PAPER = {"reg_beta": 0.2, "E0": 10.0, "b": 40.0}
 ENERGY_TOL = 1e-9  # J
 RESERVOIR_STRUCTURES = ("wvc",)
 """The structures with energy reservoirs (Eqs. 23-26): their compensation is allowed the reservoirs' energy."""
+FULL_GAIN = 0.99
+"""A WVC optimum whose mean gain is above this is direct force feedback (k = 1 is Eq. 16; ρ < 0.005 leaves WVT's
+bias terms cut 200-fold, docs/model.md §3.3): said in a note, since the force RMSE is then ~0 by its definition,
+oscillating or not, and only the run's length speaks for its stability."""
 DEGENERATE_GAIN = 0.1
 """A WVC optimum whose regulator gain k = (k_m + k_s)/2 (Eqs. 25-26) averaged below this over the run is
 degenerate, the compensation effectively off: WVC is WVT with its bias terms (Eqs. 12-13) scaled by
@@ -94,47 +102,51 @@ def candidates(base: Params, bounds: Sequence[Bound], x: np.ndarray) -> list[Par
 
 
 def allowance(met: dict[str, np.ndarray], ps: Sequence[Params]) -> dict[str, np.ndarray]:
-    """The paper's energy accounting of each lane (physical J, as E_ch; the paper's J are twice that, docs/model.md
-    §3.4). For WVC, what the compensation was allowed by time t is its reservoirs' initial energy plus what they
-    collected, A(t) = ½(E'_m(0) + E'_s(0) + C(t)), C(t) = ∫ ([dE'_m/dt]⁺ + [dE'_s/dt]⁺) dt (Eqs. 23-24, the sum of
-    each reservoir's increases); the channel has generated G(t) = −E_ch(t) (Eq. 11). Within the allowance:
-    G(t) ≤ A(t) at every t, i.e. ``allowance_margin`` = min_t (A(t) − G(t)) = ½(E'_m(0) + E'_s(0)) +
-    min_t (E_ch + C/2) ≥ 0; and the reservoirs never negative, ``reservoirs_min`` = min_t min(E'_m, E'_s) ≥ 0
-    (the regulator's own condition, Eqs. 25-26). A structure without reservoirs is allowed nothing: A = 0,
-    margin = min_t E_ch, reservoirs_min = +inf. Returns those three per lane, ``energy_allowed`` = A at the end."""
+    """The paper's energy accounting of each lane, what ``feasible`` holds it to by default:
+
+    (a) the reservoirs never negative, min_t min(E'_m, E'_s) >= 0 (Eqs. 23-24, the paper's J; the regulator,
+        Eqs. 25-26, assumes they are not empty): ``reservoirs_min``, +inf for a structure without reservoirs;
+    (b) the energy the channel generated, G(t) = −E_ch(t) (Eq. 11, physical J), never above what the compensation was
+        allowed, A(t) = ½(E'_m(0) + E'_s(0) + C(t)) with C(t) = ∫ ([dE'_m/dt]⁺ + [dE'_s/dt]⁺) dt what the reservoirs
+        collected (Eqs. 23-24; the ½: the paper's J are twice physical, docs/model.md §3.4). For WVC that is
+        ``stability``'s energy rule, checked at every step in the compiled loops (``stability.step``): a lane that
+        breaks it stops there and counts as diverged (``diverged_step`` >= 0). A structure without reservoirs is
+        allowed nothing (Eq. 11: E_ch >= 0): ``energy_over`` is what it generated, 0 for WVC.
+
+    Returns ``reservoirs_min`` and ``energy_over`` per lane."""
     res = np.array([p.structure in RESERVOIR_STRUCTURES for p in ps])
-    e0 = 0.5 * np.array([p.E_m0 + p.E_s0 for p in ps])
-    coll = np.asarray(met["reservoirs_collected"], float)
+    gen = np.asarray(met["energy_generated"], float)
     return {
-        "energy_allowed": np.where(res, e0 + 0.5 * coll, 0.0),
-        "allowance_margin": np.where(res, e0 + np.asarray(met["channel_energy_collected_min"], float),
-                                     np.asarray(met["channel_energy_min"], float)),
         "reservoirs_min": np.where(res, np.minimum(met["E_m_min"], met["E_s_min"]), np.inf),
-    }  # fmt: skip
+        "energy_over": np.where(res, 0.0, gen),
+    }
 
 
 def _excess(met: dict[str, np.ndarray], max_energy: float | None) -> np.ndarray:
     """How far (J, >= 0; NaN for a non-finite figure) each lane broke the energy rule: with ``max_energy``, the energy
-    generated beyond it; by default (None) the reservoirs' debt plus the energy generated beyond the allowance
+    generated beyond it; by default (None) the reservoirs' debt plus what a structure without reservoirs generated
     (``allowance``; ``met`` holds its keys)."""
     if max_energy is not None:
         return np.maximum(np.asarray(met["energy_generated"], float) - max_energy, 0.0)
-    debt = np.maximum(-np.asarray(met["reservoirs_min"], float), 0.0)
-    return debt + np.maximum(-np.asarray(met["allowance_margin"], float), 0.0)
+    return np.maximum(-np.asarray(met["reservoirs_min"], float), 0.0) + np.asarray(met["energy_over"], float)
 
 
 def feasible(met: dict[str, np.ndarray], max_energy: float | None = None) -> np.ndarray:
-    """No divergence, and within the paper's accounting (``allowance``; ``met`` holds its keys), or with
-    ``max_energy``: at most that many J (+ ``ENERGY_TOL``) generated by the channel."""
+    """Stable (no divergence by ``stability``'s rule, which for WVC holds the energy generated within its allowance)
+    and within the rest of the paper's accounting (``allowance``; ``met`` holds its keys), or with ``max_energy``:
+    at most that many J (+ ``ENERGY_TOL``) generated by the channel."""
     with np.errstate(invalid="ignore"):
         return (met["diverged_step"] < 0) & (_excess(met, max_energy) <= ENERGY_TOL)
 
 
 def score(met: dict[str, np.ndarray], metric: str, max_energy: float | None = None) -> np.ndarray:
-    """The metric where feasible (and finite), else PENALTY + how far the lane broke the energy rule (J)."""
+    """The metric where feasible (and finite), else PENALTY + how far the lane broke the energy rule (J), and the
+    energy generated by a lane that diverged (so the search is pulled back towards stable, passive lanes)."""
     v = np.asarray(met[metric], dtype=float)
     ok = feasible(met, max_energy) & np.isfinite(v)
-    return np.where(ok, v, PENALTY + np.nan_to_num(_excess(met, max_energy), nan=0.0, posinf=1e6))
+    gen = np.nan_to_num(np.asarray(met["energy_generated"], float), nan=0.0, posinf=1e6)
+    off = np.nan_to_num(_excess(met, max_energy), nan=0.0, posinf=1e6) + np.where(met["diverged_step"] >= 0, gen, 0.0)
+    return np.where(ok, v, PENALTY + off)
 
 
 def lane_figures(ps: Sequence[Params], workers: int = 1, scheduler=None) -> dict[str, np.ndarray]:
@@ -142,6 +154,35 @@ def lane_figures(ps: Sequence[Params], workers: int = 1, scheduler=None) -> dict
     met = batch_metrics(ps, workers=workers, scheduler=scheduler)
     met.update(allowance(met, ps))
     return met
+
+
+def lane_report(p: Params, metric: str) -> dict[str, Any]:
+    """What a result says of one lane, from running it again (in chunks, constant memory, as
+    ``simulate.run_streaming``): its ``metric``, ``energy_generated`` (the largest −E_ch, Eq. 11), ``energy_allowed``
+    (``stability``'s allowance A at the run's end, ``allowance``; 0 for a structure without reservoirs),
+    ``reservoirs_min``, ``gain_mean`` (k = (k_m + k_s)/2 averaged over the run, Eqs. 25-26),
+    ``peak_contact_force`` and ``unstable`` (why ``stability`` stopped it, or None)."""
+    lane, acc, gain = Lane(p), Stream(p), 0.0
+    buf = np.empty((len(NAMES), CHUNK))
+    while lane.k < p.steps and not lane.diverged:
+        data = buf[:, : lane.step_into(min(CHUNK, p.steps - lane.k), buf)].T
+        acc.update(data)
+        gain += float(np.sum(data[:, INDEX["k_m"]] + data[:, INDEX["k_s"]]))
+    m = acc.finish(lane.diverged)
+    res = p.structure in RESERVOIR_STRUCTURES
+
+    def num(v):
+        return math.nan if v is None else float(v)
+
+    return {
+        metric: num(m[metric]),
+        "energy_generated": num(m["energy_generated"]),
+        "energy_allowed": float(lane.energy()[1]) if res else 0.0,
+        "reservoirs_min": min(num(m["E_m_min"]), num(m["E_s_min"])) if res else math.inf,
+        "gain_mean": 0.5 * gain / lane.k if lane.k else math.nan,
+        "peak_contact_force": num(m["peak_contact_force"]),
+        "unstable": lane.diverged,
+    }
 
 
 Evaluate = Callable[[np.ndarray], np.ndarray]
@@ -185,10 +226,6 @@ def flat_range(values: np.ndarray, scores: np.ndarray, best: float, at: int, tol
     return float(values[i]), float(values[j])
 
 
-FIGURES = ("energy_generated", "energy_allowed", "allowance_margin", "reservoirs_min", "gain_mean")
-"""What a result holds of its optimum's and the paper's lane besides the metric (``allowance``, ``metrics``)."""
-
-
 @dataclass
 class TuneResult:
     metric: str
@@ -206,13 +243,13 @@ class TuneResult:
     params: Params
     bounds: tuple[Bound, ...]
     max_energy: float | None = None  # the rule: None the paper's accounting (``allowance``), else at most this many J
-    figures: dict[str, float] = field(default_factory=dict)  # the optimum's metric and FIGURES
-    paper_figures: dict[str, float] = field(default_factory=dict)  # the same of the paper's choice (even infeasible)
+    figures: dict[str, Any] = field(default_factory=dict)  # the optimum's ``lane_report``
+    paper_figures: dict[str, Any] = field(default_factory=dict)  # the paper's choice's (even infeasible)
     degenerate: bool = False  # a WVC optimum with its mean gain below DEGENERATE_GAIN: WVT
 
     def to_dict(self) -> dict[str, Any]:
         def fin(v):
-            return v if math.isfinite(v) else None
+            return v if not isinstance(v, float) or math.isfinite(v) else None
 
         return {
             "structure": self.params.structure,
@@ -243,22 +280,21 @@ class TuneResult:
         if self.params.structure not in RESERVOIR_STRUCTURES:
             return f"{gen}, none allowed (no reservoirs: E_ch >= 0, Eq. 11)"
         return (
-            f"{gen}, allowed {f['energy_allowed']:.3g} J (E'(0) and what the reservoirs collected; margin "
-            f"{f['allowance_margin']:.3g} J), reservoirs' lowest {f['reservoirs_min']:.3g} J"
+            f"{gen}, allowed {f['energy_allowed']:.3g} J (E'(0) and what the reservoirs collected), reservoirs' "
+            f"lowest {f['reservoirs_min']:.3g} J"
         )
 
     def _broken(self, f: dict[str, float]) -> str:
         """Why a lane is infeasible, in words."""
-        if not math.isfinite(f.get(self.metric, math.nan)):
-            return "it diverges"
+        if f["unstable"]:
+            return f"unstable, {f['unstable']}"
         if self.max_energy is not None:
             return f"it generates {f['energy_generated']:.3g} J > {self.max_energy:g} J"
-        why = []
         if f["reservoirs_min"] < -ENERGY_TOL:
-            why.append(f"a reservoir falls to {f['reservoirs_min']:.3g} J")
-        if f["allowance_margin"] < -ENERGY_TOL:
-            why.append(f"it generates {-f['allowance_margin']:.3g} J more than allowed")
-        return " and ".join(why) or "it diverges"
+            return f"a reservoir falls to {f['reservoirs_min']:.3g} J"
+        if self.params.structure not in RESERVOIR_STRUCTURES and f["energy_generated"] > ENERGY_TOL:
+            return f"it generates {f['energy_generated']:.3g} J, none allowed"
+        return "its metric is not finite"
 
     def lines(self) -> list[str]:
         best = ", ".join(f"{k} = {v:.4g}" for k, v in self.best.items())
@@ -295,6 +331,15 @@ class TuneResult:
             out.append(
                 f"  DEGENERATE optimum: its regulator gain k averages {f['gain_mean']:.3g} < {DEGENERATE_GAIN:g} over "
                 f"the run, the compensation is effectively off: this is plain WVT (docs/analysis.md){cost}"
+            )
+        if self.params.structure in RESERVOIR_STRUCTURES and f and f["gain_mean"] > FULL_GAIN:
+            peak = f"peak |f_s| {f['peak_contact_force']:.3g} N"
+            if pf:
+                peak += f" against the paper's choice's {pf['peak_contact_force']:.3g} N"
+            out.append(
+                f"  note: full gain (k averages {f['gain_mean']:.4g}): WVC is direct force feedback here (Eq. 16), so "
+                "f_md = f_s(t - T) and the force RMSE is ~0 by its definition, oscillating or not; "
+                f"{peak}; that it is stable is only what {self.params.duration_s:g} s runs showed (docs/analysis.md)"
             )
         out.append(f"  {self.lanes} lanes in {self.generations} batches, {self.wall_s:.2f} s")
         return out
@@ -363,7 +408,7 @@ def tune(
     # move to the best scanned point while one is better (the last round's scans are around the final x)
     paper = {k: PAPER[k] for k in keys if k in PAPER and bl[keys.index(k)].lo <= PAPER[k] <= bl[keys.index(k)].hi}
     for round_ in range(REFINE_ROUNDS):
-        grids, sc, at, met = _scans(run, metric, max_energy, bl, x, paper)
+        grids, sc, at = _scans(run, metric, max_energy, bl, x, paper)
         gens += 1
         off = np.cumsum([0] + [g.size for g in grids])
         j = int(np.argmin(sc[: off[-1]]))
@@ -385,7 +430,8 @@ def tune(
         worst[b.key] = float(s_i.max() / best_val) if ok and best_val > 0 else math.nan
     pp = float(sc[-1])
     p_ok = bool(pp < PENALTY) and bool(paper)
-    figs = [{k: float(met[k][i]) for k in (metric, *FIGURES)} for i in (off[0] + at[0], -1)]
+    params = candidates(base, bl, x[:, None])[0]
+    figs = [lane_report(params, metric), lane_report(candidates(base, bl, _at_paper(bl, x, paper)[:, None])[0], metric)]
     return TuneResult(
         metric=metric,
         best={b.key: float(v) for b, v in zip(bl, x)},
@@ -399,7 +445,7 @@ def tune(
         generations=gens,
         lanes=lanes[0],
         wall_s=time.perf_counter() - t0,
-        params=candidates(base, bl, x[:, None])[0],
+        params=params,
         bounds=bl,
         max_energy=max_energy,
         figures=figs[0],
@@ -411,8 +457,7 @@ def tune(
 def _scans(run, metric, max_energy, bl, x, paper):
     """One batch: each parameter over its bounds (``FLAT_POINTS`` values, ``FINE_POINTS`` more within one coarse
     step of x, and x's own) with the others at x, and
-    the paper's choice (the last lane). Returns (each scan's values, every lane's score, x's index in each, every
-    lane's figures)."""
+    the paper's choice (the last lane). Returns (each scan's values, every lane's score, x's index in each)."""
     grids = []
     for i, b in enumerate(bl):
         step = (b.hi - b.lo) / (FLAT_POINTS - 1)  # the coarse scan, and a fine one over x +- one coarse step
@@ -423,8 +468,13 @@ def _scans(run, metric, max_energy, bl, x, paper):
         c = np.repeat(x[:, None], g.size, axis=1)
         c[i] = g
         cols.append(c)
+    met = run(np.concatenate([*cols, _at_paper(bl, x, paper)[:, None]], axis=1))
+    return grids, score(met, metric, max_energy), [int(np.searchsorted(g, x[i])) for i, g in enumerate(grids)]
+
+
+def _at_paper(bl, x, paper):
+    """x with the paper's choice of the parameters it has."""
     px = x.copy()
     for k, v in paper.items():
         px[[b.key for b in bl].index(k)] = v
-    met = run(np.concatenate([*cols, px[:, None]], axis=1))
-    return grids, score(met, metric, max_energy), [int(np.searchsorted(g, x[i])) for i, g in enumerate(grids)], met
+    return px
