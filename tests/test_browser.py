@@ -246,6 +246,36 @@ def test_direct_feedback_goes_unstable_pauses_and_reset_recovers(page, demo):
     demo.runner.set_rate(1.0)
 
 
+def test_a_loop_gain_of_4_65_pauses_and_says_why(page, demo):
+    """k_p = 1, k_f = 4.65 on the demo's set-up swung on and on (636 J generated, the master out of view) under a
+    ✅ Eq. 33 mark. Its channel now generates more than WVC's reservoirs allowed within seconds: the sim pauses
+    itself, the notification says so with what was measured, and the Method tab's Eq. 33 mark says it too."""
+    from wvc_sim.realtime import Pause, Resume
+    from wvc_sim.stability import SAYS_ENERGY
+
+    demo.runner.submit(Pause())  # both scales change at one step boundary
+    assert wait_for(lambda: demo.runner.snapshot.paused)
+    page.get_by_role("tab", name="Method").click()
+    for name, value in (("k_f (force scale)", "4.65"), ("k_p (motion scale)", "1")):
+        box = page.get_by_role("textbox", name=name)
+        box.fill(value)
+        box.press("Enter")
+    assert wait_for(lambda: (demo.runner.snapshot.params.k_p, demo.runner.snapshot.params.k_f) == (1.0, 4.65))
+    page.get_by_role("button", name="10×").click()
+    demo.runner.submit(Resume())
+    assert wait_for(lambda: demo.runner.snapshot.diverged is not None), "k_p k_f = 4.65 did not stop"
+    snap = demo.runner.snapshot
+    assert snap.paused and snap.diverged.startswith(SAYS_ENERGY)
+    page.get_by_text("Unstable: the simulation paused itself").first.wait_for(timeout=GUARD_MS)
+    assert page.get_by_text(SAYS_ENERGY).first.is_visible()
+    page.wait_for_function(
+        "() => document.body.textContent.includes('Eq. 33 holds (k_f = 4.65 \u2265 k_p = 1), yet this run generated')",
+        polling=100,
+        timeout=GUARD_MS,
+    )
+    assert demo.runner.snapshot.steps == snap.steps  # it stays paused until Reset
+
+
 def test_record_button_starts_and_stops_a_readable_recording(page, demo):
     from wvc_sim.recording import read_recording
 
