@@ -44,6 +44,7 @@ from .metrics import Stream
 from .params import ParamError, Params, check_value
 from .signals import INDEX, NAMES
 from .simulate import CHUNK, Lane
+from .stability import VOID, void_tracking
 
 DEFAULT_BOUNDS = {"reg_beta": (0.0, 2.0), "E0": (0.1, 50.0), "b": (1.0, 200.0)}
 """What ``tune`` searches when no bounds are given: β and E'(0) (b when asked)."""
@@ -158,17 +159,18 @@ def lane_figures(ps: Sequence[Params], workers: int = 1, scheduler=None) -> dict
 
 def lane_report(p: Params, metric: str) -> dict[str, Any]:
     """What a result says of one lane, from running it again (in chunks, constant memory, as
-    ``simulate.run_streaming``): its ``metric``, ``energy_generated`` (the largest −E_ch, Eq. 11), ``energy_allowed``
+    ``simulate.run_streaming``): its ``metric`` (NaN for a tracking figure of a run that ``stability`` stopped,
+    ``stability.void_tracking``), ``energy_generated`` (the largest −E_ch, Eq. 11), ``energy_allowed``
     (``stability``'s allowance A at the run's end, ``allowance``; 0 for a structure without reservoirs),
     ``reservoirs_min``, ``gain_mean`` (k = (k_m + k_s)/2 averaged over the run, Eqs. 25-26),
-    ``peak_contact_force`` and ``unstable`` (why ``stability`` stopped it, or None)."""
+    ``peak_contact_force``, ``unstable`` (why ``stability`` stopped it, or None) and ``stopped_s`` (when)."""
     lane, acc, gain = Lane(p), Stream(p), 0.0
     buf = np.empty((len(NAMES), CHUNK))
     while lane.k < p.steps and not lane.diverged:
         data = buf[:, : lane.step_into(min(CHUNK, p.steps - lane.k), buf)].T
         acc.update(data)
         gain += float(np.sum(data[:, INDEX["k_m"]] + data[:, INDEX["k_s"]]))
-    m = acc.finish(lane.diverged)
+    m = void_tracking(acc.finish(lane.diverged), lane.diverged)  # a stopped run has no tracking figures
     res = p.structure in RESERVOIR_STRUCTURES
 
     def num(v):
@@ -182,6 +184,7 @@ def lane_report(p: Params, metric: str) -> dict[str, Any]:
         "gain_mean": 0.5 * gain / lane.k if lane.k else math.nan,
         "peak_contact_force": num(m["peak_contact_force"]),
         "unstable": lane.diverged,
+        "stopped_s": lane.k * p.dt if lane.diverged else None,
     }
 
 
@@ -287,7 +290,7 @@ class TuneResult:
     def _broken(self, f: dict[str, float]) -> str:
         """Why a lane is infeasible, in words."""
         if f["unstable"]:
-            return f"unstable, {f['unstable']}"
+            return f"unstable, stopped at {f['stopped_s']:.3g} s: {f['unstable']}"
         if self.max_energy is not None:
             return f"it generates {f['energy_generated']:.3g} J > {self.max_energy:g} J"
         if f["reservoirs_min"] < -ENERGY_TOL:
@@ -317,7 +320,7 @@ class TuneResult:
             pm, pe = pf[self.metric], pf["energy_generated"]
             head = "  paper's choice " + ", ".join(f"{k} = {v:g}" for k, v in self.paper.items())
             out.append(
-                f"{head}: {self.metric} = {pm:.4g}{_times(pm, self.value)}, energy generated {pe:.3g} J"
+                f"{head}: {self.metric} = {_fmt(pm)}{_times(pm, self.value)}, energy generated {pe:.3g} J"
                 f"{_times(pe, f['energy_generated'])}, k = {pf['gain_mean']:.3g}"
                 + ("" if self.paper_feasible else f"; infeasible: {self._broken(pf)}")
             )
@@ -343,6 +346,11 @@ class TuneResult:
             )
         out.append(f"  {self.lanes} lanes in {self.generations} batches, {self.wall_s:.2f} s")
         return out
+
+
+def _fmt(v: float) -> str:
+    """A figure, or ``stability.VOID`` where there is none."""
+    return f"{v:.4g}" if math.isfinite(v) else VOID
 
 
 def _times(a: float, b: float, what: str = "x the optimum's") -> str:
@@ -431,7 +439,8 @@ def tune(
     pp = float(sc[-1])
     p_ok = bool(pp < PENALTY) and bool(paper)
     params = candidates(base, bl, x[:, None])[0]
-    figs = [lane_report(params, metric), lane_report(candidates(base, bl, _at_paper(bl, x, paper)[:, None])[0], metric)]
+    at_paper = candidates(base, bl, _at_paper(bl, x, paper)[:, None])[0]
+    figs = [lane_report(params, metric), lane_report(at_paper, metric) if paper else {}]
     return TuneResult(
         metric=metric,
         best={b.key: float(v) for b, v in zip(bl, x)},
@@ -449,7 +458,7 @@ def tune(
         bounds=bl,
         max_energy=max_energy,
         figures=figs[0],
-        paper_figures=figs[1] if paper else {},
+        paper_figures=figs[1],
         degenerate=base.structure in RESERVOIR_STRUCTURES and bool(figs[0]["gain_mean"] < DEGENERATE_GAIN),
     )
 
