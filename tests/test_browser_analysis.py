@@ -28,7 +28,11 @@ def page(demo):
 
 
 def enter(page, handle, text: str) -> None:
+    """Type ``text`` into a number box and press Enter. The box is emptied first: after the server has set the box
+    (a restored session writes its values back), a single fill of the new text was not seen by the page's input as
+    a change and nothing was sent (a person typing sends it)."""
     box = by_id(page, handle)
+    box.fill("")
     box.fill(text)
     box.press("Enter")
 
