@@ -252,6 +252,10 @@ def test_tiny_energies_are_plain_text_and_the_allowance_sets_what_is_bold():
         True,
     )
     assert not stability.energy_line("direct", -5e-4, (5e-4, np.inf))[1]
+    assert stability.energy_line("wvc", -3.0, (-0.2, 10.0)) == (  # E_ch < 0 from before a restart
+        "channel energy E_ch = -3 J: nothing generated since the channel restarted",
+        False,
+    )
 
 
 def test_compare_voids_a_diverged_runs_tracking_and_says_who_generated_energy(capsys):

@@ -202,7 +202,8 @@ def energy_line(structure: str, e_ch: float, energy: tuple[float, float] | None)
     has generated more than ``E_TOL`` and, for a structure with reservoirs, more than half its allowance."""
     g, a = energy if energy is not None else (-e_ch, allowance(structure, math.inf, math.inf))
     if g <= 0.0:
-        return f"channel energy E_ch = {e_ch:.3g} J \u2265 0: passive so far", False
+        since = " \u2265 0: passive so far" if e_ch >= 0.0 else ": nothing generated since the channel restarted"
+        return f"channel energy E_ch = {e_ch:.3g} J{since}", False
     budget = f" of the {a:.3g} J its reservoirs allow" if math.isfinite(a) else ""
     notable = g > E_TOL and (not math.isfinite(a) or g > 0.5 * a)
     return f"channel energy E_ch = {e_ch:.3g} J: the channel has generated {g:.3g} J{budget}", notable
