@@ -24,6 +24,7 @@ import pytest
 
 pytest.importorskip("rerun")
 
+from tests.browser import wait_for
 from wvc_sim.cli import main as cli_main
 from wvc_sim.realtime import Note, Reset, SetGhosts, SetParams
 from wvc_sim.recording import STORED, read_recording, replay_recording
@@ -105,16 +106,6 @@ def test_the_installed_rerun_verifies_a_0_41_recording():
     assert out.returncode == 0, out.stderr[-2000:]
 
 
-def _until(cond, timeout: float) -> bool:
-    """Poll ``cond`` until it holds; False after ``timeout`` s (a hang guard)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return False
-
-
 def test_wvc_sim_view_serves_a_0_41_recording(old, tmp_path):
     """``wvc-sim view`` (no browser): the page and the viewer's wasm are served on loopback, and what its gRPC relay
     streams to a viewer, saved by ``rerun download``, is the whole recording, blueprint included."""
@@ -163,7 +154,7 @@ def test_wvc_sim_view_serves_a_0_41_recording(old, tmp_path):
             got[:] = [rec]
             return rec.steps.size == ROWS and len(rec.commands) == len(COMMANDS) and rec.has_blueprint
 
-        assert _until(complete, 120), f"the relay did not serve the whole recording: {got and got[0].steps.size} rows"
+        assert wait_for(complete, 120), f"the relay did not serve the whole recording: {got and got[0].steps.size} rows"
         (served,) = got
         assert served.commands == old.commands and np.array_equal(served.signals, old.signals)
     finally:
