@@ -27,7 +27,7 @@ from __future__ import annotations
 from .codec import decode_command, describe_command, encode_command, params_after
 from .figures import GROUP_OF, REPORT_GROUPS, deviation_by_group, session_figures
 from .files import DEFAULT_FOLDER, RecordingError, check_name, default_name, recording_path, salvage
-from .layout import APP_ID, DERIVED, DISPLAY, DISPLAY_NAMES, FORMAT, GROUPS, NOTES, STORED, VIEWS, blueprint
+from .layout import APP_ID, DERIVED, FORMAT, GROUPS, NOTES, PLOT_ROOT, STORED, Plot, blueprint, plots
 from .reader import Recording, derive_signals, read_recording
 from .recorder import Recorder
 from .replay import override_log, replay_log, replay_recording
@@ -37,15 +37,14 @@ __all__ = [
     "APP_ID",
     "DEFAULT_FOLDER",
     "DERIVED",
-    "DISPLAY",
-    "DISPLAY_NAMES",
     "FORMAT",
     "GROUPS",
     "GROUP_OF",
     "NOTES",
+    "PLOT_ROOT",
     "REPORT_GROUPS",
     "STORED",
-    "VIEWS",
+    "Plot",
     "Recorder",
     "Recording",
     "RecordingError",
@@ -60,6 +59,7 @@ __all__ = [
     "encode_command",
     "override_log",
     "params_after",
+    "plots",
     "read_recording",
     "recording_path",
     "replay_log",

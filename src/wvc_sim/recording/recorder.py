@@ -202,20 +202,22 @@ class Recorder:
         return max(0.005, min(self.period_s, r.ring.capacity / (4.0 * rows_per_s)))
 
     def _pump(self, final: bool) -> None:
-        """Commands first (they carry their own step), then every new ring row."""
+        """Every new ring row, and the commands logged up to now written before the rows (they carry their own
+        step): read after the rows, the log holds every command in force at them (the runner logs a command
+        before the step it acts at), which the writer's plots need (k_p, k_f)."""
         r, w = self.runner, self._writer
         t0 = time.perf_counter()
+        gring = getattr(r, "ghost_ring", None)
+        if gring is None:
+            (rows, first), ghosts = r.ring.read(self.cursor), None
+        else:  # ghosts None if lapped between the two reads: rows go, ghosts skip
+            rows, ghosts, first = read_with_ghosts(r.ring, gring, self.cursor)
         log = r.log
         n_log = len(log)
         while self._log_cursor < n_log:
             at, cmd = log[self._log_cursor]
             w.command(at, cmd)
             self._log_cursor += 1
-        gring = getattr(r, "ghost_ring", None)
-        if gring is None:
-            (rows, first), ghosts = r.ring.read(self.cursor), None
-        else:  # ghosts None if lapped between the two reads: rows go, ghosts skip
-            rows, ghosts, first = read_with_ghosts(r.ring, gring, self.cursor)
         if first > self.cursor:  # the ring lapped us
             self.gaps.append((self.cursor, first - self.cursor))
             w.note(self.cursor, f"gap: {first - self.cursor} rows lost (steps {self.cursor}..{first - 1})")

@@ -1,5 +1,7 @@
 """The writer shared by the live ``Recorder`` and the offline re-run (``write_recording``): one rerun stream saved
-to a file, static session data, commands (``TextLog`` for people, JSON for replay) and rows on the one timeline."""
+to a file, static session data, commands (``TextLog`` for people, JSON for replay) and rows on the one timeline,
+with the demo's plots for the viewer (``layout.plots``: the parameters in force at each row are those of the
+commands written so far, so a caller writes the commands up to a row before the row)."""
 
 from __future__ import annotations
 
@@ -14,10 +16,24 @@ from typing import Any
 import numpy as np
 
 from ..params import Params
-from ..realtime import GHOST_K, GHOST_SIGNALS, GHOST_SLOT, Command, Note, Reset
+from ..realtime import GHOST_INDEX, GHOST_K, GHOST_SIGNALS, GHOST_SLOT, Command, Note, Reset
+from ..signals import INDEX
 from .codec import describe_command, encode_command, params_after
 from .files import prepare
-from .layout import APP_ID, COLORS, COLS, DISPLAY, DISPLAY_COLS, DISPLAY_NAMES, FORMAT, GROUPS, NOTES, blueprint
+from .layout import (
+    APP_ID,
+    COLS,
+    EVENTS,
+    FORMAT,
+    GHOST_COLOR,
+    GHOST_SERIES,
+    GROUPS,
+    NOTES,
+    blueprint,
+    envelope,
+    ghost_entity,
+    plots,
+)
 from .scene import SCENE_HZ, log_furniture, send_scene
 
 CLOSE_TIMEOUT_S = 10.0
@@ -49,9 +65,13 @@ class Writer:
         )
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
-        self.rec.save(str(path), default_blueprint=blueprint())
+        self.rec.save(str(path), default_blueprint=blueprint(initial.structure))
         self.closed = False
         self.scene_every = max(1, int(1.0 / (SCENE_HZ * dt)))  # floor: at least SCENE_HZ
+        self.initial = initial
+        self.log: list[tuple[int, Command]] = []  # the commands written, in order: the parameters at each row
+        self.plots = plots(initial.structure)  # the demo's plots for the structure the recording starts with
+        self._ghosts_named: set[str] = set()
         self._static(initial, dt, first_step, info or {})
 
     def _static(self, initial: Params, dt: float, first_step: int, info: dict[str, Any]) -> None:
@@ -65,36 +85,26 @@ class Writer:
         meta.update(info)
         rec.log("/session/initial_params", rr.AnyValues(json=json.dumps(initial.to_dict())), static=True)
         rec.log("/session/info", rr.AnyValues(json=json.dumps(meta)), static=True)
-        for ent, names in GROUPS.items():
-            rec.log(
-                ent,
-                rr.SeriesLines(names=list(names), colors=[COLORS[n] for n in names]),
-                static=True,
-            )
-        rec.log(
-            DISPLAY,
-            rr.SeriesLines(
-                names=[f"{n} (scene rate)" for n in DISPLAY_NAMES], colors=[COLORS[n] for n in DISPLAY_NAMES]
-            ),
-            static=True,
-        )
-        for s, _o in GHOST_SLOT.items():
-            rec.log(f"/ghosts/{s}", rr.SeriesLines(names=[f"{n} ({s})" for n in GHOST_SIGNALS]), static=True)
+        for ent, names in GROUPS.items():  # no view shows these: a plot's series are on its own entity
+            rec.log(ent, rr.SeriesLines(names=list(names)), static=True)
+        for p in self.plots:
+            rec.log(p.entity, rr.SeriesLines(names=list(p.series), colors=list(p.colors)), static=True)
         log_furniture(rr, rec, initial.surface)
 
     def command(self, step: int, cmd: Command) -> None:
         rr, rec = self.rr, self.rec
+        self.log.append((step, cmd))
         rec.set_time("sim_time", duration=np.timedelta64(step * self.dt_ns, "ns"))
         if isinstance(cmd, Note):  # notes, bookmarks and captions: their own entity on the timeline
             rec.log(NOTES, rr.TextLog(cmd.text, level=cmd.kind.upper()))
         else:
             level = "WARN" if isinstance(cmd, Reset) else "INFO"
-            rec.log("/events", rr.TextLog(f"step {step}: {describe_command(cmd)}", level=level))
+            rec.log(EVENTS, rr.TextLog(f"step {step}: {describe_command(cmd)}", level=level))
         rec.log("/session/command", rr.AnyValues(json=json.dumps({"step": step, "command": encode_command(cmd)})))
 
     def note(self, step: int, text: str, level: str = "WARN") -> None:
         self.rec.set_time("sim_time", duration=np.timedelta64(step * self.dt_ns, "ns"))
-        self.rec.log("/events", self.rr.TextLog(text, level=level))
+        self.rec.log(EVENTS, self.rr.TextLog(text, level=level))
 
     def rows(
         self,
@@ -114,25 +124,43 @@ class Writer:
         idx = self._idx(steps)
         for ent, cols in COLS.items():
             rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=rows[:, cols]), strict=True)
+        k_p, k_f = self._gains(first, n)
         if ghosts is not None:
-            self._ghosts(steps[: ghosts.shape[0]], ghosts)
+            self._ghosts(steps[: ghosts.shape[0]], ghosts, k_p[: ghosts.shape[0]])
         sel = np.nonzero(steps % self.scene_every == 0)[0]
         if sel.size:
-            scene_idx = self._idx(steps[sel])
-            send_scene(rr, rec, scene_idx, rows[sel], surface, unilateral)
-            rec.send_columns(
-                DISPLAY,
-                indexes=scene_idx,
-                columns=rr.Scalars.columns(scalars=rows[sel][:, DISPLAY_COLS]),
-                strict=True,
+            send_scene(rr, rec, self._idx(steps[sel]), rows[sel], surface, unilateral)
+        c = {name: rows[:, i] for name, i in INDEX.items()}
+        for p in self.plots:
+            self._envelope(p.entity, first, np.column_stack(p.values(c, k_p, k_f)))
+
+    def _gains(self, first: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """k_p and k_f in force at steps first .. first+n-1, from the commands written so far."""
+        p = params_after(self.initial, self.log, first)
+        k_p, k_f = np.full(n, p.k_p), np.full(n, p.k_f)
+        for at, cmd in self.log:
+            if first < at < first + n:
+                p = params_after(p, [(at, cmd)])
+                k_p[at - first :], k_f[at - first :] = p.k_p, p.k_f
+        return k_p, k_f
+
+    def _envelope(self, entity: str, first: int, values: np.ndarray) -> None:
+        """A plot's series for the viewer: each span of scene_every steps as its minimum and maximum."""
+        steps, vals = envelope(first, values, self.scene_every)
+        if steps.size:
+            self.rec.send_columns(
+                entity, indexes=self._idx(steps), columns=self.rr.Scalars.columns(scalars=vals), strict=True
             )
 
     def _idx(self, steps: np.ndarray) -> list:
         """The one timeline (no ``step`` sequence: ~5 B per entity-row; the reader divides sim_time by dt)."""
         return [self.rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]"))]
 
-    def _ghosts(self, steps: np.ndarray, ghosts: np.ndarray) -> None:
+    def _ghosts(self, steps: np.ndarray, ghosts: np.ndarray, k_p: np.ndarray) -> None:
+        """Each ghost's rows where it ran, and its series in the velocity and force plots (their names logged with
+        the ghost's first rows: a ghost that never ran has no entity)."""
         rr, rec = self.rr, self.rec
+        shown = [p.entity for p in self.plots if p.entity in GHOST_SERIES]
         for s, o in GHOST_SLOT.items():
             vals = ghosts[:, o : o + GHOST_K]
             ok = np.isfinite(vals).all(axis=1)
@@ -140,7 +168,17 @@ class Writer:
                 continue
             st = steps[ok]
             idx = self._idx(st)
+            if s not in self._ghosts_named:
+                rec.log(f"/ghosts/{s}", rr.SeriesLines(names=[f"{n} ({s})" for n in GHOST_SIGNALS]), static=True)
             rec.send_columns(f"/ghosts/{s}", indexes=idx, columns=rr.Scalars.columns(scalars=vals[ok]), strict=True)
+            for ent in shown:
+                sig, label = GHOST_SERIES[ent]
+                if s not in self._ghosts_named:
+                    names = rr.SeriesLines(names=[f"{label} {s}"], colors=[GHOST_COLOR])
+                    rec.log(ghost_entity(ent, s), names, static=True)
+                y = vals[:, GHOST_INDEX[sig]] / (k_p if sig == "xsd_dot" else 1.0)
+                self._envelope(ghost_entity(ent, s), int(steps[0]), np.where(ok, y, np.nan)[:, None])
+            self._ghosts_named.add(s)
 
     def flush(self, timeout_s: float = 2.0) -> None:
         self.rec.flush(timeout_sec=timeout_s)
