@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,8 @@ def _compiled_loops():
     """Every loop loaded, or on a cold cache compiled into the disk cache (over both cores), once before the first
     test: else each process a test starts meanwhile (the demo's sim, the analysis worker, a CLI run) compiles the
     same loops again on a cold cache."""
+    if os.environ.get("WVC_SIM_INSTALLED"):  # CI's smoke test of the installed wheel: a few file checks only
+        return
     from wvc_sim import kernel
 
     kernel.warm()
