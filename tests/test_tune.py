@@ -143,8 +143,9 @@ def test_default_rule_is_the_papers_accounting_of_each_lane():
     want = [_accounting_from_trace(p) for p in ps[:3]]
     for i, (p, w) in enumerate(zip(ps, want)):
         rep = lane_report(p, "rmse_force")
-        for key in ("energy_allowed", "reservoirs_min", "gain_mean", "energy_generated", "unstable"):
+        for key in ("energy_allowed", "reservoirs_min", "gain_mean", "energy_generated"):
             assert rep[key] == pytest.approx(w[key], rel=1e-9, abs=1e-12), (i, key)
+        assert rep["unstable"] == w["unstable"], i  # why it stopped (text), or None
         assert met["reservoirs_min"][i] == pytest.approx(w["reservoirs_min"], rel=1e-9, abs=1e-12)
         st = Stream(p)
         d = run(p).data
