@@ -147,7 +147,7 @@ class RecordPanel:
                 if client is not None and rec is not None:
                     client.add_notification(
                         "Recording saved",
-                        f"{rec.path} ({_mb(rec.bytes_written())}); view it with `rerun {rec.path}`",
+                        f"{rec.path} ({_mb(rec.bytes_written())}); view it with `wvc-sim view {rec.path}`",
                         auto_close_seconds=8.0,
                         color="green",
                     )

@@ -1,10 +1,13 @@
 """Teaching in a real browser: ``wvc-sim view`` serves rerun's web viewer with the recording loaded (no network
-beyond loopback); a second page on the same demo follows the lesson's captions as the presenter advances; the
-Record panel's Play back links to the served viewer; a viewer's every input is disabled, the slider's number boxes
-too; the presenter layout shows the caption, the 3-D view and a plot together at 1280x720."""
+beyond loopback), and it opens on the recording and its layout, never on rerun's welcome page; a second page on the
+same demo follows the lesson's captions as the presenter advances; the Record panel's Play back links to the served
+viewer; a viewer's every input is disabled, the slider's number boxes too; the presenter layout shows the caption,
+the 3-D view and a plot together at 1280x720."""
 
 from __future__ import annotations
 
+import base64
+import contextlib
 import io
 import queue
 import re
@@ -32,7 +35,7 @@ from wvc_demo.guard import Guard
 from wvc_demo.lesson import BACK, NEXT, START, WAITING
 from wvc_sim.lessons import load_lesson, plan_log
 from wvc_sim.realtime import replay_session
-from wvc_sim.recording import write_recording
+from wvc_sim.recording import plots, write_recording
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 require_browser()
@@ -44,6 +47,7 @@ HIDE_CANVAS = (
     f" const s = document.createElement('style'); s.textContent = '{NO_CANVAS}'; document.head.appendChild(s); }});"
 )
 ORANGE = np.array([220, 90, 40])  # E_s, x_s, f_s in the recording's plots (recording.layout.COLORS)
+WELCOME = np.array([24, 106, 221])  # rerun's welcome page: its source "Welcome to rerun", selected, at the top left
 
 
 def lines_of(proc) -> queue.Queue:
@@ -64,6 +68,74 @@ def orange_pixels(png: bytes) -> int:
     return int((np.abs(img - ORANGE).max(axis=2) < 25).sum())
 
 
+def welcome_pixels(png: bytes) -> int:
+    """Pixels of rerun's welcome page: the selected "Welcome to rerun" in the sources panel (x < 200, y 40-120)."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)[40:120, :200]
+    return int((np.abs(img - WELCOME).max(axis=2) < 20).sum())
+
+
+class Frames:
+    """Every frame the page draws from now on, as (welcome_pixels, orange_pixels): Chromium's screencast, each frame
+    acknowledged so that the next is sent (a frame drawn meanwhile is dropped, none is held longer than one)."""
+
+    def __init__(self, page):
+        from playwright.sync_api import Error
+
+        self.error = Error
+        self.seen: list[tuple[int, int]] = []
+        self.cdp = page.context.new_cdp_session(page)
+        self.cdp.on("Page.screencastFrame", self._frame)
+        self.cdp.send("Page.startScreencast", {"format": "png", "everyNthFrame": 1})
+
+    def _frame(self, event) -> None:
+        png = base64.b64decode(event["data"])
+        self.seen.append((welcome_pixels(png), orange_pixels(png)))
+        with contextlib.suppress(self.error):  # the page may be closing
+            self.cdp.send("Page.screencastFrameAck", {"sessionId": event["sessionId"]})
+
+    def stop(self) -> None:
+        with contextlib.suppress(self.error):
+            self.cdp.send("Page.stopScreencast")
+
+
+def _fields(buf: bytes):
+    """(field number, bytes or int) of a protobuf message, in order."""
+    i = 0
+    while i < len(buf):
+        key, i = _varint(buf, i)
+        if key & 7 == 0:
+            v, i = _varint(buf, i)
+        elif key & 7 == 2:
+            n, i = _varint(buf, i)
+            v, i = buf[i : i + n], i + n
+        else:
+            i += {1: 8, 5: 4}[key & 7]
+            continue
+        yield key >> 3, v
+
+
+def _varint(buf: bytes, i: int) -> tuple[int, int]:
+    out = shift = 0
+    while True:
+        b = buf[i]
+        out, shift, i = out | (b & 0x7F) << shift, shift + 7, i + 1
+        if b < 0x80:
+            return out, i
+
+
+def viewer_state(page) -> tuple[str, list[str]] | None:
+    """What the viewer shows, from its page handle (rerun 0.47's viewer_state message): its route and the titles
+    of the views of its layout (None before the viewer runs)."""
+    raw = page.evaluate("() => window._handle ? Array.from(window._handle.viewer_state()) : null")
+    if raw is None:
+        return None
+    state = list(_fields(bytes(raw)))
+    route = next((v.decode() for f, v in state if f == 1), "")
+    return route, [dict(_fields(v)).get(3, b"").decode() for f, v in state if f == 5]
+
+
 def press(locator) -> None:
     """Click; if the panel's layout keeps moving under load (Playwright's "stable" check), send the click event."""
     try:
@@ -82,6 +154,10 @@ def select_tab(page, name: str) -> None:
 
 
 def test_wvc_sim_view_serves_the_recording_in_reruns_web_viewer(tmp_path):
+    """The page ``wvc-sim view`` prints opens on the recording: no frame it draws before the data shows rerun's
+    welcome page (which rerun's page without a recording shows: the oracle), and the viewer is on the recording with
+    the recording's own layout. Every frame is looked at (the screencast); every wait is on a condition (a
+    screenshot is of the next frame)."""
     p, log, _ = plan_log(load_lesson("b_wvc_reservoirs"), 8.0)
     rows, ghosts = replay_session(p, log, 10_000)
     path = write_recording(tmp_path / "lesson.rrd", p, [e for e in log if e[0] < 10_000], rows, ghosts=ghosts)
@@ -110,17 +186,32 @@ def test_wvc_sim_view_serves_the_recording_in_reruns_web_viewer(tmp_path):
             page.on("response", lambda r: served.append((r.status, r.url)))
             viewer = lambda r: r.status == 200 and r.url.split("?")[0].endswith(".wasm")  # noqa: E731
             with page.expect_response(viewer, timeout=120000):  # rerun's viewer, from the wheel
-                page.goto(url.split("?")[0])  # the viewer with nothing loaded: the oracle below can fail
-            page.wait_for_function("() => !!document.querySelector('canvas')", timeout=120000)  # the viewer drew
-            empty = orange_pixels(page.screenshot(timeout=120000))
-            page.goto(url)
+                page.goto(url.split("?")[0])  # the viewer with nothing loaded: the oracles below can fail
+            frames = Frames(page)
+            end, png = time.monotonic() + 180, page.screenshot(timeout=120000)
+            while time.monotonic() < end and welcome_pixels(png) < 1000:
+                png = page.screenshot(timeout=120000)  # the viewer's next frame
+            assert welcome_pixels(png) >= 1000, "rerun's page without a recording never showed its welcome page"
+            assert max(w for w, _ in frames.seen) >= 1000, "the screencast missed the welcome page"
+            empty = orange_pixels(png)
+            page.goto(url)  # loaded long before the viewer runs (its wasm is fetched by a script)
+            shown = len(frames.seen)  # what this page draws from here on
             seen = []
-            end = time.monotonic() + 120
-            while time.monotonic() < end and (not seen or seen[-1] <= 500):
-                page.wait_for_timeout(1000)  # a poll: the recording streams in and is drawn
-                seen.append(orange_pixels(page.screenshot(timeout=120000)))
+            end = time.monotonic() + 180
+            while time.monotonic() < end and (not seen or seen[-1][1] <= 500):
+                png = page.screenshot(timeout=120000)  # the viewer's next frame: the recording streams in
+                seen.append((welcome_pixels(png), orange_pixels(png)))
+            frames.stop()
+            drawn = frames.seen[shown:] + seen
+            state = viewer_state(page)
             browser.close()
-        assert empty < 100 and seen[-1] > 500, f"the recording never showed: orange pixels {empty} empty, then {seen}"
+        assert empty < 100 and seen[-1][1] > 500, f"the recording never showed: orange {empty} empty, then {seen}"
+        assert len(drawn) > len(seen), "the screencast sent no frame of the page"
+        assert all(w < 100 for w, _ in drawn), f"rerun's welcome page showed before the recording: {drawn}"
+        route, views = state
+        assert route.startswith("about:recording?app_id=wvc_sim"), route
+        titles = [pl.title for pl in plots(p.structure)]
+        assert sorted(t for t in views if t in titles) == sorted(titles), f"not the recording's layout: {views}"
         assert any(s == 200 and u.split("?")[0].endswith(".wasm") for s, u in served)  # the viewer, from the wheel
         assert any(s == 200 and "ReadMessages" in u for s, u in served)  # the recording streamed from loopback
     finally:

@@ -493,7 +493,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", metavar="NEW.rrd", help="write the re-run as a new recording (same layout)")
     sp.add_argument("--tol", type=float, default=1e-9, help="max abs deviation that counts as reproduced")
     sp.set_defaults(fn=cmd_replay)
-    sp = sub.add_parser("view", help="play a recording back in rerun's web viewer, served on loopback")
+    sp = sub.add_parser(
+        "view",
+        help="play a recording (.rrd) back in rerun's web viewer, served on this machine only: the way to view one",
+        description="wvc-sim view FILE.rrd plays a recording back in rerun's web viewer, served on this machine only "
+        "(loopback), laid out like the demo's Plots tab with the notes on the timeline; Ctrl-C stops it.",
+    )
     sp.add_argument("file", metavar="FILE.rrd")
     sp.add_argument("--no-open", action="store_true", help="print the page's URL, do not open a browser")
     sp.set_defaults(fn=cmd_view)
