@@ -68,8 +68,8 @@ class Writer:
         self.rec.save(str(path), default_blueprint=blueprint(initial.structure))
         self.closed = False
         self.scene_every = max(1, int(1.0 / (SCENE_HZ * dt)))  # floor: at least SCENE_HZ
-        self.initial = initial
         self.log: list[tuple[int, Command]] = []  # the commands written, in order: the parameters at each row
+        self._params, self._folded = initial, 0  # the parameters after log[:_folded], all at or before the rows sent
         self.plots = plots(initial.structure)  # the demo's plots for the structure the recording starts with
         self._ghosts_named: set[str] = set()
         self._static(initial, dt, first_step, info or {})
@@ -135,13 +135,19 @@ class Writer:
             self._envelope(p.entity, first, np.column_stack(p.values(c, k_p, k_f)))
 
     def _gains(self, first: int, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """k_p and k_f in force at steps first .. first+n-1, from the commands written so far."""
-        p = params_after(self.initial, self.log, first)
+        """k_p and k_f in force at steps first .. first+n-1, from the commands written so far (in step order, as
+        the runner logs them; rows come in step order too, so the commands before a batch are folded in once)."""
+        log = self.log
+        while self._folded < len(log) and log[self._folded][0] <= first:
+            self._params = params_after(self._params, [log[self._folded]])
+            self._folded += 1
+        p = self._params
         k_p, k_f = np.full(n, p.k_p), np.full(n, p.k_f)
-        for at, cmd in self.log:
-            if first < at < first + n:
-                p = params_after(p, [(at, cmd)])
-                k_p[at - first :], k_f[at - first :] = p.k_p, p.k_f
+        for at, cmd in log[self._folded :]:
+            if at >= first + n:
+                break
+            p = params_after(p, [(at, cmd)])
+            k_p[at - first :], k_f[at - first :] = p.k_p, p.k_f
         return k_p, k_f
 
     def _envelope(self, entity: str, first: int, values: np.ndarray) -> None:
