@@ -155,6 +155,25 @@ def restore_session(demo, timeout: float = GUARD_MS / 1000) -> None:
     assert wait_for(restored, timeout), f"the shared demo was not restored: {r.snapshot}"
 
 
+def printed_url(proc, timeout: float = 120.0) -> str | None:
+    """The first ``... at http://...`` address a subprocess (``wvc-sim view``) prints on its stdout, read in a
+    thread; None if it printed none within ``timeout`` s or ended first."""
+    import queue
+    import re
+
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(ln) for ln in proc.stdout], daemon=True).start()
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            found = re.search(r" at (http://\S+)", lines.get(timeout=1.0))
+        except queue.Empty:
+            continue
+        if found:
+            return found.group(1)
+    return None
+
+
 def wait_for(cond, timeout=GUARD_MS / 1000) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:

@@ -9,11 +9,9 @@ from __future__ import annotations
 import base64
 import contextlib
 import io
-import queue
 import re
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -25,6 +23,7 @@ from tests.browser import (
     PlaywrightTimeout,
     browser_page,
     by_id,
+    printed_url,
     require_browser,
     running_demo,
     sync_playwright,
@@ -48,17 +47,6 @@ HIDE_CANVAS = (
 )
 ORANGE = np.array([220, 90, 40])  # E_s, x_s, f_s in the recording's plots (recording.layout.COLORS)
 WELCOME = np.array([24, 106, 221])  # rerun's welcome page: its source "Welcome to rerun", selected, at the top left
-
-
-def lines_of(proc) -> queue.Queue:
-    q: queue.Queue = queue.Queue()
-
-    def pump():
-        for line in proc.stdout:
-            q.put(line)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return q
 
 
 def orange_pixels(png: bytes) -> int:
@@ -169,15 +157,7 @@ def test_wvc_sim_view_serves_the_recording_in_reruns_web_viewer(tmp_path):
         text=True,
     )
     try:
-        out = lines_of(proc)
-        url = None
-        end = time.monotonic() + 60
-        while url is None and time.monotonic() < end:
-            try:
-                m = re.search(r"at (http://\S+)", out.get(timeout=1.0))
-            except queue.Empty:
-                continue
-            url = m.group(1) if m else None
+        url = printed_url(proc, 60)
         assert url is not None and url.startswith("http://127.0.0.1:"), "wvc-sim view printed no loopback URL"
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS + OFFLINE)

@@ -8,12 +8,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-import queue
-import re
 import subprocess
 import sys
-import threading
-import time
 import urllib.parse
 import urllib.request
 import warnings
@@ -24,7 +20,7 @@ import pytest
 
 pytest.importorskip("rerun")
 
-from tests.browser import wait_for
+from tests.browser import printed_url, wait_for
 from wvc_sim.cli import main as cli_main
 from wvc_sim.realtime import Note, Reset, SetGhosts, SetParams
 from wvc_sim.recording import STORED, read_recording, replay_recording
@@ -115,17 +111,9 @@ def test_wvc_sim_view_serves_a_0_41_recording(old, tmp_path):
         stderr=subprocess.STDOUT,
         text=True,
     )
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(ln) for ln in view.stdout], daemon=True).start()
     download = None
     try:
-        url, end = None, time.monotonic() + 120
-        while url is None and time.monotonic() < end and view.poll() is None:
-            try:
-                m = re.search(r" at (http://\S+)", lines.get(timeout=1.0))
-            except queue.Empty:
-                continue
-            url = m.group(1) if m else None
+        url = printed_url(view)
         assert url is not None and url.startswith("http://127.0.0.1:"), "wvc-sim view printed no loopback URL"
         page = urllib.parse.urlsplit(url)
         with urllib.request.urlopen(f"{page.scheme}://{page.netloc}/", timeout=30) as r:
