@@ -273,11 +273,14 @@ LIVE_HELP = (
 )
 TUNE_HELP = (
     "The regulator settings (β, E'(0), and b if ticked) with the lowest force RMSE for the **current** delay, "
-    "tissue and operator input, among those that do not diverge and whose channel generates at most the energy "
-    "allowance (0: none; WVC with β > 0 spends its E'(0)). Differential evolution over batches of candidate runs "
-    "(`wvc-sim tune`); *flat* gives each parameter's range within 5 % of the optimum."
+    "tissue and operator input, among those that do not diverge and keep the *energy rule*: by default the paper's "
+    "own accounting (the reservoirs never negative, Eqs. 23–24, and the channel generating no more than they "
+    "were allowed, Eq. 11), or at most the allowance in J. Differential evolution over batches of candidate runs "
+    "(`wvc-sim tune`); *flat* gives each parameter's range within 5 % of the optimum; a *degenerate* optimum (the "
+    "compensation effectively off) is named, with its cost against the paper's choice."
 )
-TUNE_DEFAULT = {"duration_s": 10.0, "max_energy": 0.0}
+TUNE_RULES = ("the paper's accounting", "at most the allowance")  # wvc-sim tune without / with --max-energy
+TUNE_DEFAULT = {"duration_s": 10.0, "rule": TUNE_RULES[0], "max_energy": 1.0}
 
 
 class AnalysisPanel:
@@ -349,7 +352,11 @@ class AnalysisPanel:
         with gui.add_folder("Regulator tuner"):
             gui.add_markdown(TUNE_HELP)
             self.tune_duration = gui.add_number("tune run length [s]", TUNE_DEFAULT["duration_s"], step=1.0)
-            self.tune_energy = gui.add_number("energy allowance [J]", TUNE_DEFAULT["max_energy"], step=0.01)
+            self.tune_rule = gui.add_dropdown("energy rule", TUNE_RULES, initial_value=TUNE_DEFAULT["rule"])
+            self.tune_energy = gui.add_number(
+                "energy allowance [J]", TUNE_DEFAULT["max_energy"], step=0.01, visible=False
+            )
+            self.tune_rule.on_update(lambda _: setattr(self.tune_energy, "visible", self._max_energy_rule))
             self.tune_b = gui.add_checkbox("tune b too", False)
             self.tune_button = gui.add_button("Tune regulator", icon=viser.Icon.ADJUSTMENTS)
             self.tune_text = gui.add_markdown("")
@@ -459,8 +466,13 @@ class AnalysisPanel:
             self._refuse(event.client, "Tune refused", str(e))
             return
         what = f"tuning ({', '.join(k for k, *_ in bounds)}, T = {base.delay_s * 1e3:g} ms, {LABELS[base.structure]})"
-        args = (base, bounds, float(duration), float(energy))
+        args = (base, bounds, float(duration), float(energy) if self._max_energy_rule else None)
         self.jobs.request(Request("tune", what, jobs.tune_job, args, self.show_tune, event.client))
+
+    @property
+    def _max_energy_rule(self) -> bool:
+        """The tuner's rule is "at most the allowance" (``--max-energy``), not the paper's accounting."""
+        return self.tune_rule.value == TUNE_RULES[1]
 
     def _on_apply(self, event) -> None:
         t = self.last_tune

@@ -47,6 +47,7 @@ def sweep_job(base: Params, omegas: np.ndarray, settle_s: float) -> dict:
     return {"res": res, "mags": mags, "phases": phases, "summary": impedance_summary(res), "wall_s": wall}
 
 
-def tune_job(base: Params, bounds: list[tuple[str, float, float]], duration_s: float, max_energy: float) -> dict:
+def tune_job(base: Params, bounds: list[tuple[str, float, float]], duration_s: float, max_energy: float | None) -> dict:
+    """``wvc-sim tune``'s search: ``max_energy`` None keeps the paper's accounting (``tune.feasible``)."""
     r = tune(base, bounds, duration_s=duration_s, max_energy=max_energy, workers=WORKERS, maxiter=20)
     return {"best": r.best, "value": r.value, "feasible": r.feasible, "lines": r.lines(), "wall_s": r.wall_s}

@@ -146,16 +146,18 @@ def table(scores: Scores, snap) -> str:
         "|---|---|---|---|---|---|---|",
     ]
 
-    def row(name: str, b: float, sc: LaneScore, state: str) -> None:
-        lines.append(
-            f"| {name} | {b:g} | {_f(sc.velocity)} | {_f(sc.force)} | {_f(sc.peak)} | {_f(sc.generated)} | {state} |"
-        )
+    def row(name: str, b: float, sc: LaneScore, state: str, diverged: bool) -> None:
+        """A diverged lane's tracking errors are "—", as in ``wvc-sim compare`` (``stability``): an RMSE up to the
+        divergence would rank it; its peak force and the energy it generated say how it failed."""
+        v, f = ("—", "—") if diverged else (_f(sc.velocity), _f(sc.force))
+        lines.append(f"| {name} | {b:g} | {v} | {f} | {_f(sc.peak)} | {_f(sc.generated)} | {state} |")
 
     main_state = "⛔ diverged" if snap.diverged else ("paused" if snap.paused else "running")
-    row(f"**main: {SHORT[p.structure]}**", p.b, scores.main, main_state)
+    row(f"**main: {SHORT[p.structure]}**", p.b, scores.main, main_state, bool(snap.diverged))
     for s, why in snap.ghosts:
         b = PAPER_B.get(s, p.b)
-        row(f"{SHORT[s]} (ghost)", b, scores.ghosts[s], "⛔ **diverged** (frozen)" if why else main_state)
+        state = "⛔ **diverged** (frozen)" if why else main_state
+        row(f"{SHORT[s]} (ghost)", b, scores.ghosts[s], state, bool(why))
     if not snap.ghosts:
         lines.append("| *no ghosts: tick structures above* | | | | | | |")
     return "\n".join(lines)

@@ -15,6 +15,7 @@ from pathlib import Path
 import viser
 
 from wvc_sim.params import ParamError
+from wvc_sim.realtime.clock import SessionTime
 from wvc_sim.recording import Recorder, RecordingError
 from wvc_sim.viewer import ViewerError, WebViewer
 
@@ -92,7 +93,8 @@ class RecordPanel:
 
     def _note(self, client, kind: str, text: str | None) -> None:
         """A note (the text box) or a numbered bookmark, at the runner's current step."""
-        t = self.runner.snapshot.sim_time
+        snap = self.runner.snapshot
+        when = SessionTime(snap.run, snap.k, snap.sim_time).label(2, "≈")  # it lands at the next step boundary
         if text is None:
             self._bookmarks += 1
             text = f"bookmark {self._bookmarks}" + (f": {self.note.value.strip()}" if self.note.value.strip() else "")
@@ -106,7 +108,7 @@ class RecordPanel:
         if client is not None:
             recording = self.recorder is not None and self.recorder.recording
             where = "in the recording" if recording else "in the session log"
-            client.add_notification(f"{kind.capitalize()} added", f"at t ≈ {t:.2f} s, {where}", auto_close_seconds=3.0)
+            client.add_notification(f"{kind.capitalize()} added", f"at {when}, {where}", auto_close_seconds=3.0)
 
     def playable(self) -> Path | None:
         """The last recording of this session once stopped, else the newest file in the folder."""

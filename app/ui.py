@@ -347,7 +347,8 @@ class Ui:
         state = "paused" if snap.paused else f"running at {snap.rate:g}×"
         if snap.diverged:
             state = f"⛔ **diverged** ({snap.diverged}) — press Reset"
-        self.status.content = f"**{LABELS[p.structure]}** · t = {snap.sim_time:.1f} s · {state} · step {snap.steps}"
+        run = f" · run {snap.run}" if snap.run > 1 else ""  # the session clock (``realtime.clock``)
+        self.status.content = f"**{LABELS[p.structure]}** · t = {snap.sim_time:.1f} s · {state} · step {snap.k}{run}"
         self.pause.label = "Resume" if snap.paused else "Pause"
         self.pause.icon = viser.Icon.PLAYER_PLAY if snap.paused else viser.Icon.PLAYER_PAUSE
         self.structure_note.content = (

@@ -166,18 +166,23 @@ def test_tune_button_finds_settings_and_applies_them(page, demo):
     an = demo.ui.analysis
     page.get_by_role("tab", name="Analysis").click()
     enter(page, an.tune_duration, "2")
-    enter(page, an.tune_energy, "0.01")
-    assert wait_for(lambda: an.tune_duration.value == 2 and an.tune_energy.value == 0.01)
+    assert wait_for(lambda: an.tune_duration.value == 2)
+    assert an.tune_rule.value == "the paper's accounting" and not by_id(page, an.tune_energy).is_visible()
     page.get_by_role("button", name="Tune regulator").click()
     assert wait_for(lambda: an.last_tune is not None and not an.busy, timeout=60.0)
     t = an.last_tune
     assert t["feasible"] and set(t["best"]) == {"reg_beta", "E0"}
+    assert "allowed" in t["lines"][1] and "reservoirs' lowest" in t["lines"][1]  # the paper's accounting, not J
     page.get_by_text("optimum reg_beta").first.wait_for(timeout=GUARD_MS)
     page.get_by_role("button", name="Apply the optimum to the sim").click()
     assert wait_for(lambda: abs(demo.runner.snapshot.params.reg_beta - t["best"]["reg_beta"]) < 1e-12)
     assert demo.runner.snapshot.params.E_m0 == t["best"]["E0"]
     demo.runner.set_params(reg_beta=0.2, E_m0=10.0, E_s0=10.0)
     assert advancing(demo)
+    by_id(page, an.tune_rule).click()  # the other rule shows its allowance
+    page.get_by_role("option", name="at most the allowance").click()
+    by_id(page, an.tune_energy).wait_for(state="visible", timeout=GUARD_MS)
+    assert an.tune_energy.value == 1.0
 
 
 def test_bad_map_range_is_refused_naming_the_field(page, demo):

@@ -84,3 +84,22 @@ def test_a_retuned_stream_scores_each_part_with_the_parameters_in_force():
     assert got["steps"] == n
     s.retune(q.replace())  # equal parameters: nothing changes
     assert s.finish(None) == got
+
+
+def test_the_table_gives_a_diverged_lane_no_tracking_error():
+    """As ``wvc-sim compare`` does: a diverged ghost's RMSEs are "—" (an RMSE up to the divergence would rank
+    it); its peak force and generated energy stay, and a stable ghost keeps its figures."""
+    from types import SimpleNamespace
+
+    from wvc_demo.compare import table
+
+    p = Params(structure="wvc", k_p=0.5, k_f=2.0, duration_s=30.0)
+    ghosts = {s: run(ghost_params(p, s)) for s in ("wvt", "direct")}
+    sc = Scores()
+    sc.update(run(p).data, ghost_block(ghosts, p.steps), p, tuple(ghosts))
+    assert ghosts["direct"].diverged and sc.ghosts["direct"].force is not None  # the stream has a figure
+    snap = SimpleNamespace(params=p, diverged=None, paused=False, ghosts=(("wvt", None), ("direct", "|f_s| > 100 N")))
+    rows = {line.split(" | ")[0].strip("| *"): line.split(" | ") for line in table(sc, snap).splitlines()[2:]}
+    direct, wvt = rows["direct (ghost)"], rows["WVT (ghost)"]
+    assert direct[2:4] == ["—", "—"] and float(direct[4]) >= 100.0 and "diverged" in direct[6]
+    assert float(wvt[2]) == pytest.approx(sc.ghosts["wvt"].velocity, rel=1e-2) and float(wvt[3]) > 0

@@ -53,17 +53,19 @@ def test_headless_lesson_recording_has_captions_in_place_and_replays_exactly(tmp
     L = load_lesson(str(lesson_file))
     rec = read_recording(out)
     dt = rec.dt
-    captions = [(at, text) for at, kind, text in rec.notes if kind == "caption"]
+    captions = [(n.step, n.text) for n in rec.notes if n.kind == "caption"]
+    assert next(n.when.t for n in rec.notes if n.kind == "caption") == 0.0  # step 1 opens its run at t = 0
     assert [t for _, t in captions] == [s.text for s in L.steps]
     holds = [1.5, 1.2, 1.0]
     for (a, _), (b, _), hold in zip(captions, captions[1:], holds):
         assert b - a >= round(hold / dt)  # each step shown at least its sim time
     assert rec.end_step - captions[-1][0] >= round(holds[-1] / dt)  # and the last one too, before the stop
-    # Each step's own commands follow its caption, before the next caption.
+    # Each step's own commands follow its caption (after the Reset that opens its run), before the next caption.
     log = rec.commands
     idx = [i for i, (_, c) in enumerate(log) if isinstance(c, Note)]
     after = [[c for _, c in log[i + 1 : j]] for i, j in zip(idx, idx[1:] + [len(log)])]
-    assert after[0] == [Reset(L.params_at(0)), SetGhosts(("wvc",))]
+    assert log[idx[0] - 1] == (captions[0][0], Reset(L.params_at(0)))
+    assert after[0] == [SetGhosts(("wvc",))]
     assert after[1] == [SetParams((("b", 80.0),))]
     assert after[2] == [SetParams((("structure", "wvc"), ("reg_beta", 0.5)))]
     assert rec.params_at_end() == L.params_at(2)
@@ -105,12 +107,12 @@ def test_notes_and_bookmarks_land_at_the_sim_time_they_were_made(tmp_path):
         th.join(5)
         demo.close()
     r = read_recording(rec.path)
-    assert [(k, t) for _, k, t in r.notes] == [("note", "note 0"), ("bookmark", "bookmark 1"), ("note", "note 2")]
-    for (at, _, _), (before, seen) in zip(r.notes, made):
-        assert before <= at <= seen
-    assert r.steps[0] <= r.notes[0][0] and r.notes[-1][0] < r.end_step  # within the recorded steps
+    assert [(n.kind, n.text) for n in r.notes] == [("note", "note 0"), ("bookmark", "bookmark 1"), ("note", "note 2")]
+    for n, (before, seen) in zip(r.notes, made):
+        assert before <= n.step <= seen
+    assert r.steps[0] <= r.notes[0].step and r.notes[-1].step < r.end_step  # within the recorded steps
     dt_ns = round(r.dt * 1e9)
-    assert timeline_notes(rec.path) == [(at * dt_ns, t) for at, _, t in r.notes]  # and as text on the timeline
+    assert timeline_notes(rec.path) == [(n.step * dt_ns, n.text) for n in r.notes]  # and as text on the timeline
 
 
 def timeline_notes(path) -> list[tuple[float, str]]:

@@ -119,12 +119,12 @@ def applied(run_cmds, log, at):
     log.extend((at, c) for c in run_cmds)
 
 
-def test_the_plan_sends_caption_first_then_changes_and_advances_on_sim_time(tmp_path):
+def test_the_plan_sends_the_caption_at_t_0_of_its_run_then_changes_and_advances_on_sim_time(tmp_path):
     L = load_lesson(write(tmp_path, GOOD))
     run, log = LessonRun(L), []
     cmds = run.start(Snap(Params()), 0)
-    assert cmds[0] == Note("caption", L.steps[0].text)
-    assert cmds[1] == Reset(L.params_at(0)) and cmds[2] == SetGhosts(("wvt",))
+    assert cmds[0] == Reset(L.params_at(0)) and cmds[1] == Note("caption", L.steps[0].text)  # the Reset opens the run
+    assert cmds[2] == SetGhosts(("wvt",))
     applied(cmds, log, 100)
     assert run.tick(Snap(L.params_at(0), 100 + 1999, len(log)), log) == []  # 2 s = 2000 steps not yet run
     assert run.began == 100
@@ -134,7 +134,10 @@ def test_the_plan_sends_caption_first_then_changes_and_advances_on_sim_time(tmp_
     applied(nxt, log, 2100)
     assert run.tick(Snap(L.params_at(1), 10**6, len(log)), log) == []  # a Next step waits for the presenter
     third = run.next(Snap(L.params_at(1), 10**6, len(log)), len(log))
-    assert third[1] == Reset(L.params_at(2)) and isinstance(third[-1], Pause)
+    assert third[:2] == [Reset(L.params_at(2)), Note("caption", L.steps[2].text)] and isinstance(third[-1], Pause)
+    applied(third, log, 10**6)
+    assert run.tick(Snap(L.params_at(2), 10**6, len(log) - 1), log) == [] and run.began == 10**6
+    assert run._log_pos == len(log)  # the step's last command: a snapshot that has it is fresh (not one past it)
     assert run.next(Snap(L.params_at(2)), 0) == [] and run.done
 
 
@@ -145,7 +148,7 @@ def test_back_restarts_the_previous_step_and_resume_follows_a_pause(tmp_path):
     run.next(Snap(L.params_at(0)), 0)
     back = run.back(Snap(L.params_at(1), paused=True), 0)
     assert run.index == 0
-    assert back == [Note("caption", L.steps[0].text), Reset(L.params_at(0)), SetGhosts(("wvt",))]
+    assert back == [Reset(L.params_at(0)), Note("caption", L.steps[0].text), SetGhosts(("wvt",))]
     resumed = run.next(Snap(L.params_at(0), paused=True), 0)
     assert isinstance(resumed[-1], Resume)
 
@@ -161,11 +164,11 @@ def test_prepare_holds_step_one_paused_until_start_next_or_resume(tmp_path):
     assert run.back(Snap(L.params_at(0), paused=True), len(log)) == [] and run.waiting
     log.append((5, Resume()))  # the Session folder's Resume: that is Start
     started = run.tick(Snap(L.params_at(0), 5, len(log)), log)
-    assert started[:3] == [Note("caption", L.steps[0].text), Reset(L.params_at(0)), SetGhosts(("wvt",))]
+    assert started[:3] == [Reset(L.params_at(0)), Note("caption", L.steps[0].text), SetGhosts(("wvt",))]
     assert not run.waiting and run.index == 0
     again = LessonRun(L)
     applied(again.prepare(0), log := [], 0)
-    assert again.next(Snap(L.params_at(0), paused=True), len(log))[0] == Note("caption", L.steps[0].text)  # Start
+    assert again.next(Snap(L.params_at(0), paused=True), len(log))[1] == Note("caption", L.steps[0].text)  # Start
     assert not again.waiting and again.index == 0
 
 

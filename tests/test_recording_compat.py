@@ -61,7 +61,10 @@ def test_a_0_41_recording_reads_as_it_did_under_0_41(old):
     assert old.first_step == 0 and old.end_step == ROWS and old.info["format"] == 2 and old.dt == 0.001
     assert old.has_footer and old.has_blueprint
     assert old.commands == COMMANDS
-    assert old.notes == [(714, "note", "a note at about 0.5 s"), (904, "bookmark", "bookmark 1")]
+    assert [(n.step, n.when.t, n.kind, n.text) for n in old.notes] == [
+        (714, 0.714, "note", "a note at about 0.5 s"),
+        (904, 0.904, "bookmark", "bookmark 1"),
+    ]
     assert old.signals.shape == (ROWS, len(NAMES)) and np.isfinite(old.signals).all()
     assert sha256(old.signals[:, STORED]) == STORED_SHA256
     (steps, values), *others = old.ghosts.values()

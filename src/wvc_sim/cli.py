@@ -257,7 +257,17 @@ def cmd_replay(args) -> int:
         "end_step": rec.end_step,
         "sim_seconds": rec.steps.size * rec.dt,
         "commands": len(rec.commands),
-        "notes": [{"step": at, "sim_time": at * rec.dt, "kind": k, "text": t} for at, k, t in rec.notes],
+        "notes": [
+            {
+                "step": n.step,
+                "sim_time": n.step * rec.dt,
+                "run": n.when.run,
+                "session_time": n.when.t,
+                "kind": n.kind,
+                "text": n.text,
+            }
+            for n in rec.notes
+        ],
         "gaps": rec.gaps,
         "footer": rec.has_footer,
         "blueprint": rec.has_blueprint,
@@ -303,6 +313,11 @@ def cmd_replay(args) -> int:
         for k in before:
             print(f"  {k:22s} {_fmt(before[k]):>14s} {_fmt(out['replayed'][k]):>14s}")
     print("shifted RMSE pooled over the epochs between Resets, each with the parameters in effect at its end")
+    if rec.notes:
+        print("notes, bookmarks and captions, on the session clock (t since the last Reset, as the page showed it):")
+    for n in rec.notes:
+        line = " ".join(n.text.split())
+        print(f"  {n.when.label():24s} {n.kind:9s} {line[:70] + ('…' if len(line) > 70 else '')}")
     if args.out:
         print(f"wrote {out['out']}")
     return 0 if (over or out["reproduces"]) else 1

@@ -21,7 +21,8 @@ A lesson file (shipped in ``wvc_sim.assets``, folder ``lessons``, or any path)::
 A malformed lesson is refused with one ``ParamError`` line naming the file, the step (1-based) and the problem.
 
 ``LessonRun`` turns a lesson into runner commands: ``start``, ``next``, ``back`` return the commands of the step
-they go to (the caption first, as a ``Note``, so the recording holds it at the step it was shown), and ``tick``
+they go to (the caption as a ``Note``, after the step's Reset if it has one, so the recording holds it at the step
+it was shown, at t = 0 of a run the step restarts), and ``tick``
 advances a timed step once the sim has run its ``advance`` seconds since the step's caption was applied (sim
 steps, so time paused does not count). Going back restarts the earlier step from t = 0 with its parameters.
 ``prepare`` holds a session at step 1's set-up, paused at t = 0, until the presenter's Start (``wvc-demo --lesson``).
@@ -265,7 +266,7 @@ class LessonRun:
         self.done = False  # the last step's time is up (a timed step or next_after)
         self._caption: Note | None = None
         self._log_pos = 0  # where to look for the caption in the log; then: the log length the step reaches
-        self._n_cmds = 0
+        self._n_cmds = self._caption_at = 0  # the step's commands, and where its caption is among them
         self._held = False  # prepared: its pause is in the log
 
     @property
@@ -308,10 +309,11 @@ class LessonRun:
         self.index, self.began, self.done, self._log_pos = i, None, False, log_len
         self.waiting = False
         self._caption = Note("caption", s.text)
-        cmds: list[Command] = [self._caption]
-        if restart or s.reset:
+        cmds: list[Command] = []
+        if restart or s.reset:  # the caption after its Reset: at t = 0 of the run it opens (``realtime.clock``)
             cmds.append(Reset(L.params_at(i)))
-        elif s.changes:
+        cmds.append(self._caption)
+        if not (restart or s.reset) and s.changes:
             cmds.append(set_params_command(snap.params, **dict(s.changes)))
         if restart:
             cmds.append(set_ghosts_command(L.ghosts_at(i)))
@@ -326,7 +328,7 @@ class LessonRun:
             cmds.append(Pause())
         elif snap.paused and not snap.diverged and not any(isinstance(c, Reset) for c in cmds):
             cmds.append(Resume())
-        self._n_cmds = len(cmds)
+        self._n_cmds, self._caption_at = len(cmds), cmds.index(self._caption)
         return cmds
 
     def tick(self, snap, log) -> list[Command]:
@@ -341,8 +343,8 @@ class LessonRun:
         if self.began is None:
             for j in range(self._log_pos, len(log)):
                 at, cmd = log[j]
-                if isinstance(cmd, Note) and cmd == self._caption:
-                    self.began, self._log_pos = at, j + self._n_cmds  # the snapshot is fresh past this entry
+                if isinstance(cmd, Note) and cmd == self._caption:  # the snapshot is fresh past the step's last
+                    self.began, self._log_pos = at, j - self._caption_at + self._n_cmds
                     break
             else:
                 return []
@@ -409,7 +411,7 @@ class Played:
 
 def play(lesson: Lesson, next_after: float = 8.0) -> list[Played]:
     """The lesson played offline as ``wvc-demo --headless --lesson`` plays it: each step's commands (``LessonRun``,
-    the caption first) applied to one lane and its ghosts, then the step held its sim time (a Next step
+    the caption with them) applied to one lane and its ghosts, then the step held its sim time (a Next step
     ``next_after`` s) or until the run diverges (a live lesson then waits for Next; a headless one moves on at
     once). A pause step is held running, as ``plan_log`` does."""
     lane, ghosts, run = Lane(lesson.params), Ghosts(), LessonRun(lesson)

@@ -76,6 +76,7 @@ class Runner(CommandSender):
         self._thread: threading.Thread | None = None
         self.finished = threading.Event()
         self.steps = 0
+        self.run_number = 1  # the session clock's run (``realtime.clock``): one more at each Reset
         self.overruns = 0
         self._hist = [0] * _N_BINS
         self._late_max = 0.0
@@ -222,6 +223,7 @@ class Runner(CommandSender):
             if isinstance(cmd, Reset):
                 self._paused = False
                 self._epoch_start = self.ring.count
+                self.run_number += 1
             elif isinstance(cmd, Pause):
                 self._paused = True
             elif isinstance(cmd, Resume):
@@ -247,4 +249,6 @@ class Runner(CommandSender):
             n_commands=len(self.log),
             ghosts=self.ghosts.state(),
             energy=lane.energy(),
+            k=lane.k,
+            run=self.run_number,
         )

@@ -3,8 +3,13 @@
 Only the 14 independent signals are stored at 1 kHz; the six that are exact functions of them and of the
 parameters in force (t, fp_md = k_f f_md, and the port waves u_m, v_m, u_s, v_s = (+-f + b v)/sqrt(2b) with
 v = k_p xm_dot at the master, xsd_dot at the slave) are rebuilt by the reader (``reader.derive_signals``).
-One timeline: ``sim_time`` (a duration in integer ns, the monotonic step index times dt, so it never goes back
-across a Reset; the reader's step is sim_time // dt).
+Two timelines, durations in integer ns:
+
+- ``sim_time``: the runner's monotonic step index times dt, on every row and event. It never goes back across a
+  Reset, so each plot is one line; the reader's step is sim_time // dt.
+- ``session_time``: the session clock the page shows (``realtime.clock``: t since the last Reset), on every
+  command, note, bookmark and caption. The viewer's text logs show it beside sim_time, so a note added at
+  "t ≈ 25.54 s" on the page reads 25.54 s in the recording; its run is in the command log ("run 2").
 
 Layout (entity: series; FORMAT 2, ~10 MB per minute at 1x)::
 
@@ -40,6 +45,8 @@ APP_ID = "wvc_sim"
 FORMAT = 2  # bump when the layout changes in a way read_recording must know about
 NOTES = "/events/notes"  # TextLog of each Note (level NOTE, BOOKMARK or CAPTION): the Notes view, on the timeline
 EVENTS = "/events"  # TextLog of each other command, and of each gap
+SIM_TIME = "sim_time"  # the monotonic timeline of every row and event
+SESSION_TIME = "session_time"  # the session clock (since the last Reset) of every event
 
 GROUPS: dict[str, tuple[str, ...]] = {  # stored at the full rate: every independent signal
     "/signals/lane": (
@@ -209,28 +216,31 @@ def envelope(first: int, values: np.ndarray, width: int) -> tuple[np.ndarray, np
 
 def blueprint(structure: str = "wvc"):
     """The default viewer layout: the demo's plots (``plots``) on the left, each over the last 10 s of sim time;
-    the 3-D scene, the notes (bookmarks, lesson captions) and the commands on the right; the time panel open, so
-    the notes and commands are marks on the timeline."""
+    the 3-D scene, the notes (bookmarks, lesson captions) and the commands on the right, each with its session
+    time and its sim_time; the time panel open, so the notes and commands are marks on the timeline."""
     import rerun.blueprint as rrb
 
     window = rrb.VisibleTimeRange(
-        "sim_time",
+        SIM_TIME,
         start=rrb.TimeRangeBoundary.cursor_relative(seconds=-10.0),
         end=rrb.TimeRangeBoundary.cursor_relative(),
     )
     views = [rrb.TimeSeriesView(origin=p.entity, name=p.title, time_ranges=window) for p in plots(structure)]
+    both = rrb.TextLogColumns(timeline_columns=[rrb.components.TimelineColumn(t) for t in (SESSION_TIME, SIM_TIME)])
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(*views),
             rrb.Vertical(
                 rrb.Spatial3DView(origin="/scene", name="Scene (motion x10)"),
-                rrb.TextLogView(origin=NOTES, name="Notes, bookmarks and lesson captions"),
-                rrb.TextLogView(origin=EVENTS, contents=["+ $origin/**", f"- {NOTES}/**"], name="Commands"),
+                rrb.TextLogView(origin=NOTES, name="Notes, bookmarks and lesson captions", columns=both),
+                rrb.TextLogView(
+                    origin=EVENTS, contents=["+ $origin/**", f"- {NOTES}/**"], name="Commands", columns=both
+                ),
                 row_shares=[3, 1, 1],
             ),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(state="expanded", timeline="sim_time"),
+        rrb.TimePanel(state="expanded", timeline=SIM_TIME),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )

@@ -16,9 +16,10 @@ import numpy as np
 
 from ..params import Params
 from ..realtime import GHOST_SLOT, Command, Note, Reset
+from ..realtime.clock import SessionTime, session_times
 from ..signals import INDEX, NAMES
 from .codec import decode_command, params_after
-from .layout import COLS, FORMAT, GROUPS
+from .layout import COLS, FORMAT, GROUPS, SIM_TIME
 
 
 @dataclass
@@ -54,9 +55,24 @@ class Recording:
         return self.signals[:, INDEX[name]]
 
     @property
-    def notes(self) -> list[tuple[int, str, str]]:
-        """(step, kind, text) of every note, bookmark and lesson caption, in order (sim_time = step * dt)."""
-        return [(at, cmd.kind, cmd.text) for at, cmd in self.commands if isinstance(cmd, Note)]
+    def notes(self) -> list[RecordedNote]:
+        """Every note, bookmark and lesson caption, in order, with its log step and its session time."""
+        times = session_times(self.commands, self.dt)
+        return [
+            RecordedNote(at, when, cmd.kind, cmd.text)
+            for (at, cmd), when in zip(self.commands, times)
+            if isinstance(cmd, Note)
+        ]
+
+
+@dataclass(frozen=True)
+class RecordedNote:
+    """A ``Note`` of a recording: at log step ``step`` (sim_time = step * dt), at ``when`` on the session clock."""
+
+    step: int
+    when: SessionTime
+    kind: str
+    text: str
 
 
 def _any_json(batch) -> list[str]:
@@ -94,15 +110,13 @@ def read_recording(path: str | os.PathLike) -> Recording:
         ent = str(chunk.entity_path)
         if ent in parts and not chunk.is_static:
             b = chunk.to_record_batch()
-            if "sim_time" not in b.schema.names:
+            if SIM_TIME not in b.schema.names:
                 continue
             col = next((n for n in b.schema.names if n.endswith("scalars")), None)
             if col is None:
                 continue
             steps = (
-                np.asarray(b.column("sim_time").to_numpy(zero_copy_only=False))
-                .astype("timedelta64[ns]")
-                .astype(np.int64)
+                np.asarray(b.column(SIM_TIME).to_numpy(zero_copy_only=False)).astype("timedelta64[ns]").astype(np.int64)
             )
             vals = np.stack(b.column(col).to_numpy(zero_copy_only=False)).astype(float)
             parts[ent].append((steps, vals.reshape(len(steps), -1)))

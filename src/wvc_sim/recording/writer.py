@@ -17,6 +17,7 @@ import numpy as np
 
 from ..params import Params
 from ..realtime import GHOST_INDEX, GHOST_K, GHOST_SIGNALS, GHOST_SLOT, Command, Note, Reset
+from ..realtime.clock import SessionClock, SessionTime
 from ..signals import INDEX
 from .codec import describe_command, encode_command, params_after
 from .files import prepare
@@ -29,6 +30,8 @@ from .layout import (
     GHOST_SERIES,
     GROUPS,
     NOTES,
+    SESSION_TIME,
+    SIM_TIME,
     blueprint,
     envelope,
     ghost_entity,
@@ -69,6 +72,7 @@ class Writer:
         self.closed = False
         self.scene_every = max(1, int(1.0 / (SCENE_HZ * dt)))  # floor: at least SCENE_HZ
         self.log: list[tuple[int, Command]] = []  # the commands written, in order: the parameters at each row
+        self.clock = SessionClock(dt)  # the session clock of the commands written (``realtime.clock``)
         self._params, self._folded = initial, 0  # the parameters after log[:_folded], all at or before the rows sent
         self.plots = plots(initial.structure)  # the demo's plots for the structure the recording starts with
         self._ghosts_named: set[str] = set()
@@ -94,17 +98,24 @@ class Writer:
     def command(self, step: int, cmd: Command) -> None:
         rr, rec = self.rr, self.rec
         self.log.append((step, cmd))
-        rec.set_time("sim_time", duration=np.timedelta64(step * self.dt_ns, "ns"))
+        when = self._at(step, cmd)
         if isinstance(cmd, Note):  # notes, bookmarks and captions: their own entity on the timeline
             rec.log(NOTES, rr.TextLog(cmd.text, level=cmd.kind.upper()))
         else:
             level = "WARN" if isinstance(cmd, Reset) else "INFO"
-            rec.log(EVENTS, rr.TextLog(f"step {step}: {describe_command(cmd)}", level=level))
+            rec.log(EVENTS, rr.TextLog(f"{when.label()}: {describe_command(cmd)}", level=level))
         rec.log("/session/command", rr.AnyValues(json=json.dumps({"step": step, "command": encode_command(cmd)})))
 
     def note(self, step: int, text: str, level: str = "WARN") -> None:
-        self.rec.set_time("sim_time", duration=np.timedelta64(step * self.dt_ns, "ns"))
+        self._at(step)
         self.rec.log(EVENTS, self.rr.TextLog(text, level=level))
+
+    def _at(self, step: int, cmd: Command | None = None) -> SessionTime:
+        """Set both timelines for an event at log step ``step`` (``layout``: sim_time, session_time)."""
+        when = self.clock.at(step, cmd)
+        self.rec.set_time(SIM_TIME, duration=np.timedelta64(step * self.dt_ns, "ns"))
+        self.rec.set_time(SESSION_TIME, duration=np.timedelta64(when.k * self.dt_ns, "ns"))
+        return when
 
     def rows(
         self,
@@ -160,7 +171,7 @@ class Writer:
 
     def _idx(self, steps: np.ndarray) -> list:
         """The one timeline (no ``step`` sequence: ~5 B per entity-row; the reader divides sim_time by dt)."""
-        return [self.rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]"))]
+        return [self.rr.TimeColumn(SIM_TIME, duration=(steps * self.dt_ns).astype("timedelta64[ns]"))]
 
     def _ghosts(self, steps: np.ndarray, ghosts: np.ndarray, k_p: np.ndarray) -> None:
         """Each ghost's rows where it ran, and its series in the velocity and force plots (their names logged with
