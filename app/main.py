@@ -228,11 +228,14 @@ class Demo:
         rec = self.ui.record.recorder
         was_recording = rec is not None and rec.recording
         self.ui.record.stop()
-        saved = f" The recording {rec.path} was closed and is readable." if was_recording else ""
+        closed = "and is complete" if rec is not None and rec.error is None else f"({rec.error if rec else ''})"
+        saved = f" The recording {rec.path} was closed {closed}." if was_recording else ""
         self.restarts += 1
         give_up = self.restarts > RESTARTS
         body = f"The 1 kHz simulation process {why}.{saved} " + (
-            f"It died {self.restarts} times: the demo stops." if give_up else "Restarting it from the last parameters."
+            f"It died {self.restarts} times: the demo stops."
+            if give_up
+            else "Restarting it from the last parameters that ran."
         )
         log.error(body)
         for client in self.server.get_clients().values():
@@ -241,7 +244,8 @@ class Demo:
         self.server.flush()
         if give_up:
             raise SimDied(body)
-        r.restart(snap.params, snap.rate, snap.ghosts)
+        # an error's cause may be the last change: back to what last ran (a killed child's is its last snapshot)
+        r.restart(r.good_params or snap.params, r.good_rate or snap.rate, snap.ghosts)
         self._score_pos = self._epoch = 0
         self.scores.reset()
         self.window = PlotWindow(MAIN_COLS, GHOST_COLS)

@@ -9,6 +9,8 @@ Play back serves the last recording with ``wvc_sim.viewer.WebViewer`` (loopback)
 
 from __future__ import annotations
 
+import os
+import stat
 import time
 from pathlib import Path
 
@@ -43,6 +45,25 @@ def public(text: str, paths: list[Path], folder: str | Path) -> str:
     for server_path in sorted(subs, key=len, reverse=True):  # the longest first: a file before its folder
         text = text.replace(server_path, subs[server_path])
     return text
+
+
+def listing(folder: Path) -> list[tuple[Path, os.stat_result]]:
+    """The regular ``*.rrd`` files of the recordings folder with their stat, newest first. An entry that cannot be
+    stat'ed (a broken symlink, removed meanwhile, no permission) or is not a regular file is left out: one such
+    entry must not stop the panel, nor the publisher that refreshes it."""
+    out = []
+    try:
+        entries = list(folder.glob("*.rrd"))
+    except OSError:
+        return []
+    for f in entries:
+        try:
+            st = f.stat()
+        except OSError:
+            continue
+        if stat.S_ISREG(st.st_mode):
+            out.append((f, st))
+    return sorted(out, key=lambda e: e[1].st_mtime, reverse=True)
 
 
 class RecordPanel:
@@ -115,9 +136,8 @@ class RecordPanel:
         rec = self.recorder
         if rec is not None and not rec.recording and rec.path.is_file():
             return rec.path
-        files = sorted(self.folder.glob("*.rrd"), key=lambda f: f.stat().st_mtime, reverse=True)
         busy = rec.path.resolve() if rec is not None and rec.recording else None
-        return next((f for f in files if f.resolve() != busy), None)
+        return next((f for f, _ in listing(self.folder) if f.resolve() != busy), None)
 
     def play_back(self) -> str:
         """Serve ``playable()`` in rerun's web viewer (one at a time) and return the page's URL."""
@@ -146,7 +166,14 @@ class RecordPanel:
         try:
             if self.recorder is not None and self.recorder.recording:
                 rec = self.stop()
-                if client is not None and rec is not None:
+                if client is not None and rec is not None and not rec.path.is_file():
+                    client.add_notification(
+                        "Recording lost",
+                        f"{rec.path} was removed while recording: nothing was kept",
+                        color="red",
+                        with_close_button=True,
+                    )
+                elif client is not None and rec is not None:
                     client.add_notification(
                         "Recording saved",
                         f"{rec.path} ({_mb(rec.bytes_written())}); view it with `wvc-sim view {rec.path}`",
@@ -185,8 +212,7 @@ class RecordPanel:
                     self._failed_shown = rec.error
         now = time.monotonic()
         if now - self._recent_at > 2.0:
-            files = sorted(self.folder.glob("*.rrd"), key=lambda f: f.stat().st_mtime, reverse=True)[:RECENT]
-            self._recent = "  \n".join(f"`{f.name}` {_mb(f.stat().st_size)}" for f in files)
+            self._recent = "  \n".join(f"`{f.name}` {_mb(st.st_size)}" for f, st in listing(self.folder)[:RECENT])
             self._recent_at = now
         if self._recent:
             head = "**Recent**, in the recordings folder (view: `wvc-sim view FILE`, re-run: `wvc-sim replay FILE`):"

@@ -38,7 +38,7 @@ def _refused(r: subprocess.CompletedProcess, *needles: str) -> None:
 def files(tmp_path):
     (tmp_path / "some.csv").write_text("a,b\n1,2\n")
     (tmp_path / "huge_delay.csv").write_text("t,fwd,back\n0,1e9,1e9\n1,1e9,1e9\n")
-    (tmp_path / "long_delay.csv").write_text("t,rtt\n0,0.1\n10000,0.1\n")  # a 2e7-step table at 1 ms
+    (tmp_path / "long_delay.csv").write_text("t,rtt\n0,0.1\n1000,0.1\n")  # a 2e6-step table at 1 ms (16 MB)
     (tmp_path / "ramp.csv").write_text("0,0\n1,1\n")
     (tmp_path / "work").mkdir()
     return tmp_path
@@ -70,8 +70,8 @@ CASES = [
         ("run refused", "2.88 GB", "180000000 operator-trace samples"),
     ),
     (
-        ["run", "--json", "--set", "delay_trace=long_delay.csv", "--max-memory", "50M"],
-        ("run refused", "162 MB", "delay-trace table of 20000000 steps", "50 MB"),
+        ["run", "--json", "--set", "delay_trace=long_delay.csv", "--max-memory", "10M"],
+        ("run refused", "17.5 MB", "delay-trace table of 2000000 steps", "10 MB"),
     ),
     (["bench", "--lanes", "100000000"], ("bench refused", "--max-memory")),
 ]

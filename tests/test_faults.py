@@ -35,7 +35,8 @@ def test_kill_9_of_the_sim_child_is_announced_and_recovered(tmp_path):
             assert wait_for(lambda: rec.rows_written > 500)
             os.kill(d.runner._proc.pid, signal.SIGKILL)
             note = c.wait_note("Simulation process died", 15)
-            assert note is not None and "killed by signal 9" in note and "before-kill.rrd was closed" in note
+            assert note is not None and "killed by signal 9" in note
+            assert "before-kill.rrd was closed and is complete" in note
             assert c.wait_note("Simulation restarted", 60) is not None
             s0 = d.runner.snapshot.steps
             assert wait_for(lambda: d.runner.snapshot.steps > s0 + 200, 20)  # stepping again
@@ -43,6 +44,29 @@ def test_kill_9_of_the_sim_child_is_announced_and_recovered(tmp_path):
             assert not rec.recording
             r = read_recording(rec.path)
             assert r.has_footer and r.signals.shape[0] >= 500
+        finally:
+            c.close()
+
+
+def test_an_exception_in_the_sim_is_told_with_its_cause_and_restarts_on_the_last_parameters_that_ran(tmp_path):
+    """A command no check caught (here a real-time factor of 0, sent past ``set_rate``'s check, as a bug would)
+    raises in the sim thread: every page is told why, and the sim restarts with what last ran."""
+    from wvc_sim.realtime import SetRate
+
+    with live(recordings_dir=str(tmp_path)) as d:
+        c = Client(d.port)
+        try:
+            assert wait_for(lambda: len(d.server.get_clients()) == 1)
+            c.value(d.ui.k_p, 0.7)
+            assert wait_for(lambda: d.runner.snapshot.params.k_p == 0.7 and d.runner.snapshot.k > 100)
+            d.runner.submit(SetRate(0.0))
+            note = c.wait_note("Simulation process died", 15)
+            assert note is not None and "stopped on an error" in note and "ZeroDivisionError" in note, note
+            assert c.wait_note("Simulation restarted", 60) is not None
+            assert d.runner.error is None and d.runner.snapshot.params.k_p == 0.7
+            s0 = d.runner.snapshot.steps
+            assert wait_for(lambda: d.runner.snapshot.steps > s0 + 200, 20)  # stepping again
+            assert d.runner.snapshot.rate == 1.0
         finally:
             c.close()
 

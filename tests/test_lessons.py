@@ -449,4 +449,6 @@ def test_wvc_sim_view_refuses_what_is_not_a_recording(tmp_path, capsys):
 
     assert cli(["view", str(tmp_path / "missing.rrd"), "--no-open"]) == 2
     assert cli(["view", write(tmp_path, GOOD), "--no-open"]) == 2
-    assert capsys.readouterr().err.count("not an existing .rrd file") == 2
+    err = capsys.readouterr().err.splitlines()
+    assert "no such file" in err[0] and "not an .rrd file" in err[1]
+    assert len(err) == 2 and all("allowed an existing .rrd recording" in line for line in err)

@@ -89,7 +89,9 @@ def test_viewers_sent_the_same_window_share_one_encoding_and_decode_it_alike(tmp
         kinds0 = [dict(v.by_type) for v in viewers]
         enc0, shared0 = demo.stream.encoder.encoded, demo.stream.encoder.shared
         n = 30
-        for _ in range(n):
+        for _ in range(n):  # each frame after the sim stepped: with no new rows a frame has nothing to send
+            rows = demo.runner.snapshot.ring_count
+            assert wait_for(lambda rows=rows: demo.runner.snapshot.ring_count > rows)
             demo.frame()
             assert wait_for(delivered)
         encoded, shared = demo.stream.encoder.encoded - enc0, demo.stream.encoder.shared - shared0

@@ -63,15 +63,14 @@ work on the newest received energy, the Ryu-Preusche scheme itself. The side-loc
 from __future__ import annotations
 
 import array
-import csv
 import math
+import os
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 from numba import njit
 
-from . import resources
+from . import resources, userfiles
 from .params import ParamError, Params
 
 M64 = (1 << 64) - 1
@@ -130,23 +129,22 @@ MAX_DELAY_S = 5.0
 """The longest one-way delay a trace may hold (the range of ``delay_s``)."""
 
 
+MAX_TRACE_PERIOD_S = 3600.0
+"""The longest period a delay trace may have: its per-step tables hold one period (8 B a step: 29 MB at 1 ms)."""
+
+_TRACE_ALLOWED = "a CSV file of t_s, fwd_s, back_s (or t_s, rtt_s) rows, or a shipped trace name"
+
+
 def _trace_text(path: str) -> str:
-    """The text of a delay trace: a file path as given, else a shipped trace by name (``wvc_sim.resources``)."""
-    file = Path(path)
-    if file.is_dir():
-        raise ParamError(f"delay_trace={path!r} refused: it is a folder; allowed a CSV file or a shipped trace name")
-    if file.is_file():
-        try:
-            return file.read_text()
-        except (OSError, UnicodeDecodeError) as e:
-            raise ParamError(
-                f"delay_trace={path!r} refused: cannot read it ({e}); allowed a readable CSV file"
-            ) from None
-    shipped = resources.find("delay_traces", path)
-    if shipped is None:
-        names = ", ".join(resources.names("delay_traces"))
-        raise ParamError(f"delay_trace={path!r} refused: no such file, and no shipped trace of that name ({names})")
-    return shipped.read_text()
+    """The text of a delay trace: a shipped trace by name (``wvc_sim.resources``), else a file path as given, read by
+    ``userfiles.read_text`` (a regular file under its cap)."""
+    if not os.path.lexists(path):
+        shipped = resources.find("delay_traces", path)
+        if shipped is None:
+            names = ", ".join(resources.names("delay_traces"))
+            raise ParamError(f"delay_trace={path!r} refused: no such file, and no shipped trace of that name ({names})")
+        return shipped.read_text()
+    return userfiles.read_text(path, "delay_trace", _TRACE_ALLOWED, userfiles.CAPS["delay_trace"])
 
 
 @lru_cache(maxsize=16)
@@ -154,7 +152,7 @@ def load_delay_trace(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A recorded delay trace: CSV rows ``t_s, fwd_s, back_s`` (one-way delays of the packet sent at t) or
     ``t_s, rtt_s`` (split equally), '#' comments and a header row allowed, strictly increasing t."""
     rows = []  # a refusal names the line, never its content (the file may not be a trace at all)
-    for line, rec in enumerate(csv.reader(_trace_text(path).splitlines()), 1):
+    for line, rec in userfiles.csv_rows(_trace_text(path), f"delay_trace {path}"):
         if not rec or rec[0].strip().startswith("#"):
             continue
         try:
@@ -177,6 +175,12 @@ def load_delay_trace(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise ParamError(
             f"delay_trace {path}: a delay of {max(f.max(), b.max()):.4g} s refused; allowed [0, {MAX_DELAY_S:g}] s "
             "one way (the delay_s range)"
+        )
+    span = (t[-1] - t[0]) * len(t) / (len(t) - 1)  # the period: trace_period_steps
+    if span > MAX_TRACE_PERIOD_S:
+        raise ParamError(
+            f"delay_trace {path}: its period (t_last - t_first + the mean spacing) is {span:.4g} s; allowed at most "
+            f"{MAX_TRACE_PERIOD_S:g} s (one table entry per step of it)"
         )
     t.flags.writeable = f.flags.writeable = b.flags.writeable = False
     return t, f, b
@@ -227,9 +231,9 @@ def _gilbert(p: Params) -> tuple[float, float]:
 
 def max_delay_steps(p: Params) -> int:
     """An upper bound of any packet's delay (steps), both directions: sizes the arrival rings."""
-    if p.delay_trace:
-        tf, tb = trace_steps(p.delay_trace, p.dt)
-        base = max(max(tf), max(tb))
+    if p.delay_trace:  # from the samples, not the tables (not built here): an interpolated delay is at most the
+        _, f, b = load_delay_trace(p.delay_trace)  # largest sample, rounded to steps as ``trace_steps`` does, +1
+        base = math.floor(max(f.max(), b.max()) / p.dt + 0.5) + 1  # for the interpolation's last bit
     else:
         base = max(p.n_fwd, p.n_back)
     J = _jitter_steps(p)

@@ -14,10 +14,11 @@ import math
 import os
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from . import kernel, memory
+from . import budget, kernel, memory
 from .params import (
     FIELDS,
     NOT_IMPLEMENTED,
@@ -235,19 +236,50 @@ def cmd_bench(args) -> int:
 
 
 def cmd_replay(args) -> int:
+    over = parse_overrides([kv for group in (args.set or []) for kv in group])
+    placeholder = _replay_out(args.out)
+    try:
+        return _replay(args, over, placeholder)
+    except BaseException:
+        if placeholder is not None and placeholder.is_file() and placeholder.stat().st_size == 0:
+            placeholder.unlink()  # refused or interrupted before the re-run was written: no empty file left
+        raise
+
+
+def _replay_out(out: str | None) -> Path | None:
+    """``--out``: a new .rrd in a writable folder, created empty now (so a place that cannot be written, such as
+    /proc, is refused before the re-run), or None."""
+    if out is None:
+        return None
+    from .recording.files import RecordingError, prepare
+
+    check_out_file(out)
+    if not out.endswith(".rrd"):
+        raise ParamError(f"--out {out!r} refused: allowed a new file ending in .rrd")
+    try:
+        return prepare(Path(out), overwrite=False)
+    except RecordingError as e:
+        raise ParamError(f"--out {out!r} refused: {e}; allowed a new .rrd file in a writable folder") from None
+
+
+def _read_recording(file: str):
+    """The recording, or a ``ParamError`` line: missing, not a regular file, not an .rrd, not one of ours."""
     from . import recording as recmod
 
-    over = parse_overrides([kv for group in (args.set or []) for kv in group])
-    if args.out:
-        check_out_file(args.out)
     try:
-        rec = recmod.read_recording(args.file)
-    except (OSError, ValueError, RuntimeError) as e:  # missing file, a folder, not an .rrd, not one of ours
-        why = " ".join(str(e).split())
-        print(
-            f"wvc-sim: error: cannot read {args.file!r}: {why}; allowed a .rrd recording of wvc-demo", file=sys.stderr
-        )
-        return 2
+        return recmod.read_recording(file)
+    except ParamError:
+        raise
+    except (OSError, ValueError, RuntimeError, KeyError, TypeError) as e:
+        why = " ".join(str(e).split())[:300]
+        raise ParamError(f"cannot read {file!r}: {why}; allowed a .rrd recording of wvc-demo") from None
+
+
+def _replay(args, over: dict[str, Any], placeholder: Path | None) -> int:
+    from . import recording as recmod
+
+    rec = _read_recording(args.file)
+    memory.check(memory.replay_estimate(rec.end_step), args.max_memory, "replay")
     orig, new, p_new, ghost_rows = recmod.replay_recording(rec, over or None, ghost_rows=True)
     before = recmod.session_figures(rec.initial_params, rec.commands, rec.steps, orig)
     out: dict[str, Any] = {
@@ -282,13 +314,14 @@ def cmd_replay(args) -> int:
         out["replayed"] = recmod.session_figures(p_new, recmod.override_log(rec.commands, over), rec.steps, new)
     if args.out:
         path = recmod.write_recording(
-            args.out,
+            placeholder,
             p_new,
             recmod.replay_log(rec, over or None)[1],
             new,
             int(rec.steps[0]) if rec.steps.size else 0,
             info={"replay_of": str(rec.path), "overrides": over},
             ghosts=ghost_rows,
+            overwrite=True,  # the placeholder _replay_out made
         )
         out["out"] = str(path)
     if args.json:
@@ -323,6 +356,18 @@ def cmd_replay(args) -> int:
     return 0 if (over or out["reproduces"]) else 1
 
 
+def check_viewable(path: Path) -> None:
+    """What ``view`` serves: a regular .rrd file under the recordings' cap that starts as rerun's files do (rerun's
+    viewer reads it itself; ``replay`` checks the rest)."""
+    from .userfiles import CAPS, read_head
+
+    allowed = f"an existing .rrd recording of at most {CAPS['recording'] >> 30} GiB"
+    if path.suffix != ".rrd":
+        raise ParamError(f"cannot view {str(path)!r}: not an .rrd file; allowed {allowed}")
+    if read_head(path, 4, "recording", allowed, CAPS["recording"]) != b"RRF2":
+        raise ParamError(f"cannot view {str(path)!r}: not a rerun recording (no RRF2 header); allowed {allowed}")
+
+
 def cmd_view(args) -> int:
     """Serve ``args.file`` in rerun's web viewer on loopback until Ctrl-C (or SIGTERM)."""
     import signal
@@ -331,9 +376,7 @@ def cmd_view(args) -> int:
     from .viewer import ViewerError, WebViewer
 
     path = Path(args.file)
-    if path.suffix != ".rrd" or not path.is_file():
-        print(f"wvc-sim: error: cannot view {args.file!r}: not an existing .rrd file", file=sys.stderr)
-        return 2
+    check_viewable(path)
     viewer = WebViewer(path)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # stop the viewer in the finally below
     try:
@@ -390,6 +433,8 @@ def _map(args, base: Params, drawing) -> int:
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
     memory.check(memory.map_estimate(base, ax, ay, args.duration), args.max_memory, "map", "fewer cells")
+    steps = round((base.duration_s if args.duration is None else args.duration) / base.dt)
+    budget.check(ax.n * ay.n * steps, args.max_lane_steps, "map", "fewer cells or shorter runs")
     cells = maps.cell_params(base, ax, ay, args.duration)  # every cell validated before anything runs or is written
     client = None
     if args.scheduler is not None:
@@ -461,6 +506,7 @@ def cmd_tune(args) -> int:
         workers=args.workers,
         scheduler=args.scheduler,
         max_energy=args.max_energy,
+        max_lane_steps=args.max_lane_steps,
     )
     if args.json:
         print(json.dumps(r.to_dict(), allow_nan=False, default=_finite))
@@ -506,7 +552,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--json", action="store_true", help="print one JSON document")
     sp.add_argument("--out", metavar="NEW.rrd", help="write the re-run as a new recording (same layout)")
-    sp.add_argument("--tol", type=float, default=1e-9, help="max abs deviation that counts as reproduced")
+    sp.add_argument(
+        "--tol",
+        type=_typed(_number("--tol", 0, "a finite number >= 0")),
+        default=1e-9,
+        help="max abs deviation that counts as reproduced (>= 0)",
+    )
+    _max_memory(sp)
     sp.set_defaults(fn=cmd_replay)
     sp = sub.add_parser(
         "view",
@@ -549,6 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--json", action="store_true", help="print a JSON summary")
     _max_memory(sp)
+    _max_lane_steps(sp)
     sp.set_defaults(fn=cmd_map)
     sp = sub.add_parser(
         "tune", help="the regulator settings (beta, E'(0), b) with the lowest force RMSE, within the reservoirs' energy"
@@ -580,24 +633,56 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--workers", type=int, default=None, help="cores for each batch (default: all)")
     sp.add_argument("--scheduler", metavar="ADDRESS", help="run the batches on a Dask cluster (docs/cluster.md)")
     sp.add_argument("--json", action="store_true", help="print one JSON document")
+    _max_lane_steps(sp)
     sp.set_defaults(fn=cmd_tune)
     return ap
 
 
-def _size(text: str) -> int:
-    try:
-        return memory.parse_size(text)
-    except ParamError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
+def _typed(parse: Callable[[str], Any]) -> Callable[[str], Any]:
+    """An argparse ``type`` from a parser that raises ``ParamError``: argparse prints its line, exit status 2."""
+
+    def typed(text: str) -> Any:
+        try:
+            return parse(text)
+        except ParamError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    return typed
+
+
+def _number(flag: str, lo: float, allowed: str) -> Callable[[str], float]:
+    """A finite number >= ``lo`` for ``flag``, else refused naming the flag and ``allowed``."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v >= lo):
+            raise ParamError(f"{flag}={text!r} refused: allowed {allowed}")
+        return v
+
+    return parse
 
 
 def _max_memory(sp: argparse.ArgumentParser) -> None:
     sp.add_argument(
         "--max-memory",
-        type=_size,
+        type=_typed(memory.parse_size),
         default=memory.DEFAULT_LIMIT,
         metavar="SIZE",
         help=f"refuse what would hold more (e.g. 512M, 8G; default {memory.fmt(memory.DEFAULT_LIMIT)})",
+    )
+
+
+def _max_lane_steps(sp: argparse.ArgumentParser) -> None:
+    lane_steps = _number("--max-lane-steps", 1, "a number of lane-steps >= 1, such as 1e12")
+    sp.add_argument(
+        "--max-lane-steps",
+        type=_typed(lambda text: int(lane_steps(text))),
+        default=budget.DEFAULT_MAX_LANE_STEPS,
+        metavar="N",
+        help=f"refuse a job of more lane-steps (default {budget.DEFAULT_MAX_LANE_STEPS:.0e}, about 30 min here)",
     )
 
 
@@ -611,6 +696,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:  # the disk or a file failed mid-way (full, removed): one line, no traceback
         print(f"wvc-sim: error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C in a long map, tune or replay: one line, the shell's code for SIGINT
+        print("wvc-sim: interrupted", file=sys.stderr)
+        return 130
 
 
 def script() -> int:

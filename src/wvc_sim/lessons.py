@@ -34,9 +34,7 @@ steps, so time paused does not count). Going back restarts the earlier step from
 from __future__ import annotations
 
 import array
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -62,13 +60,8 @@ from .realtime import (
 )
 from .signals import NAMES
 from .simulate import Lane
+from .userfiles import read_toml
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
-MAX_BYTES = 1 << 20
 MAX_STEPS = 200
 MAX_ADVANCE_S = 3600.0
 TOP_KEYS = ("title", "summary", "preset", "params", "step")
@@ -126,27 +119,8 @@ def lesson_names() -> list[str]:
 
 
 def _read(lesson: str) -> tuple[str, str, dict[str, Any]]:
-    """(name, label for messages, parsed TOML) of a shipped name or a path."""
-    shipped = resources.find("lessons", lesson)
-    if shipped is not None:
-        name = Path(lesson).stem
-        label, raw = f"lesson {name}", shipped.read_bytes()
-    else:
-        path = Path(lesson)
-        if path.suffix != ".toml" and not path.exists():
-            raise ParamError(f"unknown lesson {lesson!r}: allowed a TOML file or one of {', '.join(lesson_names())}")
-        name, label = path.stem, f"lesson file {str(path)!r}"
-        if not path.is_file():
-            raise ParamError(f"{label}: no such file")
-        if path.stat().st_size > MAX_BYTES:
-            raise ParamError(f"{label}: larger than {MAX_BYTES // 1024} KiB, not a lesson")
-        raw = path.read_bytes()
-    try:
-        return name, label, tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ParamError(f"{label}: not a text file (not UTF-8)") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ParamError(f"{label}: TOML syntax error: {e}") from None
+    """(name, label for messages, parsed TOML) of a shipped name or a path (``userfiles.read_toml``)."""
+    return read_toml("lessons", lesson)
 
 
 def _text(where: str, d: dict, key: str, required: bool = True) -> str:

@@ -10,6 +10,8 @@ request that cannot fit is refused at once with its estimate instead of failing 
   interpolated at while they are built, 16 B a step in all;
 * a delay trace: its two per-step delay tables, ``channel.TRACE_TABLE_BYTES`` a period step, plus ~0.5 MB of
   temporaries (it is built in blocks); the lanes of a batch share one table;
+* a replay (``replay_estimate``): every step since the session began re-run and kept, the ghost ring beside it
+  (``realtime.GHOST_WIDTH`` doubles a step), and the recording's own rows;
 * a batch or map lane (``kernel.batch``): ~2 kB whatever its delays (its Params, ~0.4 kB, its
   coefficient record and its copy in its block, its sums and figures; measured 1.9-2.0 kB); the channel
   rings and metric histories live only while a block runs, one set per worker thread,
@@ -95,6 +97,15 @@ def run_estimate(p: Params, keep: bool) -> Estimate:
         total += 64 * channel.max_delay_steps(p)
     extra, more = _traces(p)
     return Estimate(total + extra, ", ".join(what + more))
+
+
+def replay_estimate(end_step: int) -> Estimate:
+    """``wvc-sim replay`` of a recording whose last row is at ``end_step - 1``: the session re-run from step 0 with
+    every signal and the ghost ring kept (``realtime.replay_session``), and the recorded rows beside them."""
+    from .realtime import GHOST_WIDTH
+
+    per_step = 2 * RUN_KEPT_BYTES_PER_STEP + 8 * GHOST_WIDTH
+    return Estimate(end_step * per_step, f"{end_step} steps re-run, every signal and the ghosts kept")
 
 
 def _lanes(ps: list[Params], L: int, per_lane: int, unit: str) -> tuple[int, list[str]]:

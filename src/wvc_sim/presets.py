@@ -6,21 +6,12 @@ A malformed file is refused with one ``ParamError`` line naming the file and the
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 from typing import Any
 
 from . import resources
 from .inputs import check_files
 from .params import FIELDS, ParamError, Params, check_value
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
-MAX_BYTES = 1 << 20
-"""A preset is a few lines; anything larger is not one."""
+from .userfiles import read_toml
 
 
 def preset_names() -> list[str]:
@@ -29,26 +20,9 @@ def preset_names() -> list[str]:
 
 
 def _read(preset: str) -> tuple[str, dict[str, Any]]:
-    """(label for messages, parsed TOML) of a shipped name or a path."""
-    shipped = resources.find("presets", preset)
-    if shipped is not None:
-        label, raw = f"preset {Path(preset).stem}", shipped.read_bytes()
-    else:
-        path = Path(preset)
-        if path.suffix != ".toml" and not path.exists():
-            raise ParamError(f"unknown preset {preset!r}: allowed a TOML file or one of {', '.join(preset_names())}")
-        label = f"preset file {str(path)!r}"
-        if not path.is_file():
-            raise ParamError(f"{label}: no such file")
-        if path.stat().st_size > MAX_BYTES:
-            raise ParamError(f"{label}: larger than {MAX_BYTES // 1024} KiB, not a preset")
-        raw = path.read_bytes()
-    try:
-        return label, tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ParamError(f"{label}: not a text file (not UTF-8)") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ParamError(f"{label}: TOML syntax error: {e}") from None
+    """(label for messages, parsed TOML) of a shipped name or a path (``userfiles.read_toml``)."""
+    _, label, data = read_toml("presets", preset)
+    return label, data
 
 
 def load_preset(preset: str) -> dict[str, Any]:

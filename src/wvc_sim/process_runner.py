@@ -35,9 +35,22 @@ from .realtime import GHOST_WIDTH, Command, CommandSender, Runner, SignalRing, S
 from .realtime.runner import say
 from .signals import NAMES
 
-SEND_EVERY_S = 0.02  # child -> parent: snapshot and new log entries
+SEND_EVERY_S = 0.02  # child -> parent: snapshot and new log entries (a ``ChildState``)
 GO = "go"  # parent -> child: start stepping (the child is started, and loads its loops, at construction)
 STATS_EVERY_S = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ChildState:
+    """The child's message to the parent, every ``SEND_EVERY_S`` and once at the end (``final``)."""
+
+    final: bool
+    snapshot: Snapshot
+    log: list[tuple[int, Command]]  # the entries appended since the last message
+    stats: dict[str, float | int] | None  # ``Runner.stats()``, every ``STATS_EVERY_S``
+    error: str | None = None  # final: the exception that stopped the sim (``Runner.error``), else None
+    good_params: Params | None = None  # final: the parameters of the last steps that ran (``Runner.good_params``)
+    good_rate: float | None = None  # final: their real-time factor (``Runner.good_rate``)
 
 
 def _raise_priority() -> str:
@@ -109,9 +122,12 @@ def _child(conn, params: Params, shm_name: str, capacity: int, kwargs: dict) -> 
                 next_stats = now + STATS_EVERY_S
             log = runner.log[sent:]
             sent += len(log)
-            conn.send(("state", runner.snapshot, log, stats))
+            conn.send(ChildState(False, runner.snapshot, log, stats))
         runner.stop()
-        conn.send(("final", runner.snapshot, runner.log[sent:], runner.stats()))
+        last = runner.log[sent:]
+        conn.send(
+            ChildState(True, runner.snapshot, last, runner.stats(), runner.error, runner.good_params, runner.good_rate)
+        )
     except (BrokenPipeError, EOFError, OSError):
         pass
     finally:
@@ -160,6 +176,9 @@ class ProcessRunner(CommandSender):
             n_commands=0,
         )
         self._stats: dict[str, float | int] = {}
+        self.error: str | None = None  # ``ChildState.error`` of the child's last message
+        self.good_params: Params | None = None  # ``ChildState.good_params`` of the child's last message
+        self.good_rate: float | None = None  # ``ChildState.good_rate`` of the child's last message
         kwargs["rate"] = rate
         self._kwargs, self._capacity = kwargs, ring_capacity
         self._receiver: threading.Thread | None = None
@@ -201,16 +220,18 @@ class ProcessRunner(CommandSender):
     def _receive(self) -> None:
         try:
             while True:
-                kind, snap, log, stats = self._conn.recv()
-                self.log.extend(log)
+                msg: ChildState = self._conn.recv()
+                self.log.extend(msg.log)
+                snap = msg.snapshot
                 if snap.params == self.snapshot.params:  # unpickled anew: keep the object, so `is` means unchanged
                     snap = dataclasses.replace(snap, params=self.snapshot.params)
                 self.snapshot = snap
                 self._running.set()
-                if stats is not None:
-                    self._stats = stats
-                if kind == "final":
-                    self._final = True
+                if msg.stats is not None:
+                    self._stats = msg.stats
+                if msg.final:
+                    self._final, self.error = True, msg.error
+                    self.good_params, self.good_rate = msg.good_params, msg.good_rate
                     break
         except (EOFError, OSError):
             pass
@@ -219,7 +240,10 @@ class ProcessRunner(CommandSender):
 
     @property
     def died(self) -> str | None:
-        """Why the child ended by itself before its last step (e.g. "was killed by signal 9"), else None."""
+        """Why the child ended by itself before its last step (e.g. "was killed by signal 9", or the exception that
+        stopped its sim), else None."""
+        if self.error is not None:
+            return f"stopped on an error in the simulation ({self.error})"
         if self._stopping or self._final or not self.finished.is_set():
             return None
         self._proc.join(1.0)
@@ -236,7 +260,7 @@ class ProcessRunner(CommandSender):
         self._proc.join(1.0)
         self._conn.close()
         self.ring._counter[0] = self.ghost_ring._counter[0] = 0  # no writer now: the old child is gone
-        self.initial_params, self.log, self._final = params, [], False
+        self.initial_params, self.log, self._final, self.error = params, [], False, None
         self._kwargs["rate"] = rate
         self.finished.clear()
         self._running.clear()

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import array
 import copy
-import csv
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -19,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import channel, kernel, metrics, pipeline, stability
+from . import channel, kernel, metrics, pipeline, stability, userfiles
 from .params import ParamError, Params, restarts_channel
 from .signals import INDEX, NAMES
 from .structures import REGISTRY
@@ -34,24 +33,16 @@ def load_trace(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """A tabulated operator input: CSV rows of (t [s], f_h [N]), increasing t, optional header (read-only arrays).
 
     A missing file, a folder or an unreadable file is refused with one line (``ParamError``)."""
+    text = userfiles.read_text(path, "trace_file", "a CSV file of t [s], f_h [N] rows", userfiles.CAPS["trace_file"])
     rows = []
-    allowed = "allowed a readable CSV file of t [s], f_h [N] rows"
-    try:
-        with open(path, newline="") as fh:
-            for line, rec in enumerate(csv.reader(fh), 1):  # a refusal names the line, never its content
-                if not rec or rec[0].strip().startswith("#"):
-                    continue
-                try:
-                    rows.append((float(rec[0]), float(rec[1])))
-                except (ValueError, IndexError):
-                    if rows:
-                        raise ParamError(f"trace_file {path}: line {line} is not t,f_h numbers") from None
-    except FileNotFoundError:
-        raise ParamError(f"trace_file={str(path)!r} refused: no such file; {allowed}") from None
-    except IsADirectoryError:
-        raise ParamError(f"trace_file={str(path)!r} refused: it is a folder; {allowed}") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as e:
-        raise ParamError(f"trace_file={str(path)!r} refused: cannot read it ({e}); {allowed}") from None
+    for line, rec in userfiles.csv_rows(text, f"trace_file {path}"):  # a refusal names the line, never its content
+        if not rec or rec[0].strip().startswith("#"):
+            continue
+        try:
+            rows.append((float(rec[0]), float(rec[1])))
+        except (ValueError, IndexError):
+            if rows:
+                raise ParamError(f"trace_file {path}: line {line} is not t,f_h numbers") from None
     if len(rows) < 2:
         raise ParamError(f"trace_file {path}: needs at least two rows of t,f_h")
     t, f = np.asarray(rows).T

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from . import budget
 from .maps import METRIC_CHOICES, batch_metrics, check_bounds, fields_of
 from .metrics import Stream
 from .params import ParamError, Params, check_value
@@ -66,6 +67,7 @@ FLAT_TOL = 0.05
 FLAT_POINTS = 41
 FINE_POINTS = 21
 REFINE_ROUNDS = 4
+SEED_MAX = 2**32 - 1  # scipy's (numpy's legacy) seeds
 
 
 @dataclass(frozen=True)
@@ -371,6 +373,7 @@ def tune(
     workers: int = 1,
     scheduler=None,
     max_energy: float | None = None,
+    max_lane_steps: int = budget.DEFAULT_MAX_LANE_STEPS,
 ) -> TuneResult:
     """Minimise ``metric`` over ``bounds`` (``"KEY:LO:HI"`` or (key, lo, hi); default β and E'(0)) for ``base``
     among the lanes that do not diverge and keep the paper's energy accounting (``allowance``), or with
@@ -383,9 +386,9 @@ def tune(
         raise ParamError(f"tune: each parameter once: got {', '.join(keys)}")
     if metric not in METRIC_CHOICES:
         raise ParamError(f"tune: unknown metric {metric!r}: allowed {', '.join(METRIC_CHOICES)}")
-    for name, v, lo in (("popsize", popsize, 2), ("maxiter", maxiter, 1)):
-        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 1000:
-            raise ParamError(f"tune: {name}={v!r} refused: allowed a whole number in [{lo}, 1000]")
+    for name, v, lo, hi in (("popsize", popsize, 2, 1000), ("maxiter", maxiter, 1, 1000), ("seed", seed, 0, SEED_MAX)):
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise ParamError(f"tune: {name}={v!r} refused: allowed a whole number in [{lo}, {hi}]")
     if max_energy is not None and (
         isinstance(max_energy, bool) or not isinstance(max_energy, (int, float)) or not 0 <= max_energy <= 1e9
     ):
@@ -395,12 +398,15 @@ def tune(
         base = base.replace(duration_s=float(duration_s))
     lo, hi = np.array([b.lo for b in bl]), np.array([b.hi for b in bl])
     candidates(base, bl, np.stack([lo, hi]).T)  # the corners pass the rules between fields, or refused now
+    scan = len(bl) * (FLAT_POINTS + FINE_POINTS + 1) + 1  # a refine round's batch (``_scans``)
+    lanes = popsize * len(bl) * (maxiter + 1) + (REFINE_ROUNDS + 1) * scan  # at most: the search, then the refine
+    budget.check(lanes * base.steps, max_lane_steps, "tune", "a smaller --popsize or --maxiter, or shorter runs")
     if isinstance(scheduler, str):  # one connection for every batch of the search, not one each
         from .cluster import client_for
 
         client = client_for(scheduler)
         try:
-            return tune(base, bl, metric, None, seed, popsize, maxiter, workers, client, max_energy)
+            return tune(base, bl, metric, None, seed, popsize, maxiter, workers, client, max_energy, max_lane_steps)
         finally:
             client.close()
     lanes = [0]

@@ -75,6 +75,8 @@ class Runner(CommandSender):
         self._stop = False
         self._thread: threading.Thread | None = None
         self.finished = threading.Event()
+        self.error: str | None = None  # the exception that stopped the loop, if one did (type: message)
+        self.good_params, self.good_rate = params, rate  # of the last steps that ran (what a restart goes back to)
         self.steps = 0
         self.run_number = 1  # the session clock's run (``realtime.clock``): one more at each Reset
         self.overruns = 0
@@ -165,6 +167,7 @@ class Runner(CommandSender):
                 if self.max_steps is not None:
                     n = min(n, self.max_steps - self.steps)
                 done = lane.advance(n, pending)
+                self.good_params, self.good_rate = lane.p, self._rate
                 self._unpublished += done
                 if not ghosts.lanes or self._unpublished >= GHOST_CHUNK or lane.diverged:
                     self._publish()
@@ -185,6 +188,9 @@ class Runner(CommandSender):
                 if since_snap >= self.snapshot_every:
                     self.snapshot = self._make_snapshot()
                     since_snap = 0
+        except Exception as e:  # a bug or an input no check caught: said, then raised (the thread prints it)
+            self.error = f"{type(e).__name__}: {' '.join(str(e).split())}"[:300]
+            raise
         finally:
             self._publish()
             self._t_end, self._cpu_end = clock(), self._cpu()

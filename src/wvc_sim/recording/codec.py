@@ -6,8 +6,20 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-from ..params import Params
-from ..realtime import Command, Note, Pause, Reset, Resume, SetGhosts, SetParams, SetRate
+from ..params import FIELDS, ParamError, Params, check_value
+from ..realtime import (
+    Command,
+    Note,
+    Pause,
+    Reset,
+    Resume,
+    SetGhosts,
+    SetParams,
+    SetRate,
+    note_command,
+    set_ghosts_command,
+    set_rate_command,
+)
 
 
 def encode_command(cmd: Command) -> dict[str, Any]:
@@ -33,23 +45,52 @@ def encode_command(cmd: Command) -> dict[str, Any]:
     raise TypeError(f"not a command: {cmd!r}")
 
 
-def decode_command(d: dict[str, Any]) -> Command:
+def decode_command(d: Any) -> Command:
+    """A command from its JSON, validated as the live session validates it (a recording is a file from anywhere):
+    ``ValueError`` (a ``ParamError`` for a value) naming what is wrong."""
+    if not isinstance(d, dict):
+        raise ValueError(f"a command is a JSON object, not {type(d).__name__}")
     kind = d.get("type")
     if kind == "SetParams":
-        return SetParams(tuple((str(k), v) for k, v in d["changes"]), bool(d.get("restart_channel", False)))
+        changes = d.get("changes")
+        if not isinstance(changes, list) or not all(isinstance(c, list) and len(c) == 2 for c in changes):
+            raise ValueError("SetParams: changes must be a list of [field, value] pairs")
+        for k, v in changes:
+            if k not in FIELDS:
+                raise ParamError(f"SetParams: unknown field {str(k)[:40]!r}")
+            check_value(k, v)
+        return SetParams(tuple((k, v) for k, v in changes), bool(d.get("restart_channel", False)))
     if kind == "Reset":
-        return Reset(None if d.get("params") is None else Params(**d["params"]))
+        return Reset(None if d.get("params") is None else params_from_dict(d["params"]))
     if kind == "Pause":
         return Pause()
     if kind == "Resume":
         return Resume()
     if kind == "SetRate":
-        return SetRate(float(d["factor"]))
+        return set_rate_command(d.get("factor"))
     if kind == "SetGhosts":
-        return SetGhosts(tuple(str(x) for x in d["structures"]))
+        structures = d.get("structures")
+        if not isinstance(structures, list):
+            raise ValueError("SetGhosts: structures must be a list of names")
+        return set_ghosts_command(structures)
     if kind == "Note":
-        return Note(str(d["kind"]), str(d["text"]))
-    raise ValueError(f"unknown command type {kind!r}")
+        return note_command(d.get("kind"), d.get("text"))
+    raise ValueError(f"unknown command type {str(kind)[:40]!r}")
+
+
+def params_from_dict(d: Any) -> Params:
+    """``Params`` from a recording's JSON: known fields only, each checked (``Params`` checks values and relations),
+    ints taken as floats where the field is a float (as a preset's are)."""
+    if not isinstance(d, dict):
+        raise ValueError("parameters must be a JSON object of field: value")
+    unknown = sorted(str(k)[:40] for k in d if k not in FIELDS)
+    if unknown:
+        raise ParamError(f"unknown parameter {unknown[0]!r}")
+    return Params(**{k: _as_field(k, v) for k, v in d.items()})
+
+
+def _as_field(name: str, v: Any) -> Any:
+    return float(v) if FIELDS[name].kind is float and isinstance(v, int) and not isinstance(v, bool) else v
 
 
 def describe_command(cmd: Command) -> str:

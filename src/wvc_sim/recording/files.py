@@ -56,11 +56,20 @@ def prepare(path: Path, overwrite: bool) -> Path:
     return path
 
 
+STREAM_FOOTER = 32
+"""rerun's stream footer, the file's last bytes after the end marker's payload (the RRD manifest): u64 offset and
+u64 length of that payload, u32 checksum, b"RRF2FOOT", u32 version (0.41 and 0.47 alike)."""
+
+
 def salvage(path: str | os.PathLike) -> int:
-    """Cut an .rrd back to its last complete message; returns the bytes removed. A write that failed in the middle
-    of a message (a full disk) leaves a partial one that no reader accepts. The framing is rerun's (the same in 0.41
-    and 0.47): a 12-byte ``RRF2`` header, then messages of (kind u64, length u64, payload); kind 0 ends the stream
-    (a footer follows)."""
+    """Cut an .rrd back to its last complete message; returns the bytes removed.
+
+    The framing is rerun's (the same in 0.41 and 0.47): a 12-byte ``RRF2`` header, then messages of (kind u64,
+    length u64, payload); kind 0 ends the stream, its payload the footer (the manifest), then ``STREAM_FOOTER``.
+    A write that failed in the middle of a message (a full disk) leaves a partial one that no reader accepts; one
+    that failed in the footer leaves an end marker whose footer is cut, which readers refuse too ("payload exceeds
+    file size"). Both are cut back: to the last complete message, or to just before the end marker (the file then
+    has no footer, and rerun's reader scans it whole, as after a SIGKILL)."""
     size = os.path.getsize(path)
     with open(path, "rb") as fh:
         if fh.read(12)[:4] != b"RRF2":
@@ -70,7 +79,9 @@ def salvage(path: str | os.PathLike) -> int:
             head = fh.read(16)
             kind, n = int.from_bytes(head[:8], "little"), int.from_bytes(head[8:], "little")
             if kind == 0:
-                return 0  # the stream's end marker: complete
+                if _footer_complete(fh, off, n, size):
+                    return 0
+                break  # the end marker with a cut footer: cut before it
             if off + 16 + n > size:
                 break
             off += 16 + n
@@ -78,6 +89,16 @@ def salvage(path: str | os.PathLike) -> int:
     if off < size:
         os.truncate(path, off)
     return size - off
+
+
+def _footer_complete(fh, off: int, n: int, size: int) -> bool:
+    """Is the end marker at ``off`` (payload ``n`` bytes) followed by its whole footer, and nothing else?"""
+    if off + 16 + n + STREAM_FOOTER != size:
+        return False
+    fh.seek(size - STREAM_FOOTER)
+    tail = fh.read(STREAM_FOOTER)
+    start, length = int.from_bytes(tail[:8], "little"), int.from_bytes(tail[8:16], "little")
+    return start == off + 16 and length == n and tail[20:28] == b"RRF2FOOT"
 
 
 def free_bytes(folder: Path) -> int | None:

@@ -18,8 +18,13 @@ from ..params import Params
 from ..realtime import GHOST_SLOT, Command, Note, Reset
 from ..realtime.clock import SessionTime, session_times
 from ..signals import INDEX, NAMES
-from .codec import decode_command, params_after
+from ..userfiles import CAPS, regular_file
+from .codec import decode_command, params_after, params_from_dict
 from .layout import COLS, FORMAT, GROUPS, SIM_TIME
+
+MAX_STEP = 10**10
+"""The largest step a recording may name: 116 days of 1 kHz (what replay allocates is checked against
+``--max-memory`` too)."""
 
 
 @dataclass
@@ -92,6 +97,8 @@ def read_recording(path: str | os.PathLike) -> Recording:
     from rerun.chunk import RrdReader
 
     path = Path(path)
+    allowed = f"a .rrd recording of wvc-demo of at most {CAPS['recording'] >> 30} GiB"
+    regular_file(path, "recording", allowed, CAPS["recording"])  # never a FIFO (it would hang) or a device
     reader = RrdReader(path)
     try:
         reader.store()
@@ -121,20 +128,25 @@ def read_recording(path: str | os.PathLike) -> Recording:
             vals = np.stack(b.column(col).to_numpy(zero_copy_only=False)).astype(float)
             parts[ent].append((steps, vals.reshape(len(steps), -1)))
         elif ent == "/session/initial_params":
-            initial = Params(**json.loads(_any_json(chunk.to_record_batch())[-1]))
+            initial = _content(
+                "its initial parameters", params_from_dict, json.loads(_any_json(chunk.to_record_batch())[-1])
+            )
         elif ent == "/session/info":
             info = json.loads(_any_json(chunk.to_record_batch())[-1])
         elif ent == "/session/command":
             for s in _any_json(chunk.to_record_batch()):
                 d = json.loads(s)
-                commands.append((int(d["step"]), d["command"]))
+                commands.append((_step(d.get("step")), d.get("command")))
     if initial is None or info is None:
         raise ValueError(f"{str(path)!r} is not a wvc-sim recording (no /session/initial_params)")
     if int(info.get("format", 1)) != FORMAT:
         raise ValueError(
             f"{str(path)!r} has recording format {info.get('format', 1)}; this version reads format {FORMAT}"
         )
-    dt_ns = round(float(info["dt"]) * 1e9)
+    dt = info.get("dt")
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or dt != initial.dt:
+        raise ValueError(f"{str(path)!r}: its dt {dt!r} is not its parameters' dt {initial.dt!r}")
+    dt_ns = round(float(dt) * 1e9)
     parts = {ent: [(ns // dt_ns, v) for ns, v in ps] for ent, ps in parts.items()}  # sim_time is exactly step * dt_ns
     # Assemble (n, 20): each group sorted by step, all groups on the same steps.
     steps_ref: np.ndarray | None = None
@@ -163,8 +175,12 @@ def read_recording(path: str | os.PathLike) -> Recording:
             va = np.concatenate([v for _, v in parts[f"/ghosts/{s}"]])
             order = np.argsort(st, kind="stable")
             ghosts[s] = (st[order], va[order])
+    if steps_ref.size and not 0 <= steps_ref[0] <= steps_ref[-1] <= MAX_STEP:
+        raise ValueError(f"{str(path)!r}: a row's step is outside [0, {MAX_STEP}]")
     # Commands in log order (stable by step; the file may hold them in any chunk order).
-    log = [(at, decode_command(d)) for at, d in sorted(commands, key=lambda x: x[0])]
+    log = [
+        (at, _content(f"its command at step {at}", decode_command, d)) for at, d in sorted(commands, key=lambda x: x[0])
+    ]
     derive_signals(out, steps_ref, initial, log)
     return Recording(
         path,
@@ -173,12 +189,28 @@ def read_recording(path: str | os.PathLike) -> Recording:
         steps_ref,
         out,
         float(info["dt"]),
-        int(info["first_step"]),
+        _step(info.get("first_step")),
         info,
         has_footer,
         has_blueprint,
         ghosts,
     )
+
+
+def _content(what: str, parse, d: Any):
+    """``parse(d)``, its refusal a plain ``ValueError`` saying which part of the file it is (a ``ParamError``
+    is the caller's own input; a recording's content is not)."""
+    try:
+        return parse(d)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{what}: {e}") from None
+
+
+def _step(v: Any) -> int:
+    """A command's step: a whole number in [0, MAX_STEP] (a recording is a file from anywhere)."""
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_STEP:
+        raise ValueError(f"a command's step {str(v)[:40]} refused: allowed a whole number in [0, {MAX_STEP}]")
+    return v
 
 
 def derive_signals(

@@ -122,8 +122,9 @@ class Recorder:
             if w is None:
                 self.stopped = True
                 return
+            failed = self.error is not None  # the thread failed and repaired the file already
             try:
-                if self.error is None:
+                if not failed:
                     self._pump(final=True)
             except Exception as e:  # keep going: the footer matters more
                 self._fail(f"recording: last write failed: {e}")
@@ -133,6 +134,8 @@ class Recorder:
                         self._fail(f"recording: rerun did not close {str(self.path)!r} in time; it has no footer")
                 except Exception as e:
                     self._fail(f"recording: closing {str(self.path)!r} failed: {e}")
+                if self.error is not None and not failed:  # the last rows or the footer failed (a full disk)
+                    self.error += f"; {self._salvage()}"
                 self.stopped = True
 
     def __enter__(self) -> Recorder:
@@ -232,12 +235,13 @@ class Recorder:
         self.send_time_s += time.perf_counter() - t0
 
     def _salvage(self) -> str:
-        """After a failed write: cut the file back to its last complete message; says what it keeps."""
+        """After a failed write: cut the file back to its last complete message (``salvage``), then read it back
+        with rerun's reader; says what it keeps, and "readable" only if that read succeeded."""
         try:
             cut = salvage(self.path)
-            kept = read_recording(self.path).signals.shape[0] if cut else self.rows_written
+            kept = read_recording(self.path).signals.shape[0]
         except Exception as e:
-            return f"the file could not be repaired ({e})"
+            return f"{str(self.path)!r} could not be repaired and is NOT readable ({' '.join(str(e).split())[:200]})"
         dt = self.runner.dt
         return (
             f"{str(self.path)!r} keeps {kept * dt:.1f} s of the {self.rows_written * dt:.1f} s sent"
