@@ -121,3 +121,18 @@ def test_a_hostile_file_or_flag_is_refused_in_one_line(case, hostile):
     assert len(err.strip().splitlines()) == 1 and needle in err, err[-2000:]
     assert rss_kb < MAX_RSS_KB, rss_kb
     assert not (hostile / "m").exists() and (hostile / "exists.rrd").stat().st_size == 0  # nothing written
+
+
+def test_a_trace_that_cannot_run_is_refused_before_the_live_session_applies_it(hostile):
+    """The live path (a UI change or a lesson's) checks a trace as the CLI does, before the command exists: the sim
+    never gets a 1e7 s delay trace (it took the demo down 4 s after it was "Applied")."""
+    from wvc_sim.params import ParamError
+    from wvc_sim.realtime import set_params_command
+
+    for field, name, needle in [
+        ("delay_trace", "span.csv", "allowed at most 3600 s"),
+        ("delay_trace", "field.csv", "line 4"),
+        ("trace_file", "fifo", "not a regular file"),
+    ]:
+        with pytest.raises(ParamError, match=needle):
+            set_params_command(Params(), **{field: str(hostile / name)})

@@ -277,7 +277,7 @@ SCRIPT = textwrap.dedent(
     try:
         while True:
             time.sleep(0.02)
-            print("steps", r.steps, flush=True)
+            print("steps", r.steps, rec.on_disk, flush=True)
     finally:
         r.stop(); rec.stop()
         print("final", r.steps, rec.error, flush=True)
@@ -296,13 +296,13 @@ def _spawn(tmp_path, tag):
     return p, path
 
 
-def _read_until(p, steps):
-    last = 0
+def _read_until(p, rows):
+    """Read the child's lines until its recorder has ``rows`` rows on disk; that count (flushed before the signal)."""
     for line in p.stdout:
         if line.startswith("steps"):
-            last = int(line.split()[1])
-            if last >= steps:
-                return last
+            on_disk = int(line.split()[2])
+            if on_disk >= rows:
+                return on_disk
     raise AssertionError(p.stderr.read())
 
 
@@ -311,7 +311,7 @@ def test_signals_leave_complete_or_readable_files(tmp_path):
     procs = {sig: _spawn(tmp_path, sig.name) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)}
     last = {}
     for sig, (p, _) in procs.items():
-        last[sig] = _read_until(p, 1200)  # ~1.2 s of real time recorded
+        last[sig] = _read_until(p, 1200)  # ~1.2 s of real time recorded and flushed
         p.send_signal(sig)
     for sig, (p, path) in procs.items():
         try:
@@ -332,7 +332,7 @@ def test_signals_leave_complete_or_readable_files(tmp_path):
         assert np.max(np.abs(orig - new)) <= 1e-9
         if sig == signal.SIGKILL:
             assert p.returncode == -signal.SIGKILL
-            assert got.end_step >= last[sig] - 500, (got.end_step, last[sig])  # at most 0.5 s lost
+            assert got.end_step >= last[sig], (got.end_step, last[sig])  # what was flushed before the kill is kept
         else:
             final = [ln for ln in out.splitlines() if ln.startswith("final")]
             assert final and final[0].split()[2] == "None", (out, err)

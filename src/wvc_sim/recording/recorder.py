@@ -62,6 +62,7 @@ class Recorder:
         self.rows_written = 0
         self.first_step: int | None = None
         self.cursor = 0
+        self.on_disk = 0  # the first step not yet flushed to the file: rows before it survive a SIGKILL
         self.sends = 0
         self.send_time_s = 0.0  # wall time spent in this thread's sends (the cost measure)
         self._log_cursor = 0
@@ -86,7 +87,7 @@ class Recorder:
             if free is not None and free < self.min_free_bytes:
                 raise RecordingError(f"not enough free disk space for {str(self.path)!r}: {free / 1e6:.0f} MB free")
             r = self.runner
-            self.cursor = self.first_step = r.ring.count
+            self.cursor = self.first_step = self.on_disk = r.ring.count
             try:
                 self._writer = Writer(
                     self.path,
@@ -232,6 +233,7 @@ class Recorder:
             self.sends += 1
         if self.flush_each or final:
             w.flush()
+            self.on_disk = self.cursor
         self.send_time_s += time.perf_counter() - t0
 
     def _salvage(self) -> str:
