@@ -51,19 +51,76 @@ SID = {name: i for i, name in enumerate(REGISTRY)}
 """The run-time structure number of each structure (REGISTRY order)."""
 N_SIG = len(NAMES)
 
-_FILES = (
-    "pipeline.py",
-    "kernel.py",
-    "vecmath.py",
-    "channel.py",
-    "signals.py",
-    "stability.py",
-    "structures/outputs.py",
-    *(f"structures/{n}.py" for n in REGISTRY),
-)
-_SOURCE = hashlib.sha1(b"".join((Path(__file__).parent / f).read_bytes() for f in _FILES)).hexdigest()[:10]
-"""A hash of the equations' and loops' sources: in the compiled functions' names, so that the disk cache (which
-watches only this file) never serves a loop compiled from other equations."""
+
+def sources(module: Path = Path(__file__)) -> list[Path]:
+    """``module`` and every wvc_sim module it imports at module level, transitively: what the compiled loops are
+    built from (``pipeline``, the structures, ``vecmath``, ``channel``, ``stability``, ``metrics``' ``Sums``
+    layout, ``params``, ...), read from the code's own import statements (``ast``), not a hand-kept list."""
+    package = Path(__file__).parent
+    seen: dict[Path, None] = {}
+    todo = [module.resolve()]
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen[f] = None
+        todo.extend(_imports(f, package.resolve()))
+    return sorted(seen, key=lambda f: f.relative_to(package.resolve()).as_posix())
+
+
+def _imports(f: Path, package: Path) -> list[Path]:
+    """The package's module files that ``f`` imports at module level (relative or ``wvc_sim.`` imports; those in
+    functions are left out: a compiled loop sees only its module's globals)."""
+    import ast
+
+    here = f.parent.relative_to(package).parts  # f's package, within wvc_sim
+    found = []
+    for node in _module_level(ast.parse(f.read_bytes(), str(f)).body):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = here[: len(here) - node.level + 1]
+            elif node.module and node.module.split(".")[0] == "wvc_sim":
+                base = ()
+            else:
+                continue
+            mod = (*base, *(node.module.split(".") if node.module else ()))
+            if node.module and not node.level:
+                mod = mod[1:]  # wvc_sim.x.y -> x, y
+            found.append(mod)
+            found.extend((*mod, alias.name) for alias in node.names)  # ``from . import channel``: a module
+        elif isinstance(node, ast.Import):
+            found.extend(tuple(a.name.split(".")[1:]) for a in node.names if a.name.split(".")[0] == "wvc_sim")
+    out = []
+    for parts in found:
+        for candidate in (package.joinpath(*parts).with_suffix(".py"), package.joinpath(*parts, "__init__.py")):
+            if parts and candidate.is_file():
+                out.append(candidate)
+    return out
+
+
+def _module_level(body: list) -> list:
+    """The statements run when a module is imported: its body, into ``if``/``try`` blocks, not into functions or
+    classes."""
+    import ast
+
+    out = []
+    for node in body:
+        out.append(node)
+        if isinstance(node, (ast.If, ast.Try)):
+            out.extend(_module_level(node.body + node.orelse + getattr(node, "finalbody", [])))
+            for h in getattr(node, "handlers", []):
+                out.extend(_module_level(h.body))
+    return out
+
+
+_SOURCE = hashlib.sha1(
+    b"".join(
+        f.relative_to(Path(__file__).parent.resolve()).as_posix().encode() + b"\0" + f.read_bytes() for f in sources()
+    )
+).hexdigest()[:10]
+"""A hash of every module the loops are built from (``sources``): in the compiled functions' names, so that the
+disk cache (which watches only this file) never serves a loop compiled from other code: a changed equation, layout
+or field order gives other names, and the old entries are never looked up."""
 
 
 _OPTS = {"error_model": "numpy", "inline": "always"}
