@@ -5,6 +5,7 @@ or the sim). Each job returns what the tab shows: picklable arrays and text. Imp
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -20,7 +21,10 @@ WORKERS = 1
 
 
 def warm() -> bool:
-    """Load the compiled loops (disk cache) and matplotlib before the first real job."""
+    """The worker's start: niced (its jobs come after the page's frames and the sim, which share the two cores),
+    then the compiled loops (from the disk cache, or compiled on a first start) and matplotlib loaded before the
+    first real job."""
+    os.nice(10)
     m = compute_map(Params(duration_s=0.01), Axis("delay_s", 0.1, 0.2, 2), Axis("b", 10.0, 20.0, 2))
     map_rgba(m, "rmse_force", size=(2.0, 2.0), dpi=20)
     return True

@@ -84,6 +84,15 @@ def _num(v: Any) -> float:
     return float(v)
 
 
+LOOPS = {  # what the status line says of the loops the sim steps with (``realtime.compiling``)
+    "compiled": "",
+    "compiling": "  \n⏳ compiling the simulation loops for this machine (first start, about a minute); the sim runs "
+    "the same equations as plain Python meanwhile. Ghosts, maps and the tuner may be slow until then.",
+    "loading": "  \n⏳ loading the compiled simulation loops; the sim runs as plain Python meanwhile",
+    "failed": "  \n⚠️ the compiled loops could not be loaded: the sim runs as plain Python (slower, the same doubles)",
+}
+
+
 class Ui:
     """Builds the panel; ``sync`` and ``refresh`` are called by the publisher thread."""
 
@@ -348,7 +357,9 @@ class Ui:
         if snap.diverged:
             state = f"⛔ **diverged** ({snap.diverged}) — press Reset"
         run = f" · run {snap.run}" if snap.run > 1 else ""  # the session clock (``realtime.clock``)
-        self.status.content = f"**{LABELS[p.structure]}** · t = {snap.sim_time:.1f} s · {state} · step {snap.k}{run}"
+        self.status.content = (
+            f"**{LABELS[p.structure]}** · t = {snap.sim_time:.1f} s · {state} · step {snap.k}{run}{LOOPS[snap.loops]}"
+        )
         self.pause.label = "Resume" if snap.paused else "Pause"
         self.pause.icon = viser.Icon.PLAYER_PLAY if snap.paused else viser.Icon.PLAYER_PAUSE
         self.structure_note.content = (

@@ -29,6 +29,7 @@ import sys
 import tempfile
 import threading
 import time
+import types
 from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
@@ -566,6 +567,97 @@ def loops(structure: str) -> SimpleNamespace:
     return ns
 
 
+_PLAIN: dict[str, SimpleNamespace] = {}
+
+
+def plain_loops(structure: str) -> SimpleNamespace:
+    """The one-lane loops of ``loops``, not compiled: the same functions bound the same way, run as plain Python
+    (``prange`` is ``range`` there). They give the compiled loops' doubles bit for bit (no fast-math; ``vecmath``'s
+    exp and sin are the same arithmetic) at ~40-50 k steps/s, 40x the live lane's 1 kHz: what the live lane runs
+    until its compiled loops are on disk and loaded (``realtime.compiling``). Called with the coefficients as
+    ``pipeline.Coefficients`` (floats; a numpy record's fields are slow to read from Python)."""
+    ns = _PLAIN.get(structure)
+    if ns is None:
+        tag = f"{structure}_plain"
+        g = pipeline.bind(structure, tag, vecmath)
+        for fn, _ in _LOOPS:
+            if fn is not run_lanes and fn is not _block_run:
+                g[fn.__name__] = pipeline.with_globals(fn, tag, **g)
+        memo: dict[int, object] = {}
+        ns = _PLAIN[structure] = SimpleNamespace(**{k: _plain(v, memo) for k, v in g.items()})
+    return ns
+
+
+def _plain(obj, memo: dict[int, object]):
+    """``obj`` with no compiled code reachable from it: a numba dispatcher becomes its Python function; a function
+    or module of this package whose globals reach a dispatcher becomes a copy whose globals are plain the same
+    way (recursively; ``memo`` by id). Else ``obj`` itself. What ``plain_loops`` runs: pure Python, nothing to
+    compile."""
+    if id(obj) in memo:
+        return memo[id(obj)]
+    memo[id(obj)] = obj  # a cycle (a function that reaches itself) stops here
+    if _hashable(obj) and obj in vecmath.PLAIN_INTRINSICS:
+        out = vecmath.PLAIN_INTRINSICS[obj]
+    elif isinstance(obj, numba.core.registry.CPUDispatcher):
+        out = _plain(obj.py_func, memo)
+    elif isinstance(obj, types.FunctionType) and (obj.__module__ or "wvc_sim").startswith("wvc_sim"):
+        names = {n: _plain(obj.__globals__[n], memo) for n in _global_names(obj.__code__) if n in obj.__globals__}
+        changed = {n: v for n, v in names.items() if v is not obj.__globals__[n]}
+        out = obj
+        if changed:
+            out = types.FunctionType(obj.__code__, {**obj.__globals__, **changed}, obj.__name__, obj.__defaults__)
+            out.__qualname__, out.__module__ = obj.__qualname__, obj.__module__
+    elif isinstance(obj, types.ModuleType) and obj.__name__.startswith("wvc_sim"):
+        attrs = {k: _plain(v, memo) for k, v in vars(obj).items() if not k.startswith("__")}
+        changed = {k: v for k, v in attrs.items() if v is not getattr(obj, k)}
+        out = SimpleNamespace(**{**vars(obj), **changed}) if changed else obj
+    else:
+        out = obj
+    memo[id(obj)] = out
+    return out
+
+
+def _hashable(obj) -> bool:
+    try:
+        hash(obj)
+    except TypeError:
+        return False
+    return True
+
+
+def _global_names(code: types.CodeType) -> set[str]:
+    """The global names a function's code (and the code nested in it) may read."""
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            names |= _global_names(const)
+    return names
+
+
+PLAIN_MAX_STEPS = 400_000
+"""The longest one-lane run that steps as plain Python when its loops are not compiled yet (~10 s at ~40 k
+steps/s; compiling a structure's one-lane loops takes 20-60 s here)."""
+
+
+def compile_pays(structure: str, steps: int) -> bool:
+    """Whether a one-lane run of ``steps`` steps should use the compiled loops: they are on disk (loaded in a
+    fraction of a second), or the run is longer than ``PLAIN_MAX_STEPS``; else ``plain_loops`` finish it sooner."""
+    return steps > PLAIN_MAX_STEPS or _on_disk(structure, batch=False)
+
+
+def start_compiling(structures=tuple(REGISTRY), say=None) -> subprocess.Popen | None:
+    """A process that compiles the one-lane loops of ``structures`` into the disk cache (``warm``, spread over the
+    cores), if any is not there yet; else None. Start it before this process raises its priority or pins its
+    core (``process_runner``): it inherits both."""
+    cold = [s for s in structures if not _on_disk(s, batch=False)]
+    if not cold:
+        return None
+    if say is not None:
+        say("compiling the simulation loops for this machine in the background (once; cached on disk) ...")
+    code = f"import os; os.nice(10); from wvc_sim import kernel; kernel.warm({tuple(cold)!r}, batch=False)"
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL)  # niced: the page comes first
+
+
 def warm(structures=tuple(REGISTRY), batch: bool = True, say=None, spread: bool = True) -> float:
     """Load (or, the first time on this machine, compile) the loops of ``structures`` with the argument types
     the runs use, so that no run compiles afterwards; ``batch=False``: the one-lane loops only, constant and
@@ -628,8 +720,8 @@ def _warm_one(structure: str, batch: bool) -> None:
     from .simulate import Lane, run_batch
 
     p = Params(structure=structure, duration_s=0.01)
-    Lane(p).advance(2)
-    Lane(p.replace(jitter_model="uniform")).advance(2)
+    Lane(p, compiled=True).advance(2)
+    Lane(p.replace(jitter_model="uniform"), compiled=True).advance(2)
     if batch:
         run_batch([p])
         run_batch([p], keep=("f_s",))

@@ -32,6 +32,7 @@ import numpy as np
 from . import kernel
 from .params import Params
 from .realtime import GHOST_WIDTH, Command, CommandSender, Runner, SignalRing, Snapshot
+from .realtime.compiling import Compiling
 from .realtime.runner import say
 from .signals import NAMES
 
@@ -84,16 +85,16 @@ def _pin() -> int | None:
 
 def _child(conn, params: Params, shm_name: str, capacity: int, kwargs: dict) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # the loops are loaded (the first time on this machine: compiled, over both cores) before the sim takes its
-    # core and priority: a compiling helper must not inherit them (``kernel.warm``)
-    kernel.warm(batch=False, say=say)
+    # the first time on this machine a process compiles the loops (over both cores) while the sim runs them as plain
+    # Python (``realtime.compiling``): started before the sim takes its core and priority, which it must not inherit
+    helper = kernel.start_compiling(say=say)
     _raise_priority()
     _pin()
     gc.freeze()  # everything imported so far is permanent: a full collection never walks it mid-session
     shm = shared_memory.SharedMemory(name=shm_name)
     ring, ghost_ring = _shared_rings(shm, capacity)
     try:
-        runner = Runner(params, ring=ring, ghost_ring=ghost_ring, **kwargs)
+        runner = Runner(params, ring=ring, ghost_ring=ghost_ring, compiling=Compiling(helper), **kwargs)
         while (msg := conn.recv()) != GO:  # loaded and waiting for ``start``; commands sent before it queue
             if msg is None:
                 return
@@ -174,6 +175,7 @@ class ProcessRunner(CommandSender):
             ring_count=0,
             epoch_start=0,
             n_commands=0,
+            loops="loading",  # until the child's first message says
         )
         self._stats: dict[str, float | int] = {}
         self.error: str | None = None  # ``ChildState.error`` of the child's last message

@@ -67,11 +67,37 @@ divergence_reason = stability.limit_reason
 """Why a step passed the force limit or blew up (``stability.limit_reason``; the whole rule: ``stability``)."""
 
 
+def _same(a: np.ndarray) -> np.ndarray:
+    return a
+
+
+class _Fields:
+    """Element 0 of a structured array, its fields read and written as attributes, as numba's records are (a numpy
+    record's own attributes would shadow fields of the same name: ``base``)."""
+
+    __slots__ = ("_a",)
+
+    def __init__(self, a: np.ndarray):
+        object.__setattr__(self, "_a", a)
+
+    def __getattr__(self, name: str):
+        return self._a[name][0]
+
+    def __setattr__(self, name: str, value) -> None:
+        self._a[name][0] = value
+
+
+def _records(a: np.ndarray) -> tuple[_Fields]:
+    """A one-record structured array as plain Python indexes and reads it (``kernel.plain_loops``: ``a[0].field``)."""
+    return (_Fields(a),)
+
+
 class Lane:
     """One simulated set-up stepped from tick to tick; the offline run, the 1 kHz runner and its ghosts use it.
 
     Its rows hold ``signals`` (default: all of SIGNALS). It steps with its structure's compiled loops
-    (``kernel.loops``): ``advance_lane`` over the constant channel, ``advance_net`` over the network channel,
+    (``kernel.loops``), or with ``compiled=False`` the same loops as plain Python (``kernel.plain_loops``, until
+    ``use_compiled``): ``advance_lane`` over the constant channel, ``advance_net`` over the network channel,
     and stops at a step that counts as unstable (``stability``; ``watch`` is the rule's state since the channel
     started, ``diverged`` says why)."""
 
@@ -81,7 +107,9 @@ class Lane:
         trace: tuple[np.ndarray, np.ndarray] | None = None,
         f_ext: Sequence[float] | None = None,
         signals: Sequence[str] = NAMES,
+        compiled: bool = True,
     ):
+        self.compiled = compiled
         self._set_signals(signals)
         f_ext = f_ext if f_ext is not None else trace_samples(p, p.steps, trace)
         self.f_ext = np.zeros(0) if f_ext is None else np.asarray(f_ext, dtype=float)
@@ -105,11 +133,20 @@ class Lane:
         return g
 
     def _build(self, p: Params) -> None:
-        """The coefficients of p and its structure's compiled loops."""
+        """The coefficients of p and its structure's loops: compiled, or plain Python (``kernel.plain_loops``)."""
         self.p = p
         self.c = pipeline.coefficients(p)
-        self._rec = pipeline.coefficient_array([p])[0]
-        self._loops = kernel.loops(p.structure)
+        if self.compiled:
+            self._rec, self._loops = pipeline.coefficient_array([p])[0], kernel.loops(p.structure)
+        else:
+            self._rec, self._loops = self.c, kernel.plain_loops(p.structure)
+
+    def use_compiled(self) -> None:
+        """From the next step on, the compiled loops (loaded: ``kernel.warm``) instead of the plain ones: the same
+        state, the same doubles (``kernel.plain_loops``), so the hand-over between two steps is seamless."""
+        if not self.compiled:
+            self.compiled = True
+            self._build(self.p)
 
     def reset(self) -> None:
         self.k = 0
@@ -184,6 +221,24 @@ class Lane:
             rows.extend(map(tuple, out.tolist()))
         return done
 
+    def _net(self, p: Params, args: tuple, F, B, rec) -> tuple:
+        """``advance_net`` of the loops, with the two directions' state (``channel.Side``)."""
+        return self._loops.advance_net(
+            *args,
+            float(p.force_limit),
+            bool(self._limit),
+            F.h,
+            F.arr,
+            rec(F.held),
+            rec(F.link.rec),
+            F.link.tab,
+            B.h,
+            B.arr,
+            rec(B.held),
+            rec(B.link.rec),
+            B.link.tab,
+        )
+
     def step_into(self, n: int, out: np.ndarray) -> int:
         """``advance``, column i of ``out`` (every signal x steps) <- step i. Returns the steps run."""
         p, net = self.p, self.net
@@ -193,21 +248,9 @@ class Lane:
             done, self.k, self.x, self.watch, code = self._loops.advance_lane(*args, float(p.force_limit))
         else:
             F, B = net.fwd, net.bwd
-            done, self.k, self.x, self.watch, code = self._loops.advance_net(
-                *args,
-                float(p.force_limit),
-                bool(self._limit),
-                F.h,
-                F.arr,
-                F.held,
-                F.link.rec,
-                F.link.tab,
-                B.h,
-                B.arr,
-                B.held,
-                B.link.rec,
-                B.link.tab,
-            )
+            rec = _same if self.compiled else _records  # plain Python reads a record's fields as attributes
+            with np.errstate(over="ignore"):  # the hash's uint64 arithmetic wraps, in numpy as compiled
+                done, self.k, self.x, self.watch, code = self._net(p, args, F, B, rec)
         if done:
             row = out[:, done - 1]
             self.last_row = tuple(row.tolist()) if self._pick is None else self._pick(row.tolist())
@@ -247,7 +290,7 @@ def write_csv_rows(fh, data: np.ndarray, header: bool = False) -> None:
 
 def run(p: Params, trace: tuple[np.ndarray, np.ndarray] | None = None) -> Trace:
     """Simulate one lane for ``p.duration_s`` (or until it diverges) keeping every signal."""
-    lane = Lane(p, trace)
+    lane = Lane(p, trace, compiled=kernel.compile_pays(p.structure, p.steps))
     out = np.empty((len(NAMES), p.steps))
     data = out[:, : lane.step_into(p.steps, out)].T  # (steps, signals), each signal contiguous
     return Trace(p, data, lane.diverged, metrics.from_trace(p, data, lane.diverged))
@@ -262,7 +305,7 @@ def run_streaming(p: Params, csv_file=None, chunk: int = CHUNK) -> tuple[dict, s
     duration, the compiled loop stepping ``chunk`` steps at a time into one buffer. ``csv_file``: an open text
     file that gets every signal at every step, chunk by chunk (as ``Trace.to_csv``). Returns (metrics as
     ``run``'s, divergence reason)."""
-    lane, acc = Lane(p), metrics.Stream(p)
+    lane, acc = Lane(p, compiled=kernel.compile_pays(p.structure, p.steps)), metrics.Stream(p)
     buf = np.empty((len(NAMES), chunk))
     if csv_file is not None:
         csv_file.write(",".join(NAMES) + "\n")

@@ -18,6 +18,7 @@ sinusoid's argument omega t stays far below it).
 
 from __future__ import annotations
 
+import struct
 from math import inf, sqrt  # the laws' other ``math`` names, so that this module can stand in for it
 from types import ModuleType
 
@@ -61,6 +62,19 @@ def _to_bits(typingctx, x):
 
     return types.int64(types.float64), codegen
 
+
+def _from_bits_plain(i: int) -> float:
+    """``_from_bits`` in plain Python (``kernel.plain_loops``)."""
+    return struct.unpack("<d", struct.pack("<q", i))[0]
+
+
+def _to_bits_plain(x: float) -> int:
+    """``_to_bits`` in plain Python (``kernel.plain_loops``)."""
+    return struct.unpack("<q", struct.pack("<d", x))[0]
+
+
+PLAIN_INTRINSICS = {_from_bits: _from_bits_plain, _to_bits: _to_bits_plain}
+"""The intrinsics' plain-Python twins, bit for bit (an intrinsic has no Python of its own)."""
 
 ROUND_BITS = 0x4338000000000000
 """The bits of ``ROUND``. For |n| < 2^51, ROUND + n lies in [2^52, 2^53), where the spacing is 1, so its bits are

@@ -16,7 +16,13 @@
         real tab: sim pacing against no viewer at all, server CPU and RSS, kB/s per viewer, the tab's fps
         running / paused, a viewer on a slow link; the largest N held for M minutes with RSS sampled
 
-``tab``, ``latency``, ``page`` and ``classroom`` use Debian's Chromium through Playwright, as the browser tests do.
+    python -m tests.benchmarks.measure start [--runs N]
+        launch to a live page (its step count advancing in a real tab): ``wvc-demo`` on a first-ever start (an
+        empty numba cache: ``NUMBA_CACHE_DIR``) and on a later one, against a bare viser page whose count
+        advances, started and opened the same way (the floor), in the same run; and how long the compile took
+
+``tab``, ``latency``, ``page``, ``classroom`` and ``start`` use Debian's Chromium through Playwright, as the browser
+tests do.
 """
 
 from __future__ import annotations
@@ -515,6 +521,83 @@ def classroom(counts: list[int], phase_s: float, soak_min: float, slow_kbps: flo
     return out
 
 
+BARE_COUNTER = """
+import time, viser
+server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+md = server.gui.add_markdown("· step 0")
+print(f"serving http://127.0.0.1:{server.get_port()}/", flush=True)
+n = 0
+while True:
+    time.sleep(0.1)
+    n += 100
+    md.content = f"· step {n}"
+"""
+ADVANCING = """() => {
+  const m = document.body.innerText.match(/· step (\\d+)/);
+  if (!m) return false;
+  if (window.__first === undefined) { window.__first = +m[1]; return false; }
+  return +m[1] > window.__first;
+}"""
+
+
+def _launch_to_live(browser, cmd: list[str], env: dict, wait_compiled: bool = False) -> dict:
+    """Seconds from launching ``cmd`` to its printed page showing a step count that advances (``ADVANCING``); with
+    ``wait_compiled``, also until the page no longer says it is compiling or loading the loops (⏳)."""
+    import re
+    import subprocess
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    try:
+        url = None
+        for line in proc.stdout:
+            found = re.search(r"(http://127\.0\.0\.1:\d+/\S*)", line)
+            if found:
+                url = found[1]
+                break
+        if url is None:
+            raise RuntimeError(f"{cmd} printed no URL")
+        served = time.perf_counter() - t0
+        pg = browser.new_page(viewport={"width": 1280, "height": 720})
+        connect(pg, url, timeout_ms=LOAD_MS)
+        pg.wait_for_function(ADVANCING, polling=50, timeout=600_000)
+        out = {"served_s": round(served, 2), "live_s": round(time.perf_counter() - t0, 2)}
+        out["waiting_said"] = "⏳" in pg.inner_text("body")
+        if wait_compiled:
+            pg.wait_for_function("() => !document.body.innerText.includes('⏳')", polling=200, timeout=900_000)
+            out["compiled_s"] = round(time.perf_counter() - t0, 2)
+        pg.close()
+        return out
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def start(runs: int) -> dict:
+    """``wvc-demo``'s launch to a live page, first-ever (empty cache) and later, against the bare floor."""
+    import os
+    import tempfile
+
+    from playwright.sync_api import sync_playwright
+
+    from tests.browser import ARGS
+
+    demo = [sys.executable, "-m", "wvc_demo.main", "--port", "0"]
+    out: dict = {"floor": [], "first": [], "later": []}
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        for _ in range(runs):
+            with tempfile.TemporaryDirectory() as cache:
+                env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+                out["floor"].append(_launch_to_live(browser, [sys.executable, "-c", BARE_COUNTER], env))
+                out["first"].append(_launch_to_live(browser, demo, env, wait_compiled=True))
+                out["later"].append(_launch_to_live(browser, demo, env, wait_compiled=True))
+        browser.close()
+    for k in ("first", "later"):
+        out[f"{k}_over_floor_s"] = [round(a["live_s"] - f["live_s"], 2) for a, f in zip(out[k], out["floor"])]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.benchmarks.measure", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -538,6 +621,7 @@ def main(argv: list[str] | None = None) -> int:
     cl.add_argument("--phase", type=float, default=20.0, help="seconds measured per phase")
     cl.add_argument("--soak-min", type=float, default=5.0, help="minutes the largest phase runs (RSS sampled)")
     cl.add_argument("--slow-kbps", type=float, default=100.0, help="link of one more viewer in the largest phase")
+    sub.add_parser("start").add_argument("--runs", type=int, default=1, help="first-ever + later starts, each")
     args = ap.parse_args(argv)
     if args.what != "ghosts" and CHROMIUM is None:
         print("tests.benchmarks.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
@@ -553,6 +637,8 @@ def _measure(args) -> dict:
         return ghosts(args.phase, args.pairs)
     if args.what == "page":
         return page_bench(args.phase, args.pairs, args.presses, args.software_render_scale)
+    if args.what == "start":
+        return start(args.runs)
     if args.what == "classroom":
         return classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
     return tab(args.duration) if args.what == "tab" else latency(args.presses)

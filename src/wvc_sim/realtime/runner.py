@@ -4,7 +4,9 @@ Sim time is exact (``dt`` per step, the delay line counts steps); only *when* a 
 clock. Step n is due at ``anchor_t + (n - anchor_n) * dt / rate`` (absolute deadlines, never ``sleep(dt)``).
 A late wake runs every due step, at most ``max_catchup`` per wake; past ``resync_s`` behind, the runner
 counts an overrun and re-anchors to now instead of chasing the lag. Commands (``commands``) are applied between
-steps and appended to ``log`` as ``(step, command)``; the ghosts (``ghosts``) step after the main lane.
+steps and appended to ``log`` as ``(step, command)``; the ghosts (``ghosts``) step after the main lane. With a
+``Compiling``, the lanes start on the plain-Python loops and switch to the compiled ones between two steps once they
+are loaded (``realtime.compiling``); without, the runner loads (or compiles) them before it starts.
 
 Clock and sleep are injected, so tests drive the loop with a fake clock.
 """
@@ -25,6 +27,7 @@ from ..params import ParamError, Params
 from ..signals import NAMES
 from ..simulate import Lane
 from .commands import Command, CommandSender, Pause, Reset, Resume, SetRate, apply_to_lane
+from .compiling import Compiling
 from .ghosts import GHOST_CHUNK, GHOST_WIDTH, Ghosts
 from .ring import SignalRing
 from .snapshot import Snapshot
@@ -57,10 +60,13 @@ class Runner(CommandSender):
         switch_interval: float = 5e-4,
         ring: SignalRing | None = None,
         ghost_ring: SignalRing | None = None,
+        compiling: Compiling | None = None,
     ):
         self.initial_params = params
-        kernel.warm(batch=False, say=say)  # every structure's loop loaded now: a live switch never compiles
-        self.lane = Lane(params)
+        self.compiling = compiling
+        if compiling is None:  # every structure's loop loaded now: a live switch never compiles
+            kernel.warm(batch=False, say=say)
+        self.lane = Lane(params, compiled=compiling is None)  # else plain Python until ``compiling.ready``
         self.ghosts = Ghosts()
         self.dt = params.dt
         self.ring = SignalRing(ring_capacity) if ring is None else ring
@@ -141,6 +147,8 @@ class Runner(CommandSender):
         since_snap = 0
         try:
             while not self._stop:
+                if not lane.compiled and self.compiling.ready.is_set():
+                    self._use_compiled()
                 if self._queue:
                     self._drain()
                     since_snap = self.snapshot_every
@@ -196,6 +204,12 @@ class Runner(CommandSender):
             self._t_end, self._cpu_end = clock(), self._cpu()
             self.snapshot = self._make_snapshot()
             self.finished.set()
+
+    def _use_compiled(self) -> None:
+        """The main lane and the ghosts on their compiled loops from the next step (``Lane.use_compiled``)."""
+        self.lane.use_compiled()
+        for g in self.ghosts.lanes.values():
+            g.use_compiled()
 
     def _publish(self) -> None:
         """Step the ghosts up to the main lane and write both rings: ghost rows first, so a reader that sees
@@ -257,4 +271,5 @@ class Runner(CommandSender):
             energy=lane.energy(),
             k=lane.k,
             run=self.run_number,
+            loops="compiled" if lane.compiled else self.compiling.state,
         )

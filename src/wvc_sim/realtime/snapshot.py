@@ -26,3 +26,4 @@ class Snapshot:
     energy: tuple[float, float] | None = None  # (generated, allowed) J since the channel started (stability)
     k: int = 0  # the session clock's step count: steps since the last Reset (sim_time = k * dt)
     run: int = 1  # 1 before the first Reset, one more at each (``realtime.clock``)
+    loops: str = "compiled"  # what the lanes step with: compiled, or plain Python while "compiling"/"loading"

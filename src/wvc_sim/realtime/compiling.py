@@ -1,0 +1,45 @@
+"""The live lane's compiled loops, made ready without holding the session back (issue 25).
+
+On a first start the one-lane loops take a minute to compile. The live lane does not wait: it starts on the same
+loops as plain Python (``kernel.plain_loops``: the same code, the same doubles, 40x the 1 kHz it needs) and switches
+to the compiled ones between two steps once they are loaded. A ``Compiling`` waits for the process that compiles
+them into the disk cache (``kernel.start_compiling``; None when the cache has them), then loads them in this
+process (``kernel.warm``, from the disk cache) in a thread of its own, and sets ``ready``; the runner looks at
+``ready`` between steps (``Runner``).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import threading
+
+from .. import kernel
+
+STATES = ("compiling", "loading", "compiled", "failed")
+"""What ``Compiling.state`` says: a process compiles them; this one loads them; loaded; loading failed."""
+
+
+class Compiling:
+    """The one-lane loops of every structure, compiled (by ``helper``, if not on disk) and loaded in a thread."""
+
+    def __init__(self, helper: subprocess.Popen | None):
+        self.ready = threading.Event()
+        self.state = "compiling" if helper is not None else "loading"
+        self.error: str | None = None
+        self._thread = threading.Thread(target=self._run, args=(helper,), name="wvc-loops", daemon=True)
+        self._thread.start()
+
+    def _run(self, helper: subprocess.Popen | None) -> None:
+        try:
+            if helper is not None:
+                try:
+                    helper.wait(timeout=kernel.HELPER_TIMEOUT_S)
+                except subprocess.TimeoutExpired:
+                    helper.kill()
+                    helper.wait()
+            self.state = "loading"
+            kernel.warm(batch=False, spread=False)  # from the disk cache (compiled here if the helper failed)
+            self.state = "compiled"
+            self.ready.set()
+        except Exception as e:  # the live lane stays on the plain loops: slower, the same doubles
+            self.error, self.state = f"{type(e).__name__}: {e}"[:300], "failed"
