@@ -310,6 +310,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="folder whose .csv delay/operator traces the UI may pick by name (default: shipped traces only)",
     )
     ap.add_argument(
+        "--require-token",
+        action="store_true",
+        help="a presenter URL with a token and watch-only viewers on loopback too (a shared machine's loopback is "
+        "not private: every local user reaches it); beyond loopback always",
+    )
+    ap.add_argument(
         "--max-clients",
         default=MAX_CLIENTS,
         help="connections at once ({}..{}; default {})".format(*MAX_CLIENTS_RANGE, MAX_CLIENTS),
@@ -350,6 +356,17 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+def guard_from(args: argparse.Namespace) -> Guard:
+    """The guard the checked flags ask for (``--require-token``: a token on loopback too)."""
+    return Guard(
+        args.host,
+        token=True if args.require_token else None,
+        max_clients=args.max_clients,
+        traces_dir=args.traces_dir,
+        software_render_scale=args.software_render_scale,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
     try:
@@ -368,12 +385,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # run the finally below, as Ctrl-C does
     max_steps = max(1, round(args.duration / params.dt)) if args.duration is not None else None
-    guard = Guard(
-        args.host,
-        max_clients=args.max_clients,
-        traces_dir=args.traces_dir,
-        software_render_scale=args.software_render_scale,
-    )
+    guard = guard_from(args)
     try:
         demo = Demo(
             params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process, guard, args.layout
@@ -409,7 +421,7 @@ def main(argv: list[str] | None = None) -> int:
         demo.start()  # returns once the sim is stepping
         shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
         presenter, viewer = guard.urls(shown, demo.port)
-        if viewer is None:  # loopback: every page of this machine presents
+        if viewer is None:  # no token (loopback without --require-token): every page of this machine presents
             print(f"wvc-demo: serving http://{args.host}:{demo.port}/", flush=True)
         else:  # the presenter's URL first: the one to open at the lectern
             print(f"wvc-demo: presenter (controls): {presenter}", flush=True)

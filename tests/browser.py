@@ -89,6 +89,7 @@ __all__ = [
     "advancing",
     "browser_page",
     "by_id",
+    "guard_of",
     "require_browser",
     "restore_session",
     "running_demo",
@@ -103,6 +104,13 @@ def require_browser() -> None:
         if os.environ.get("CI"):
             pytest.fail(f"CI is set but the browser tests cannot run: {reason}", pytrace=False)
         pytest.skip(reason, allow_module_level=True)
+
+
+def guard_of(*flags: str):
+    """The guard ``wvc-demo *flags`` builds (``--require-token``: the token model on 127.0.0.1, the default host)."""
+    from wvc_demo.main import _parse, guard_from
+
+    return guard_from(_parse(list(flags)))
 
 
 @contextmanager

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.browser import ARGS, CHROMIUM, by_id, require_browser, wait_for
+from tests.browser import ARGS, CHROMIUM, by_id, guard_of, require_browser, wait_for
 
 from .test_guard import live
 
@@ -16,9 +16,7 @@ require_browser()
 def test_presenter_controls_and_viewer_watches():
     from playwright.sync_api import sync_playwright
 
-    from wvc_demo.guard import Guard
-
-    with live(Guard("127.0.0.1", token=True)) as d, sync_playwright() as p:
+    with live(guard_of("--require-token")) as d, sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:
             base = f"http://127.0.0.1:{d.port}"

@@ -23,6 +23,7 @@ from tests.browser import (
     PlaywrightTimeout,
     browser_page,
     by_id,
+    guard_of,
     printed_url,
     require_browser,
     running_demo,
@@ -30,7 +31,6 @@ from tests.browser import (
     wait_for,
 )
 from tests.test_demo_headless import ENV
-from wvc_demo.guard import Guard
 from wvc_demo.lesson import BACK, NEXT, START, WAITING
 from wvc_sim.lessons import load_lesson, plan_log
 from wvc_sim.realtime import replay_session
@@ -273,7 +273,7 @@ button, the panel's header icons)."""
 def test_a_viewer_sees_every_input_disabled(tmp_path):
     """On a viewer's page (no presenter token) no input of any tab, nor the lesson's row, can be used: buttons,
     sliders and their number boxes, number and text boxes, dropdowns, checkboxes. A presenter's are live."""
-    with running_demo(str(tmp_path), guard=Guard("127.0.0.1", token=True)) as d, sync_playwright() as pw:
+    with running_demo(str(tmp_path), guard=guard_of("--require-token")) as d, sync_playwright() as pw:
         d.ui.lesson.prepare("b_wvc_reservoirs")
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:

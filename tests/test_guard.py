@@ -21,7 +21,7 @@ from wvc_demo.guard import MAX_FRAME_BYTES, MAX_TEXT, Guard
 from wvc_demo.viser_compat import element_id, input_state, share_tunnel, update_callbacks
 from wvc_sim.realtime import SetParams
 
-from .browser import running_demo, wait_for
+from .browser import guard_of, running_demo, wait_for
 from .wsclient import Client
 
 pytestmark = pytest.mark.slow
@@ -274,7 +274,7 @@ def test_a_flood_of_valid_changes_keeps_the_sim_consistent_and_memory_bounded(de
 
 
 def test_a_viewer_without_the_token_cannot_change_anything():
-    with live(Guard("127.0.0.1", token=True)) as d:
+    with live(guard_of("--require-token")) as d:
         viewer = Client(d.port)
         presenter = Client(d.port, path=f"/{d.guard.token}")
         try:
