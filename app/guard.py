@@ -3,14 +3,21 @@
 Every browser (or anything else that speaks the protocol) is a *client*. The guard decides, before viser sees it:
 
 - **who connects**: a websocket whose ``Origin`` is not the demo's own page is refused (403), as is a ``Host``
-  that is not an address or this machine's name (DNS rebinding); past ``max_clients`` connections, 503;
+  that is not an address or this machine's name (DNS rebinding), as is a request with two ``Host``, ``Origin`` or
+  ``Upgrade`` headers (400); past ``max_clients`` connections, 503. With a token, one of them is the presenter's
+  (``PRESENTER_SLOTS``: viewers filling theirs do not lock the presenter out), and one address holds at most
+  ``max_per_address`` viewers;
 - **who controls**: bound beyond loopback, only a client that opened the presenter URL (``/<token>/``) may
   change anything; the others are *viewers*: they watch live, their controls are disabled and their control
-  messages are refused and logged (``is_presenter``). On loopback every client is a presenter;
+  messages are refused and logged (``is_presenter``). On loopback every client is a presenter, unless
+  ``wvc-demo --require-token`` (``token=True``);
 - **what a message may say**: only a person's actions on the page pass: an input's ``value`` (right type,
   inside its range, text at most ``MAX_TEXT`` characters, not while disabled), a button click, a drag of the
-  gizmo, the camera. Anything else (``removed``, ``update_cb``, ``ShareUrlRequest``, uploads, unknown elements)
-  is dropped and logged once per client and kind;
+  gizmo, the camera. Each message's fields are checked against the shape of viser's message class
+  (``shape_error``) before viser deserializes it (viser warns quoting a misshapen value whole, and Python keeps
+  every distinct warning). Anything else (``removed``, ``update_cb``, ``ShareUrlRequest``, uploads, unknown
+  elements) is dropped and logged once per client and kind (at most ``MAX_LOGGED`` kinds), quoting at most
+  ``QUOTE`` characters of it;
 - **how much**: frames of at most ``MAX_FRAME_BYTES``; ``MESSAGE_RATE`` messages and ``CONTROL_RATE`` control
   messages per second per client (token buckets, twice that in a burst); a client whose send has not
   completed, or whose oldest ping is unanswered, after ``SEND_STALL_S`` (it stopped reading) is dropped, and may
@@ -29,6 +36,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import dataclasses
 import functools
 import hmac
 import http
@@ -36,11 +44,13 @@ import ipaddress
 import logging
 import math
 import os
+import reprlib
 import secrets
 import socket
 import stat
 import threading
 import time
+import typing
 import weakref
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -64,6 +74,11 @@ log = logging.getLogger("wvc_demo.guard")
 MAX_CLIENTS = 64
 """Connections served at once: a classroom with room to spare, and a bound on the work of the UI process, which
 serves every viewer (what 60 viewers cost the sim: docs/security.md)."""
+PRESENTER_SLOTS = 1
+"""With a token, connections of the ``max_clients`` that only a presenter may take."""
+MAX_PER_ADDRESS = 8
+"""Viewers served at once from one address: a classroom's devices have an address each, and one machine cannot
+take every slot."""
 MAX_FRAME_BYTES = 64 * 1024
 """Largest frame a client may send: the page's own messages are a few hundred bytes."""
 MAX_TEXT = 200
@@ -79,6 +94,12 @@ SEND_BUFFER_BYTES = 512 * 1024
 """Kernel send buffer per connection (bounds what a stuck client can hold)."""
 QUOTE = 40
 """Refusal messages quote at most this many characters of the offending input."""
+MAX_LOGGED = 32
+"""Kinds of refusal logged per client; that client's later ones are counted (``refused``), not logged."""
+MAX_DROPPED = 100
+"""Reasons of dropped connections kept (``Guard.dropped``), the newest."""
+MAX_INT = 1 << 31
+"""Bound of a whole number in a client's message (the camera's image size)."""
 NOTIFY_EVERY_S = 5.0
 """A refused client is told at most this often."""
 TRACE_MAX_BYTES = 4 << 20
@@ -88,12 +109,19 @@ FILE_FIELDS = {"delay_trace": "delay_traces", "trace_file": None}
 
 PRESENTER, VIEWER = "presenter", "viewer"
 _CONTROL = (viser_compat.GuiUpdateMessage, *viser_compat.GIZMO_MESSAGES)
-_ALLOWED = (viser_compat.ViewerCameraMessage, *_CONTROL)
+_ALLOWED = {cls.__name__: cls for cls in (viser_compat.ViewerCameraMessage, *_CONTROL)}
+"""The messages a client may send, by their ``type``."""
+DUPLICATE_CHECKED = ("Host", "Origin", "Upgrade")
+"""Headers a request may carry once only (each one the handshake decides by)."""
+
+_SHORT = reprlib.Repr()  # a bounded repr of anything a client sent: a few levels and items, however deep or long
+_SHORT.maxlevel, _SHORT.maxtuple, _SHORT.maxlist, _SHORT.maxdict = 3, 6, 6, 4
+_SHORT.maxstring = _SHORT.maxother = _SHORT.maxlong = QUOTE
 
 
 def quote(value: Any, n: int = QUOTE) -> str:
-    """A short printable prefix of ``value`` for a refusal message."""
-    s = value if isinstance(value, str) else repr(value)
+    """A short printable prefix of ``value`` for a refusal message (the work bounded, too: ``reprlib``)."""
+    s = value[: n + 1] if isinstance(value, str) else _SHORT.repr(value)
     s = "".join(c if c.isprintable() else "?" for c in s)
     return repr(s[:n] + "…" if len(s) > n else s)
 
@@ -130,7 +158,8 @@ class _Client:
 
     guard: Guard
     role: str
-    address: str
+    address: str  # host:port, for the log
+    host: str  # the peer's address, for the limit per address
     connection: Any
     messages: _Bucket
     controls: _Bucket
@@ -156,6 +185,7 @@ class Guard:
         *,
         token: bool | None = None,
         max_clients: int = MAX_CLIENTS,
+        max_per_address: int = MAX_PER_ADDRESS,
         max_frame: int = MAX_FRAME_BYTES,
         send_stall_s: float = SEND_STALL_S,
         message_rate: float = MESSAGE_RATE,
@@ -166,12 +196,13 @@ class Guard:
         self.host = host
         self.page = IndexPage(software_render_scale)
         self.token = secrets.token_urlsafe(16) if (token if token is not None else not is_loopback(host)) else None
-        self.max_clients, self.max_frame, self.send_stall_s = max_clients, max_frame, send_stall_s
+        self.max_clients, self.max_per_address = max_clients, max_per_address
+        self.max_frame, self.send_stall_s = max_frame, send_stall_s
         self.message_rate, self.control_rate = message_rate, control_rate
         self.traces_dir = Path(traces_dir) if traces_dir else None
         self.server: viser.ViserServer | None = None
         self._clients: dict[Any, _Client] = {}
-        self.dropped: list[str] = []  # why each dropped connection went (for the log and the tests)
+        self.dropped: collections.deque[str] = collections.deque(maxlen=MAX_DROPPED)  # why each dropped one went
         name = socket.gethostname().lower()
         self._names = {"localhost", name, f"{name}.local", socket.getfqdn().lower(), host.lower()}
         """Host names a page may use (besides any IP address): against DNS rebinding."""
@@ -248,7 +279,27 @@ class Guard:
         except ValueError:
             return host.lower() in self._names
 
-    def _refusal(self, request: Request) -> tuple[http.HTTPStatus, str] | None:
+    def _role(self, path: str) -> str:
+        """The role of a websocket opened at ``path``."""
+        token, _ = self._split(path.partition("?")[0].rstrip("/") + "/")
+        return PRESENTER if (token or self.token is None) else VIEWER
+
+    def _no_room(self, role: str, host: str) -> str | None:
+        """Why one more ``role`` connection from address ``host`` is refused for want of room (None: it is not)."""
+        clients = list(self._clients.values())
+        if len(clients) >= self.max_clients:
+            return f"the demo serves at most {self.max_clients} clients"
+        if role == PRESENTER:
+            return None
+        viewers = [c for c in clients if c.role == VIEWER]
+        slots = self.max_clients - PRESENTER_SLOTS
+        if len(viewers) >= slots:
+            return f"the demo serves at most {slots} viewers (the other connection is kept for the presenter)"
+        if sum(c.host == host for c in viewers) >= self.max_per_address:
+            return f"the demo serves at most {self.max_per_address} viewers from one address"
+        return None
+
+    def _refusal(self, request: Request, peer_host: str) -> tuple[http.HTTPStatus, str] | None:
         headers = request.headers
         origin, host = headers.get("Origin"), headers.get("Host", "")
         if not self._host_ok(host):
@@ -261,14 +312,20 @@ class Guard:
         _, rest = self._split(path + "/")
         if rest.rstrip("/") != "":
             return http.HTTPStatus.NOT_FOUND, f"refused: no websocket at {quote(path)}"
-        if len(self._clients) >= self.max_clients:
-            return http.HTTPStatus.SERVICE_UNAVAILABLE, f"refused: the demo serves at most {self.max_clients} clients"
+        why = self._no_room(self._role(request.path), peer_host)
+        if why is not None:
+            return http.HTTPStatus.SERVICE_UNAVAILABLE, f"refused: {why}"
         return None
 
     def _process_request(self, inner: Callable | None) -> Callable:
         def process_request(connection, request: Request):
+            twice = [name for name in DUPLICATE_CHECKED if len(request.headers.get_all(name)) > 1]
+            if twice:
+                why = f"refused: the request has more than one {twice[0]} header"
+                log.warning("request from %s %s", _peer(connection), why)
+                return connection.respond(http.HTTPStatus.BAD_REQUEST, why)
             if request.headers.get("Upgrade", "").lower() == "websocket":
-                refusal = self._refusal(request)
+                refusal = self._refusal(request, _host(connection))
                 if refusal is not None:
                     log.warning("websocket from %s %s", _peer(connection), refusal[1])
                     return connection.respond(*refusal)
@@ -285,13 +342,19 @@ class Guard:
 
     def _wrap(self, handler: Callable) -> Callable:
         async def guarded(connection) -> None:
-            token, _ = self._split(connection.request.path.partition("?")[0].rstrip("/") + "/")
-            role = PRESENTER if (token or self.token is None) else VIEWER
-            if len(self._clients) >= self.max_clients:  # raced past the handshake check
-                await connection.close(1013, f"the demo serves at most {self.max_clients} clients")
+            role, host = self._role(connection.request.path), _host(connection)
+            why = self._no_room(role, host)
+            if why is not None:  # raced past the handshake check (the 503) with others
+                await connection.close(1013, why)
                 return
             c = _Client(
-                self, role, _peer(connection), connection, _Bucket(self.message_rate), _Bucket(self.control_rate)
+                self,
+                role,
+                _peer(connection),
+                host,
+                connection,
+                _Bucket(self.message_rate),
+                _Bucket(self.control_rate),
             )
             self._clients[connection] = _BY_CONNECTION[connection] = c
             sock = connection.transport.get_extra_info("socket")
@@ -376,12 +439,18 @@ class Guard:
         if not c.messages.take():
             return self._drop(c, "flood", f"more than {self.message_rate:g} messages/s", tell=True)
         try:
-            msg = deserialize(raw)
-        except Exception:
+            fields = viser_compat.decode(raw)
+        except Exception:  # not msgpack, or nested beyond the decoder's depth
+            fields = None
+        kind = fields.get("type") if isinstance(fields, dict) else None
+        if not isinstance(kind, str):
             return self._drop(c, "malformed", f"a malformed frame of {len(raw)} bytes")
-        kind = type(msg).__name__
-        if not isinstance(msg, _ALLOWED):
-            return self._drop(c, kind, f"{kind} (not something this page sends)")
+        if kind not in _ALLOWED:
+            return self._drop(c, quote(kind), f"{quote(kind)} (not something this page sends)")
+        why = shape_error(fields, _ALLOWED[kind])
+        if why is not None:
+            return self._drop(c, f"{kind} {why}", f"{kind} refused: {why}")
+        msg = deserialize(raw)
         if isinstance(msg, viser_compat.ViewerCameraMessage):
             return msg
         if c.role != PRESENTER:
@@ -416,11 +485,6 @@ class Guard:
     def _check_gizmo(self, msg: Any) -> str | None:
         if not viser_compat.has_gizmo(self.server, msg.name):
             return f"no such gizmo {quote(msg.name)}"
-        if isinstance(msg, viser_compat.TransformControlsUpdateMessage):
-            for part, n in (("wxyz", 4), ("position", 3)):
-                vals = getattr(msg, part)
-                if not (isinstance(vals, (list, tuple)) and len(vals) == n and all(_finite(x) for x in vals)):
-                    return f"{part} must be {n} finite numbers"
         return None
 
     def _restore(self, c: _Client, msg: Any) -> None:
@@ -436,9 +500,10 @@ class Guard:
 
     def _drop(self, c: _Client, key: str, what: str, tell: bool = False) -> None:
         c.refused += 1
-        if key not in c.logged:
+        if key not in c.logged and len(c.logged) < MAX_LOGGED:
             c.logged.add(key)
-            log.warning("refused from %s %s: %s (logged once per client)", c.role, c.address, what)
+            last = "; no further kind is logged for it" if len(c.logged) == MAX_LOGGED else ""
+            log.warning("refused from %s %s: %s (logged once per client%s)", c.role, c.address, what, last)
         now = time.monotonic()
         if tell and self.server is not None and now - c.told_at > NOTIFY_EVERY_S:
             client = self.server.get_clients().get(self._client_id(c))
@@ -510,6 +575,53 @@ def value_error(current: Any, v: Any, is_button: bool, props: Any) -> str | None
     return "this input takes nothing from a client"
 
 
+@functools.cache
+def _fields(cls: type) -> tuple[dict[str, Any], frozenset[str]]:
+    """(the annotation of each field of viser's message class ``cls``, the fields without a default)."""
+    hints = typing.get_type_hints(cls)
+    init = [f for f in dataclasses.fields(cls) if f.init]
+    no_default = {f.name for f in init if f.default is f.default_factory is dataclasses.MISSING}
+    return {f.name: hints[f.name] for f in init}, frozenset(no_default)
+
+
+def shape_error(fields: dict, cls: type) -> str | None:
+    """Why a client's decoded message does not have the shape of viser's message class ``cls`` (None: it has):
+    every field of ``cls`` without a default, no other, each of its annotated type (a tuple of floats: that many
+    finite numbers; text: at most ``MAX_TEXT`` characters). The reason quotes nothing longer than ``QUOTE``."""
+    annotations, no_default = _fields(cls)
+    names = [name for name in fields if name != "type"]
+    unknown = [name for name in names if name not in annotations]
+    if unknown:
+        return f"no field {quote(unknown[0])}"
+    missing = sorted(no_default - set(names))
+    if missing:
+        return f"{missing[0]} is missing"
+    for name in names:
+        wanted = _wanted(fields[name], annotations[name])
+        if wanted is not None:
+            return f"{name} must be {wanted}"
+    return None
+
+
+def _wanted(value: Any, annotation: Any) -> str | None:
+    """What a field annotated ``annotation`` must be, if ``value`` is not that (None: it is)."""
+    if annotation is float:
+        return None if _finite(value) else "a finite number"
+    if annotation is int:
+        whole = isinstance(value, int) and not isinstance(value, bool) and abs(value) < MAX_INT
+        return None if whole else f"a whole number below {MAX_INT} in size"
+    if annotation is str:
+        return None if isinstance(value, str) and len(value) <= MAX_TEXT else f"text of at most {MAX_TEXT} characters"
+    args = typing.get_args(annotation)
+    if typing.get_origin(annotation) is tuple and all(a is float for a in args):
+        n = len(args)
+        ok = isinstance(value, (list, tuple)) and len(value) == n and all(_finite(x) for x in value)
+        return None if ok else f"{n} finite numbers"
+    if typing.get_origin(annotation) is dict:
+        return None if isinstance(value, dict) and all(isinstance(k, str) for k in value) else "a map of names"
+    return "absent (not a field a client sets)"
+
+
 def _finite(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -517,6 +629,12 @@ def _finite(v: Any) -> bool:
 def _peer(connection) -> str:
     addr = connection.remote_address
     return f"{addr[0]}:{addr[1]}" if addr else "?"
+
+
+def _host(connection) -> str:
+    """The peer's address, without its port."""
+    addr = connection.remote_address
+    return addr[0] if addr else "?"
 
 
 # --- the hooks (installed through app/viser_compat.py) -----------------------------------------------------------

@@ -46,7 +46,6 @@ _messages = importlib.import_module("viser._messages")
 # The client messages the guard lets through (viser's message classes; their fields are the wire protocol's).
 ViewerCameraMessage = _messages.ViewerCameraMessage
 GuiUpdateMessage = _messages.GuiUpdateMessage
-TransformControlsUpdateMessage = _messages.TransformControlsUpdateMessage
 GIZMO_MESSAGES = (
     _messages.TransformControlsUpdateMessage,
     _messages.TransformControlsDragStartMessage,
@@ -149,6 +148,12 @@ def install_serve(serve: Callable) -> None:
     """viser has no hook for the handshake (Origin, Host, path), frame cap or handler: it calls ``serve`` instead."""
     if not isinstance(_infra.websockets, _Websockets):
         _infra.websockets = _Websockets(_infra.websockets, serve)
+
+
+def decode(raw: bytes) -> Any:
+    """viser has no check of a message's shape before it deserializes it (and warns, quoting a misshapen value
+    whole): a client's frame as its wire format's plain msgpack, for the guard to check first."""
+    return _infra.msgspec.msgpack.decode(raw)
 
 
 Screen = Callable[[Any, Callable[[bytes], Any]], Any]

@@ -59,7 +59,7 @@ def served(*flags: str, cwd: Path) -> Iterator[Served]:
     def read() -> None:
         for line in proc.stdout:
             lines.append(line.rstrip("\n"))
-            if re.match(r"wvc-demo: (serving http|viewers \(watch only\))", line):
+            if line.startswith("wvc-demo: serving "):  # the last line of the addresses
                 ready.set()
         ready.set()
 

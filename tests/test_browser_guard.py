@@ -38,5 +38,6 @@ def test_presenter_controls_and_viewer_watches():
             viewer.bring_to_front()
             viewer.get_by_role("tab", name="Method").click()  # the viewer sees the change live
             viewer.wait_for_function("() => document.body.textContent.includes('k_p = 0.49')", timeout=20000)
+            assert not d.records.has("refused from presenter")  # a real page's messages have viser's shapes
         finally:
             browser.close()

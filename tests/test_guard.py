@@ -4,6 +4,7 @@ connection cap, an oversized frame, a stuck client, a command flood."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
@@ -17,12 +18,12 @@ import psutil
 import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
-from wvc_demo.guard import MAX_FRAME_BYTES, MAX_TEXT, Guard
+from wvc_demo.guard import MAX_FRAME_BYTES, MAX_LOGGED, MAX_PER_ADDRESS, MAX_TEXT, QUOTE, Guard
 from wvc_demo.viser_compat import element_id, input_state, share_tunnel, update_callbacks
 from wvc_sim.realtime import SetParams
 
 from .browser import guard_of, running_demo, wait_for
-from .wsclient import Client
+from .wsclient import CAMERA, Client
 
 pytestmark = pytest.mark.slow
 
@@ -189,7 +190,7 @@ def test_oversized_and_malformed_frames(demo, client):
 def test_share_and_other_messages_are_refused(demo, client):
     client.send({"type": "ShareUrlRequest"})
     client.send({"type": "GuiFormSubmitMessage", "uuid": element_id(demo.ui.k_p)})
-    assert wait_for(lambda: demo.records.has("ShareUrlRequest (not something this page sends)"))
+    assert wait_for(lambda: demo.records.has("'ShareUrlRequest' (not something this page sends)"))
     assert wait_for(lambda: demo.records.has("GuiFormSubmitMessage"))  # screened and dropped, never dispatched
     assert share_tunnel(demo.server) is None
     themes = [m for m in client.messages if m.get("type") == "ThemeConfigurationMessage"]
@@ -202,6 +203,101 @@ def test_gizmo_drag_is_checked(demo, client):
     client.send({**msg, "position": [0.0, 0.0, float("inf")]})
     client.send({**msg, "name": "/nowhere", "position": [0.0, 0.0, 0.0]})
     assert wait_for(lambda: demo.records.has("position must be 3 finite numbers") and demo.records.has("no such gizmo"))
+
+
+def test_ids_that_are_not_text_are_refused_and_the_connection_kept(demo, client):
+    """A uuid or gizmo name that is a list or a map (unhashable: viser's lookups raised, the connection closed
+    with 1011 and a traceback) is refused by its shape; the connection keeps working."""
+    name = demo.scene.gizmo.name
+    client.send({"type": "GuiUpdateMessage", "uuid": [1, 2], "updates": {"value": 1.0}})
+    client.send({"type": "GuiUpdateMessage", "uuid": {"a": 1}, "updates": {"value": 1.0}})
+    drag = {"type": "TransformControlsUpdateMessage", "wxyz": [1.0, 0, 0, 0], "position": [0.0, 0, 0]}
+    client.send({**drag, "name": [name]})
+    client.send({"type": "TransformControlsDragStartMessage", "name": {"x": name}})
+    assert wait_for(lambda: demo.records.has("GuiUpdateMessage refused: uuid must be text"))
+    assert wait_for(lambda: demo.records.has("TransformControlsDragStartMessage refused: name must be text"))
+    assert demo.records.has("TransformControlsUpdateMessage refused: name must be text")
+    client.value(demo.ui.k_f, 2.5)
+    assert wait_for(lambda: sim(demo, "k_f") == 2.5) and client.closed is None
+    client.value(demo.ui.k_f, 2.0)
+    assert wait_for(lambda: sim(demo, "k_f") == 2.0)
+
+
+def test_a_misshapen_message_is_refused_before_viser_sees_it_quoting_a_prefix(demo, client):
+    """Each field checked against viser's message class before viser deserializes it: a wrong length, a missing
+    or unknown field, a value of the wrong type; the log quotes at most a short prefix of any of it."""
+    cases = {
+        "look_at must be 3 finite numbers": {**CAMERA, "look_at": list(range(5000))},
+        "fov must be a finite number": {**CAMERA, "fov": "y" * 5000},
+        "image_width must be a whole number": {**CAMERA, "image_width": 1.5},
+        "far is missing": {k: v for k, v in CAMERA.items() if k != "far"},
+        "no field 'zz": {**CAMERA, "z" * 5000: 1},
+    }
+    for why, msg in cases.items():
+        client.send(msg)
+        assert wait_for(lambda why=why: demo.records.has(f"ViewerCameraMessage refused: {why}")), why
+    client.send({"type": "Q" * 5000})
+    assert wait_for(lambda: demo.records.has("(not something this page sends)"))
+    longest = max(len(line) for line in demo.records.lines)
+    assert longest < 300 and not demo.records.has("z" * (QUOTE + 1)) and not demo.records.has("Q" * (QUOTE + 1))
+    assert client.closed is None and serving(demo)
+
+
+def test_what_is_logged_of_a_client_is_bounded(demo, client):
+    """A client that sends ever new kinds of refused message (here, inputs that do not exist) has at most
+    MAX_LOGGED of them logged and kept; the others are counted."""
+    n = MAX_LOGGED + 20
+    for i in range(n):
+        client.send({"type": "GuiUpdateMessage", "uuid": f"no-such-input-{i}", "updates": {"value": 1.0}})
+    assert wait_for(lambda: kept(demo, client).refused >= n)
+    assert len(kept(demo, client).logged) == MAX_LOGGED
+    assert sum("no-such-input-" in line for line in demo.records.lines) == MAX_LOGGED
+
+
+def kept(demo, client: Client):
+    """What the guard keeps of ``client``'s connection."""
+    port = client.ws.local_address[1]
+    return next(c for c in list(demo.guard._clients.values()) if c.connection.remote_address[1] == port)
+
+
+def test_two_host_or_origin_headers_are_refused_cleanly(demo):
+    """A handshake with a header the guard decides by given twice is refused with 400 and a reason (it raised,
+    a 500 with a traceback); the demo keeps serving."""
+    errors = Records()
+    logging.getLogger("websockets").addHandler(errors)
+    try:
+        for name, value in (("Host", "127.0.0.1"), ("Origin", f"http://127.0.0.1:{demo.port}")):
+            head = raw_handshake(demo.port, f"{name}: {value}\r\n{name}: {value}\r\n")
+            assert head.startswith(b"HTTP/1.1 400"), head[:200]
+            assert f"more than one {name} header".encode() in head
+        page = raw_handshake(demo.port, "Host: a\r\nHost: b\r\n", websocket=False)
+        assert page.startswith(b"HTTP/1.1 400")
+    finally:
+        logging.getLogger("websockets").removeHandler(errors)
+    assert not errors.lines, errors.lines[:3]
+    assert serving(demo)
+
+
+def raw_handshake(port: int, headers: str, websocket: bool = True) -> bytes:
+    """The server's answer (head and body) to a GET with ``headers`` (CRLF-terminated lines)."""
+    upgrade = (
+        "Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+        "Sec-WebSocket-Version: 13\r\n"
+        if websocket
+        else ""
+    )
+    with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
+        s.sendall(f"GET / HTTP/1.1\r\n{headers}{upgrade}\r\n".encode())
+        answer = b""
+        while b"\r\n\r\n" not in answer:
+            chunk = s.recv(4096)
+            if not chunk:
+                break
+            answer += chunk
+        with contextlib.suppress(OSError):
+            s.settimeout(2)
+            answer += s.recv(4096)
+        return answer
 
 
 def test_a_foreign_origin_is_refused(demo):
@@ -316,6 +412,24 @@ def test_the_connection_cap_refuses_clearly():
             Client(d.port).close()  # room again
         finally:
             b.close()
+
+
+def test_viewers_from_one_address_are_limited_and_the_presenter_still_gets_in():
+    with live(guard_of("--require-token")) as d:
+        viewers = [Client(d.port) for _ in range(MAX_PER_ADDRESS)]
+        try:
+            with pytest.raises(InvalidStatus) as e:
+                Client(d.port)
+            assert e.value.response.status_code == 503
+            assert f"at most {MAX_PER_ADDRESS} viewers from one address".encode() in e.value.response.body
+            presenter = Client(d.port, path=f"/{d.guard.token}")
+            presenter.close()
+            viewers.pop().close()
+            assert wait_for(lambda: d.guard.counts()["viewer"] == MAX_PER_ADDRESS - 1)
+            viewers.append(Client(d.port))  # room again
+        finally:
+            for v in viewers:
+                v.close()
 
 
 def test_a_client_that_stops_reading_is_dropped():

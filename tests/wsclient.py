@@ -97,10 +97,12 @@ class Client:
                 return m["uuid"]
         return None
 
-    def wait_registered(self, port: int, timeout: float = 60.0) -> bool:
+    def wait_registered(self, port: int, timeout: float = 60.0, observer: Client | None = None) -> bool:
         """Wait until the server counts this client as connected (viser does at its first camera message; the
-        guard drops a control sent before): a text it types into the "KEY=VALUE" box then reaches another page."""
-        observer = Client(port, camera=False)
+        guard drops a control sent before): a text it types into the "KEY=VALUE" box then reaches another page
+        (``observer``, or a new connection)."""
+        own = observer is None
+        observer = Client(port, camera=False) if own else observer
         try:
             end = time.monotonic() + timeout
             while time.monotonic() < end:
@@ -115,7 +117,8 @@ class Client:
                     time.sleep(0.05)
             return False
         finally:
-            observer.close()
+            if own:
+                observer.close()
 
     def wait_message(self, match, timeout: float = 15.0) -> bool:
         """Wait for a server message for which ``match(message)`` is true."""
