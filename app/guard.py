@@ -51,7 +51,6 @@ import stat
 import threading
 import time
 import typing
-import weakref
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -170,7 +169,7 @@ class _Client:
     sending_since: float | None = None  # monotonic time the send in progress began (None: none in progress)
 
 
-_BY_CONNECTION: weakref.WeakKeyDictionary[Any, _Client] = weakref.WeakKeyDictionary()
+_BY_CONNECTION: dict[Any, _Client] = {}  # each guarded connection while it is open (its _Client holds it: not weak)
 _PENDING: list[Guard] = []  # the guard of the server being built (Guard.serving)
 _BUILD_LOCK = threading.Lock()
 _REAL_SERVE = websockets.asyncio.server.serve
@@ -370,6 +369,7 @@ class Guard:
             finally:
                 watchdog.cancel()
                 self._clients.pop(connection, None)
+                _BY_CONNECTION.pop(connection, None)
 
         return guarded
 

@@ -5,6 +5,7 @@ connection cap, an oversized frame, a stuck client, a command flood."""
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 import socket
@@ -12,6 +13,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+import weakref
 from contextlib import contextmanager
 
 import psutil
@@ -258,6 +260,19 @@ def kept(demo, client: Client):
     """What the guard keeps of ``client``'s connection."""
     port = client.ws.local_address[1]
     return next(c for c in list(demo.guard._clients.values()) if c.connection.remote_address[1] == port)
+
+
+def test_a_client_that_went_away_leaves_nothing_behind(demo):
+    """Once a client has disconnected, nothing keeps its connection or viser's handle of it (the guard's map of
+    connections kept each one for good, a weak map whose values held their keys: ~16 kB a connection,
+    ``python -m tests.benchmarks.measure churn``)."""
+    c = Client(demo.port)
+    assert wait_for(lambda: len(demo.server.get_clients()) >= 1)
+    connection = weakref.ref(kept(demo, c).connection)
+    assert wait_for(lambda: demo.guard._client_id(kept(demo, c)) in demo.server.get_clients())
+    handle = weakref.ref(demo.server.get_clients()[demo.guard._client_id(kept(demo, c))])
+    c.close()
+    assert wait_for(lambda: gc.collect() is not None and connection() is None and handle() is None, 20)
 
 
 def test_two_host_or_origin_headers_are_refused_cleanly(demo):

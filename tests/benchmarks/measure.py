@@ -15,6 +15,10 @@
         ``wvc-demo`` in a subprocess with N raw websocket viewers (read and discard, in another process) and one
         real tab: sim pacing against no viewer at all, server CPU and RSS, kB/s per viewer, the tab's fps
         running / paused, a viewer on a slow link; the largest N held for M minutes with RSS sampled
+    python -m tests.benchmarks.measure churn [--cycles N]
+        ``wvc-demo`` in a subprocess; a raw websocket client connects (its camera, the page's state) and disconnects,
+        N times one after the other: the UI's RSS at the start, after a few warm-up cycles, every 100 cycles and at
+        the end (what the server keeps of a client that went away), private (``RssAnon``) and whole
 
 ``tab``, ``latency``, ``page`` and ``classroom`` use Debian's Chromium through Playwright, as the browser tests do.
 """
@@ -371,6 +375,13 @@ class DemoProcess:
 
         return round(psutil.Process(self.proc.pid).memory_info().rss / 2**20, 1)
 
+    def private_mb(self) -> float:
+        """Its own memory: resident anonymous pages (``RssAnon``), without the shared signal ring, whose pages
+        count in its RSS as the sim fills the ring (~0.5 MB/s, up to the ring's fixed size)."""
+        with open(f"/proc/{self.proc.pid}/status") as fh:
+            kb = next(int(line.split()[1]) for line in fh if line.startswith("RssAnon:"))
+        return round(kb / 2**10, 1)
+
     def stop(self) -> dict:
         """Its stats; ``exited_early`` (with the tail of its stderr) if it had ended before this."""
         import signal
@@ -515,6 +526,53 @@ def classroom(counts: list[int], phase_s: float, soak_min: float, slow_kbps: flo
     return out
 
 
+CHURN_WARMUP = 10
+"""Cycles before the baseline of ``churn``: the first connections fill caches kept once (the page's encoding)."""
+CHURN_SETTLE_S = 5.0
+"""After the last cycle, RSS is sampled for this long (the server's last disconnects, the allocator's return of
+freed memory); the last sample is the end figure."""
+
+
+def churn(cycles: int) -> dict:
+    """The UI's RSS over ``cycles`` connect/disconnect cycles of one raw client at a time."""
+    import tempfile
+
+    from tests.wsclient import Client
+
+    def cycle() -> None:
+        c = Client(demo.port)
+        try:
+            if not c.wait_message(lambda m: m.get("type") == "GuiSliderMessage", 60):
+                raise RuntimeError("a client never got the page's state")
+        finally:
+            c.close()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        demo = DemoProcess(f"{tmp}/stats.json")
+        private, rss = {"start": demo.private_mb()}, {"start": demo.rss_mb()}
+        out: dict = {"cycles": cycles, "private_mb": private, "rss_mb": rss}
+        try:
+            for _ in range(CHURN_WARMUP):
+                cycle()
+            private["after_warmup"], rss["after_warmup"] = demo.private_mb(), demo.rss_mb()
+            t0 = time.perf_counter()
+            for k in range(1, cycles + 1):
+                cycle()
+                if k % 100 == 0:
+                    private[f"after_{k}"], rss[f"after_{k}"] = demo.private_mb(), demo.rss_mb()
+            out["cycles_per_s"] = round(cycles / (time.perf_counter() - t0), 1)
+            end = time.monotonic() + CHURN_SETTLE_S
+            while time.monotonic() < end:
+                time.sleep(0.5)
+                private["end"], rss["end"] = demo.private_mb(), demo.rss_mb()
+        finally:
+            demo.stop()
+    grown = private["end"] - private["after_warmup"]
+    out["private_end_over_warmup_mb"] = round(grown, 1)
+    out["private_kB_per_cycle"] = round(grown * 2**20 / 1e3 / cycles, 2)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.benchmarks.measure", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -538,8 +596,9 @@ def main(argv: list[str] | None = None) -> int:
     cl.add_argument("--phase", type=float, default=20.0, help="seconds measured per phase")
     cl.add_argument("--soak-min", type=float, default=5.0, help="minutes the largest phase runs (RSS sampled)")
     cl.add_argument("--slow-kbps", type=float, default=100.0, help="link of one more viewer in the largest phase")
+    sub.add_parser("churn").add_argument("--cycles", type=int, default=1000, help="connect/disconnect cycles")
     args = ap.parse_args(argv)
-    if args.what != "ghosts" and CHROMIUM is None:
+    if args.what not in ("ghosts", "churn") and CHROMIUM is None:
         print("tests.benchmarks.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
         return 2
     with contextlib.redirect_stdout(sys.stderr):  # viser prints its address banner to stdout; the JSON goes there alone
@@ -553,6 +612,8 @@ def _measure(args) -> dict:
         return ghosts(args.phase, args.pairs)
     if args.what == "page":
         return page_bench(args.phase, args.pairs, args.presses, args.software_render_scale)
+    if args.what == "churn":
+        return churn(args.cycles)
     if args.what == "classroom":
         return classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
     return tab(args.duration) if args.what == "tab" else latency(args.presses)
