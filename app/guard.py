@@ -474,9 +474,8 @@ class Guard:
         state = None if handle is None else viser_compat.input_state(handle)
         if state is None or state.removed:
             return f"no such input {quote(msg.uuid)}"
-        if not isinstance(msg.updates, dict) or list(msg.updates) != ["value"]:
-            keys = list(msg.updates) if isinstance(msg.updates, dict) else msg.updates
-            return f"only 'value' may come from a client, not {quote(keys)}"
+        if list(msg.updates) != ["value"]:  # a map of names (shape_error)
+            return f"only 'value' may come from a client, not {quote(list(msg.updates))}"
         props = state.props
         if getattr(props, "disabled", False):
             return f"{quote(getattr(props, 'label', msg.uuid))} is disabled"

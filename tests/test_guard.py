@@ -15,6 +15,7 @@ import urllib.error
 import urllib.request
 import weakref
 from contextlib import contextmanager
+from types import SimpleNamespace
 
 import psutil
 import pytest
@@ -445,6 +446,27 @@ def test_viewers_from_one_address_are_limited_and_the_presenter_still_gets_in():
         finally:
             for v in viewers:
                 v.close()
+
+
+def test_the_handshake_and_a_raced_connection_are_refused_for_the_same_reasons():
+    """``_no_room`` decides both the handshake's 503 and the close (1013) of a connection that raced past it: the
+    presenter's reserved slot, the viewers' slots, the limit per address, the cap on every connection."""
+    guard = guard_of("--require-token", "--max-clients", "4")
+    guard.max_per_address = 2
+
+    def connect(role: str, host: str) -> None:
+        guard._clients[object()] = SimpleNamespace(role=role, host=host)
+
+    connect("viewer", "peer 1")
+    connect("viewer", "peer 1")
+    assert guard._no_room("viewer", "peer 1") == "the demo serves at most 2 viewers from one address"
+    assert guard._no_room("viewer", "peer 2") is None
+    connect("viewer", "peer 2")
+    why = "the demo serves at most 3 viewers (the other connection is kept for the presenter)"
+    assert guard._no_room("viewer", "peer 3") == why
+    assert guard._no_room("presenter", "peer 3") is None
+    connect("presenter", "peer 3")
+    assert guard._no_room("presenter", "peer 4") == "the demo serves at most 4 clients"
 
 
 def test_a_client_that_stops_reading_is_dropped():
