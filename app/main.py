@@ -45,7 +45,7 @@ from wvc_sim.stability import explain
 from .compare import COLORS, SHORT, Scores
 from .flags import MAX_CLIENTS_RANGE, FlagError, Parser, PortBusy, check_port
 from .flags import check as check_flags
-from .guard import MAX_CLIENTS, Guard
+from .guard import MAX_CLIENTS, MAX_PER_ADDRESS, Guard
 from .lesson import LAYOUTS
 from .notices import Notices
 from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE
@@ -318,7 +318,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument(
         "--max-clients",
         default=MAX_CLIENTS,
-        help="connections at once ({}..{}; default {})".format(*MAX_CLIENTS_RANGE, MAX_CLIENTS),
+        help="connections at once ({}..{}; default {}); with a presenter token one of them is kept for the presenter, "
+        "and one address holds at most {} viewers".format(*MAX_CLIENTS_RANGE, MAX_CLIENTS, MAX_PER_ADDRESS),
     )
     ap.add_argument(
         "--software-render-scale",
