@@ -4,7 +4,6 @@ connection cap, an oversized frame, a stuck client, a command flood."""
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import logging
 import os
@@ -250,6 +249,7 @@ def test_what_is_logged_of_a_client_is_bounded(demo, client):
     """A client that sends ever new kinds of refused message (here, inputs that do not exist) has at most
     MAX_LOGGED of them logged and kept; the others are counted."""
     n = MAX_LOGGED + 20
+    assert client.wait_registered(demo.port)  # else its first controls are refused as early, a kind of their own
     for i in range(n):
         client.send({"type": "GuiUpdateMessage", "uuid": f"no-such-input-{i}", "updates": {"value": 1.0}})
     assert wait_for(lambda: kept(demo, client).refused >= n)
@@ -273,7 +273,13 @@ def test_a_client_that_went_away_leaves_nothing_behind(demo):
     assert wait_for(lambda: demo.guard._client_id(kept(demo, c)) in demo.server.get_clients())
     handle = weakref.ref(demo.server.get_clients()[demo.guard._client_id(kept(demo, c))])
     c.close()
-    assert wait_for(lambda: gc.collect() is not None and connection() is None and handle() is None, 20)
+    assert wait_for(lambda: collected(connection) and collected(handle), 20)
+
+
+def collected(ref: weakref.ref) -> bool:
+    """Is the object of ``ref`` gone, once the garbage collector has run?"""
+    gc.collect()
+    return ref() is None
 
 
 def test_two_host_or_origin_headers_are_refused_cleanly(demo):
@@ -305,14 +311,8 @@ def raw_handshake(port: int, headers: str, websocket: bool = True) -> bytes:
     with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
         s.sendall(f"GET / HTTP/1.1\r\n{headers}{upgrade}\r\n".encode())
         answer = b""
-        while b"\r\n\r\n" not in answer:
-            chunk = s.recv(4096)
-            if not chunk:
-                break
+        while chunk := s.recv(4096):  # a refusal closes the connection
             answer += chunk
-        with contextlib.suppress(OSError):
-            s.settimeout(2)
-            answer += s.recv(4096)
         return answer
 
 
