@@ -172,9 +172,10 @@ def test_a_reset_takes_down_the_unstable_notice(tmp_path):
 
 
 def test_the_presenter_url_is_printed_first_and_marked(tmp_path):
-    """Served beyond loopback: the first URL printed is the presenter's (with its token), marked; the viewers'
-    follows; viser's own banner (its plain URL: a viewer's) is not printed."""
-    cmd = [sys.executable, "-m", "wvc_demo.main", "--host", "0.0.0.0", "--port", "0", "--headless", "--duration", "0.2"]
+    """With a presenter token (``--require-token`` on 127.0.0.1, as served beyond loopback): the first URL printed
+    is the presenter's (with its token), marked; the viewers' follows; viser's own banner (its plain URL: a viewer's)
+    is not printed."""
+    cmd = [sys.executable, "-m", "wvc_demo.main", "--require-token", "--port", "0", "--headless", "--duration", "0.2"]
     proc = subprocess.run(cmd, env=ENV, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     urls = [line for line in proc.stdout.splitlines() if "http://" in line or "ws://" in line]
