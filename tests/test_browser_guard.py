@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.browser import ARGS, CHROMIUM, by_id, require_browser, wait_for
+from tests.browser import ARGS, CHROMIUM, by_id, guard_of, require_browser, wait_for
 
 from .test_guard import live
 
@@ -16,9 +16,7 @@ require_browser()
 def test_presenter_controls_and_viewer_watches():
     from playwright.sync_api import sync_playwright
 
-    from wvc_demo.guard import Guard
-
-    with live(Guard("127.0.0.1", token=True)) as d, sync_playwright() as p:
+    with live(guard_of("--require-token")) as d, sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:
             base = f"http://127.0.0.1:{d.port}"
@@ -40,5 +38,6 @@ def test_presenter_controls_and_viewer_watches():
             viewer.bring_to_front()
             viewer.get_by_role("tab", name="Method").click()  # the viewer sees the change live
             viewer.wait_for_function("() => document.body.textContent.includes('k_p = 0.49')", timeout=20000)
+            assert not d.records.has("refused from presenter")  # a real page's messages have viser's shapes
         finally:
             browser.close()
