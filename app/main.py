@@ -36,6 +36,7 @@ import viser
 from wvc_sim.inputs import check_files
 from wvc_sim.lessons import load_lesson
 from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
+from wvc_sim.presets import load_preset, preset_names
 from wvc_sim.process_runner import ProcessRunner
 from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, RATE_RANGE, Runner, read_with_ghosts, set_ghosts_command
 from wvc_sim.recording import RecordingError
@@ -296,7 +297,19 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--duration", default=None, help="stop after this many sim seconds (> 0)")
     ap.add_argument("--stats-json", default=None, help="write pacing statistics here at exit")
     ap.add_argument("--rate", default=1.0, help="real-time factor at start ({:g}..{:g})".format(*RATE_RANGE))
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter")
+    ap.add_argument(
+        "--preset",
+        metavar="NAME|FILE.toml",
+        help=f"start from a shipped preset ({', '.join(preset_names())}) or a TOML file, as wvc-sim --preset",
+    )
+    ap.add_argument(
+        "--set",
+        nargs="+",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override parameters, as wvc-sim --set (--set a=1 b=2, or --set a=1 --set b=2)",
+    )
     ap.add_argument("--in-process", action="store_true", help="run the 1 kHz sim as a thread of this process")
     ap.add_argument("--record", metavar="FILE.rrd", help="record the session (rerun) from the start to the stop")
     ap.add_argument(
@@ -375,9 +388,10 @@ def guard_from(args: argparse.Namespace) -> Guard:
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
     try:
-        params = check_files(DEFAULT.replace(**parse_overrides(args.set)))
+        preset = load_preset(args.preset) if args.preset else {}
+        params = check_files(DEFAULT.replace(**{**preset, **parse_overrides([kv for g in args.set for kv in g])}))
     except (ParamError, TypeError) as e:
-        print(f"wvc-demo: {e}", file=sys.stderr)
+        print(f"wvc-demo: error: {e}", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.WARNING, format="wvc-demo: %(name)s: %(message)s", stream=sys.stderr)
     logging.getLogger("wvc_demo").setLevel(logging.INFO)  # connections and refusals (app/guard.py)

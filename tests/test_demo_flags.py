@@ -135,3 +135,30 @@ def test_a_privileged_port_is_reported_as_permission_denied_not_as_busy(tmp_path
     line = refused("--port", str(port), *RUN, cwd=tmp_path, preexec_fn=preexec)
     assert line.startswith(f"wvc-demo: error: --port={port} refused: permission denied"), line
     assert "ports below 1024 need privileges" in line and "busy" not in line
+
+
+def test_preset_and_set_speak_as_wvc_sim(tmp_path):
+    """``--preset`` as ``wvc-sim --preset``, a refused one in one line; ``--set a=1 b=2`` as wvc-sim's grammar."""
+    line = refused("--port", "0", *RUN, "--preset", "no_such_preset", cwd=tmp_path)
+    assert "unknown preset 'no_such_preset'" in line and "paper_fig14_wvc" in line, line
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[params]\nk_p = -1\n")
+    line = refused("--port", "0", *RUN, "--preset", str(bad), cwd=tmp_path)
+    assert "k_p=-1.0 refused" in line, line
+    rec = tmp_path / "s.rrd"
+    args = ["--port", "0", *RUN, "--preset", "paper_fig12_direct", "--set", "k_p=0.7", "force_limit=50"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "wvc_demo.main", *args, "--set", "k_f=1.5", "--record", str(rec)],
+        env=ENV,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    from wvc_sim.presets import load_preset
+    from wvc_sim.recording import read_recording
+
+    p = read_recording(rec).initial_params  # what the session ran with
+    assert load_preset("paper_fig12_direct")["structure"] == p.structure == "direct"
+    assert (p.k_p, p.k_f, p.force_limit) == (0.7, 1.5, 50.0)
