@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable
 
 try:  # first: viser's version is checked at this import, before anything of the demo is loaded or started
-    from . import viser_compat  # noqa: F401
+    from . import viser_compat
 except ImportError as e:
     if getattr(e, "viser_found", None) is None:
         raise
@@ -112,6 +112,7 @@ class Demo:
             raise PortBusy(f"--port={port} refused: port {port} on {host} is busy: stop the other server, or --port 0")
         self.guard.attach(self.server)
         self.server.gui.set_panel_label(panel_label(params.structure))  # Ui.sync follows a new structure
+        viser_compat.read_icons_once()  # 1.7 s of the start otherwise
         self.stream = Stream(self.server)
         self.scene = Scene(self.server)
         self.ui = Ui(self.server, self.runner, self.scene, recordings_dir, self.guard, layout)

@@ -59,6 +59,31 @@ Producer = Callable[..., Awaitable[None]]
 # --- GUI elements and clients ----------------------------------------------------------------------------------
 
 
+def read_icons_once() -> None:
+    """viser reads a button's or a tab's icon by opening its zip of ~5000 icons anew (``_icons.svg_from_icon``): the
+    zip's directory is parsed for each icon, ~0.1 s, so the demo's 17 icons cost 1.7 s of its start. Here one
+    zip, opened once, serves every icon (the same text; idempotent). viser imports the function by name into
+    the two modules that call it."""
+    import functools
+    import zipfile
+
+    icons = importlib.import_module("viser._icons")
+    if getattr(icons.svg_from_icon, "reads_once", False):
+        return
+    archive = zipfile.ZipFile(icons.ICONS_DIR / "tabler-icons.zip")
+    lock = threading.Lock()  # a ZipFile is not safe to read from two threads at once
+
+    @functools.cache
+    def svg_from_icon(icon_name: str) -> str:
+        assert isinstance(icon_name, str)
+        with lock, archive.open(f"{icon_name}.svg") as f:
+            return f.read().decode("utf-8")
+
+    svg_from_icon.reads_once = True
+    for name in ("viser._icons", "viser._gui_api", "viser._gui_handles"):
+        importlib.import_module(name).svg_from_icon = svg_from_icon
+
+
 def element_id(handle: Any) -> str:
     """viser has no public id of a GUI element (the uuid its messages carry and its input's DOM id)."""
     return handle._impl.uuid

@@ -51,3 +51,27 @@ def test_a_viser_of_another_version_stops_wvc_demo_at_start_with_one_line_and_st
         run.stderr
     )
     assert run.stdout.splitlines() == ["['wvc_demo']"]  # neither the demo's modules nor the library had loaded
+
+
+def test_icons_are_read_from_one_open_zip_with_visers_own_text(monkeypatch):
+    """``read_icons_once``: the SVG text in viser's icon zip, and no zip opened per icon (viser opened its 5000-icon
+    zip for each: 1.7 s of the demo's start)."""
+    import zipfile
+
+    import viser
+    from viser import _gui_api, _gui_handles, _icons
+
+    from wvc_demo import viser_compat
+
+    icons = [viser.Icon.PLAYER_RECORD, viser.Icon.NOTE, viser.Icon.SCHOOL, viser.Icon.ADJUSTMENTS]
+    with zipfile.ZipFile(_icons.ICONS_DIR / "tabler-icons.zip") as z:  # the oracle: the zip itself
+        expected = [z.read(f"{i}.svg").decode("utf-8") for i in icons]
+    viser_compat.read_icons_once()
+    for module in (_icons, _gui_api, _gui_handles):
+        module.svg_from_icon.cache_clear()  # so each is read again below (the test's icons may be cached already)
+    opened = []
+    real = zipfile.ZipFile.__init__
+    monkeypatch.setattr(zipfile.ZipFile, "__init__", lambda self, *a, **k: opened.append(a) or real(self, *a, **k))
+    for module in (_icons, _gui_api, _gui_handles):
+        assert [module.svg_from_icon(i) for i in icons] == expected
+    assert opened == []
