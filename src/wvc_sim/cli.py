@@ -204,10 +204,25 @@ def compare_notes(rows: list[dict[str, Any]]) -> list[str]:
     return out
 
 
+def say_if_compiling(structures) -> None:
+    """A line on stderr before a batch job that will compile its loops first (a first run on this machine): not a
+    silent pause of a minute."""
+    cold = [s for s in structures if not kernel.on_disk(s, batch=True)]
+    if cold:
+        print(
+            f"wvc-sim: compiling the batch loops of {', '.join(cold)} for this machine first (once, about a minute "
+            "each; cached on disk for later runs) ...",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
 def cmd_paper(args) -> int:
     from .paper import reproduce
+    from .structures import REGISTRY
 
     out = prepare_out_dir(args.out_dir, "OUT_DIR")
+    say_if_compiling(REGISTRY)
     for path in reproduce(out):
         print(path)
     return 0
@@ -416,6 +431,7 @@ def _map(args, base: Params, drawing) -> int:
     """``wvc-sim map`` once its drawing process (``maps.plotting_process``, or None) has started."""
     from . import maps
 
+    say_if_compiling([base.structure])
     loading = threading.Thread(target=kernel.load_batch, args=(base.structure,), daemon=True)
     loading.start()  # the compiled batch loads from the disk cache while the cells are built
     ax = maps.make_axis(args.x, args.log_x, "x")
@@ -473,7 +489,7 @@ def _map(args, base: Params, drawing) -> int:
     else:
         print(
             f"{m['runs']} runs ({ax.n} {ax.key} x {ay.n} {ay.key}, {m['duration_s']:g} s each) in {m['wall_s']:.1f} s: "
-            f"{rate:.0f} runs/s, {summary['lane_steps_per_s'] / 1e6:.2f} M lane-steps/s; {summary['diverged']} diverged"
+            f"{rate:.3g} runs/s, {summary['lane_steps_per_s'] / 1e6:.2f} M lane-steps/s; {summary['diverged']} diverged"
         )
         print(f"wrote {summary['csv']}\nwrote {summary['png']}")
     return 0
@@ -495,6 +511,7 @@ def cmd_tune(args) -> int:
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
     _notes(base)
+    say_if_compiling([base.structure])
     r = tune.tune(
         base,
         bounds,

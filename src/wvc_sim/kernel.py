@@ -642,14 +642,14 @@ steps/s; compiling a structure's one-lane loops takes 20-60 s here)."""
 def compile_pays(structure: str, steps: int) -> bool:
     """Whether a one-lane run of ``steps`` steps should use the compiled loops: they are on disk (loaded in a
     fraction of a second), or the run is longer than ``PLAIN_MAX_STEPS``; else ``plain_loops`` finish it sooner."""
-    return steps > PLAIN_MAX_STEPS or _on_disk(structure, batch=False)
+    return steps > PLAIN_MAX_STEPS or on_disk(structure, batch=False)
 
 
 def start_compiling(structures=tuple(REGISTRY), say=None) -> subprocess.Popen | None:
     """A process that compiles the one-lane loops of ``structures`` into the disk cache (``warm``, spread over the
     cores), if any is not there yet; else None. Start it before this process raises its priority or pins its
     core (``process_runner``): it inherits both."""
-    cold = [s for s in structures if not _on_disk(s, batch=False)]
+    cold = [s for s in structures if not on_disk(s, batch=False)]
     if not cold:
         return None
     if say is not None:
@@ -666,7 +666,7 @@ def warm(structures=tuple(REGISTRY), batch: bool = True, say=None, spread: bool 
     has more than one core, a second process compiles every other one of them into the disk cache meanwhile
     (``spread``), and this one then loads them. Returns the seconds it took."""
     t0 = time.perf_counter()
-    cold = [s for s in structures if not _on_disk(s, batch)]
+    cold = [s for s in structures if not on_disk(s, batch)]
     if cold and say is not None:
         say("compiling the simulation loops for this machine (once; cached on disk for later starts) ...")
     helper, theirs = None, []
@@ -691,7 +691,7 @@ def warm(structures=tuple(REGISTRY), batch: bool = True, say=None, spread: bool 
     return wall
 
 
-def _on_disk(structure: str, batch: bool) -> bool:
+def on_disk(structure: str, batch: bool) -> bool:
     """Whether the disk cache has an index for each of the structure's cached loops (``warm``'s guess of a
     cold cache; a stale entry is still recompiled when loaded)."""
     ns = loops(structure)
