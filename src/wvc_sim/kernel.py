@@ -655,7 +655,8 @@ def start_compiling(structures=tuple(REGISTRY), say=None) -> subprocess.Popen | 
     if say is not None:
         say("compiling the simulation loops for this machine in the background (once; cached on disk) ...")
     code = f"import os; os.nice(10); from wvc_sim import kernel; kernel.warm({tuple(cold)!r}, batch=False)"
-    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL)  # niced: the page comes first
+    # niced: the page comes first; a session of its own, so that a stop ends it and the helper it spreads to
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, start_new_session=True)
 
 
 def warm(structures=tuple(REGISTRY), batch: bool = True, say=None, spread: bool = True) -> float:

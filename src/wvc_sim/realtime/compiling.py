@@ -10,6 +10,9 @@ process (``kernel.warm``, from the disk cache) in a thread of its own, and sets 
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import subprocess
 import threading
 
@@ -23,11 +26,22 @@ class Compiling:
     """The one-lane loops of every structure, compiled (by ``helper``, if not on disk) and loaded in a thread."""
 
     def __init__(self, helper: subprocess.Popen | None):
+        self.helper = helper
+        self._closed = False
         self.ready = threading.Event()
         self.state = "compiling" if helper is not None else "loading"
         self.error: str | None = None
         self._thread = threading.Thread(target=self._run, args=(helper,), name="wvc-loops", daemon=True)
         self._thread.start()
+
+    def close(self) -> None:
+        """Stop the compiling process (and the one it spread to) if it still runs: a session that ends before its
+        loops are compiled leaves no process behind; the next start compiles what is not on disk yet."""
+        self._closed = True
+        if self.helper is not None and self.helper.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.helper.pid, signal.SIGTERM)
+            self.helper.wait(timeout=10)
 
     def _run(self, helper: subprocess.Popen | None) -> None:
         try:
@@ -37,6 +51,8 @@ class Compiling:
                 except subprocess.TimeoutExpired:
                     helper.kill()
                     helper.wait()
+            if self._closed:
+                return
             self.state = "loading"
             kernel.warm(batch=False, spread=False)  # from the disk cache (compiled here if the helper failed)
             self.state = "compiled"

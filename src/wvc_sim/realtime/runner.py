@@ -110,6 +110,8 @@ class Runner(CommandSender):
         self._stop = True
         if self._thread is not None:
             self._thread.join(timeout)
+        if self.compiling is not None:
+            self.compiling.close()
 
     def stats(self) -> dict[str, float | int]:
         """Pacing figures since start: the keys of ``wvc-demo --stats-json``."""
