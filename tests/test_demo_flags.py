@@ -21,17 +21,22 @@ RUN = ("--headless", "--duration", "0.5")
 PR_CAPBSET_DROP, CAP_NET_BIND_SERVICE = 24, 10
 
 
-def refused(*args: str, cwd, preexec_fn=None) -> str:
-    """Run wvc-demo with ``args``; check it refused them in one line and started nothing; return that line."""
-    proc = subprocess.run(
+def run_demo(*args: str, cwd, preexec_fn=None) -> subprocess.CompletedProcess:
+    """wvc-demo with ``args``, to its end."""
+    return subprocess.run(
         [sys.executable, "-m", "wvc_demo.main", *args],
         env=ENV,
         cwd=cwd,
         capture_output=True,
         text=True,
-        timeout=120,  # a hang guard: a refusal takes the import time (~1-2 s)
+        timeout=300,  # a hang guard: a refusal takes the import time (~1-2 s), a headless run its --duration more
         preexec_fn=preexec_fn,
     )
+
+
+def refused(*args: str, cwd, preexec_fn=None) -> str:
+    """Run wvc-demo with ``args``; check it refused them in one line and started nothing; return that line."""
+    proc = run_demo(*args, cwd=cwd, preexec_fn=preexec_fn)
     lines = proc.stderr.splitlines()
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert len(lines) == 1, proc.stderr[-2000:]
@@ -147,14 +152,7 @@ def test_preset_and_set_speak_as_wvc_sim(tmp_path):
     assert "k_p=-1.0 refused" in line, line
     rec = tmp_path / "s.rrd"
     args = ["--port", "0", *RUN, "--preset", "paper_fig12_direct", "--set", "k_p=0.7", "force_limit=50"]
-    proc = subprocess.run(
-        [sys.executable, "-m", "wvc_demo.main", *args, "--set", "k_f=1.5", "--record", str(rec)],
-        env=ENV,
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    proc = run_demo(*args, "--set", "k_f=1.5", "--record", str(rec), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     from wvc_sim.presets import load_preset
     from wvc_sim.recording import read_recording
