@@ -10,7 +10,9 @@ Thread boundary (no viser here, nothing slow in the loop):
 
 One job per module: ``commands`` (the command records, their validation, what each does to a lane), ``ghosts``
 (the ghost lanes and their ring slots), ``ring`` (the output rings), ``snapshot`` (the published state),
-``runner`` (the paced loop), ``replay`` (a session re-simulated offline from its log). The names below are
+``runner`` (the paced loop), ``replay`` (a session re-simulated offline from its log), ``clock`` (the session clock:
+t and the step count since the last Reset, for any log step), ``compiling`` (the live lane's compiled loops, made
+ready while it runs as plain Python). The names below are
 re-exported from them.
 """
 
