@@ -271,6 +271,8 @@ SCRIPT = textwrap.dedent(
     from wvc_sim.realtime import Runner
     from wvc_sim.recording import Recorder
     signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))   # SIGTERM -> SystemExit, as the app does
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C as in a terminal: a job started in the
+    # background by a non-interactive shell (`cmd &`) inherits SIGINT ignored, and the child then never stopped
     r = Runner(Params())
     rec = Recorder(r, sys.argv[1])
     rec.start(); r.start()

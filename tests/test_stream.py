@@ -121,7 +121,9 @@ def test_the_classrooms_reading_viewers_read_every_frame_each_is_sent(tmp_path):
             sent = sorted((s.windows, s.bytes_sent) for s in demo.stream.clients.values())
             return all(demo.stream.delivered(c) for c in list(demo.stream.clients)) and sorted(viewers.counts()) == sent
 
-        for _ in range(30):
+        for _ in range(30):  # each frame after the sim stepped: with no new rows a frame has nothing to send
+            rows = demo.runner.snapshot.ring_count
+            assert wait_for(lambda rows=rows: demo.runner.snapshot.ring_count > rows)
             demo.frame()
             assert wait_for(delivered)
         assert min(frames for frames, _ in viewers.counts()) >= 30
