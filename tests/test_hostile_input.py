@@ -1,6 +1,7 @@
-"""Hostile files and flags to the CLI (issue 24): each is refused in one line naming what is wrong, exit 2, in a
-process that stays small (rerun, numba and numpy loaded: ~100-250 MB). Run as real processes, so a hang is caught
-by a guard and the memory is the process's own peak (``os.wait4``)."""
+"""Hostile files and flags to the CLI (issue 24): each is refused in one line naming what is wrong, exit 2, before
+anything compiles (each runs with an empty numba cache, as on a fresh machine), in a process that stays small
+(rerun, numba and numpy loaded: ~100-250 MB). Run as real processes, so a hang is caught by a guard and the memory
+is the process's own peak (``os.wait4``)."""
 
 from __future__ import annotations
 
@@ -101,7 +102,7 @@ def run_cli(args: list[str], cwd) -> tuple[int, str, int]:
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=err,
-            env=ENV,
+            env={**ENV, "NUMBA_CACHE_DIR": str(cwd / "empty-cache")},  # as on a fresh machine: refused before compiling
         )
         guard = threading.Timer(GUARD_S, p.kill)
         guard.start()

@@ -16,7 +16,7 @@ import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from . import budget, kernel, memory
 from .params import (
@@ -204,17 +204,9 @@ def compare_notes(rows: list[dict[str, Any]]) -> list[str]:
     return out
 
 
-def say_if_compiling(structures) -> None:
-    """A line on stderr before a batch job that will compile its loops first (a first run on this machine): not a
-    silent pause of a minute."""
-    cold = [s for s in structures if not kernel.on_disk(s, batch=True)]
-    if cold:
-        print(
-            f"wvc-sim: compiling the batch loops of {', '.join(cold)} for this machine first (once, about a minute "
-            "each; cached on disk for later runs) ...",
-            file=sys.stderr,
-            flush=True,
-        )
+def say(text: str) -> None:
+    """A progress line on stderr (``kernel.say_if_cold``)."""
+    print(f"wvc-sim: {text}", file=sys.stderr, flush=True)
 
 
 def cmd_paper(args) -> int:
@@ -222,7 +214,7 @@ def cmd_paper(args) -> int:
     from .structures import REGISTRY
 
     out = prepare_out_dir(args.out_dir, "OUT_DIR")
-    say_if_compiling(REGISTRY)
+    kernel.say_if_cold(REGISTRY, say)
     for path in reproduce(out):
         print(path)
     return 0
@@ -413,27 +405,34 @@ PLOT_TIMEOUT_S = 600.0
 """How long ``wvc-sim map`` waits for its drawing process."""
 
 
+class MapPlan(NamedTuple):
+    """A map's axes and metrics, checked (``_plan_map``)."""
+
+    ax: Any
+    ay: Any
+    metric_keys: tuple[str, ...]
+
+
 def cmd_map(args) -> int:
     from . import maps
 
     over = parse_overrides([kv for group in (args.set or []) for kv in group])
     base = make_params(None, over)
+    plan = _plan_map(args, base)  # refused before any thread or process starts
     drawing = maps.plotting_process()  # imports matplotlib on the other core meanwhile
     try:
-        return _map(args, base, drawing)
+        return _map(args, base, plan, drawing)
     finally:
         if drawing is not None:
             drawing.terminate()
             drawing.join()
 
 
-def _map(args, base: Params, drawing) -> int:
-    """``wvc-sim map`` once its drawing process (``maps.plotting_process``, or None) has started."""
+def _plan_map(args, base: Params) -> MapPlan:
+    """The map's flags checked, each refusal one ``ParamError`` line: axes, run length, metrics, workers, and what
+    it would hold (``--max-memory``) and run (``--max-lane-steps``)."""
     from . import maps
 
-    say_if_compiling([base.structure])
-    loading = threading.Thread(target=kernel.load_batch, args=(base.structure,), daemon=True)
-    loading.start()  # the compiled batch loads from the disk cache while the cells are built
     ax = maps.make_axis(args.x, args.log_x, "x")
     ay = maps.make_axis(args.y, args.log_y, "y")
     if args.duration is not None:
@@ -451,6 +450,17 @@ def _map(args, base: Params, drawing) -> int:
     memory.check(memory.map_estimate(base, ax, ay, args.duration), args.max_memory, "map", "fewer cells")
     steps = round((base.duration_s if args.duration is None else args.duration) / base.dt)
     budget.check(ax.n * ay.n * steps, args.max_lane_steps, "map", "fewer cells or shorter runs")
+    return MapPlan(ax, ay, metric_keys)
+
+
+def _map(args, base: Params, plan: MapPlan, drawing) -> int:
+    """``wvc-sim map`` once its drawing process (``maps.plotting_process``, or None) has started."""
+    from . import maps
+
+    ax, ay, metric_keys = plan
+    kernel.say_if_cold([base.structure], say)
+    loading = threading.Thread(target=kernel.load_batch, args=(base.structure,), daemon=True)
+    loading.start()  # the compiled batch loads from the disk cache while the cells are built
     cells = maps.cell_params(base, ax, ay, args.duration)  # every cell validated before anything runs or is written
     client = None
     if args.scheduler is not None:
@@ -511,7 +521,6 @@ def cmd_tune(args) -> int:
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
     _notes(base)
-    say_if_compiling([base.structure])
     r = tune.tune(
         base,
         bounds,
@@ -524,6 +533,7 @@ def cmd_tune(args) -> int:
         scheduler=args.scheduler,
         max_energy=args.max_energy,
         max_lane_steps=args.max_lane_steps,
+        say=say,
     )
     if args.json:
         print(json.dumps(r.to_dict(), allow_nan=False, default=_finite))

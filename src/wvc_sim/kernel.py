@@ -645,6 +645,17 @@ def compile_pays(structure: str, steps: int) -> bool:
     return steps > PLAIN_MAX_STEPS or on_disk(structure, batch=False)
 
 
+def say_if_cold(structures, say=None) -> None:
+    """Tell ``say`` (if given) that the batch loops of ``structures`` compile first (those not on disk yet): a
+    line before a batch job's first run on this machine, not a silent minute."""
+    cold = [s for s in structures if not on_disk(s, batch=True)]
+    if cold and say is not None:
+        say(
+            f"compiling the batch loops of {', '.join(cold)} for this machine first (once, about a minute each; "
+            "cached on disk for later runs) ..."
+        )
+
+
 def start_compiling(structures=tuple(REGISTRY), say=None) -> subprocess.Popen | None:
     """A process that compiles the one-lane loops of ``structures`` into the disk cache (``warm``, spread over the
     cores), if any is not there yet; else None. Start it before this process raises its priority or pins its

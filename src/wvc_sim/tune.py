@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from . import budget
+from . import budget, kernel
 from .maps import METRIC_CHOICES, batch_metrics, check_bounds, fields_of
 from .metrics import Stream
 from .params import ParamError, Params, check_value
@@ -374,10 +374,12 @@ def tune(
     scheduler=None,
     max_energy: float | None = None,
     max_lane_steps: int = budget.DEFAULT_MAX_LANE_STEPS,
+    say=None,
 ) -> TuneResult:
     """Minimise ``metric`` over ``bounds`` (``"KEY:LO:HI"`` or (key, lo, hi); default β and E'(0)) for ``base``
     among the lanes that do not diverge and keep the paper's energy accounting (``allowance``), or with
-    ``max_energy`` generate at most that many J; see the module doc."""
+    ``max_energy`` generate at most that many J; see the module doc. ``say(text)`` hears that the batch loops
+    compile first, on a first run on this machine."""
     t0 = time.perf_counter()
     defaults = [(k, *v) for k, v in DEFAULT_BOUNDS.items() if k != "b"]
     bl = tuple(b if isinstance(b, Bound) else make_bound(b) for b in (bounds or defaults))
@@ -401,6 +403,7 @@ def tune(
     scan = len(bl) * (FLAT_POINTS + FINE_POINTS + 1) + 1  # a refine round's batch (``_scans``)
     lanes = popsize * len(bl) * (maxiter + 1) + (REFINE_ROUNDS + 1) * scan  # at most: the search, then the refine
     budget.check(lanes * base.steps, max_lane_steps, "tune", "a smaller --popsize or --maxiter, or shorter runs")
+    kernel.say_if_cold([base.structure], say)  # checked: now the compile (first run) is worth a line
     if isinstance(scheduler, str):  # one connection for every batch of the search, not one each
         from .cluster import client_for
 
