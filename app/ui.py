@@ -86,11 +86,23 @@ def _num(v: Any) -> float:
 
 LOOPS = {  # what the status line says of the loops the sim steps with (``realtime.compiling``)
     "compiled": "",
-    "compiling": "  \n⏳ compiling the simulation loops for this machine (first start, about a minute); the sim runs "
+    "compiling": "  \n**Compiling** the simulation loops for this machine (first start, about a minute): the sim runs "
     "the same equations as plain Python meanwhile. Ghosts, maps and the tuner may be slow until then.",
-    "loading": "  \n⏳ loading the compiled simulation loops; the sim runs as plain Python meanwhile",
-    "failed": "  \n⚠️ the compiled loops could not be loaded: the sim runs as plain Python (slower, the same doubles)",
+    "loading": "  \n**Loading** the compiled simulation loops: the sim runs as plain Python meanwhile.",
+    "failed": "  \n⚠️ The compiled loops could not be loaded: the sim runs as plain Python (slower, the same doubles).",
 }
+"""Every message but the compiled one says "plain Python" (what ``tests.benchmarks.measure start`` waits to go)."""
+
+
+def status_line(snap) -> str:
+    """The Session folder's first line: structure, the session clock (``realtime.clock``: t and the step since the
+    last Reset, the run from the second on), the state, and what the loops wait for (``LOOPS``)."""
+    state = "paused" if snap.paused else f"running at {snap.rate:g}×"
+    if snap.diverged:
+        state = f"⛔ **diverged** ({snap.diverged}) — press Reset"
+    run = f" · run {snap.run}" if snap.run > 1 else ""
+    head = f"**{LABELS[snap.params.structure]}** · t = {snap.sim_time:.1f} s · {state} · step {snap.k}{run}"
+    return head + LOOPS[snap.loops]
 
 
 class Ui:
@@ -353,13 +365,7 @@ class Ui:
         """Status, indicators and labels (a few Hz). ``row``: the newest finite signal row, or None; ``e_sc``: the
         scaling block's energy since the reset."""
         p = snap.params
-        state = "paused" if snap.paused else f"running at {snap.rate:g}×"
-        if snap.diverged:
-            state = f"⛔ **diverged** ({snap.diverged}) — press Reset"
-        run = f" · run {snap.run}" if snap.run > 1 else ""  # the session clock (``realtime.clock``)
-        self.status.content = (
-            f"**{LABELS[p.structure]}** · t = {snap.sim_time:.1f} s · {state} · step {snap.k}{run}{LOOPS[snap.loops]}"
-        )
+        self.status.content = status_line(snap)
         self.pause.label = "Resume" if snap.paused else "Pause"
         self.pause.icon = viser.Icon.PLAYER_PLAY if snap.paused else viser.Icon.PLAYER_PAUSE
         self.structure_note.content = (

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import array
 import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -72,3 +73,15 @@ def test_the_hand_over_between_two_steps_is_seamless():
     assert np.array_equal(a, b, equal_nan=True) and np.array_equal(ga, gb, equal_nan=True)
     assert np.isfinite(ga).any()  # the ghosts ran
     assert seen == {"before": (False, "compiling"), "after": (True, "compiled")}
+
+
+def test_the_page_says_what_it_waits_for_while_the_loops_compile():
+    """The status line names the compile (or the load) and that the sim runs as plain Python meanwhile."""
+    from wvc_demo.ui import status_line
+    from wvc_sim.realtime import Snapshot
+
+    snap = Snapshot(0, 2.5, Params(), False, 1.0, None, 0, None, 0, 0, 0, k=2500, loops="compiling")
+    assert "**Compiling**" in status_line(snap) and "plain Python" in status_line(snap)
+    assert "**Loading**" in status_line(replace(snap, loops="loading"))
+    done = status_line(replace(snap, loops="compiled"))
+    assert "plain Python" not in done and done.endswith("t = 2.5 s · running at 1× · step 2500")

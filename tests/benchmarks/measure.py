@@ -553,7 +553,7 @@ ADVANCING = """() => {
 
 def _launch_to_live(browser, cmd: list[str], env: dict, wait_compiled: bool = False) -> dict:
     """Seconds from launching ``cmd`` to its printed page showing a step count that advances (``ADVANCING``); with
-    ``wait_compiled``, also until the page no longer says it is compiling or loading the loops (⏳)."""
+    ``wait_compiled``, also until the page no longer says the sim runs as plain Python (``app/ui.py`` LOOPS)."""
     import re
     import subprocess
 
@@ -573,9 +573,10 @@ def _launch_to_live(browser, cmd: list[str], env: dict, wait_compiled: bool = Fa
         connect(pg, url, timeout_ms=LOAD_MS)
         pg.wait_for_function(ADVANCING, polling=50, timeout=600_000)
         out = {"served_s": round(served, 2), "live_s": round(time.perf_counter() - t0, 2)}
-        out["waiting_said"] = "⏳" in pg.inner_text("body")
+        out["waiting_said"] = "plain Python" in pg.inner_text("body")
         if wait_compiled:
-            pg.wait_for_function("() => !document.body.innerText.includes('⏳')", polling=200, timeout=900_000)
+            gone = "() => !document.body.innerText.includes('plain Python')"
+            pg.wait_for_function(gone, polling=200, timeout=900_000)
             out["compiled_s"] = round(time.perf_counter() - t0, 2)
         pg.close()
         return out
