@@ -80,7 +80,7 @@ def test_the_page_says_what_it_waits_for_while_the_loops_compile():
     from wvc_demo.ui import status_line
     from wvc_sim.realtime import Snapshot
 
-    snap = Snapshot(0, 2.5, Params(), False, 1.0, None, 0, None, 0, 0, 0, k=2500, loops="compiling")
+    snap = Snapshot(0, Params(), False, 1.0, None, 0, None, 0, 0, 0, k=2500, loops="compiling")
     assert "**Compiling**" in status_line(snap) and "plain Python" in status_line(snap)
     assert "**Loading**" in status_line(replace(snap, loops="loading"))
     done = status_line(replace(snap, loops="compiled"))

@@ -288,6 +288,7 @@ def _replay(args, over: dict[str, Any], placeholder: Path | None) -> int:
     rec = _read_recording(args.file)
     memory.check(memory.replay_estimate(rec.end_step), args.max_memory, "replay")
     orig, new, p_new, ghost_rows = recmod.replay_recording(rec, over or None, ghost_rows=True)
+    notes = rec.notes  # placed on the session clock once
     before = recmod.session_figures(rec.initial_params, rec.commands, rec.steps, orig)
     out: dict[str, Any] = {
         "file": str(rec.path),
@@ -305,7 +306,7 @@ def _replay(args, over: dict[str, Any], placeholder: Path | None) -> int:
                 "kind": n.kind,
                 "text": n.text,
             }
-            for n in rec.notes
+            for n in notes
         ],
         "gaps": rec.gaps,
         "footer": rec.has_footer,
@@ -353,9 +354,9 @@ def _replay(args, over: dict[str, Any], placeholder: Path | None) -> int:
         for k in before:
             print(f"  {k:22s} {_fmt(before[k]):>14s} {_fmt(out['replayed'][k]):>14s}")
     print("shifted RMSE pooled over the epochs between Resets, each with the parameters in effect at its end")
-    if rec.notes:
+    if notes:
         print("notes, bookmarks and captions, on the session clock (t since the last Reset, as the page showed it):")
-    for n in rec.notes:
+    for n in notes:
         line = " ".join(n.text.split())
         print(f"  {n.when.label():24s} {n.kind:9s} {line[:70] + ('…' if len(line) > 70 else '')}")
     if args.out:

@@ -118,11 +118,6 @@ def lesson_names() -> list[str]:
     return resources.names("lessons")
 
 
-def _read(lesson: str) -> tuple[str, str, dict[str, Any]]:
-    """(name, label for messages, parsed TOML) of a shipped name or a path (``userfiles.read_toml``)."""
-    return read_toml("lessons", lesson)
-
-
 def _text(where: str, d: dict, key: str, required: bool = True) -> str:
     v = d.get(key, "")
     if not isinstance(v, str) or (required and not v.strip()):
@@ -200,7 +195,7 @@ def _step(where: str, d: Any, p: Params) -> tuple[Step, Params]:
 
 def load_lesson(lesson: str) -> Lesson:
     """A checked lesson (a shipped name or a path to a TOML file); ``ParamError`` naming file, step, problem."""
-    name, label, data = _read(lesson)
+    name, label, data = read_toml("lessons", lesson)
     unknown = sorted(set(data) - set(TOP_KEYS))
     if unknown:
         raise ParamError(f"{label}: unknown top-level key {unknown[0]!r}: allowed {', '.join(TOP_KEYS)}")

@@ -165,7 +165,6 @@ class ProcessRunner(CommandSender):
         self.ring._counter[0] = self.ghost_ring._counter[0] = 0
         self.snapshot = Snapshot(
             steps=0,
-            sim_time=0.0,
             params=params,
             paused=False,
             rate=rate,

@@ -248,9 +248,11 @@ class Lane:
             done, self.k, self.x, self.watch, code = self._loops.advance_lane(*args, float(p.force_limit))
         else:
             F, B = net.fwd, net.bwd
-            rec = _same if self.compiled else _records  # plain Python reads a record's fields as attributes
-            with np.errstate(over="ignore"):  # the hash's uint64 arithmetic wraps, in numpy as compiled
-                done, self.k, self.x, self.watch, code = self._net(p, args, F, B, rec)
+            if self.compiled:
+                done, self.k, self.x, self.watch, code = self._net(p, args, F, B, _same)
+            else:  # plain Python reads a record's fields as attributes; the hash's uint64 arithmetic wraps, as compiled
+                with np.errstate(over="ignore"):
+                    done, self.k, self.x, self.watch, code = self._net(p, args, F, B, _records)
         if done:
             row = out[:, done - 1]
             self.last_row = tuple(row.tolist()) if self._pick is None else self._pick(row.tolist())

@@ -259,7 +259,6 @@ class Runner(CommandSender):
         lane = self.lane
         return Snapshot(
             steps=self.steps,
-            sim_time=lane.k * self.dt,
             params=lane.p,
             paused=self._paused,
             rate=self._rate,

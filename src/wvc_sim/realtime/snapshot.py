@@ -12,7 +12,6 @@ class Snapshot:
     """What the UI reads: the runner's state at one step boundary."""
 
     steps: int  # steps run since start (monotonic, the command log's index)
-    sim_time: float  # the session clock's t: since the last Reset (``realtime.clock``)
     params: Params
     paused: bool
     rate: float
@@ -24,6 +23,11 @@ class Snapshot:
     n_commands: int
     ghosts: tuple[tuple[str, str | None], ...] = ()  # (structure, why it diverged or None) per ghost lane
     energy: tuple[float, float] | None = None  # (generated, allowed) J since the channel started (stability)
-    k: int = 0  # the session clock's step count: steps since the last Reset (sim_time = k * dt)
+    k: int = 0  # the session clock's step count: steps since the last Reset (``realtime.clock``)
     run: int = 1  # 1 before the first Reset, one more at each (``realtime.clock``)
     loops: str = "compiled"  # what the lanes step with: compiled, or plain Python while "compiling"/"loading"
+
+    @property
+    def sim_time(self) -> float:
+        """The session clock's t: k * dt since the last Reset (``realtime.clock``)."""
+        return self.k * self.params.dt
