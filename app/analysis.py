@@ -38,12 +38,14 @@ from wvc_sim.tune import DEFAULT_BOUNDS
 
 from . import analysis_jobs as jobs
 
-DEBOUNCE_S = 0.3
 log = logging.getLogger("wvc_demo")
+DEBOUNCE_S = 0.3
 """Quiet time after the last edit before a live recompute starts."""
 JOB_TIMEOUT_S = 120.0
-PRESTART_S = 3.0
-"""The worker process starts this long after the first page connected (``Latest.arm``), or at the first job."""
+PRESTART_S = 10.0
+"""The worker process starts this long after the first page connected (``Latest.arm``), or at the first job: past
+the page's first build and the sim's load of its compiled loops (``realtime.compiling.LOAD_AFTER_S``), which it
+would slow on two cores."""
 
 # -------------------------------------------------------------------------------------------------- maps
 

@@ -196,22 +196,8 @@ class Demo:
         text_due = self._frame % TEXT_EVERY == 0 or p is not self.ui.shown  # indicators follow a change at once
         if text_due:
             self._score(snap, active)
-        with self.stream.frame():
-            self.ui.sync(p)
-            self.ui.compare.sync(snap)
-            if row is not None:
-                self.scene.update(snap, recent, None if dragging else p.hand_x)
-            self.scene.update_ghosts(self._ghost_xs)
-            n = round(WINDOW_S / p.dt)
-            a, b = max(snap.epoch_start, snap.ring_count - n), snap.ring_count
-            t, main, ghost = self.window.update(ring, gring, a, b, -(-n // BUCKETS))
-            which = PLOT_GROUPS[self._frame % len(PLOT_GROUPS)]
-            self.ui.plots.update(t, main, ghost, p, active, COLORS, SHORT, which)
-            if text_due:
-                self.ui.compare.refresh(self.scores, snap)
-                self.ui.refresh(snap, row, self.scores.main.scaling_energy)
-                self.ui.plots.set_readout(self.scores.main, self.runner.stats())
-                self.ui.record.refresh(self.server.get_clients().values())
+        if self.server.get_clients():  # drawn for the pages that watch: with none, the bookkeeping alone
+            self._draw(snap, recent, row, active, dragging, text_due)
         if snap.diverged and self._notified != snap.diverged:
             body = divergence_message(snap, row)
             for client in self.server.get_clients().values():
@@ -221,6 +207,28 @@ class Demo:
         self._notified = snap.diverged
         self._frame += 1
         self.last_frame_wall = time.perf_counter()
+
+    def _draw(
+        self, snap, recent: np.ndarray, row: np.ndarray | None, active: tuple[str, ...], dragging: bool, text_due: bool
+    ) -> None:
+        """One frame of the scene, the plots, the widgets and the texts, in one message batch (``Stream.frame``)."""
+        p = snap.params
+        with self.stream.frame():
+            self.ui.sync(p)
+            self.ui.compare.sync(snap)
+            if row is not None:
+                self.scene.update(snap, recent, None if dragging else p.hand_x)
+            self.scene.update_ghosts(self._ghost_xs)
+            n = round(WINDOW_S / p.dt)
+            a, b = max(snap.epoch_start, snap.ring_count - n), snap.ring_count
+            t, main, ghost = self.window.update(self.runner.ring, self.runner.ghost_ring, a, b, -(-n // BUCKETS))
+            which = PLOT_GROUPS[self._frame % len(PLOT_GROUPS)]
+            self.ui.plots.update(t, main, ghost, p, active, COLORS, SHORT, which)
+            if text_due:
+                self.ui.compare.refresh(self.scores, snap)
+                self.ui.refresh(snap, row, self.scores.main.scaling_energy)
+                self.ui.plots.set_readout(self.scores.main, self.runner.stats())
+                self.ui.record.refresh(self.server.get_clients().values())
 
     def recover(self) -> None:
         """The sim child died: tell every page at once, close the recording, restart the sim from its last
@@ -438,7 +446,6 @@ def main(argv: list[str] | None = None) -> int:
     if sim_s is None and args.headless:  # the lesson's length (a diverged Next step advances at once)
         sim_s = lesson.sim_seconds(args.next_after)
     try:
-        demo.start()  # returns once the sim is stepping
         shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
         presenter, viewer = guard.urls(shown, demo.port)
         if viewer is None:  # no token (loopback without --require-token): every page of this machine presents
@@ -447,6 +454,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wvc-demo: presenter (controls): {presenter}", flush=True)
             print(f"wvc-demo: viewers (watch only): {viewer}", flush=True)
             print(f"wvc-demo: serving on {args.host} port {demo.port}; keep the presenter URL private", flush=True)
+        demo.start()  # the page loads meanwhile; returns once the sim is stepping
         t_end = time.monotonic() + (sim_s / args.rate * 1.5 + 5.0 if sim_s is not None else 1e18)
         lesson_over = (lambda: demo.ui.lesson.done) if args.headless and lesson is not None else (lambda: False)
         demo.publish(until=lambda: demo.runner.finished.is_set() or lesson_over() or time.monotonic() > t_end)

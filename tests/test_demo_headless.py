@@ -94,7 +94,8 @@ def test_sigterm_stops_cleanly(tmp_path):
         threading.Thread(target=watch, daemon=True).start()
         assert serving.wait(120), "wvc-demo never printed its URL"  # a hang guard, >= 10x the usual ~2 s
         assert port, "no port in the URL"
-        page = Client(port[0], camera=False)  # the status line every page is sent says how far the sim is
+        # a page (its camera sent, so viser counts it and the demo draws for it): its status line says the step
+        page = Client(port[0])
         try:
             assert page.wait_message(lambda m: _steps_in(m) > 300, 60), "the sim never passed step 300"
         finally:

@@ -211,7 +211,7 @@ def test_wvc_demo_survives_kill_9_of_its_sim_child(tmp_path):
         c = Client(port)
         assert c.wait_registered(port), "the server never counted the client as connected"  # notes reach it
         children = psutil.Process(proc.pid).children()
-        sim = next(ch for ch in children if "spawn_main" in " ".join(ch.cmdline()))  # not the resource tracker
+        sim = next(ch for ch in children if "child_main" in " ".join(ch.cmdline()))  # not the resource tracker
         sim.kill()
         note = c.wait_note("Simulation process died", 20)
         assert note is not None and "killed by signal 9" in note

@@ -50,7 +50,7 @@ def test_stop_before_the_end_keeps_every_row_written():
         r.stop()
         n = r.ring.count
         assert n == r.snapshot.steps > 100
-        assert r._proc.exitcode == 0  # the child has ended: nothing writes the ring any more
+        assert r._proc.returncode == 0  # the child has ended: nothing writes the ring any more
         assert r.ring.count == n
     finally:
         r.close()

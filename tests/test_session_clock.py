@@ -142,12 +142,18 @@ def test_the_page_restarts_t_and_the_step_count_at_reset(demo):
     """The status line counts the run's steps; a note's notification gives the session time it lands at."""
     import re
 
+    from .wsclient import Client as Page
+
     r = demo.runner
-    assert wait_for(lambda: r.snapshot.k > 300)
-    r.submit(Reset())
-    assert wait_for(lambda: r.snapshot.run == 2 and r.snapshot.k > 200)
-    assert wait_for(lambda: " · run 2" in demo.ui.status.content)
-    shown = re.search(r"t = ([\d.]+) s .* · step (\d+) · run 2", demo.ui.status.content)
+    page = Page(demo.port)  # the status line is drawn for the pages that watch
+    try:
+        assert wait_for(lambda: r.snapshot.k > 300 and demo.server.get_clients())
+        r.submit(Reset())
+        assert wait_for(lambda: r.snapshot.run == 2 and r.snapshot.k > 200)
+        assert wait_for(lambda: " · run 2" in demo.ui.status.content)
+        shown = re.search(r"t = ([\d.]+) s .* · step (\d+) · run 2", demo.ui.status.content)
+    finally:
+        page.close()
     assert shown and int(shown[2]) < r.snapshot.steps - 300 and abs(float(shown[1]) - int(shown[2]) * 1e-3) < 0.051
 
     said = []

@@ -40,7 +40,10 @@ def test_live_structure_switches_and_ghosts_compile_nothing():
     r = ProcessRunner(Params(structure="wvc"))
     try:
         r.start(timeout=600)
-        before = _stats_after(r, 0)
+        end = time.monotonic() + 600  # a hang guard: the loops load from the disk cache a few seconds in
+        while r.snapshot.loops != "compiled" and time.monotonic() < end:
+            time.sleep(0.05)
+        before = _stats_after(r, r.snapshot.steps)
         assert before["compiled_loops"] == 2 * len(STRUCTURES)  # constant and network lane loops, all structures
         for structure in (*STRUCTURES, "wvc"):
             r.set_params(structure=structure)

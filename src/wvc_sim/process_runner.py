@@ -11,7 +11,10 @@ the recorder use:
 - ``submit``, ``set_params``, ``set_rate``: validated here, then piped to the child, applied at a step
   boundary there.
 
-The child ignores SIGINT (the parent decides when to stop) and stops by itself when the parent goes away.
+The child ignores SIGINT (the parent decides when to stop) and stops by itself when the parent goes away. It is a
+fresh interpreter that imports this module alone (``python -c``, its end of a socket pair passed as a file
+descriptor), not ``multiprocessing``'s spawn: that imports the parent's ``__main__`` in the child first, which for
+``wvc-demo`` is the whole UI with viser (0.5 s of a core at the start, for nothing).
 """
 
 from __future__ import annotations
@@ -19,12 +22,15 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import gc
-import multiprocessing as mp
 import os
 import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
-from multiprocessing import shared_memory
+from multiprocessing import resource_tracker, shared_memory
+from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
@@ -83,7 +89,24 @@ def _pin() -> int | None:
         return None
 
 
-def _child(conn, params: Params, shm_name: str, capacity: int, kwargs: dict) -> None:
+@dataclasses.dataclass(frozen=True)
+class ChildStart:
+    """The parent's first message to the child: what ``_child`` runs."""
+
+    params: Params
+    shm_name: str
+    capacity: int  # rows of each ring
+    kwargs: dict[str, Any]  # ``Runner``'s other arguments
+
+
+def child_main(fd: int) -> None:
+    """The child's entry (``ProcessRunner._spawn``): its end of the pipe is file descriptor ``fd``."""
+    conn = Connection(fd)
+    start: ChildStart = conn.recv()
+    _child(conn, start)
+
+
+def _child(conn: Connection, start: ChildStart) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # the first time on this machine a process compiles the loops (over both cores) while the sim runs them as plain
     # Python (``realtime.compiling``): started before the sim takes its core and priority, which it must not inherit
@@ -91,10 +114,13 @@ def _child(conn, params: Params, shm_name: str, capacity: int, kwargs: dict) -> 
     _raise_priority()
     _pin()
     gc.freeze()  # everything imported so far is permanent: a full collection never walks it mid-session
-    shm = shared_memory.SharedMemory(name=shm_name)
-    ring, ghost_ring = _shared_rings(shm, capacity)
+    shm = shared_memory.SharedMemory(name=start.shm_name)
+    # Python < 3.13 registers an attached block with this process's own resource tracker, which would unlink the
+    # parent's block (and warn of a leak) when the child ends: the parent owns it
+    resource_tracker.unregister(shm._name, "shared_memory")
+    ring, ghost_ring = _shared_rings(shm, start.capacity)
     try:
-        runner = Runner(params, ring=ring, ghost_ring=ghost_ring, compiling=Compiling(helper), **kwargs)
+        runner = Runner(start.params, ring=ring, ghost_ring=ghost_ring, compiling=Compiling(helper), **start.kwargs)
         while (msg := conn.recv()) != GO:  # loaded and waiting for ``start``; commands sent before it queue
             if msg is None:
                 return
@@ -191,15 +217,12 @@ class ProcessRunner(CommandSender):
 
     def _spawn(self, params: Params) -> None:
         """Start the child process: it loads its loops meanwhile (``kernel.warm``) and steps from ``start``."""
-        ctx = mp.get_context("spawn")  # never fork a process that runs viser's threads
-        self._conn, child_conn = ctx.Pipe()
-        self._proc = ctx.Process(
-            target=_child,
-            args=(child_conn, params, self._shm.name, self._capacity, self._kwargs),
-            name="wvc-sim-1kHz",
-            daemon=True,
-        )
-        self._proc.start()
+        ours, theirs = socket.socketpair()  # never fork a process that runs viser's threads: a fresh interpreter
+        with theirs:
+            code = f"from wvc_sim.process_runner import child_main; child_main({theirs.fileno()})"
+            self._proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(theirs.fileno(),))
+        self._conn = Connection(ours.detach())
+        self._conn.send(ChildStart(params, self._shm.name, self._capacity, dict(self._kwargs)))
 
     # --- commands (any thread) -------------------------------------------------------------------------
 
@@ -247,8 +270,7 @@ class ProcessRunner(CommandSender):
             return f"stopped on an error in the simulation ({self.error})"
         if self._stopping or self._final or not self.finished.is_set():
             return None
-        self._proc.join(1.0)
-        code = self._proc.exitcode
+        code = self._wait(1.0)
         if code is None:
             return "stopped answering"
         return f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
@@ -258,7 +280,7 @@ class ProcessRunner(CommandSender):
         as a new session (rings, log and step count from zero)."""
         from .realtime import set_ghosts_command
 
-        self._proc.join(1.0)
+        self._wait(1.0)
         self._conn.close()
         self.ring._counter[0] = self.ghost_ring._counter[0] = 0  # no writer now: the old child is gone
         self.initial_params, self.log, self._final, self.error = params, [], False, None
@@ -273,14 +295,20 @@ class ProcessRunner(CommandSender):
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the child after its current step; every log entry and row up to there is mirrored."""
         self._stopping = True
-        if self._proc.is_alive():
+        if self._proc.poll() is None:
             self.submit(None)
             if self._receiver is not None:
                 self._receiver.join(timeout)
-            self._proc.join(timeout)
-        if self._proc.is_alive():
-            self._proc.kill()
+            if self._wait(timeout) is None:
+                self._proc.kill()
+                self._proc.wait()
         self.finished.set()
+
+    def _wait(self, timeout: float) -> int | None:
+        """The child's exit status (negative: the signal that ended it) once it ended within ``timeout``, else None."""
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            return self._proc.wait(timeout)
+        return None
 
     def close(self) -> None:
         self.stop()

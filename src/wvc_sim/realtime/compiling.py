@@ -6,6 +6,10 @@ to the compiled ones between two steps once they are loaded. A ``Compiling`` wai
 them into the disk cache (``kernel.start_compiling``; None when the cache has them), then loads them in this
 process (``kernel.warm``, from the disk cache) in a thread of its own, and sets ``ready``; the runner looks at
 ``ready`` between steps (``Runner``).
+
+When the loops are on disk (a later start) the load waits ``LOAD_AFTER_S`` first: it takes about half a second of
+a core (numba's own set-up, mostly), and at the start that core is what the browser needs to build the page; the
+plain loops keep the 1 kHz meanwhile, with the same doubles.
 """
 
 from __future__ import annotations
@@ -18,6 +22,10 @@ import threading
 
 from .. import kernel
 
+LOAD_AFTER_S = 5.0
+"""How long a later start runs on the plain loops before it loads the compiled ones from the disk cache: past the
+browser's first page build (about 2 s here), so the load does not slow it (measured: ``measure start``)."""
+
 STATES = ("compiling", "loading", "compiled", "failed")
 """What ``Compiling.state`` says: a process compiles them; this one loads them; loaded; loading failed."""
 
@@ -25,9 +33,10 @@ STATES = ("compiling", "loading", "compiled", "failed")
 class Compiling:
     """The one-lane loops of every structure, compiled (by ``helper``, if not on disk) and loaded in a thread."""
 
-    def __init__(self, helper: subprocess.Popen | None):
+    def __init__(self, helper: subprocess.Popen | None, load_after_s: float = LOAD_AFTER_S):
         self.helper = helper
-        self._closed = False
+        self.load_after_s = load_after_s
+        self._closed = threading.Event()
         self.ready = threading.Event()
         self.state = "compiling" if helper is not None else "loading"
         self.error: str | None = None
@@ -37,7 +46,7 @@ class Compiling:
     def close(self) -> None:
         """Stop the compiling process (and the one it spread to) if it still runs: a session that ends before its
         loops are compiled leaves no process behind; the next start compiles what is not on disk yet."""
-        self._closed = True
+        self._closed.set()
         if self.helper is not None and self.helper.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.helper.pid, signal.SIGTERM)
@@ -51,7 +60,9 @@ class Compiling:
                 except subprocess.TimeoutExpired:
                     helper.kill()
                     helper.wait()
-            if self._closed:
+            else:  # on disk: loaded once the page is built
+                self._closed.wait(self.load_after_s)
+            if self._closed.is_set():
                 return
             self.state = "loading"
             kernel.warm(batch=False, spread=False)  # from the disk cache (compiled here if the helper failed)
