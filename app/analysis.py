@@ -301,68 +301,11 @@ class AnalysisPanel:
         self.live = gui.add_checkbox("recompute as you edit", True, hint=LIVE_HELP)
         self.status = gui.add_markdown("")
         with gui.add_folder("Felt impedance"):
-            gui.add_markdown(FELT_HELP)
-            d = SWEEP_DEFAULT
-            self.omega_lo = gui.add_number("ω from [rad/s]", d["omega_lo"], step=0.01)
-            self.omega_hi = gui.add_number("ω to [rad/s]", d["omega_hi"], step=1.0)
-            self.n_omega = gui.add_slider("frequencies", min=2, max=40, step=1, initial_value=d["n"])
-            self.settle = gui.add_number("settle [s]", d["settle_s"], step=0.1)
-            self.sweep_button = gui.add_button("Sweep felt impedance", icon=viser.Icon.WAVE_SINE)
-            self.sweep_text = gui.add_markdown("")
-            log_scale = uplot.Scale(time=False, distr=3, log=10, auto=True)
-            two = (np.array([1.0, 10.0]),) * 4
-            series = (
-                uplot.Series(label="ω [rad/s]"),
-                uplot.Series(label="measured", stroke="#d62728", width=2.0),
-                uplot.Series(label="Eq. 41", stroke="#1f77b4", width=1.5, dash=(6.0, 3.0)),
-                uplot.Series(label="exact linear", stroke="#2ca02c", width=1.5, dash=(2.0, 2.0)),
-            )
-            self.mag_plot = gui.add_uplot(
-                data=two,
-                series=series,
-                title="|Z_felt| [N s/m] vs ω (log-log)",
-                scales={"x": log_scale, "y": log_scale},
-                legend=uplot.Legend(show=True),
-                aspect=1.6,
-                visible=False,
-            )
-            self.phase_plot = gui.add_uplot(
-                data=two,
-                series=series,
-                title="phase of Z_felt [deg] vs ω (log ω)",
-                scales={"x": log_scale, "y": uplot.Scale(auto=True)},
-                legend=uplot.Legend(show=True),
-                aspect=1.6,
-                visible=False,
-            )
+            self._add_sweep(gui)
         with gui.add_folder("Stability / transparency map"):
-            gui.add_markdown(MAP_HELP)
-            d = MAP_DEFAULT
-            self.x_key = gui.add_dropdown("x parameter", MAP_KEYS, initial_value=d["x"])
-            self.x_lo = gui.add_number("x from", DEFAULT_RANGE[d["x"]][0], step=0.001)
-            self.x_hi = gui.add_number("x to", DEFAULT_RANGE[d["x"]][1], step=0.001)
-            self.x_n = gui.add_slider("x cells", min=1, max=MAX_N, step=1, initial_value=d["n"])
-            self.y_key = gui.add_dropdown("y parameter", MAP_KEYS, initial_value=d["y"])
-            self.y_lo = gui.add_number("y from", DEFAULT_RANGE[d["y"]][0], step=0.001)
-            self.y_hi = gui.add_number("y to", DEFAULT_RANGE[d["y"]][1], step=0.001)
-            self.y_n = gui.add_slider("y cells", min=1, max=MAX_N, step=1, initial_value=d["n"])
-            self.duration = gui.add_slider("run length [s]", min=0.5, max=30.0, step=0.5, initial_value=d["duration_s"])
-            self.metric = gui.add_dropdown("metric", METRICS, initial_value=d["metric"])
-            self.map_button = gui.add_button("Compute map", icon=viser.Icon.GRID_DOTS)
-            self.map_text = gui.add_markdown("")
-            self.map_image = gui.add_image(np.full((4, 4, 4), 255, np.uint8), format="png", visible=False)
+            self._add_map(gui)
         with gui.add_folder("Regulator tuner"):
-            gui.add_markdown(TUNE_HELP)
-            self.tune_duration = gui.add_number("tune run length [s]", TUNE_DEFAULT["duration_s"], step=1.0)
-            self.tune_rule = gui.add_dropdown("energy rule", TUNE_RULES, initial_value=TUNE_DEFAULT["rule"])
-            self.tune_energy = gui.add_number(
-                "energy allowance [J]", TUNE_DEFAULT["max_energy"], step=0.01, visible=False
-            )
-            self.tune_rule.on_update(lambda _: setattr(self.tune_energy, "visible", self._max_energy_rule))
-            self.tune_b = gui.add_checkbox("tune b too", False)
-            self.tune_button = gui.add_button("Tune regulator", icon=viser.Icon.ADJUSTMENTS)
-            self.tune_text = gui.add_markdown("")
-            self.apply_button = gui.add_button("Apply the optimum to the sim", visible=False)
+            self._add_tuner(gui)
         self.sweep_button.on_click(lambda e: self._sweep(e.client, 0.0))
         self.map_button.on_click(lambda e: self._map(e.client, 0.0))
         self.tune_button.on_click(self._on_tune)
@@ -374,6 +317,73 @@ class AnalysisPanel:
         for h in (self.omega_lo, self.omega_hi, self.n_omega, self.settle):
             h.on_update(lambda e: self._on_edit(e, "sweep"))
         self.metric.on_update(self._on_metric)
+
+    def _add_sweep(self, gui: viser.GuiApi) -> None:
+        """The felt-impedance sweep's controls and its two plots (magnitude, phase)."""
+        gui.add_markdown(FELT_HELP)
+        d = SWEEP_DEFAULT
+        self.omega_lo = gui.add_number("ω from [rad/s]", d["omega_lo"], step=0.01)
+        self.omega_hi = gui.add_number("ω to [rad/s]", d["omega_hi"], step=1.0)
+        self.n_omega = gui.add_slider("frequencies", min=2, max=40, step=1, initial_value=d["n"])
+        self.settle = gui.add_number("settle [s]", d["settle_s"], step=0.1)
+        self.sweep_button = gui.add_button("Sweep felt impedance", icon=viser.Icon.WAVE_SINE)
+        self.sweep_text = gui.add_markdown("")
+        log_scale = uplot.Scale(time=False, distr=3, log=10, auto=True)
+        two = (np.array([1.0, 10.0]),) * 4
+        series = (
+            uplot.Series(label="ω [rad/s]"),
+            uplot.Series(label="measured", stroke="#d62728", width=2.0),
+            uplot.Series(label="Eq. 41", stroke="#1f77b4", width=1.5, dash=(6.0, 3.0)),
+            uplot.Series(label="exact linear", stroke="#2ca02c", width=1.5, dash=(2.0, 2.0)),
+        )
+        self.mag_plot = gui.add_uplot(
+            data=two,
+            series=series,
+            title="|Z_felt| [N s/m] vs ω (log-log)",
+            scales={"x": log_scale, "y": log_scale},
+            legend=uplot.Legend(show=True),
+            aspect=1.6,
+            visible=False,
+        )
+        self.phase_plot = gui.add_uplot(
+            data=two,
+            series=series,
+            title="phase of Z_felt [deg] vs ω (log ω)",
+            scales={"x": log_scale, "y": uplot.Scale(auto=True)},
+            legend=uplot.Legend(show=True),
+            aspect=1.6,
+            visible=False,
+        )
+
+    def _add_map(self, gui: viser.GuiApi) -> None:
+        """The stability / transparency map's axes, run length, metric and image."""
+        gui.add_markdown(MAP_HELP)
+        d = MAP_DEFAULT
+        self.x_key = gui.add_dropdown("x parameter", MAP_KEYS, initial_value=d["x"])
+        self.x_lo = gui.add_number("x from", DEFAULT_RANGE[d["x"]][0], step=0.001)
+        self.x_hi = gui.add_number("x to", DEFAULT_RANGE[d["x"]][1], step=0.001)
+        self.x_n = gui.add_slider("x cells", min=1, max=MAX_N, step=1, initial_value=d["n"])
+        self.y_key = gui.add_dropdown("y parameter", MAP_KEYS, initial_value=d["y"])
+        self.y_lo = gui.add_number("y from", DEFAULT_RANGE[d["y"]][0], step=0.001)
+        self.y_hi = gui.add_number("y to", DEFAULT_RANGE[d["y"]][1], step=0.001)
+        self.y_n = gui.add_slider("y cells", min=1, max=MAX_N, step=1, initial_value=d["n"])
+        self.duration = gui.add_slider("run length [s]", min=0.5, max=30.0, step=0.5, initial_value=d["duration_s"])
+        self.metric = gui.add_dropdown("metric", METRICS, initial_value=d["metric"])
+        self.map_button = gui.add_button("Compute map", icon=viser.Icon.GRID_DOTS)
+        self.map_text = gui.add_markdown("")
+        self.map_image = gui.add_image(np.full((4, 4, 4), 255, np.uint8), format="png", visible=False)
+
+    def _add_tuner(self, gui: viser.GuiApi) -> None:
+        """The regulator tuner's run length, energy rule and buttons."""
+        gui.add_markdown(TUNE_HELP)
+        self.tune_duration = gui.add_number("tune run length [s]", TUNE_DEFAULT["duration_s"], step=1.0)
+        self.tune_rule = gui.add_dropdown("energy rule", TUNE_RULES, initial_value=TUNE_DEFAULT["rule"])
+        self.tune_energy = gui.add_number("energy allowance [J]", TUNE_DEFAULT["max_energy"], step=0.01, visible=False)
+        self.tune_rule.on_update(lambda _: setattr(self.tune_energy, "visible", self._max_energy_rule))
+        self.tune_b = gui.add_checkbox("tune b too", False)
+        self.tune_button = gui.add_button("Tune regulator", icon=viser.Icon.ADJUSTMENTS)
+        self.tune_text = gui.add_markdown("")
+        self.apply_button = gui.add_button("Apply the optimum to the sim", visible=False)
 
     def close(self) -> None:
         self.jobs.close()

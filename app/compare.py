@@ -92,27 +92,13 @@ class LaneScore:
     def rows(self) -> int:
         return 0 if self._stream is None else self._stream.k
 
-    @property
-    def peak(self) -> float:
-        return self._get("peak_contact_force") or 0.0
-
-    @property
-    def velocity(self) -> float | None:
-        return self._get("rmse_velocity")
-
-    @property
-    def force(self) -> float | None:
-        return self._get("rmse_force")
-
-    @property
-    def scaling_energy(self) -> float:
-        """E_sc = int (xdot_m f'_md - x'_m_dot f_md) dt since the reset (Eq. 30)."""
-        return self._get("scaling_energy_final") or 0.0
-
-    @property
-    def generated(self) -> float | None:
-        """The energy the channel generated, max(0, -min E_ch)."""
-        return self._get("energy_generated")
+    peak = property(lambda self: self._get("peak_contact_force") or 0.0)
+    velocity = property(lambda self: self._get("rmse_velocity"))
+    force = property(lambda self: self._get("rmse_force"))
+    scaling_energy = property(lambda self: self._get("scaling_energy_final") or 0.0)
+    """E_sc = int (xdot_m f'_md - x'_m_dot f_md) dt since the reset (Eq. 30)."""
+    generated = property(lambda self: self._get("energy_generated"))
+    """The energy the channel generated, max(0, -min E_ch)."""
 
 
 class Scores:

@@ -1,6 +1,6 @@
 """``wvc-demo``: serve the live session (or run it headless), publish scene, plots and panel from one thread.
 
-The 1 kHz sim runs in a child process (``wvc_sim.process_runner``: no UI thread can hold its GIL), its signal
+The 1 kHz sim runs in a child process (``wvc_sim.realtime.process_runner``: no UI thread can hold its GIL), its signal
 ring in shared memory. Here: viser's own server thread and callback pool; the publisher (the main thread),
 which reads the runner's snapshot and ring buffer and pushes one ``server.atomic()`` frame at 30 Hz (each plot
 at 10 Hz, text at 5 Hz; what a frame sends and how a slow viewer is served: ``docs/live-page.md``); and,
@@ -33,15 +33,15 @@ except ImportError as e:
 import numpy as np
 import viser
 
+from wvc_sim.explain import explain
 from wvc_sim.inputs import check_files
 from wvc_sim.lessons import load_lesson
 from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
 from wvc_sim.presets import load_preset, preset_names
-from wvc_sim.process_runner import ProcessRunner
 from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, RATE_RANGE, Runner, read_with_ghosts, set_ghosts_command
+from wvc_sim.realtime.process_runner import ProcessRunner
 from wvc_sim.recording import RecordingError
 from wvc_sim.signals import INDEX
-from wvc_sim.stability import explain
 
 from .compare import COLORS, SHORT, Scores
 from .flags import MAX_CLIENTS_RANGE, FlagError, Parser, PortBusy, check_port
@@ -74,7 +74,7 @@ def finite_rows(rows: np.ndarray) -> np.ndarray:
 
 
 def divergence_message(snap, row) -> str:
-    """Why the run stopped (``stability.explain``: the words come from the library) and what to do."""
+    """Why the run stopped (``explain.explain``: the words come from the library) and what to do."""
     e_ch = row[INDEX["E_ch"]] if row is not None else 0.0
     why = explain(snap.params, snap.diverged, e_ch, snap.energy)
     return f"{why} The simulation paused itself; press Reset to recover."
@@ -156,7 +156,7 @@ class Demo:
         t0 = time.perf_counter()
         k = 0
         while True:
-            if isinstance(self.runner, ProcessRunner) and self.runner.died is not None:
+            if self.runner.died is not None:
                 self.recover()
             if until():
                 break
@@ -294,12 +294,26 @@ class Demo:
             self.ui.record.stop()
         finally:
             self.server.stop()
-            if isinstance(self.runner, ProcessRunner):
-                self.runner.close()
+            self.runner.close()
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap = Parser(prog="wvc-demo", description=__doc__.splitlines()[0])
+    _session_flags(ap)
+    _serving_flags(ap)
+    _lesson_flags(ap)
+    args = ap.parse_args(argv)
+    if args.headless and args.duration is None and not args.lesson:
+        ap.error("--headless needs --duration (or --lesson: then the lesson's length)")
+    try:  # each flag's range, before anything starts
+        check_flags(args)
+    except FlagError as e:
+        ap.error(str(e))
+    return args
+
+
+def _session_flags(ap: argparse.ArgumentParser) -> None:
+    """Where and how the session runs: address, length, rate, set-up, recording, ghosts."""
     ap.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback only)")
     ap.add_argument("--port", default=8080, help="port, 0..65535 (0: any free port; a busy port is an error)")
     ap.add_argument("--headless", action="store_true", help="no browser needed: run, publish, write stats, exit")
@@ -327,6 +341,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         metavar="S1,S2|all",
         help="start with these ghost lanes (structures side by side; 'all' = every structure)",
     )
+
+
+def _serving_flags(ap: argparse.ArgumentParser) -> None:
+    """What the server keeps and allows: folders, the presenter token, connections, the render scale."""
     ap.add_argument(
         "--recordings-dir", default="recordings", help="folder of the UI's recordings (default ./recordings)"
     )
@@ -354,6 +372,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help=f"3-D view's render scale in a browser without a GPU ({SCALE_RANGE[0]:g}..1; 1: full resolution; "
         f"default {SOFTWARE_RENDER_SCALE:g})",
     )
+
+
+def _lesson_flags(ap: argparse.ArgumentParser) -> None:
+    """A lesson, its layout and its pace without a presenter."""
     ap.add_argument(
         "--lesson",
         metavar="NAME|FILE.toml",
@@ -373,14 +395,6 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         metavar="S",
         help="--headless --lesson: hold each Next step this many sim seconds (no presenter; default 8)",
     )
-    args = ap.parse_args(argv)
-    if args.headless and args.duration is None and not args.lesson:
-        ap.error("--headless needs --duration (or --lesson: then the lesson's length)")
-    try:  # each flag's range, before anything starts
-        check_flags(args)
-    except FlagError as e:
-        ap.error(str(e))
-    return args
 
 
 def guard_from(args: argparse.Namespace) -> Guard:

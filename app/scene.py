@@ -64,6 +64,11 @@ def _diverging(values: np.ndarray, scale: float) -> np.ndarray:
     return rgb.astype(np.uint8)
 
 
+def _clamp_label(sc, root: str, y: float, text: str) -> viser.LabelHandle:
+    """The hidden warning above a part that a frame shows while the part is drawn clamped at its end."""
+    return sc.add_label(f"{root}/clamped", text, position=(0, y, CLAMP_LABEL_Z), anchor="top-center", visible=False)
+
+
 def _arrow(start: np.ndarray, force: float) -> np.ndarray:
     length = max(-ARROW_MAX, min(ARROW_MAX, ARROW_PER_N * force))
     if abs(length) < 1e-3:
@@ -90,6 +95,18 @@ class Scene:
         sc.add_light_ambient("/ambient", intensity=1.5)  # what the environment map lit: the sides in shade
         floor, floor_colors = floor_lines()
         sc.add_line_segments("/floor", floor, colors=floor_colors, thickness=FLOOR_PX, thickness_units="screen")
+        self._add_master(sc)
+        self._add_slave(sc)
+        self._add_channel(sc)
+        self._add_forces(sc)
+        self._label_key: tuple | None = None
+        self._peak = [1e-6, 1e-6]
+        self._peak_t = None  # sim time of the row the waves last showed (paused: nothing moves, nothing decays)
+        self.ghost_labels: dict[str, viser.LabelHandle] = {}
+        self._ghost_shown: dict[str, bool] = {}
+
+    def _add_master(self, sc) -> None:
+        """The master console: base, rail, the handle (x_m) and the draggable hand target (hand_x)."""
         # Master console: base, rail, the handle (actual x_m) and a draggable hand target (hand_x).
         base = (0, Y_MASTER, BASE_TOP - 0.02)
         sc.add_box("/master/base", color=(70, 75, 85), dimensions=(0.22, 0.22, 0.04), position=base)
@@ -110,13 +127,12 @@ class Scene:
         sc.add_icosphere("/master/hand/marker", radius=0.018, color=(250, 200, 60), opacity=0.8)
         sc.add_label("/master/label", "master (operator)", position=(0, Y_MASTER, -0.32), anchor="top-center")
         lo, hi = (Z_HANDLE - HANDLE_HIGH) / GAIN * 1e3, (Z_HANDLE - HANDLE_LOW) / GAIN * 1e3
-        self.master_clamped = sc.add_label(
-            "/master/clamped",
-            f"⚠ x_m or the hand target past the rail ({lo:.0f}..{hi:.0f} mm): drawn at its end",
-            position=(0, Y_MASTER, CLAMP_LABEL_Z),
-            anchor="top-center",
-            visible=False,
+        self.master_clamped = _clamp_label(
+            sc, "/master", Y_MASTER, f"⚠ x_m or the hand target past the rail ({lo:.0f}..{hi:.0f} mm): drawn at its end"
         )
+
+    def _add_slave(self, sc) -> None:
+        """The slave tool over the tissue block: the body, the dent and bulge sheets of its top, the clamp label."""
         # Slave: tool (shaft + tip) above the tissue block.
         self.tool = sc.add_frame("/slave/tool", show_axes=False, position=(0, Y_SLAVE, 0.0))
         sc.add_cylinder("/slave/tool/shaft", radius=0.012, height=0.55, color=(190, 195, 205), position=(0, 0, 0.305))
@@ -143,15 +159,17 @@ class Scene:
             position=(0, Y_SLAVE, 0.0),
             visible=False,
         )
-        self.slave_clamped = sc.add_label(
-            "/slave/clamped",
+        self.slave_clamped = _clamp_label(
+            sc,
+            "/slave",
+            Y_SLAVE,
             f"⚠ x_s past ±{DENT_MAX / GAIN * 1e3:.0f} mm of the surface: drawn at the block's edge",
-            position=(0, Y_SLAVE, CLAMP_LABEL_Z),
-            anchor="top-center",
-            visible=False,
         )
         self._tip_range = (-DENT_MAX, DENT_MAX)  # display z the tool's tip is drawn within (follows the surface)
         sc.add_label("/slave/label", "slave tool + tissue", position=(0, Y_SLAVE, -0.32), anchor="top-center")
+
+    def _add_channel(self, sc) -> None:
+        """The channel: two lanes, each a line through its samples in flight, and their labels."""
         # Channel: two lanes; a sample's place along its lane is how long ago its value was sent.
         line = np.array([[[0, Y_MASTER + 0.1, z], [0, Y_SLAVE - 0.1, z]] for z in (Z_FWD, Z_BACK)], dtype=np.float32)
         sc.add_line_segments("/channel/lines", line, colors=(120, 120, 130), thickness=1.5, thickness_units="screen")
@@ -173,28 +191,13 @@ class Scene:
         )
         self.fwd_label = sc.add_label("/channel/fwd_label", "", position=(0, 0, Z_FWD + 0.09), anchor="bottom-center")
         self.back_label = sc.add_label("/channel/back_label", "", position=(0, 0, Z_BACK - 0.09), anchor="top-center")
+
+    def _add_forces(self, sc) -> None:
+        """The force arrows: f_s on the tool tip, f'_md on the master handle."""
         # Force arrows: f_s on the tool tip, f'_md on the master handle (up = pushing back at the operator).
-        self.arrow_s = sc.add_arrows(
-            "/forces/f_s",
-            _arrow(np.zeros(3), 0.0),
-            colors=(220, 40, 60),
-            shaft_radius=0.008,
-            head_radius=0.02,
-            head_length=0.04,
-        )
-        self.arrow_m = sc.add_arrows(
-            "/forces/fp_md",
-            _arrow(np.zeros(3), 0.0),
-            colors=(230, 150, 20),
-            shaft_radius=0.008,
-            head_radius=0.02,
-            head_length=0.04,
-        )
-        self._label_key: tuple | None = None
-        self._peak = [1e-6, 1e-6]
-        self._peak_t = None  # sim time of the row the waves last showed (paused: nothing moves, nothing decays)
-        self.ghost_labels: dict[str, viser.LabelHandle] = {}
-        self._ghost_shown: dict[str, bool] = {}
+        arrow = {"shaft_radius": 0.008, "head_radius": 0.02, "head_length": 0.04}
+        self.arrow_s = sc.add_arrows("/forces/f_s", _arrow(np.zeros(3), 0.0), colors=(220, 40, 60), **arrow)
+        self.arrow_m = sc.add_arrows("/forces/fp_md", _arrow(np.zeros(3), 0.0), colors=(230, 150, 20), **arrow)
 
     def add_ghosts(self, structures, colors: dict[str, str], names: dict[str, str]) -> None:
         """One translucent tool per structure over the same tissue, hidden until that ghost runs; they stand in

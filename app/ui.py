@@ -16,6 +16,7 @@ from typing import Any
 
 import viser
 
+from wvc_sim.explain import passivity_note
 from wvc_sim.params import (
     FIELDS,
     RECONSTRUCTED,
@@ -24,11 +25,12 @@ from wvc_sim.params import (
     condition_notes,
     parse_value,
     restarts_channel,
+    scaling,
 )
 from wvc_sim.presets import make_params, preset_names
 from wvc_sim.realtime import Pause, Reset, Resume, Runner
 from wvc_sim.signals import INDEX
-from wvc_sim.stability import energy_line, passivity_note
+from wvc_sim.stability import energy_line
 from wvc_sim.structures import LABELS
 
 from .analysis import AnalysisPanel
@@ -146,38 +148,11 @@ class Ui:
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plots = Plots(gui)
         with tabs.add_tab("Method", viser.Icon.ADJUSTMENTS):
-            self.structure = gui.add_dropdown("Structure", tuple(LABELS.values()))
-            self.structure_note = gui.add_markdown("")
-            self.k_p = gui.add_slider("k_p (motion scale)", min=0.0, max=2.0, step=0.01, initial_value=0.5)
-            self.k_f = gui.add_slider("k_f (force scale)", min=0.0, max=25.0, step=0.05, initial_value=2.0)
-            self.indicators = gui.add_markdown("")
-            with gui.add_folder("WVC regulator") as self.regulator:  # shown for WVC only (``_follow_structure``)
-                self.reg_alpha = gui.add_number("α (gain cap)", 1.0, step=0.01)
-                self.reg_beta = gui.add_number("β [1/J]", 0.2, step=0.01)
-                self.E_m0 = gui.add_number("E'_m(0) [J]", 10.0, step=1.0)
-                self.E_s0 = gui.add_number("E'_s(0) [J]", 10.0, step=1.0)
-            with gui.add_folder("Channel"):
-                self.b = gui.add_number("b wave impedance [N s/m]", 40.0, step=1.0)
-                self.delay = gui.add_number("delay T one way [ms]", 200.0, step=10.0)
-            gui.add_markdown(MID_RUN)
+            self._add_method(gui)
         with tabs.add_tab("Operator", viser.Icon.HAND_FINGER):
-            self.mode = gui.add_dropdown("Operator", MODES)
-            self.amplitude = gui.add_slider("sinusoid amplitude [N]", min=0.0, max=5.0, step=0.05, initial_value=1.0)
-            self.omega = gui.add_slider("sinusoid ω [rad/s]", min=0.0, max=20.0, step=0.1, initial_value=1.0)
-            self.hand_x = gui.add_slider("hand target [mm]", min=-50.0, max=50.0, step=0.5, initial_value=0.0)
-            self.f_bias = gui.add_slider("hand force [N]", min=-10.0, max=10.0, step=0.1, initial_value=0.0)
-            gui.add_markdown(
-                "The hand target and the yellow marker beside the master (drag it up/down in 3-D) pull the "
-                "master through a hand impedance (200 N/m, 5 N s/m), low-passed in the sim. The force slider adds "
-                "a constant push. Positive = into the tissue (down)."
-            )
+            self._add_operator(gui)
         with tabs.add_tab("Plant", viser.Icon.SETTINGS):
-            self.slave_kp = gui.add_number("slave PD K_p [N/m]", 4000.0, step=100.0)
-            self.slave_kd = gui.add_number("slave PD K_d [N s/m]", 400.0, step=10.0)
-            self.ideal = gui.add_checkbox("ideal slave (follows x_sd)", False)
-            self.contact = gui.add_dropdown("contact", FIELDS["contact"].choices)
-            self.surface = gui.add_slider("surface (unilateral) [mm]", min=-20.0, max=20.0, step=0.5, initial_value=0.0)
-            self.force_limit = gui.add_number("force limit (diverged past) [N]", 100.0, step=10.0)
+            self._add_plant(gui)
         with tabs.add_tab("Any field", viser.Icon.TERMINAL):
             self.expert = gui.add_text("KEY=VALUE", "")
             self.apply_expert = gui.add_button("Apply")
@@ -191,6 +166,50 @@ class Ui:
         with tabs.add_tab("Lesson", viser.Icon.SCHOOL):
             self.lesson.add_controls(gui)
 
+        self._bind_fields()
+        self._connect(scene)
+
+    def _add_method(self, gui) -> None:
+        """The Method tab: the structure, the scales k_p, k_f and their conditions, the regulator, the channel."""
+        self.structure = gui.add_dropdown("Structure", tuple(LABELS.values()))
+        self.structure_note = gui.add_markdown("")
+        self.k_p = gui.add_slider("k_p (motion scale)", min=0.0, max=2.0, step=0.01, initial_value=0.5)
+        self.k_f = gui.add_slider("k_f (force scale)", min=0.0, max=25.0, step=0.05, initial_value=2.0)
+        self.indicators = gui.add_markdown("")
+        with gui.add_folder("WVC regulator") as self.regulator:  # shown for WVC only (``_follow_structure``)
+            self.reg_alpha = gui.add_number("α (gain cap)", 1.0, step=0.01)
+            self.reg_beta = gui.add_number("β [1/J]", 0.2, step=0.01)
+            self.E_m0 = gui.add_number("E'_m(0) [J]", 10.0, step=1.0)
+            self.E_s0 = gui.add_number("E'_s(0) [J]", 10.0, step=1.0)
+        with gui.add_folder("Channel"):
+            self.b = gui.add_number("b wave impedance [N s/m]", 40.0, step=1.0)
+            self.delay = gui.add_number("delay T one way [ms]", 200.0, step=10.0)
+        gui.add_markdown(MID_RUN)
+
+    def _add_operator(self, gui) -> None:
+        """The Operator tab: who drives the master (slider, sinusoid, hand target, force) and how."""
+        self.mode = gui.add_dropdown("Operator", MODES)
+        self.amplitude = gui.add_slider("sinusoid amplitude [N]", min=0.0, max=5.0, step=0.05, initial_value=1.0)
+        self.omega = gui.add_slider("sinusoid ω [rad/s]", min=0.0, max=20.0, step=0.1, initial_value=1.0)
+        self.hand_x = gui.add_slider("hand target [mm]", min=-50.0, max=50.0, step=0.5, initial_value=0.0)
+        self.f_bias = gui.add_slider("hand force [N]", min=-10.0, max=10.0, step=0.1, initial_value=0.0)
+        gui.add_markdown(
+            "The hand target and the yellow marker beside the master (drag it up/down in 3-D) pull the "
+            "master through a hand impedance (200 N/m, 5 N s/m), low-passed in the sim. The force slider adds "
+            "a constant push. Positive = into the tissue (down)."
+        )
+
+    def _add_plant(self, gui) -> None:
+        """The Plant tab: the slave's PD gains, the ideal slave, the contact and the force limit."""
+        self.slave_kp = gui.add_number("slave PD K_p [N/m]", 4000.0, step=100.0)
+        self.slave_kd = gui.add_number("slave PD K_d [N s/m]", 400.0, step=10.0)
+        self.ideal = gui.add_checkbox("ideal slave (follows x_sd)", False)
+        self.contact = gui.add_dropdown("contact", FIELDS["contact"].choices)
+        self.surface = gui.add_slider("surface (unilateral) [mm]", min=-20.0, max=20.0, step=0.5, initial_value=0.0)
+        self.force_limit = gui.add_number("force limit (diverged past) [N]", 100.0, step=10.0)
+
+    def _bind_fields(self) -> None:
+        """Each widget to its ``Params`` field, with the conversions both ways (ms shown, s simulated)."""
         ms = (lambda v: _num(v) / 1e3, lambda v: v * 1e3)
         for handle, field, conv in (
             (self.k_p, "k_p", None),
@@ -215,8 +234,11 @@ class Ui:
         self._bind(self.structure, "structure", lambda v: _BY_LABEL.get(v, v), lambda v: LABELS[v])
         self._bind(self.contact, "contact", str, str)
         self._bind(self.ideal, "ideal_slave", bool, bool)
+
+    def _connect(self, scene: Scene) -> None:
+        """The buttons', the dropdowns' and the 3-D hand marker's callbacks."""
         self.pause.on_click(self._on_pause)
-        self.reset.on_click(lambda e: runner.submit(Reset()))
+        self.reset.on_click(lambda e: self.runner.submit(Reset()))
         self.rate.on_click(self._on_rate)
         self.load.on_click(self._on_load)
         self.mode.on_update(self._on_mode)
@@ -256,13 +278,12 @@ class Ui:
         before = self.runner.snapshot.params  # read first: the sim may apply the change before the next line
         try:
             changes = self.guard.ui_files(changes)  # a trace is named, never a path (before anything is read)
-            self.runner.set_params(**changes)
+            p = self.runner.set_params(**changes)  # validated there, once
         except ParamError as e:
             self._refuse(client, str(e), handle, next(iter(changes)))
             return False
         if "amplitude" in changes and changes["amplitude"] > 0:
             self._sine_amp = changes["amplitude"]
-        p = before.replace(**changes)
         restart = restart_note(before, p, changes)
         if restart and client is not None:
             client.add_notification("Channel restarted", restart, auto_close_seconds=5.0, color="blue")
@@ -381,15 +402,15 @@ def indicators(p: Params, row, e_sc: float | None = None, diverged: str | None =
     """Markdown: the scaling conditions (Eqs. 33, 42) and what governs stability in the model (the loop gain,
     the scaling block's energy measured live: docs/passivity.md), each reservoir and its regulator, E_ch's sign.
     ``diverged``, ``energy``: the run's stop reason and (generated, allowed) J (``Snapshot``): Eq. 33's mark then
-    says what was measured (``stability.passivity_note``); only a notable energy is in bold (``energy_line``)."""
+    says what was measured (``explain.passivity_note``); only a notable energy is in bold (``energy_line``)."""
     ok, bad = "✅", "⚠️"
     measured = passivity_note(p, diverged, energy)
+    sc = scaling(p)
     lines = [
-        f"{ok if p.k_f >= p.k_p and measured is None else bad} passivity k_f ≥ k_p (Eq. 33): k_f = {p.k_f:g}, "
+        f"{ok if sc.passive and measured is None else bad} passivity k_f ≥ k_p (Eq. 33): k_f = {p.k_f:g}, "
         f"k_p = {p.k_p:g}" + (f" — {measured}" if measured else ""),
-        f"{ok if abs(p.k_p * p.k_f - 1) < 1e-9 else bad} transparency k_p·k_f = 1 (Eq. 42): "
-        f"k_p·k_f = {p.k_p * p.k_f:.3g}",
-        f"ℹ️ stability is set by the loop gain k_p·k_f = {p.k_p * p.k_f:.3g}, not k_f/k_p; Eq. 33 needs Eq. 31 "
+        f"{ok if sc.transparent else bad} transparency k_p·k_f = 1 (Eq. 42): k_p·k_f = {sc.loop_gain:.3g}",
+        f"ℹ️ stability is set by the loop gain k_p·k_f = {sc.loop_gain:.3g}, not k_f/k_p; Eq. 33 needs Eq. 31 "
         "(the operator absorbing energy)",
         "scaling block energy E_sc = " + ("–" if e_sc is None else f"{e_sc:+.4f} J (< 0: generated)"),
     ]

@@ -15,9 +15,9 @@ def _compiled_loops():
     same loops again on a cold cache."""
     if os.environ.get("WVC_SIM_INSTALLED"):  # CI's smoke test of the installed wheel: a few file checks only
         return
-    from wvc_sim import kernel
+    from wvc_sim import warmup
 
-    kernel.warm()
+    warmup.warm()
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,5 @@
 """The compiled loops' disk cache cannot go stale (issue 25): their names carry a hash of every module they are built
-from, found from the code's own imports (``kernel.sources``), so a loop compiled from other code is never looked up.
+from, found from the code's own imports (``compiler.sources``), so a loop compiled from other code is never looked up.
 Checked on a copy of the package whose ``metrics.Sums`` layout (the batch's running sums) is reordered."""
 
 from __future__ import annotations
@@ -10,19 +10,29 @@ import subprocess
 import sys
 from pathlib import Path
 
-from wvc_sim import kernel
+from wvc_sim import compiler, kernel
+from wvc_sim.structures import REGISTRY
 
 PACKAGE = Path(kernel.__file__).parent.resolve()
-PRINT_TAG = "from wvc_sim import kernel; print(kernel._SOURCE, kernel.loops('direct').advance_lane.py_func.__name__)"
+PRINT_TAG = "from wvc_sim import compiler as c; print(c.SOURCE, c.loops('direct').advance_lane.py_func.__name__)"
 
 
 def test_the_hashed_sources_are_what_the_loops_import():
-    names = {f.relative_to(PACKAGE).as_posix() for f in kernel.sources()}
+    names = {f.relative_to(PACKAGE).as_posix() for f in compiler.sources()}
     # the audit's gap (the batch's Sums layout) and every structure law are in; the CLI, the UI-side modules are out
-    assert {"kernel.py", "pipeline.py", "metrics.py", "params.py", "vecmath.py", "channel.py", "stability.py"} <= names
-    assert {f"structures/{s}.py" for s in kernel.REGISTRY} | {"structures/outputs.py"} <= names
-    assert not names & {"cli.py", "simulate.py", "recording/writer.py", "maps.py", "tune.py"}
-    assert kernel.loops("direct").advance_lane.py_func.__name__ == f"advance_lane_direct_{kernel._SOURCE}"
+    assert {
+        "compiler.py",
+        "kernel.py",
+        "pipeline.py",
+        "metrics.py",
+        "params.py",
+        "vecmath.py",
+        "channel.py",
+        "stability.py",
+    } <= names
+    assert {f"structures/{s}.py" for s in REGISTRY} | {"structures/outputs.py"} <= names
+    assert not names & {"cli.py", "simulate.py", "batch.py", "warmup.py", "recording/writer.py", "maps.py", "tune.py"}
+    assert compiler.loops("direct").advance_lane.py_func.__name__ == f"advance_lane_direct_{compiler.SOURCE}"
 
 
 def _tag(copy: Path) -> tuple[str, str]:
@@ -39,7 +49,7 @@ def test_a_reordered_sums_layout_gives_other_loop_names(tmp_path):
     copy = tmp_path / "pkg"
     shutil.copytree(PACKAGE, copy / "wvc_sim", ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     before, name = _tag(copy)
-    assert (before, name) == (kernel._SOURCE, f"advance_lane_direct_{kernel._SOURCE}")  # the copy is the same code
+    assert (before, name) == (compiler.SOURCE, f"advance_lane_direct_{compiler.SOURCE}")  # the copy is the same code
     cli = copy / "wvc_sim" / "cli.py"
     cli.write_text(cli.read_text() + "\n# a change the loops do not see\n")
     assert _tag(copy)[0] == before

@@ -112,9 +112,9 @@ FULL_DISK = textwrap.dedent(
 
 
 def test_a_recording_cut_by_a_full_disk_is_readable_and_says_what_it_keeps(tmp_path):
-    from wvc_sim import kernel
+    from wvc_sim import warmup
 
-    kernel.warm()  # every compiled loop on disk first: the child must write nothing but the recording under its limit
+    warmup.warm()  # every compiled loop on disk first: the child must write nothing but the recording under its limit
     f = tmp_path / "full.rrd"
     proc = subprocess.run(
         [sys.executable, "-c", FULL_DISK, str(f), str(2 << 20)],

@@ -12,7 +12,6 @@ import pytest
 
 from wvc_sim import Params, run
 from wvc_sim.params import STRUCTURES, ParamError
-from wvc_sim.process_runner import ProcessRunner
 from wvc_sim.realtime import (
     GHOST_K,
     GHOST_SIGNALS,
@@ -25,6 +24,7 @@ from wvc_sim.realtime import (
     replay_session,
     set_ghosts_command,
 )
+from wvc_sim.realtime.process_runner import ProcessRunner
 from wvc_sim.signals import INDEX
 
 P = Params(structure="wvc", k_p=0.5, k_f=2.0)

@@ -353,8 +353,8 @@ def test_ui_traces_are_names_in_their_folders(demo, client, tmp_path):
 
 def test_a_trace_refusal_never_echoes_content(tmp_path):
     from wvc_sim.channel import load_delay_trace
+    from wvc_sim.inputs import load_trace
     from wvc_sim.params import ParamError
-    from wvc_sim.simulate import load_trace
 
     f = tmp_path / "t.csv"
     f.write_text("0,0.1,0.1\n1,0.1,0.1\nAPI_KEY=hunter2\n")

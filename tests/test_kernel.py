@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from wvc_sim import Params, channel, kernel, pipeline, run, run_batch, stability, vecmath
+from wvc_sim import Params, channel, compiler, pipeline, run, run_batch, stability, vecmath, warmup
 from wvc_sim.params import STRUCTURES
 from wvc_sim.realtime import GHOST_SIGNALS
 from wvc_sim.signals import INDEX
@@ -192,8 +192,8 @@ def test_batch_lanes_equal_single_runs_in_every_setup(structure):
 def test_the_batch_loop_is_vectorised_at_the_width_of_the_cpus_registers(features, width):
     """Eight float64 lanes where the CPU numba compiles for has AVX-512, four elsewhere; ``NUMBA_CPU_FEATURES``
     (what numba then compiles for) decides it in place of the host."""
-    assert kernel._vector_width(features) == width
-    code = "from wvc_sim import kernel; print(kernel.VECTOR_WIDTH)"
+    assert compiler._vector_width(features) == width
+    code = "from wvc_sim import compiler; print(compiler.VECTOR_WIDTH)"
     env = {**os.environ, "NUMBA_CPU_FEATURES": features}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True, env=env)
     assert int(out.stdout) == width
@@ -203,11 +203,11 @@ def test_compiled_loops_load_from_the_disk_cache_in_a_fresh_process():
     """After one process compiled the loops, a fresh one loads them: cache hits and no cache miss (the batch
     loop twice: its specialisations without and with kept signals)."""
     code = (
-        "from wvc_sim import kernel; kernel.warm(('wvc',)); L = kernel.loops('wvc');"
+        "from wvc_sim import compiler, warmup; warmup.warm(('wvc',)); L = compiler.loops('wvc');"
         "print(sum(L.advance_lane.stats.cache_hits.values()), len(L.advance_lane.stats.cache_misses),"
         "sum(L.run_lanes.stats.cache_hits.values()), len(L.run_lanes.stats.cache_misses))"
     )
-    kernel.warm(("wvc",))  # this process compiled or loaded them, so the cache holds them
+    warmup.warm(("wvc",))  # this process compiled or loaded them, so the cache holds them
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
     hits, misses, bhits, bmisses = map(int, out.stdout.split())
     assert (hits, misses, bhits, bmisses) == (1, 0, 2, 0)
@@ -220,8 +220,8 @@ def test_a_cold_warm_up_spreads_the_compiling_over_a_second_process_and_leaves_a
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
     structures = ("wvt", "direct", "wvc")
     misses = (
-        f"import json; from wvc_sim import kernel; kernel.warm({structures!r}, batch=False, say=print);"
-        "print(json.dumps({s: [len(getattr(kernel.loops(s), f).stats.cache_misses)"
+        f"import json; from wvc_sim import compiler, warmup; warmup.warm({structures!r}, batch=False, say=print);"
+        "print(json.dumps({s: [len(getattr(compiler.loops(s), f).stats.cache_misses)"
         f" for f in ('advance_lane', 'advance_net')] for s in {structures!r}}}))"
     )
     cold = subprocess.run([sys.executable, "-c", misses], capture_output=True, text=True, timeout=900, env=env)
@@ -239,7 +239,7 @@ def test_a_cold_warm_up_spreads_the_compiling_over_a_second_process_and_leaves_a
 def test_llvm_remarks_are_held_back_and_everything_else_written_to_stderr_is_passed_on(capfd):
     """What the file descriptor 2 receives while the batch compiles: LLVM's "remark:" lines are dropped, every
     other line (a warning, an error) reaches stderr after the compile."""
-    with kernel._without_llvm_remarks():
+    with compiler._without_llvm_remarks():
         os.write(2, b"remark: <unknown>:0:0: loop not vectorized: call instruction cannot be vectorized\n")
         os.write(2, b"a warning the user must see\n")
         print("from Python", file=sys.stderr)
@@ -252,6 +252,6 @@ def test_llvm_remarks_are_held_back_and_everything_else_written_to_stderr_is_pas
 def test_compiling_the_batch_prints_no_llvm_remark(tmp_path):
     """A cold compile of the batch loop (empty cache), in a fresh process: nothing on stderr."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
-    code = "from wvc_sim import kernel; kernel.load_batch('wvt')"
+    code = "from wvc_sim import warmup; warmup.load_batch('wvt')"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True, env=env)
     assert "remark" not in out.stderr, out.stderr[:500]

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from wvc_sim.params import ParamError, Params
-from wvc_sim.process_runner import ProcessRunner
 from wvc_sim.realtime import Pause, Resume, SetParams, replay
+from wvc_sim.realtime.process_runner import ProcessRunner
 
 
 def test_commands_reach_the_child_and_the_session_replays_exactly():

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wvc_sim import Params, run, run_batch, stability
+from wvc_sim import Params, explain, run, run_batch, stability
 from wvc_sim.paper import RUNS, params_for
 from wvc_sim.presets import make_params, preset_names
 from wvc_sim.realtime import Runner
@@ -209,7 +209,7 @@ def test_the_eq33_mark_says_what_was_measured():
     assert eq33.startswith("⚠️") and "Eq. 33 holds (k_f = 4.65 ≥ k_p = 1), yet this run generated" in eq33
     assert f"generated {snap.energy[0]:.3g} J, more than its reservoirs allowed" in eq33
     assert "the loop gain k_p·k_f = 4.65, the delay and the regulator are what set stability" in eq33
-    assert stability.passivity_note(p, snap.diverged, snap.energy) in eq33
+    assert explain.passivity_note(p, snap.diverged, snap.energy) in eq33
     ok = indicators(DEMO, row, -1.0, None, (1e-4, 10.0))
     assert next(line for line in ok.split("  \n") if "(Eq. 33)" in line).startswith("✅")  # a stable run: as before
 
@@ -220,7 +220,7 @@ def test_the_demos_message_comes_from_the_library():
     p = DEMO.replace(k_p=1.0, k_f=4.65)
     snap, row = stopped(p)
     text = divergence_message(snap, row)
-    assert text.startswith(stability.explain(p, snap.diverged, row[-1], snap.energy))
+    assert text.startswith(explain.explain(p, snap.diverged, row[-1], snap.energy))
     assert snap.diverged in text and "Eq. 33 holds" in text and text.endswith("press Reset to recover.")
 
 

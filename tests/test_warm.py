@@ -9,7 +9,7 @@ import pytest
 
 from wvc_sim import Params
 from wvc_sim.params import STRUCTURES
-from wvc_sim.process_runner import ProcessRunner
+from wvc_sim.realtime.process_runner import ProcessRunner
 
 pytestmark = pytest.mark.slow
 

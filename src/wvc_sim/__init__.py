@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from .batch import BatchResult, run_batch
 from .params import FIELDS, STRUCTURES, ParamError, Params
 from .presets import make_params
-from .simulate import BatchResult, Lane, Trace, run, run_batch
+from .simulate import Lane, Trace, run
 
 __all__ = [
     "FIELDS",

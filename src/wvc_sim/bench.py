@@ -15,9 +15,10 @@ from importlib import resources
 
 import numpy as np
 
-from . import kernel
+from . import warmup
+from .batch import run_batch
 from .params import Params
-from .simulate import run, run_batch
+from .simulate import run
 
 C_STEPS = 5_000_000
 
@@ -55,7 +56,7 @@ def bench_params(batch_seconds: float, reg_beta: float = 1.0) -> Params:
 def measure(lanes: int = 10_000, batch_seconds: float = 2.0, repeats: int = 3, workers: int = 1) -> dict:
     """Best-of-``repeats`` wall time of a 40 s single-lane run and of one batch of ``lanes`` lanes on
     ``workers`` cores, on one core and on all cores, and of the C loop, alternated."""
-    warm_s = kernel.warm(("wvc",))
+    warm_s = warmup.warm(("wvc",))
     exe = c_loop()
     cores = numba_cores()
     p = Params(structure="wvc")

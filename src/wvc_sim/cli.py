@@ -18,7 +18,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from . import budget, kernel, memory
+from . import budget, compiler, memory, warmup
+from .explain import passivity_note
 from .params import (
     FIELDS,
     NOT_IMPLEMENTED,
@@ -31,7 +32,7 @@ from .params import (
 )
 from .presets import make_params, preset_names
 from .simulate import run_streaming
-from .stability import E_TOL, RESERVOIRS, VOID, passivity_note, void_tracking
+from .stability import E_TOL, RESERVOIRS, VOID, void_tracking
 from .structures import LABELS
 
 SUMMARY_KEYS = (
@@ -205,7 +206,7 @@ def compare_notes(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def say(text: str) -> None:
-    """A progress line on stderr (``kernel.say_if_cold``)."""
+    """A progress line on stderr (``compiler.say_if_cold``)."""
     print(f"wvc-sim: {text}", file=sys.stderr, flush=True)
 
 
@@ -214,7 +215,7 @@ def cmd_paper(args) -> int:
     from .structures import REGISTRY
 
     out = prepare_out_dir(args.out_dir, "OUT_DIR")
-    kernel.say_if_cold(REGISTRY, say)
+    compiler.say_if_cold(REGISTRY, say)
     for path in reproduce(out):
         print(path)
     return 0
@@ -459,8 +460,8 @@ def _map(args, base: Params, plan: MapPlan, drawing) -> int:
     from . import maps
 
     ax, ay, metric_keys = plan
-    kernel.say_if_cold([base.structure], say)
-    loading = threading.Thread(target=kernel.load_batch, args=(base.structure,), daemon=True)
+    compiler.say_if_cold([base.structure], say)
+    loading = threading.Thread(target=warmup.load_batch, args=(base.structure,), daemon=True)
     loading.start()  # the compiled batch loads from the disk cache while the cells are built
     cells = maps.cell_params(base, ax, ay, args.duration)  # every cell validated before anything runs or is written
     client = None
@@ -522,20 +523,8 @@ def cmd_tune(args) -> int:
     if args.workers < 1:
         raise ParamError(f"--workers={args.workers} refused: allowed a whole number >= 1")
     _notes(base)
-    r = tune.tune(
-        base,
-        bounds,
-        metric=args.metric,
-        duration_s=args.duration,
-        seed=args.seed,
-        popsize=args.popsize,
-        maxiter=args.maxiter,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        max_energy=args.max_energy,
-        max_lane_steps=args.max_lane_steps,
-        say=say,
-    )
+    same = ("metric", "seed", "popsize", "maxiter", "workers", "scheduler", "max_energy", "max_lane_steps")
+    r = tune.tune(base, bounds, duration_s=args.duration, say=say, **{k: getattr(args, k) for k in same})
     if args.json:
         print(json.dumps(r.to_dict(), allow_nan=False, default=_finite))
     else:
@@ -559,20 +548,32 @@ def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="wvc-sim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     keys = ", ".join(FIELDS)
+    _add_run_compare(sub, keys)
+    _add_replay_view(sub, keys)
+    _add_paper_bench(sub, keys)
+    _add_map(sub, keys)
+    _add_tune(sub, keys)
+    return ap
+
+
+def _add_run_compare(sub, keys: str) -> None:
+    """run: one run of one structure; compare: every structure on one set-up."""
     for name, fn, helptext in (
         ("run", cmd_run, "one run of one structure"),
         ("compare", cmd_compare, "every structure on the same set-up (like the paper's Table 2)"),
     ):
         sp = sub.add_parser(name, help=helptext)
-        sp.add_argument(
-            "--preset", metavar="NAME|FILE.toml", help=f"a shipped preset ({', '.join(preset_names())}) or a TOML file"
-        )
+        _preset(sp)
         sp.add_argument("--set", nargs="+", action="append", metavar="KEY=VALUE", help=f"override; keys: {keys}")
         sp.add_argument("--json", action="store_true", help="print one JSON document")
         if name == "run":
             sp.add_argument("--out", metavar="FILE.csv", help="write every signal at every step (streamed)")
         _max_memory(sp)
         sp.set_defaults(fn=fn)
+
+
+def _add_replay_view(sub, keys: str) -> None:
+    """replay: re-simulate a recording; view: play one in rerun's viewer."""
     sp = sub.add_parser("replay", help="re-simulate a recorded session (.rrd) exactly, or with changed parameters")
     sp.add_argument("file", metavar="FILE.rrd")
     sp.add_argument(
@@ -597,6 +598,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("file", metavar="FILE.rrd")
     sp.add_argument("--no-open", action="store_true", help="print the page's URL, do not open a browser")
     sp.set_defaults(fn=cmd_view)
+
+
+def _add_paper_bench(sub, keys: str) -> None:
+    """paper: the paper's figures and table; bench: throughput."""
     sp = sub.add_parser("paper", help="reproduce the paper's simulation figures and table")
     sp.add_argument("out_dir")
     sp.set_defaults(fn=cmd_paper)
@@ -607,6 +612,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--workers", type=int, default=1)
     _max_memory(sp)
     sp.set_defaults(fn=cmd_bench)
+
+
+def _add_map(sub, keys: str) -> None:
+    """map: sweep two parameters, a PNG and a CSV per metric."""
     sp = sub.add_parser("map", help="stability/transparency map: sweep two parameters, write PNG and CSV")
     sp.add_argument("--x", required=True, metavar="KEY:LO:HI:N", help="x axis: a numeric field (or E0 = E_m0 and E_s0)")
     sp.add_argument("--y", required=True, metavar="KEY:LO:HI:N", help="y axis, as --x")
@@ -631,19 +640,17 @@ def build_parser() -> argparse.ArgumentParser:
     _max_memory(sp)
     _max_lane_steps(sp)
     sp.set_defaults(fn=cmd_map)
+
+
+def _add_tune(sub, keys: str) -> None:
+    """tune: the regulator settings with the lowest RMSE within the energy rule."""
     sp = sub.add_parser(
         "tune", help="the regulator settings (beta, E'(0), b) with the lowest force RMSE, within the reservoirs' energy"
     )
-    sp.add_argument(
-        "--preset", metavar="NAME|FILE.toml", help=f"a shipped preset ({', '.join(preset_names())}) or a TOML file"
-    )
+    _preset(sp)
     sp.add_argument("--set", nargs="+", action="append", metavar="KEY=VALUE", help=f"the set-up; keys: {keys}")
-    sp.add_argument(
-        "--param",
-        action="append",
-        metavar="KEY:LO:HI",
-        help="a parameter to tune and its bounds, repeatable (default reg_beta:0:2 and E0:0.1:50)",
-    )
+    bounds = "a parameter to tune and its bounds, repeatable (default reg_beta:0:2 and E0:0.1:50)"
+    sp.add_argument("--param", action="append", metavar="KEY:LO:HI", help=bounds)
     sp.add_argument("--with-b", action="store_true", help="tune the wave impedance b too (b:1:200 unless --param b)")
     sp.add_argument("--metric", default="rmse_force", help="what to minimise (default rmse_force)")
     sp.add_argument("--duration", type=float, default=None, metavar="S", help="seconds per run (default: duration_s)")
@@ -663,7 +670,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print one JSON document")
     _max_lane_steps(sp)
     sp.set_defaults(fn=cmd_tune)
-    return ap
+
+
+def _preset(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument(
+        "--preset", metavar="NAME|FILE.toml", help=f"a shipped preset ({', '.join(preset_names())}) or a TOML file"
+    )
 
 
 def _typed(parse: Callable[[str], Any]) -> Callable[[str], Any]:

@@ -1,5 +1,5 @@
 """Lanes on a Dask cluster: a batch cut into chunks of lanes, each chunk one task running the same compiled batch
-(``simulate.lane_metrics``) on a worker, the results put back in the order of the lanes.
+(``batch.lane_metrics``) on a worker, the results put back in the order of the lanes.
 
 Every lane is independent of the others (its own delay rings, state and sums), so a chunk's lanes give on a
 worker exactly what they give inside one big batch: the cluster's result equals the single-machine run bit for
@@ -10,7 +10,7 @@ docs/cluster.md says how to start a scheduler and workers and point ``wvc-sim ma
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -45,16 +45,15 @@ def client_for(scheduler: Any):
         raise ParamError(f"scheduler={scheduler!r}: no Dask scheduler answered ({e})") from None
 
 
-def _chunk(ps, f_ext, keep_idx, decimate, n_keep):
-    """One task: the lanes' metrics, diverging steps and kept signals (what ``lane_metrics`` fills in)."""
-    from .simulate import lane_metrics
-
+def _chunk(local, ps, f_ext, keep_idx, decimate, n_keep):
+    """One task: the lanes' metrics, diverging steps and kept signals (what ``local`` fills in)."""
     kept = np.zeros((len(keep_idx), len(ps), n_keep))
-    met, dstep = lane_metrics(ps, 1, f_ext, keep_idx, decimate, kept)
+    met, dstep = local(ps, 1, f_ext, keep_idx, decimate, kept)
     return met, dstep, kept
 
 
 def lane_metrics(
+    local: Callable,
     ps: Sequence[Params],
     scheduler: Any,
     f_ext: np.ndarray,
@@ -63,7 +62,8 @@ def lane_metrics(
     kept: np.ndarray,
     chunk: int = CHUNK_LANES,
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """``simulate.lane_metrics`` with the lanes' chunks run as tasks on the cluster at ``scheduler``."""
+    """``local`` (``batch.lane_metrics``: ``local(ps, workers, f_ext, keep_idx, decimate, kept)``) with the lanes'
+    chunks run as tasks on the cluster at ``scheduler``."""
     ps = list(ps)
     if not (isinstance(chunk, int) and chunk >= 1):
         raise ParamError(f"chunk={chunk!r} refused: allowed a whole number >= 1")
@@ -72,7 +72,7 @@ def lane_metrics(
         starts = range(0, len(ps), chunk)
         f_ext_f = client.scatter(f_ext, broadcast=True) if f_ext.size else f_ext
         futures = [
-            client.submit(_chunk, ps[s : s + chunk], f_ext_f, keep_idx, decimate, kept.shape[2], pure=False)
+            client.submit(_chunk, local, ps[s : s + chunk], f_ext_f, keep_idx, decimate, kept.shape[2], pure=False)
             for s in starts
         ]
         parts = client.gather(futures)

@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
+from .batch import run_batch
 from .params import ParamError, Params
-from .simulate import run_batch
 from .structures import LABELS
 
 LINEAR_STRUCTURES = ("direct", "wvt", "wvc")

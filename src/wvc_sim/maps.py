@@ -8,7 +8,7 @@ Analysis tab's image (``map_rgba``); ``map_summary`` says where a metric is lowe
 Keys: any numeric (float) field of ``wvc_sim.params.FIELDS``, and ``E0``, an alias that sets both reservoirs
 ``E_m0`` and ``E_s0``. Every cell's Params is built (and so validated) before anything runs.
 
-Every cell is one lane of the compiled batch (``simulate.lane_metrics``, ``wvc_sim.kernel``): each lane has its
+Every cell is one lane of the compiled batch (``batch.lane_metrics``, ``wvc_sim.kernel``): each lane has its
 own delay rings, so a map over ``delay_s`` is one batch like any other. ``tests/test_maps.py`` checks that every
 lane equals its own single run.
 """
@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from .batch import lane_metrics
 from .params import FIELDS, ParamError, Params, check_value
-from .simulate import lane_metrics
 from .stability import void_tracking
 
 ALIASES: dict[str, tuple[str, ...]] = {"E0": ("E_m0", "E_s0")}
@@ -65,6 +65,26 @@ def map_keys() -> list[str]:
 def fields_of(key: str) -> tuple[str, ...]:
     """The Params fields an axis (or tuner) key sets: the field itself, or an alias's fields."""
     return ALIASES.get(key, (key,))
+
+
+def split_range(spec: Any, flag: str, form: str) -> tuple:
+    """A range given as text in ``form`` ("KEY:LO:HI" or "KEY:LO:HI:N"), or as a tuple already, as that tuple's
+    items (stripped text from a string); refused (ParamError naming ``flag`` and the form) when the parts are not
+    as many as ``form`` has. The one parser of both ``--x``/``--y`` (``make_axis``) and ``--param``
+    (``tune.make_bound``)."""
+    n = form.count(":") + 1
+    if isinstance(spec, str):
+        parts = spec.split(":")
+        if len(parts) != n:
+            raise ParamError(f"{flag} {spec!r} refused: expected {form}")
+        return tuple(p.strip() for p in parts)
+    try:
+        out = tuple(spec)
+    except TypeError:
+        out = ()
+    if len(out) != n:
+        raise ParamError(f"{flag} {spec!r} refused: expected {form} or a tuple ({form.lower().replace(':', ', ')})")
+    return out
 
 
 def check_bounds(label: str, key: Any, lo: Any, hi: Any) -> tuple[float, float, Any]:
@@ -108,15 +128,7 @@ def make_axis(spec: Any, log: bool = False, name: str = "x") -> Axis:
     """An axis from ``(key, lo, hi, n)`` or ``"KEY:LO:HI:N"``, refused (ParamError, naming the field and its
     range) when the key is unknown, a bound is not a finite number in the field's range, lo > hi, n is not a
     whole number in [1, 1000], or a log axis has lo <= 0."""
-    if isinstance(spec, str):
-        parts = spec.split(":")
-        if len(parts) != 4:
-            raise ParamError(f"--{name} {spec!r} refused: expected KEY:LO:HI:N")
-        spec = tuple(p.strip() for p in parts)
-    try:
-        key, lo, hi, n = spec
-    except (TypeError, ValueError):
-        raise ParamError(f"{name} axis {spec!r} refused: expected (key, lo, hi, n)") from None
+    key, lo, hi, n = split_range(spec, f"--{name}", "KEY:LO:HI:N")
     lo_f, hi_f, field = check_bounds(f"{name} axis", key, lo, hi)
     if lo_f > hi_f:
         raise ParamError(
@@ -158,7 +170,7 @@ def cell_params(base: Params, x: Axis, y: Axis, duration_s: float | None = None)
 
 
 def batch_metrics(ps: Sequence[Params], workers: int = 1, scheduler=None) -> dict[str, np.ndarray]:
-    """Metrics of any list of lanes (``simulate.lane_metrics``: one compiled batch per structure, delays, dt and
+    """Metrics of any list of lanes (``batch.lane_metrics``: one compiled batch per structure, delays, dt and
     durations mixed), plus ``diverged_step``; in the order of ``ps``. ``scheduler``: a Dask address or Client
     (``wvc_sim.cluster``)."""
     met, dstep = lane_metrics(ps, workers, scheduler=scheduler)

@@ -12,7 +12,7 @@ request that cannot fit is refused at once with its estimate instead of failing 
   temporaries (it is built in blocks); the lanes of a batch share one table;
 * a replay (``replay_estimate``): every step since the session began re-run and kept, the ghost ring beside it
   (``realtime.GHOST_WIDTH`` doubles a step), and the recording's own rows;
-* a batch or map lane (``kernel.batch``): ~2 kB whatever its delays (its Params, ~0.4 kB, its
+* a batch or map lane (``batch.run_blocks``): ~2 kB whatever its delays (its Params, ~0.4 kB, its
   coefficient record and its copy in its block, its sums and figures; measured 1.9-2.0 kB); the channel
   rings and metric histories live only while a block runs, one set per worker thread,
   8 BLOCK (4 (N_f + N_b) + 2 N_f + N_b) bytes. A network-channel lane of a batch runs as a single kept run

@@ -211,6 +211,20 @@ def _velocity_force(a_v, a_f, t: np.ndarray, tr: Trace) -> None:
     a_f.set_ylabel("force [N]")
 
 
+def _channel_energy(a_e, t: np.ndarray, tr: Trace, suffix: str) -> None:
+    """The channel energy panel: E_ch (its label ended by ``suffix``) against 0."""
+    a_e.plot(
+        t, _d(tr["E_ch"]), color="C2", lw=1.2, label=r"$E_{ch}=\int(f_{md}\dot{x}'_m - f_s\dot{x}_{sd})\,dt$" + suffix
+    )
+    a_e.axhline(0.0, color="k", lw=0.6)
+    a_e.set_ylabel("channel energy [J]")
+
+
+def _shifted(m: dict) -> str:
+    """The figure's line of shifted RMSEs (velocity, force)."""
+    return f"shifted RMSE: velocity {_fmt(m['rmse_velocity'])} m/s, force {_fmt(m['rmse_force'])} N"
+
+
 def _plot_tracking(spec: RunSpec, tr: Trace, out_dir: Path) -> Path:
     """Velocities, forces and channel energy (Figs. 12, 13, 17-19 and the TDPA extra)."""
     p = tr.params
@@ -218,14 +232,9 @@ def _plot_tracking(spec: RunSpec, tr: Trace, out_dir: Path) -> Path:
     fig, axes = _figure(3)
     a_v, a_f, a_e = axes[:, 0]
     _velocity_force(a_v, a_f, t, tr)
-    a_e.plot(t, _d(tr["E_ch"]), color="C2", lw=1.2, label=r"$E_{ch}=\int(f_{md}\dot{x}'_m - f_s\dot{x}_{sd})\,dt$")
-    a_e.axhline(0.0, color="k", lw=0.6)
-    a_e.set_ylabel("channel energy [J]")
+    _channel_energy(a_e, t, tr, "")
     m = tr.metrics
-    extra = (
-        f"shifted RMSE: velocity {_fmt(m['rmse_velocity'])} m/s, force {_fmt(m['rmse_force'])} N; "
-        f"min channel energy {_fmt(m['channel_energy_min'])} J"
-    )
+    extra = f"{_shifted(m)}; min channel energy {_fmt(m['channel_energy_min'])} J"
     if tr.diverged:
         extra = (
             f"unstable: the run stopped when |f_s| passed the {p.force_limit:g} N limit; min channel energy "
@@ -257,17 +266,12 @@ def _plot_wvc(spec: RunSpec, tr: Trace, out_dir: Path) -> Path:
         t, _d(tr["E_s"]), color="C3", lw=1.2, label=f"$E'_s$ (slave), gain $k_s$ = {k_s.min():.4f}..{k_s.max():.4f}"
     )
     a_r.set_ylabel("reservoir [J]\n(paper's scale)")
-    a_e.plot(
-        t, _d(tr["E_ch"]), color="C2", lw=1.2, label=r"$E_{ch}=\int(f_{md}\dot{x}'_m - f_s\dot{x}_{sd})\,dt$ (power)"
-    )
+    _channel_energy(a_e, t, tr, " (power)")
     ec_paper = np.cumsum(tr["u_m"] * tr["v_m"] - tr["u_s"] * tr["v_s"]) * p.dt
     a_e.plot(t, _d(ec_paper), color="C4", lw=1.0, ls=":", label=r"paper's printed $E_c=\int(u_m v_m - u_s v_s)\,dt$")
-    a_e.axhline(0.0, color="k", lw=0.6)
-    a_e.set_ylabel("channel energy [J]")
     m = tr.metrics
     extra = (
-        f"shifted RMSE: velocity {_fmt(m['rmse_velocity'])} m/s, force {_fmt(m['rmse_force'])} N; "
-        f"E'_m {p.E_m0:g} \u2192 {m['E_m_final']:.4g} J, E'_s {p.E_s0:g} \u2192 {m['E_s_final']:.4g} J"
+        f"{_shifted(m)}; E'_m {p.E_m0:g} \u2192 {m['E_m_final']:.4g} J, E'_s {p.E_s0:g} \u2192 {m['E_s_final']:.4g} J"
     )
     return _finish(fig, axes, tr, out_dir / f"{spec.key}.png", spec.figure, extra)
 
@@ -513,6 +517,21 @@ def reductions(traces: dict[str, Trace]) -> dict[str, float]:
     return {q: 100.0 * (1.0 - wvc[f"rmse_{q}"] / wvt[f"rmse_{q}"]) for q in ("velocity", "position", "force")}
 
 
+TABLE_ORDER = (
+    "fig12_direct",
+    "fig13_wvt",
+    "fig14_wvc",
+    KAWASHIMA_ROW,
+    "fig17_bate2011",
+    "fig18_ye2009",
+    "fig19_ye2010",
+    "extra_tdpa_not_in_paper",
+    "fig20_scaled_0p5_2",
+    "fig21_scaled_0p05_20",
+)
+"""The rows of Table 2 (reproduced), in the paper's order; ``KAWASHIMA_ROW`` is a row without a run."""
+
+
 def _table(traces: dict[str, Trace]) -> str:
     head = (
         "| structure | paper fig. | b [N s/m] | k_p, k_f | RMSE velocity [m/s] | RMSE position [m] | "
@@ -527,20 +546,19 @@ def _table(traces: dict[str, Trace]) -> str:
         head,
         "|" + "---|" * (head.count("|") - 1),
     ]
-    order = [
-        "fig12_direct",
-        "fig13_wvt",
-        "fig14_wvc",
-        KAWASHIMA_ROW,
-        "fig17_bate2011",
-        "fig18_ye2009",
-        "fig19_ye2010",
-        "extra_tdpa_not_in_paper",
-        "fig20_scaled_0p5_2",
-        "fig21_scaled_0p05_20",
-    ]
+    lines += _structure_rows(traces)
     specs = {r.key: r for r in RUNS}
-    for key in order:
+    ripples = {specs[k].row: r for k in TABLE_ORDER if k in traces and (r := hf_ripple(traces[k])) is not None}
+    lines += _wvc_against_wvt(traces)
+    lines += _notes(traces, ripples)
+    return "\n".join(lines) + "\n"
+
+
+def _structure_rows(traces: dict[str, Trace]) -> list[str]:
+    """Table 2's rows: one a structure (``TABLE_ORDER``)."""
+    lines = []
+    specs = {r.key: r for r in RUNS}
+    for key in TABLE_ORDER:
         if key == KAWASHIMA_ROW:
             lines.append(
                 f"| {KAWASHIMA_ROW} | 16 (no figure) | 40 (paper; with \u03b1 = 40) | 1, 1 | "
@@ -561,10 +579,14 @@ def _table(traces: dict[str, Trace]) -> str:
             f"| {name} | {fig} | {b} | {p.k_p:g}, {p.k_f:g} | {' | '.join(rmse)} | "
             f"{_fmt(m['peak_contact_force'])} | {_fmt(m['energy_generated'])} | {div} |"
         )
-    ripples = {specs[k].row: r for k in order if k in traces and (r := hf_ripple(traces[k])) is not None}
+    return lines
+
+
+def _wvc_against_wvt(traces: dict[str, Trace]) -> list[str]:
+    """WVC's shifted RMSEs against WVT's on the same set-up, and the reductions."""
     red = reductions(traces)
     wvt, wvc = traces["fig13_wvt"].metrics, traces["fig14_wvc"].metrics
-    lines += [
+    lines = [
         "",
         "## WVC against WVT (same set-up, b = 40 N s/m)",
         "",
@@ -578,6 +600,13 @@ def _table(traces: dict[str, Trace]) -> str:
         f"Against WVT, WVC reduces the shifted RMSE of velocity by {red['velocity']:.1f} %, of position by "
         f"{red['position']:.1f} % and of force by {red['force']:.1f} %.",
         "",
+    ]
+    return lines
+
+
+def _notes(traces: dict[str, Trace], ripples: dict[str, dict]) -> list[str]:
+    """Table 2's notes: what the figures mean, what is reconstructed, and each growing ripple found."""
+    lines = [
         "## Notes",
         "",
         "- **Shifted RMSE** uses the one-trip delay N = T/dt = "
@@ -613,7 +642,7 @@ def _table(traces: dict[str, Trace]) -> str:
             "diagnosed). It is small within 40 s and inflates the RMSEs only slightly, but the run is not "
             "asymptotically stable."
         )
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 # ----------------------------------------------------------------------------------------------- entry

@@ -300,18 +300,35 @@ GOVERNS = (
 """Said next to the Eq. 33 and Eq. 42 indicators (CLI warning, UI, docs/passivity.md)."""
 
 
+@dataclass(frozen=True)
+class Scaling:
+    """The scaled-WVC conditions of p: Eq. 33 (the scaling block is passive if k_f >= k_p), Eq. 42 (transparent if
+    k_p*k_f = 1), and the loop gain k_p*k_f, which is what sets stability in this model (docs/passivity.md)."""
+
+    passive: bool
+    transparent: bool
+    loop_gain: float
+
+
+def scaling(p: Params) -> Scaling:
+    """Eqs. 33 and 42 for p (``Scaling``): the one place they are checked (``condition_notes``, the demo)."""
+    kk = p.k_p * p.k_f
+    return Scaling(passive=p.k_f >= p.k_p, transparent=abs(kk - 1.0) <= 1e-9, loop_gain=kk)
+
+
 def condition_notes(p: Params) -> list[str]:
     """Warnings about the scaled-WVC conditions (Eq. 33 passivity, Eq. 42 transparency), what governs
     stability in this model instead (docs/passivity.md), the delay's one-step minimum and rounding."""
     notes = []
-    if p.k_f < p.k_p:
+    sc = scaling(p)
+    if not sc.passive:
         notes.append(
             f"warning: k_f={p.k_f:g} < k_p={p.k_p:g}: the scaling block's passivity condition k_f >= k_p (Eq. 33) "
             f"fails. {GOVERNS}"
         )
-    if abs(p.k_p * p.k_f - 1.0) > 1e-9:
+    if not sc.transparent:
         notes.append(
-            f"note: k_p*k_f={p.k_p * p.k_f:g} != 1: the transparency condition (Eq. 42) does not hold; "
+            f"note: k_p*k_f={sc.loop_gain:g} != 1: the transparency condition (Eq. 42) does not hold; "
             "the operator feels k_p*k_f times the tissue impedance"
         )
     for label, t, n in (("delay_s", p.delay_s, p.n_fwd), ("delay_back_s", p.delay_back_s, p.n_back)):

@@ -35,12 +35,12 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from . import budget, kernel
-from .maps import METRIC_CHOICES, batch_metrics, check_bounds, fields_of
+from . import budget, compiler
+from .maps import METRIC_CHOICES, batch_metrics, check_bounds, fields_of, split_range
 from .metrics import Stream
 from .params import ParamError, Params, check_value
 from .signals import INDEX, NAMES
@@ -80,15 +80,7 @@ class Bound:
 def make_bound(spec: Any) -> Bound:
     """A bound from ``"KEY:LO:HI"`` or ``(key, lo, hi)``; refused (ParamError naming the field and its allowed
     range) when the key is not numeric, a bound is outside the field's range, or lo >= hi."""
-    if isinstance(spec, str):
-        parts = spec.split(":")
-        if len(parts) != 3:
-            raise ParamError(f"--param {spec!r} refused: expected KEY:LO:HI")
-        spec = tuple(p.strip() for p in parts)
-    try:
-        key, lo, hi = spec
-    except (TypeError, ValueError):
-        raise ParamError(f"bound {spec!r} refused: expected (key, lo, hi)") from None
+    key, lo, hi = split_range(spec, "--param", "KEY:LO:HI")
     lo_f, hi_f, field_ = check_bounds("tune", key, lo, hi)
     if not lo_f < hi_f:
         raise ParamError(f"tune {key}: lo={lo_f:g} >= hi={hi_f:g} refused: need lo < hi within {field_.allowed()}")
@@ -381,6 +373,35 @@ def tune(
     ``max_energy`` generate at most that many J; see the module doc. ``say(text)`` hears that the batch loops
     compile first, on a first run on this machine."""
     t0 = time.perf_counter()
+    base, bl = _checked(base, bounds, metric, duration_s, seed, popsize, maxiter, max_energy, max_lane_steps)
+    compiler.say_if_cold([base.structure], say)  # checked: now the compile (first run) is worth a line
+    if isinstance(scheduler, str):  # one connection for every batch of the search, not one each
+        from .cluster import client_for
+
+        client = client_for(scheduler)
+        try:
+            return tune(base, bl, metric, None, seed, popsize, maxiter, workers, client, max_energy, max_lane_steps)
+        finally:
+            client.close()
+    lanes = [0]
+
+    def run(x: np.ndarray) -> dict[str, np.ndarray]:
+        lanes[0] += x.shape[1]
+        return lane_figures(candidates(base, bl, x), workers=workers, scheduler=scheduler)
+
+    lo, hi = np.array([b.lo for b in bl]), np.array([b.hi for b in bl])
+    x, _, gens, _ = search(
+        lambda x: score(run(x), metric, max_energy), lo, hi, seed=seed, popsize=popsize, maxiter=maxiter
+    )
+    keys = [b.key for b in bl]
+    paper = {k: PAPER[k] for k in keys if k in PAPER and bl[keys.index(k)].lo <= PAPER[k] <= bl[keys.index(k)].hi}
+    x, scans, rounds = _refine(run, metric, max_energy, bl, x, paper)
+    return _result(base, bl, metric, max_energy, x, scans, paper, gens + rounds, lanes[0], time.perf_counter() - t0)
+
+
+def _checked(base, bounds, metric, duration_s, seed, popsize, maxiter, max_energy, max_lane_steps):
+    """``tune``'s request checked (``ParamError`` naming what is refused) before anything runs: (base with the
+    duration applied, the bounds as ``Bound``s)."""
     defaults = [(k, *v) for k, v in DEFAULT_BOUNDS.items() if k != "b"]
     bl = tuple(b if isinstance(b, Bound) else make_bound(b) for b in (bounds or defaults))
     keys = [b.key for b in bl]
@@ -403,42 +424,48 @@ def tune(
     scan = len(bl) * (FLAT_POINTS + FINE_POINTS + 1) + 1  # a refine round's batch (``_scans``)
     lanes = popsize * len(bl) * (maxiter + 1) + (REFINE_ROUNDS + 1) * scan  # at most: the search, then the refine
     budget.check(lanes * base.steps, max_lane_steps, "tune", "a smaller --popsize or --maxiter, or shorter runs")
-    kernel.say_if_cold([base.structure], say)  # checked: now the compile (first run) is worth a line
-    if isinstance(scheduler, str):  # one connection for every batch of the search, not one each
-        from .cluster import client_for
+    return base, bl
 
-        client = client_for(scheduler)
-        try:
-            return tune(base, bl, metric, None, seed, popsize, maxiter, workers, client, max_energy, max_lane_steps)
-        finally:
-            client.close()
-    lanes = [0]
 
-    def run(x: np.ndarray) -> dict[str, np.ndarray]:
-        lanes[0] += x.shape[1]
-        return lane_figures(candidates(base, bl, x), workers=workers, scheduler=scheduler)
+class Scans(NamedTuple):
+    """One refine round's scans (``_scans``): each parameter's grid, the scores of every lane of the round (the
+    grids' lanes one after the other, then the paper's choice), the index of x itself in each grid, and where each
+    grid's scores start (``offsets``, one more than the grids: the last is the paper's lane)."""
 
-    x, _, gens, _ = search(
-        lambda x: score(run(x), metric, max_energy), lo, hi, seed=seed, popsize=popsize, maxiter=maxiter
-    )
-    # refine: each parameter scanned over its bounds (others at the optimum) in one batch, with the paper's choice;
-    # move to the best scanned point while one is better (the last round's scans are around the final x)
-    paper = {k: PAPER[k] for k in keys if k in PAPER and bl[keys.index(k)].lo <= PAPER[k] <= bl[keys.index(k)].hi}
+    grids: list[np.ndarray]
+    scores: np.ndarray
+    at: list[int]
+    offsets: np.ndarray
+
+    @property
+    def best(self) -> float:
+        return float(self.scores[self.offsets[0] + self.at[0]])  # every scan holds x itself: the same score
+
+
+def _refine(run, metric, max_energy, bl, x, paper) -> tuple[np.ndarray, Scans, int]:
+    """Each parameter scanned over its bounds (the others at x) in one batch, with the paper's choice; x moves to
+    the best scanned point while one is better (the last round's scans are around the final x). Returns (x, the
+    last round's ``Scans``, rounds)."""
     for round_ in range(REFINE_ROUNDS):
         grids, sc, at = _scans(run, metric, max_energy, bl, x, paper)
-        gens += 1
-        off = np.cumsum([0] + [g.size for g in grids])
+        scans = Scans(grids, sc, at, np.cumsum([0] + [g.size for g in grids]))
+        off = scans.offsets
         j = int(np.argmin(sc[: off[-1]]))
-        best_val = float(sc[off[0] + at[0]])  # every scan holds x itself: the same lane, the same score
-        if not sc[j] < best_val * (1.0 - 1e-9) or round_ == REFINE_ROUNDS - 1:
+        if not sc[j] < scans.best * (1.0 - 1e-9) or round_ == REFINE_ROUNDS - 1:
             break
         i = int(np.searchsorted(off, j, side="right")) - 1  # the scan that found a better point: move there
         x = x.copy()
         x[i] = grids[i][j - off[i]]
+    return x, scans, round_ + 1
+
+
+def _result(base, bl, metric, max_energy, x, scans: Scans, paper, gens: int, lanes: int, wall_s: float):
+    """The ``TuneResult`` of the optimum x and the last round's scans around it."""
+    best_val, sc, off = scans.best, scans.scores, scans.offsets
     ok = best_val < PENALTY
     flat = {
-        b.key: flat_range(g, sc[off[i] : off[i + 1]], best_val, at[i]) if ok else (math.nan, math.nan)
-        for i, (b, g) in enumerate(zip(bl, grids))
+        b.key: flat_range(g, sc[off[i] : off[i + 1]], best_val, scans.at[i]) if ok else (math.nan, math.nan)
+        for i, (b, g) in enumerate(zip(bl, scans.grids))
     }
     worst = {}
     for i, b in enumerate(bl):
@@ -461,8 +488,8 @@ def tune(
         paper_value=pp if p_ok else math.nan,
         paper_feasible=p_ok,
         generations=gens,
-        lanes=lanes[0],
-        wall_s=time.perf_counter() - t0,
+        lanes=lanes,
+        wall_s=wall_s,
         params=params,
         bounds=bl,
         max_energy=max_energy,

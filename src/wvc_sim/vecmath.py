@@ -3,7 +3,7 @@
 The laws and the tick call ``math.exp`` (the regulator gains, Eqs. 25-26) and ``math.sin`` (the operator's
 sinusoid, §5.2). Compiled as they are, each is a call into libm: a call clobbers every vector register, and a
 loop over lanes with a call in it does not vectorise (numba's pip build has no vector math library). The kernel
-binds this module in their place (``kernel.loops``), so both become straight-line arithmetic that the compiler
+binds this module in their place (``compiler.loops``), so both become straight-line arithmetic that the compiler
 inlines and vectorises across the lanes of a block (``kernel.run_lanes``); the one-lane loops call them instead
 (``CALLED``). The oracle tests hold the compiled loops to the plain-Python tick stepped with this module to 1e-12,
 and with ``math`` to 1e-10 (``pipeline.bound_tick``, ``tests/test_kernel.py``, ``docs/performance.md``).
@@ -64,12 +64,12 @@ def _to_bits(typingctx, x):
 
 
 def _from_bits_plain(i: int) -> float:
-    """``_from_bits`` in plain Python (``kernel.plain_loops``)."""
+    """``_from_bits`` in plain Python (``compiler.plain_loops``)."""
     return struct.unpack("<d", struct.pack("<q", i))[0]
 
 
 def _to_bits_plain(x: float) -> int:
-    """``_to_bits`` in plain Python (``kernel.plain_loops``)."""
+    """``_to_bits`` in plain Python (``compiler.plain_loops``)."""
     return struct.unpack("<q", struct.pack("<d", x))[0]
 
 
@@ -125,7 +125,7 @@ def sin(x):
 
 CALLED = ModuleType(f"{__name__}.called")
 """This module's ``exp`` and ``sin`` compiled as functions that a loop calls instead of inlining, with ``inf`` and
-``sqrt``: the one-lane loops' ``math`` (``kernel.loops``). They give the same doubles; inlined, they would make
+``sqrt``: the one-lane loops' ``math`` (``compiler.loops``). They give the same doubles; inlined, they would make
 the one-lane loops longer to compile (numba copies their IR into every call site: docs/performance.md), and a
 loop over one lane gains nothing from it."""
 CALLED.exp, CALLED.sin = (njit(error_model="numpy")(f.py_func) for f in (exp, sin))

@@ -71,12 +71,17 @@ NOTE_MAX_CHARS = 4000
 
 
 def set_params_command(current: Params, restart_channel: bool = False, **changes: Any) -> SetParams:
-    """Validate now, each field, the combination with ``current`` and the files it names (raises ``ParamError``
-    naming the field and its allowed range), and build the command."""
-    for name, value in changes.items():
-        check_value(name, value)
-    check_files(current.replace(**changes))  # cross-field checks (e.g. loss_burst against loss), readable traces
+    """Validate now (``checked``) and build the command."""
+    checked(current, changes)
     return SetParams(tuple(changes.items()), restart_channel)
+
+
+def checked(current: Params, changes: dict[str, Any]) -> Params:
+    """``current`` with ``changes``, validated: each field (its name and range), the rules between fields (e.g.
+    loss_burst against loss) and the files it names; ``ParamError`` naming the field and its allowed range."""
+    for name, value in changes.items():
+        check_value(name, value)  # a name that is no field is refused with the list of fields
+    return check_files(current.replace(**changes))
 
 
 def set_rate_command(factor: float) -> SetRate:
@@ -108,8 +113,12 @@ class CommandSender:
     """Validated commands, shared by ``Runner`` and ``process_runner.ProcessRunner`` (each gives ``submit``
     and ``snapshot``): a refused value raises ``ParamError`` here, in the caller's thread, never in the sim."""
 
-    def set_params(self, restart_channel: bool = False, **changes: Any) -> None:
-        self.submit(set_params_command(self.snapshot.params, restart_channel, **changes))
+    def set_params(self, restart_channel: bool = False, **changes: Any) -> Params:
+        """Validate the changes once (``checked``) and queue them; returns the parameters they were checked as
+        (the current ones changed), which the sim runs once it applies them."""
+        p = checked(self.snapshot.params, changes)
+        self.submit(SetParams(tuple(changes.items()), restart_channel))
+        return p
 
     def set_rate(self, factor: float) -> None:
         self.submit(set_rate_command(factor))

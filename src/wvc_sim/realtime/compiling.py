@@ -1,10 +1,10 @@
 """The live lane's compiled loops, made ready without holding the session back (issue 25).
 
 On a first start the one-lane loops take a minute to compile. The live lane does not wait: it starts on the same
-loops as plain Python (``kernel.plain_loops``: the same code, the same doubles, 40x the 1 kHz it needs) and switches
+loops as plain Python (``compiler.plain_loops``: the same code, the same doubles, 40x the 1 kHz it needs) and switches
 to the compiled ones between two steps once they are loaded. A ``Compiling`` waits for the process that compiles
-them into the disk cache (``kernel.start_compiling``; None when the cache has them), then loads them in this
-process (``kernel.warm``, from the disk cache) in a thread of its own, and sets ``ready``; the runner looks at
+them into the disk cache (``warmup.start_compiling``; None when the cache has them), then loads them in this
+process (``warmup.warm``, from the disk cache) in a thread of its own, and sets ``ready``; the runner looks at
 ``ready`` between steps (``Runner``).
 
 When the loops are on disk (a later start) the load waits ``LOAD_AFTER_S`` first: it takes about half a second of
@@ -20,7 +20,7 @@ import signal
 import subprocess
 import threading
 
-from .. import kernel
+from .. import warmup
 
 LOAD_AFTER_S = 5.0
 """How long a later start runs on the plain loops before it loads the compiled ones from the disk cache: past the
@@ -56,7 +56,7 @@ class Compiling:
         try:
             if helper is not None:
                 try:
-                    helper.wait(timeout=kernel.HELPER_TIMEOUT_S)
+                    helper.wait(timeout=warmup.HELPER_TIMEOUT_S)
                 except subprocess.TimeoutExpired:
                     helper.kill()
                     helper.wait()
@@ -65,7 +65,7 @@ class Compiling:
             if self._closed.is_set():
                 return
             self.state = "loading"
-            kernel.warm(batch=False, spread=False)  # from the disk cache (compiled here if the helper failed)
+            warmup.warm(batch=False, spread=False)  # from the disk cache (compiled here if the helper failed)
             self.state = "compiled"
             self.ready.set()
         except Exception as e:  # the live lane stays on the plain loops: slower, the same doubles

@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .. import kernel
+from .. import compiler, warmup
 from ..params import ParamError, Params
 from ..signals import NAMES
 from ..simulate import Lane
@@ -65,7 +65,7 @@ class Runner(CommandSender):
         self.initial_params = params
         self.compiling = compiling
         if compiling is None:  # every structure's loop loaded now: a live switch never compiles
-            kernel.warm(batch=False, say=say)
+            warmup.warm(batch=False, say=say)
         self.lane = Lane(params, compiled=compiling is None)  # else plain Python until ``compiling.ready``
         self.ghosts = Ghosts()
         self.dt = params.dt
@@ -113,6 +113,14 @@ class Runner(CommandSender):
         if self.compiling is not None:
             self.compiling.close()
 
+    def close(self) -> None:
+        """``stop``; the interface of ``ProcessRunner.close``, which also frees the shared rings."""
+        self.stop()
+
+    died: str | None = None
+    """Why a sim process ended by itself (``ProcessRunner.died``); never for a thread of this process: an error in it
+    is raised in that thread and said in ``error``, and there is nothing to restart."""
+
     def stats(self) -> dict[str, float | int]:
         """Pacing figures since start: the keys of ``wvc-demo --stats-json``."""
         counts = np.array(self._hist)  # list copy is atomic under the GIL
@@ -135,7 +143,7 @@ class Runner(CommandSender):
             "lateness_max_ms": self._late_max * 1e3,
             "overruns": self.overruns,
             "cpu_percent": 100.0 * cpu / wall if wall > 0 else 0.0,
-            "compiled_loops": kernel.signatures(),  # constant after the start: nothing compiles while it runs
+            "compiled_loops": compiler.signatures(),  # constant after the start: nothing compiles while it runs
         }
 
     # --- the sim thread ---------------------------------------------------------------------------------

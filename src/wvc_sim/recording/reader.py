@@ -8,7 +8,7 @@ import json
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -109,10 +109,49 @@ def read_recording(path: str | os.PathLike) -> Recording:
         has_blueprint = any(True for _ in reader.blueprints())
     except Exception:
         has_blueprint = False
+    c = _read_chunks(reader)
+    dt_ns = _check_session(path, c.initial, c.info)
+    parts = {ent: [(ns // dt_ns, v) for ns, v in ps] for ent, ps in c.parts.items()}  # sim_time is step * dt_ns
+    steps, out = _assemble(parts)
+    ghosts = {s: _sorted(parts[f"/ghosts/{s}"]) for s in GHOST_SLOT if parts[f"/ghosts/{s}"]}
+    if steps.size and not 0 <= steps[0] <= steps[-1] <= MAX_STEP:
+        raise ValueError(f"{str(path)!r}: a row's step is outside [0, {MAX_STEP}]")
+    # Commands in log order (stable by step; the file may hold them in any chunk order).
+    ordered = sorted(c.commands, key=lambda x: x[0])
+    log = [(at, _content(f"its command at step {at}", decode_command, d)) for at, d in ordered]
+    derive_signals(out, steps, c.initial, log)
+    info = c.info
+    return Recording(
+        path,
+        c.initial,
+        log,
+        steps,
+        out,
+        float(info["dt"]),
+        _step(info.get("first_step")),
+        info,
+        has_footer,
+        has_blueprint,
+        ghosts,
+    )
+
+
+@dataclass
+class _Chunks:
+    """What ``_read_chunks`` found: each signal group's (sim_time ns, values) parts, the session's records, the
+    commands as (step, encoded command)."""
+
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]]
+    initial: Params | None = None
+    info: dict | None = None
+    commands: list[tuple[int, dict]] = field(default_factory=list)
+
+
+def _read_chunks(reader) -> _Chunks:
+    """Every chunk of the recording, sorted into ``_Chunks``."""
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {ent: [] for ent in GROUPS}
     parts.update({f"/ghosts/{s}": [] for s in GHOST_SLOT})
-    initial = info = None
-    commands: list[tuple[int, dict]] = []
+    c = _Chunks(parts)
     for chunk in reader.stream().to_chunks():
         ent = str(chunk.entity_path)
         if ent in parts and not chunk.is_static:
@@ -128,15 +167,20 @@ def read_recording(path: str | os.PathLike) -> Recording:
             vals = np.stack(b.column(col).to_numpy(zero_copy_only=False)).astype(float)
             parts[ent].append((steps, vals.reshape(len(steps), -1)))
         elif ent == "/session/initial_params":
-            initial = _content(
+            c.initial = _content(
                 "its initial parameters", params_from_dict, json.loads(_any_json(chunk.to_record_batch())[-1])
             )
         elif ent == "/session/info":
-            info = json.loads(_any_json(chunk.to_record_batch())[-1])
+            c.info = json.loads(_any_json(chunk.to_record_batch())[-1])
         elif ent == "/session/command":
             for s in _any_json(chunk.to_record_batch()):
                 d = json.loads(s)
-                commands.append((_step(d.get("step")), d.get("command")))
+                c.commands.append((_step(d.get("step")), d.get("command")))
+    return c
+
+
+def _check_session(path: Path, initial: Params | None, info: dict | None) -> int:
+    """The recording's session records are there and of this format; returns its step in ns (dt)."""
     if initial is None or info is None:
         raise ValueError(f"{str(path)!r} is not a wvc-sim recording (no /session/initial_params)")
     if int(info.get("format", 1)) != FORMAT:
@@ -146,55 +190,34 @@ def read_recording(path: str | os.PathLike) -> Recording:
     dt = info.get("dt")
     if isinstance(dt, bool) or not isinstance(dt, (int, float)) or dt != initial.dt:
         raise ValueError(f"{str(path)!r}: its dt {dt!r} is not its parameters' dt {initial.dt!r}")
-    dt_ns = round(float(dt) * 1e9)
-    parts = {ent: [(ns // dt_ns, v) for ns, v in ps] for ent, ps in parts.items()}  # sim_time is exactly step * dt_ns
-    # Assemble (n, 20): each group sorted by step, all groups on the same steps.
+    return round(float(dt) * 1e9)
+
+
+def _sorted(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """One entity's (step, values) parts as one pair, sorted by step (stable)."""
+    st = np.concatenate([a for a, _ in parts])
+    va = np.concatenate([v for _, v in parts])
+    order = np.argsort(st, kind="stable")
+    return st[order], va[order]
+
+
+def _assemble(parts: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> tuple[np.ndarray, np.ndarray]:
+    """The signal groups as (steps, rows of every signal): each group sorted by step, all on the same steps (a
+    torn tail, after a SIGKILL, keeps the steps every group has)."""
     steps_ref: np.ndarray | None = None
     out: np.ndarray | None = None
     for ent, names in GROUPS.items():
-        if parts[ent]:
-            st = np.concatenate([s for s, _ in parts[ent]])
-            va = np.concatenate([v for _, v in parts[ent]])
-        else:
-            st, va = np.zeros(0, np.int64), np.zeros((0, len(names)))
-        order = np.argsort(st, kind="stable")
-        st, va = st[order], va[order]
+        st, va = _sorted(parts[ent]) if parts[ent] else (np.zeros(0, np.int64), np.zeros((0, len(names))))
         if steps_ref is None:
             steps_ref = st
             out = np.full((st.size, len(NAMES)), np.nan)
-        elif not np.array_equal(st, steps_ref):  # a torn tail (SIGKILL): keep the steps every group has
+        elif not np.array_equal(st, steps_ref):
             common = np.intersect1d(steps_ref, st)
             keep = np.isin(steps_ref, common)
             steps_ref, out = steps_ref[keep], out[keep]
             va = va[np.isin(st, common)]
         out[:, COLS[ent]] = va
-    ghosts = {}
-    for s in GHOST_SLOT:
-        if parts[f"/ghosts/{s}"]:
-            st = np.concatenate([a for a, _ in parts[f"/ghosts/{s}"]])
-            va = np.concatenate([v for _, v in parts[f"/ghosts/{s}"]])
-            order = np.argsort(st, kind="stable")
-            ghosts[s] = (st[order], va[order])
-    if steps_ref.size and not 0 <= steps_ref[0] <= steps_ref[-1] <= MAX_STEP:
-        raise ValueError(f"{str(path)!r}: a row's step is outside [0, {MAX_STEP}]")
-    # Commands in log order (stable by step; the file may hold them in any chunk order).
-    log = [
-        (at, _content(f"its command at step {at}", decode_command, d)) for at, d in sorted(commands, key=lambda x: x[0])
-    ]
-    derive_signals(out, steps_ref, initial, log)
-    return Recording(
-        path,
-        initial,
-        log,
-        steps_ref,
-        out,
-        float(info["dt"]),
-        _step(info.get("first_step")),
-        info,
-        has_footer,
-        has_blueprint,
-        ghosts,
-    )
+    return steps_ref, out
 
 
 def _content(what: str, parse, d: Any):

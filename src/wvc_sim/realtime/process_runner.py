@@ -35,12 +35,15 @@ from typing import Any
 
 import numpy as np
 
-from . import kernel
-from .params import Params
-from .realtime import GHOST_WIDTH, Command, CommandSender, Runner, SignalRing, Snapshot
-from .realtime.compiling import Compiling
-from .realtime.runner import say
-from .signals import NAMES
+from .. import warmup
+from ..params import Params
+from ..signals import NAMES
+from .commands import Command, CommandSender
+from .compiling import Compiling
+from .ghosts import GHOST_WIDTH
+from .ring import SignalRing
+from .runner import Runner, say
+from .snapshot import Snapshot
 
 SEND_EVERY_S = 0.02  # child -> parent: snapshot and new log entries (a ``ChildState``)
 GO = "go"  # parent -> child: start stepping (the child is started, and loads its loops, at construction)
@@ -110,7 +113,7 @@ def _child(conn: Connection, start: ChildStart) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # the first time on this machine a process compiles the loops (over both cores) while the sim runs them as plain
     # Python (``realtime.compiling``): started before the sim takes its core and priority, which it must not inherit
-    helper = kernel.start_compiling(say=say)
+    helper = warmup.start_compiling(say=say)
     _raise_priority()
     _pin()
     gc.freeze()  # everything imported so far is permanent: a full collection never walks it mid-session
@@ -162,19 +165,23 @@ def _child(conn: Connection, start: ChildStart) -> None:
         shm.close()
 
 
+COUNTERS = np.dtype([("main", np.int64), ("ghosts", np.int64)])
+"""The head of the shared block: the two rings' row counters (``SignalRing``'s), before their rows."""
+
+
 def _shm_size(capacity: int) -> int:
-    return 16 + capacity * (len(NAMES) + GHOST_WIDTH) * 8
+    return COUNTERS.itemsize + capacity * (len(NAMES) + GHOST_WIDTH) * np.dtype(np.float64).itemsize
 
 
 def _shared_rings(shm: shared_memory.SharedMemory, capacity: int) -> tuple[SignalRing, SignalRing]:
-    """Layout of the shared block: the two int64 row counters (main, ghosts), capacity rows of float64
-    signals, then capacity rows of ghost signals."""
-    counters = np.ndarray((2,), dtype=np.int64, buffer=shm.buf)
-    buf = np.ndarray((capacity, len(NAMES)), dtype=np.float64, buffer=shm.buf, offset=16)
-    gbuf = np.ndarray((capacity, GHOST_WIDTH), dtype=np.float64, buffer=shm.buf, offset=16 + buf.nbytes)
+    """Layout of the shared block: its head (``COUNTERS``), capacity rows of float64 signals, then capacity rows
+    of ghost signals."""
+    head = np.ndarray((1,), dtype=COUNTERS, buffer=shm.buf)
+    buf = np.ndarray((capacity, len(NAMES)), dtype=np.float64, buffer=shm.buf, offset=COUNTERS.itemsize)
+    gbuf = np.ndarray((capacity, GHOST_WIDTH), dtype=np.float64, buffer=shm.buf, offset=COUNTERS.itemsize + buf.nbytes)
     return (
-        SignalRing(capacity, buf=buf, counter=counters[0:1]),
-        SignalRing(capacity, GHOST_WIDTH, buf=gbuf, counter=counters[1:2]),
+        SignalRing(capacity, buf=buf, counter=head["main"]),
+        SignalRing(capacity, GHOST_WIDTH, buf=gbuf, counter=head["ghosts"]),
     )
 
 
@@ -216,10 +223,10 @@ class ProcessRunner(CommandSender):
         self._spawn(params)
 
     def _spawn(self, params: Params) -> None:
-        """Start the child process: it loads its loops meanwhile (``kernel.warm``) and steps from ``start``."""
+        """Start the child process: it loads its loops meanwhile (``warmup.warm``) and steps from ``start``."""
         ours, theirs = socket.socketpair()  # never fork a process that runs viser's threads: a fresh interpreter
         with theirs:
-            code = f"from wvc_sim.process_runner import child_main; child_main({theirs.fileno()})"
+            code = f"from wvc_sim.realtime.process_runner import child_main; child_main({theirs.fileno()})"
             self._proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(theirs.fileno(),))
         self._conn = Connection(ours.detach())
         self._conn.send(ChildStart(params, self._shm.name, self._capacity, dict(self._kwargs)))
@@ -278,7 +285,7 @@ class ProcessRunner(CommandSender):
     def restart(self, params: Params, rate: float, ghosts=()) -> None:
         """After ``died``: a fresh child from ``params`` at ``rate`` with these ghost lanes (``Snapshot.ghosts``),
         as a new session (rings, log and step count from zero)."""
-        from .realtime import set_ghosts_command
+        from .commands import set_ghosts_command
 
         self._wait(1.0)
         self._conn.close()
