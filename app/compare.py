@@ -16,29 +16,13 @@ import numpy as np
 import viser
 
 from wvc_sim import metrics
+from wvc_sim.catalog import CATALOG, LABELS
 from wvc_sim.params import STRUCTURES, ParamError
 from wvc_sim.realtime import GHOST_K, GHOST_SIGNALS, GHOST_SLOT, PAPER_B
 from wvc_sim.signals import INDEX, NAMES
-from wvc_sim.structures import LABELS
 
-SHORT = {
-    "direct": "direct",
-    "wvt": "WVT",
-    "wvc": "WVC",
-    "bate2011": "Bate'11",
-    "ye2009_force": "Ye'09 f",
-    "ye2010_trajectory": "Ye'10 x",
-    "tdpa": "TDPA",
-}
-COLORS = {
-    "direct": "#8c564b",
-    "wvt": "#9467bd",
-    "wvc": "#17becf",
-    "bate2011": "#bcbd22",
-    "ye2009_force": "#e377c2",
-    "ye2010_trajectory": "#ff7f0e",
-    "tdpa": "#2ca02c",
-}
+SHORT = {name: s.short for name, s in CATALOG.items()}
+COLORS = {name: s.color for name, s in CATALOG.items()}
 _MAIN_COLS = np.array([INDEX[n] for n in GHOST_SIGNALS])  # where GHOST_SIGNALS sit in a full signal row
 
 

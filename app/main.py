@@ -58,7 +58,7 @@ from .ui import Ui, panel_label
 DEFAULT = Params(structure="wvc", k_p=0.5, k_f=2.0)
 """The paper's set-up, scaled WVC (k_p, k_f) = (0.5, 2), scripted sinusoid f_h = sin(t)."""
 FRAME_HZ = 30.0
-PLOT_GROUPS = ((0, 1), (2, 4), (3,))
+PLOT_GROUPS = (("energy", "position"), ("velocity", "gains"), ("force",))
 """The plots each frame refreshes, in turn: every plot at FRAME_HZ / 3 = 10 Hz, the bytes spread over frames."""
 TEXT_EVERY = 6  # frames
 WINDOW_S = 10.0

@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 import viser
 
+from wvc_sim.catalog import LABELS, WAVE
 from wvc_sim.channel import load_delay_trace
 from wvc_sim.params import FIELDS, JITTER_MODELS, ParamError, Params
 from wvc_sim.signals import INDEX
-from wvc_sim.structures import LABELS, REGISTRY
 
 TRACE = "zigbee_rtt135.csv"
 """The shipped (synthetic) Zigbee trace, RTT ~135 ms with < 1 ms variation (paper §5.1)."""
@@ -82,7 +82,7 @@ def network_status(p: Params, row) -> str:
         if p.network
         else "constant-delay channel (no jitter, loss or trace)"
     ]
-    wave = REGISTRY[p.structure].WAVE_CHANNEL
+    wave = p.structure in WAVE
     name = LABELS[p.structure]
     if not wave:
         lines.append(f"wave energy limit: does not apply to {name} (power variables)")

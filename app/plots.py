@@ -11,6 +11,9 @@ and the gains plot is hidden.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import numpy as np
 import viser
 import viser.uplot as uplot
@@ -34,61 +37,65 @@ def _series(label: str, stroke: str, dash: tuple[float, ...] | None = None) -> u
     return uplot.Series(label=label, stroke=stroke, width=1.5, dash=dash)
 
 
-# (title, series, y arrays from (main signals by name, params))
-PLOTS = (
-    (
+class Plot(NamedTuple):
+    """One plot of the Plots tab: its title, its series and the y arrays from (main signals by name, params)."""
+
+    title: str
+    series: tuple[uplot.Series, ...]
+    ys: Callable
+
+
+PLOTS = {
+    "energy": Plot(
         "Energy: reservoirs E'_m, E'_s and channel E_ch [J]",
         (_series("E'_m", _BLUE), _series("E'_s", _RED), _series("E_ch", _GREY, (5.0, 3.0))),
         lambda c, p: (c["E_m"], c["E_s"], c["E_ch"]),
     ),
-    (
+    "position": Plot(
         "Scaled position tracking [mm]",
         (_series("k_p·x_m", _BLUE), _series("x_s", _RED)),
         lambda c, p: (1e3 * p.k_p * c["x_m"], 1e3 * c["x_s"]),
     ),
-    (
+    "velocity": Plot(
         "Scaled velocity tracking [m/s]",
         (_series("ẋm", _BLUE), _series("ẋsd / k_p", _RED)),
         lambda c, p: (c["xm_dot"], c["xsd_dot"] / p.k_p),
     ),
-    (
+    "force": Plot(
         "Scaled force tracking [N]",
         (_series("f_s", _RED), _series("f'_md / k_f", _BLUE)),
         lambda c, p: (c["f_s"], c["fp_md"] / p.k_f),
     ),
-    (
+    "gains": Plot(
         "Regulator gains k_m, k_s (0 = compensation off)",
         (_series("k_m", _BLUE), _series("k_s", _GREEN)),
         lambda c, p: (c["k_m"], c["k_s"]),
     ),
-)
-
-
-ENERGY, GAINS = 0, 4
-"""The plots that follow the structure (``layout``)."""
-TDPA_ENERGY = (
+}
+"""The Plots tab, top to bottom, by name."""
+TDPA_ENERGY = Plot(
     "Energy: TDPA's observed W_M, W_S and channel E_ch [J]",
     (_series("W_M", _BLUE), _series("W_S", _RED), _series("E_ch", _GREY, (5.0, 3.0))),
-    PLOTS[ENERGY][2],
+    PLOTS["energy"].ys,
 )
-CHANNEL_ENERGY = (
+CHANNEL_ENERGY = Plot(
     "Energy: channel E_ch [J] (no energy reservoirs in this structure)",
     (_series("E_ch", _GREY, (5.0, 3.0)),),
     lambda c, p: (c["E_ch"],),
 )
 
 
-def layout(i: int, structure: str):
-    """Plot ``i``'s (title, series, y arrays) under ``structure``, or None where it is hidden."""
-    if i == ENERGY and structure != "wvc":
+def layout(name: str, structure: str) -> Plot | None:
+    """Plot ``name`` under ``structure`` (the energy and gains plots follow it), or None where it is hidden."""
+    if name == "energy" and structure != "wvc":
         return TDPA_ENERGY if structure == "tdpa" else CHANNEL_ENERGY
-    if i == GAINS and structure != "wvc":
+    if name == "gains" and structure != "wvc":
         return None
-    return PLOTS[i]
+    return PLOTS[name]
 
 
-GHOST_SERIES = {2: ("xsd_dot", "ẋsd/k_p"), 3: ("f_s", "f_s")}
-"""Plot index -> (ghost signal, label): one extra series per ghost lane (the velocity plot divides by k_p)."""
+GHOST_SERIES = {"velocity": ("xsd_dot", "ẋsd/k_p"), "force": ("f_s", "f_s")}
+"""Plot -> (ghost signal, label): one extra series per ghost lane (the velocity plot divides by k_p)."""
 GHOST_PLOTTED = tuple(sig for sig, _ in GHOST_SERIES.values())
 GHOST_COLS = tuple(GHOST_SLOT[g] + GHOST_INDEX[sig] for g in STRUCTURES for sig in GHOST_PLOTTED)
 """Ghost ring columns the plots can show: every structure's GHOST_PLOTTED signals, in that order."""
@@ -187,21 +194,21 @@ class Plots:
 
     def __init__(self, gui: viser.GuiApi):
         empty = np.zeros(1)
-        self.handles = [
-            gui.add_uplot(
-                data=(empty,) * (len(series) + 1),
-                series=(uplot.Series(label="t [s]"), *series),
-                title=title,
+        self.handles = {
+            name: gui.add_uplot(
+                data=(empty,) * (len(plot.series) + 1),
+                series=(uplot.Series(label="t [s]"), *plot.series),
+                title=plot.title,
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
                 legend=uplot.Legend(show=True),
                 aspect=2.2,
             )
-            for title, series, _ in PLOTS
-        ]
+            for name, plot in PLOTS.items()
+        }
         self.readout = gui.add_markdown("")
-        self._ghosts = {i: () for i in GHOST_SERIES}  # plot -> the ghost lanes its series show
-        self.layouts = list(PLOTS)  # each plot's (title, series, y arrays) for the structure shown; None: hidden
-        self._due: set[int] = set()  # plots whose series changed: sent their data at the next update
+        self._ghosts = {name: () for name in GHOST_SERIES}  # plot -> the ghost lanes its series show
+        self.layouts = dict(PLOTS)  # each plot as the structure shown has it (``layout``)
+        self._due: set[str] = set()  # plots whose series changed: sent their data at the next update
         self.structure: str | None = None
 
     def set_structure(self, structure: str) -> None:
@@ -211,18 +218,18 @@ class Plots:
         if structure == self.structure:
             return
         self.structure = structure
-        for i, h in enumerate(self.handles):
-            new = layout(i, structure)
+        for name, h in self.handles.items():
+            new = layout(name, structure)
             h.visible = new is not None
-            if new is None or new is self.layouts[i]:
-                self.layouts[i] = new or self.layouts[i]
+            if new is None or new is self.layouts[name]:
+                self.layouts[name] = new or self.layouts[name]
                 continue
-            old, self.layouts[i] = self.layouts[i], new
-            h.title = new[0]
-            if new[1] != old[1]:
-                h.series = (uplot.Series(label="t [s]"), *new[1])
-                self._ghosts[i] = ()
-                self._due.add(i)
+            old, self.layouts[name] = self.layouts[name], new
+            h.title = new.title
+            if new.series != old.series:
+                h.series = (uplot.Series(label="t [s]"), *new.series)
+                self._ghosts[name] = ()
+                self._due.add(name)
 
     def update(
         self,
@@ -233,7 +240,7 @@ class Plots:
         active: tuple[str, ...] = (),
         colors: dict[str, str] | None = None,
         names: dict[str, str] | None = None,
-        which: tuple[int, ...] = (0, 1, 2, 3, 4),
+        which: tuple[str, ...] = tuple(PLOTS),
     ) -> None:
         """Plots ``which`` from a PlotWindow's buckets: t (n,), main (n, len(MAIN)), ghost (n, len(GHOST_COLS));
         the ``active`` ghost lanes get their dashed series. Points where a main signal is not finite are left out.
@@ -245,28 +252,28 @@ class Plots:
             return
         c = {k: main[:, i] for i, k in enumerate(MAIN)}
         due, self._due = self._due, set()
-        for i in sorted(set(which) | due):
-            h = self.handles[i]
+        for name in [n for n in PLOTS if n in which or n in due]:
+            h = self.handles[name]
             if not h.visible:
                 continue
-            _, series, cols = self.layouts[i]
-            ys = list(cols(c, p))
-            extra = GHOST_SERIES.get(i)
+            plot = self.layouts[name]
+            ys = list(plot.ys(c, p))
+            extra = GHOST_SERIES.get(name)
             if extra is not None:
                 sig, label = extra
                 gain = 1.0 / p.k_p if sig == "xsd_dot" else 1.0
                 for g in active:
                     ys.append(_filled(gain * ghost[:, GHOST_COLS.index(GHOST_SLOT[g] + GHOST_INDEX[sig])]))
-                if self._ghosts.get(i) != active:
+                if self._ghosts.get(name) != active:
                     h.series = (
                         uplot.Series(label="t [s]"),
-                        *series,
+                        *plot.series,
                         *(
                             _series(f"{label} {(names or {}).get(g, g)}", (colors or {}).get(g, _GREY), (4.0, 3.0))
                             for g in active
                         ),
                     )
-                    self._ghosts[i] = active
+                    self._ghosts[name] = active
             set_plot_data(h, (t, *ys))
 
     def set_readout(self, rmse, stats: dict) -> None:

@@ -86,6 +86,10 @@ def _num(v: Any) -> float:
     return float(v)
 
 
+ASKED_S = 2.0
+"""How long ``Ui.sync`` leaves a widget as a page set it, waiting for the sim to apply it (a few ms, normally):
+past it (a change a Reset or a preset superseded) the widget shows what the sim runs."""
+
 LOOPS = {  # what the status line says of the loops the sim steps with (``realtime.compiling``)
     "compiled": "",
     "compiling": "  \n**Compiling** the simulation loops for this machine (first start, about a minute): the sim runs "
@@ -122,6 +126,7 @@ class Ui:
         self.server, self.runner, self.scene = server, runner, scene
         self.guard = guard or Guard("127.0.0.1")
         self._bound: list[tuple[Any, str, Callable[[Any], Any]]] = []
+        self._asked: dict[str, tuple[Any, float]] = {}  # field -> (value a page set, until when ``sync`` waits)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wvc-ui")  # bound inputs, in order
         self.shown: Params | None = None
         self._sine_amp = runner.initial_params.amplitude or 1.0
@@ -252,10 +257,10 @@ class Ui:
     # --- callbacks (viser's worker threads) ---------------------------------------------------------------
 
     def _bind(self, handle, field: str, to_sim: Callable, from_sim: Callable) -> None:
-        """Input ``handle`` sets ``field``. Its value is read on viser's event loop the moment it arrives (an
-        async callback runs there, before any other message): read later, from a worker thread, the publisher's
-        write-back of the previous applied value (``sync``) could replace it first, and the new value would be lost.
-        The rest runs on the UI's own single worker thread, in the order the values came."""
+        """Input ``handle`` sets ``field``: its value is read on viser's event loop the moment it arrives (an async
+        callback runs there, before any other message) and validated once (``runner.set_params``) on the UI's own
+        single worker thread, in the order the values came; ``sync`` leaves the widget alone until the sim has
+        applied it (``_asked``), so no write-back of an older value can meet it."""
         self._bound.append((handle, field, from_sim))
 
         def apply(client, raw) -> None:
@@ -284,6 +289,8 @@ class Ui:
             return False
         if "amplitude" in changes and changes["amplitude"] > 0:
             self._sine_amp = changes["amplitude"]
+        until = time.monotonic() + ASKED_S
+        self._asked.update({k: (v, until) for k, v in changes.items()})
         restart = restart_note(before, p, changes)
         if restart and client is not None:
             client.add_notification("Channel restarted", restart, auto_close_seconds=5.0, color="blue")
@@ -362,11 +369,22 @@ class Ui:
     # --- publisher thread ---------------------------------------------------------------------------------
 
     def sync(self, p: Params) -> None:
-        """Write changed applied parameters back into the shared widgets."""
+        """Write changed applied parameters into the shared widgets: a change from elsewhere (a preset, a lesson,
+        a Reset, another page's refused value) shows. A field a page changed and the sim has not applied yet
+        (``_asked``) is left as the page set it: writing the previous applied value back would flick the widget
+        back, and an edit made meanwhile would race that echo. Once applied, the widget already shows it."""
         old = self.shown
         if p is old:
             return
+        now = time.monotonic()
         for handle, field, from_sim in self._bound:
+            asked = self._asked.get(field)
+            if asked is not None:
+                value, until = asked
+                if getattr(p, field) == value or now > until:  # applied (or superseded: the sim decides)
+                    del self._asked[field]
+                if now <= until:
+                    continue
             if old is None or getattr(old, field) != getattr(p, field):
                 handle.value = from_sim(getattr(p, field))
         mode = MODES[1] if p.hand_k > 0 else MODES[0]

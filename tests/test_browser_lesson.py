@@ -268,6 +268,20 @@ ENABLED = """() => {
 }"""
 """The page's inputs a person could use (visible, not disabled), but viser's own chrome (a notification's close
 button, the panel's header icons)."""
+SHOWN = ENABLED.replace("if (!off) out.push(", "out.push(")
+"""The page's visible inputs, usable or not (``ENABLED`` without its test of being disabled)."""
+
+
+def settled(page, timeout: float = 10.0) -> list[str]:
+    """The page's visible inputs (``SHOWN``) once they are the same in two looks 0.3 s apart: the tab drawn."""
+    end, last = time.monotonic() + timeout, None
+    while time.monotonic() < end:
+        now = page.evaluate(SHOWN)
+        if now == last:
+            return now
+        last = now
+        time.sleep(0.3)
+    raise AssertionError(f"the page's inputs never settled: {last}")
 
 
 def test_a_viewer_sees_every_input_disabled(tmp_path):
@@ -298,8 +312,10 @@ def test_a_viewer_sees_every_input_disabled(tmp_path):
             live = {}
             for tab in tabs:
                 select_tab(viewer, tab)
-                assert wait_for(lambda: viewer.evaluate(ENABLED) == [], 10), f"{tab}: {viewer.evaluate(ENABLED)}"
                 select_tab(presenter, tab)
+                settled(presenter)  # each tab drawn (its inputs appear a frame or more after the click)
+                settled(viewer)
+                assert viewer.evaluate(ENABLED) == [], f"{tab}: {viewer.evaluate(ENABLED)}"
                 live[tab] = presenter.evaluate(ENABLED)
             assert "k_p (motion scale)" in live["Method"]  # the presenter's slider box is live (the check sees it)
             assert NEXT in live["Plots"] and "Reset" in live["Plots"]

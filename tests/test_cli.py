@@ -107,8 +107,8 @@ def test_preset_from_a_path(tmp_path, capsys):
         (b"[params]\nstructure = wvt\n", "TOML syntax error"),
         (b'[params]\nb = "forty"\n', "b='forty' refused"),
         (b"[params]\nk_p = -1\n", "k_p=-1.0 refused"),
-        (b"[params]\nbogus = 1\n", "unknown key 'bogus'"),
-        (b"params = 3\n", "'params' must be a table"),
+        (b"[params]\nbogus = 1\n", "unknown field 'bogus'"),
+        (b"params = 3\n", "params: must be a table"),
         (b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe", "not a text file"),
     ],
 )

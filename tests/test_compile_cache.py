@@ -14,7 +14,7 @@ from wvc_sim import compiler, kernel
 from wvc_sim.structures import REGISTRY
 
 PACKAGE = Path(kernel.__file__).parent.resolve()
-PRINT_TAG = "from wvc_sim import compiler as c; print(c.SOURCE, c.loops('direct').advance_lane.py_func.__name__)"
+PRINT_TAG = "from wvc_sim import compiler as c; print(c.SOURCE, c.loops('direct').advance.py_func.__name__)"
 
 
 def test_the_hashed_sources_are_what_the_loops_import():
@@ -32,7 +32,7 @@ def test_the_hashed_sources_are_what_the_loops_import():
     } <= names
     assert {f"structures/{s}.py" for s in REGISTRY} | {"structures/outputs.py"} <= names
     assert not names & {"cli.py", "simulate.py", "batch.py", "warmup.py", "recording/writer.py", "maps.py", "tune.py"}
-    assert compiler.loops("direct").advance_lane.py_func.__name__ == f"advance_lane_direct_{compiler.SOURCE}"
+    assert compiler.loops("direct").advance.py_func.__name__ == f"advance_direct_{compiler.SOURCE}"
 
 
 def _tag(copy: Path) -> tuple[str, str]:
@@ -49,7 +49,7 @@ def test_a_reordered_sums_layout_gives_other_loop_names(tmp_path):
     copy = tmp_path / "pkg"
     shutil.copytree(PACKAGE, copy / "wvc_sim", ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     before, name = _tag(copy)
-    assert (before, name) == (compiler.SOURCE, f"advance_lane_direct_{compiler.SOURCE}")  # the copy is the same code
+    assert (before, name) == (compiler.SOURCE, f"advance_direct_{compiler.SOURCE}")  # the copy is the same code
     cli = copy / "wvc_sim" / "cli.py"
     cli.write_text(cli.read_text() + "\n# a change the loops do not see\n")
     assert _tag(copy)[0] == before
@@ -58,4 +58,4 @@ def test_a_reordered_sums_layout_gives_other_loop_names(tmp_path):
     assert '    "n_v",\n    "n_f",\n' in text
     metrics.write_text(text.replace('    "n_v",\n    "n_f",\n', '    "n_f",\n    "n_v",\n'))  # two sums swapped
     after, name = _tag(copy)
-    assert after != before and name == f"advance_lane_direct_{after}"  # other names: the old cache is not looked up
+    assert after != before and name == f"advance_direct_{after}"  # other names: the old cache is not looked up

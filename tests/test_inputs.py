@@ -9,7 +9,7 @@ import inspect
 
 import pytest
 
-from wvc_sim import Params, channel, params, run, simulate
+from wvc_sim import Params, channel, inputs, params, run
 from wvc_sim.inputs import check_files
 from wvc_sim.params import ParamError, restarts_channel
 from wvc_sim.realtime import set_params_command
@@ -21,7 +21,7 @@ def test_constructing_params_reads_no_file(monkeypatch):
         raise AssertionError("a file was read")
 
     monkeypatch.setattr(channel, "load_delay_trace", no_io)
-    monkeypatch.setattr(simulate, "load_trace", no_io)
+    monkeypatch.setattr(inputs, "load_trace", no_io)
     monkeypatch.setattr("builtins.open", no_io)
     p = Params(delay_trace="nowhere/delays.csv", trace_file="nowhere/force.csv", delay_s=0.07)
     q = p.replace(k_p=0.5)

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from wvc_sim import Params, channel, compiler, pipeline, run, run_batch, stability, vecmath, warmup
+from wvc_sim.catalog import WAVE
 from wvc_sim.params import STRUCTURES
 from wvc_sim.realtime import GHOST_SIGNALS
 from wvc_sim.signals import INDEX
 from wvc_sim.simulate import Lane
-from wvc_sim.structures import REGISTRY
 
 SETUPS = {
     "paper": dict(k_p=0.5, k_f=2.0),
@@ -74,7 +74,7 @@ def reference_net(p: Params, steps: int):
     c, tick = pipeline.coefficients(p), pipeline.bound_tick(p.structure, vecmath)
     net = channel.Net(p, 0)
     cap, nr = net.cap, p.n_fwd + p.n_back
-    lim = p.wave_energy_limit and REGISTRY[p.structure].WAVE_CHANNEL
+    lim = p.wave_energy_limit and p.structure in WAVE
     hm, hs = [0.0] * nr, [0.0] * nr
     x, rows, w = pipeline.initial_state(c), [], watch(p, c)
     for k in range(steps):
@@ -204,13 +204,13 @@ def test_compiled_loops_load_from_the_disk_cache_in_a_fresh_process():
     loop twice: its specialisations without and with kept signals)."""
     code = (
         "from wvc_sim import compiler, warmup; warmup.warm(('wvc',)); L = compiler.loops('wvc');"
-        "print(sum(L.advance_lane.stats.cache_hits.values()), len(L.advance_lane.stats.cache_misses),"
+        "print(sum(L.advance.stats.cache_hits.values()), len(L.advance.stats.cache_misses),"
         "sum(L.run_lanes.stats.cache_hits.values()), len(L.run_lanes.stats.cache_misses))"
     )
     warmup.warm(("wvc",))  # this process compiled or loaded them, so the cache holds them
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
     hits, misses, bhits, bmisses = map(int, out.stdout.split())
-    assert (hits, misses, bhits, bmisses) == (1, 0, 2, 0)
+    assert (hits, misses, bhits, bmisses) == (2, 0, 2, 0)  # advance: its loop for each channel; run_lanes: two
 
 
 @pytest.mark.slow
@@ -222,17 +222,17 @@ def test_a_cold_warm_up_spreads_the_compiling_over_a_second_process_and_leaves_a
     misses = (
         f"import json; from wvc_sim import compiler, warmup; warmup.warm({structures!r}, batch=False, say=print);"
         "print(json.dumps({s: [len(getattr(compiler.loops(s), f).stats.cache_misses)"
-        f" for f in ('advance_lane', 'advance_net')] for s in {structures!r}}}))"
+        f" for f in ('advance',)] for s in {structures!r}}}))"
     )
     cold = subprocess.run([sys.executable, "-c", misses], capture_output=True, text=True, timeout=900, env=env)
     assert cold.returncode == 0, cold.stderr
     said, counts = cold.stdout.splitlines()[:-1], json.loads(cold.stdout.splitlines()[-1])
     assert any("compiling the simulation loops" in line for line in said)
     # this process compiled wvt and wvc; the helper compiled direct, which this process then loaded
-    assert counts == {"wvt": [1, 1], "direct": [0, 0], "wvc": [1, 1]}
+    assert counts == {"wvt": [2], "direct": [0], "wvc": [2]}  # advance: a loop for each channel
     warm = subprocess.run([sys.executable, "-c", misses], capture_output=True, text=True, timeout=300, env=env)
     assert warm.returncode == 0, warm.stderr
-    assert json.loads(warm.stdout.splitlines()[-1]) == {s: [0, 0] for s in structures}
+    assert json.loads(warm.stdout.splitlines()[-1]) == {s: [0] for s in structures}
     assert not any("compiling" in line for line in warm.stdout.splitlines()[:-1])
 
 

@@ -267,7 +267,7 @@ def test_the_captions_name_plots_and_tabs_that_exist():
         L = load_lesson(n)
         for i, st in enumerate(L.steps):
             structure = L.params_at(i).structure
-            titles = [p[0] for p in (layout(j, structure) for j in range(len(PLOTS))) if p is not None]
+            titles = [p.title for p in (layout(name, structure) for name in PLOTS) if p is not None]
             text = " ".join(st.caption.split())
             for names, kind in re.findall(r"((?:\*\*[^*]+\*\*(?:, | and | or )?)+) (plot|tab)s?\b", text):
                 for name in re.findall(r"\*\*([^*]+)\*\*", names):

@@ -103,10 +103,10 @@ def resolve(view: dict, entities) -> set[str]:
 def demo_layout(structure: str) -> list[tuple[str, list[str]]]:
     """The demo's Plots tab for ``structure``: (title, series labels) of each plot shown, in order."""
     out = []
-    for i in range(len(demo_plots.PLOTS)):
-        lay = demo_plots.layout(i, structure)
+    for name in demo_plots.PLOTS:
+        lay = demo_plots.layout(name, structure)
         if lay is not None:
-            out.append((lay[0], [s["label"] for s in lay[1]]))
+            out.append((lay.title, [s["label"] for s in lay.series]))
     return out
 
 

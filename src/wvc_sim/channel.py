@@ -50,7 +50,7 @@ order, as S), so results are bit-for-bit those of the constant channel. Wave ene
 (a lost or overtaken packet's share) stays available and is released with later waves.
 
 The limiter acts on the **primary** wave of each direction (slot 1: u_m forward, v_s backward) of the wave
-structures (``WAVE_CHANNEL`` in the structure module: wvt, wvc, ye2009_force, ye2010_trajectory). WVC also
+structures (``catalog.WAVE``: wvt, wvc, ye2009_force, ye2010_trajectory). WVC also
 sends v_m forward and u_s backward for its compensation terms Delta u, Delta v; those are used as received
 (held) and not limited: WVC's reservoirs are the passivity budget for the compensation, and they integrate
 the *limited* primary waves (E'_s += dt (u_m(t-T)^2 - v_s^2) with u_m(t-T) the wave actually released), so

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from . import budget, compiler, memory, warmup
+from .catalog import RESERVOIRS
 from .explain import passivity_note
 from .params import (
     FIELDS,
@@ -32,7 +33,7 @@ from .params import (
 )
 from .presets import make_params, preset_names
 from .simulate import run_streaming
-from .stability import E_TOL, RESERVOIRS, VOID, void_tracking
+from .stability import E_TOL, VOID, void_tracking
 from .structures import LABELS
 
 SUMMARY_KEYS = (

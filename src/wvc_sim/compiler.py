@@ -24,7 +24,7 @@ from numba.core.codegen import get_host_cpu_features
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
 
 from . import kernel, pipeline, vecmath
-from .kernel import _OPTS, _block_run, _fifo_step, advance_lane, advance_net, run_lanes
+from .kernel import _OPTS, _block_run, _fifo_step, _net_step, advance, run_lanes
 from .structures import REGISTRY
 
 
@@ -169,13 +169,13 @@ class _NoAlias(CompilerBase):
 
 LOOPS = (  # (function, njit options), each bound to the ones before it
     (_fifo_step, _OPTS),
-    (advance_lane, {"error_model": "numpy", "cache": True}),
-    (advance_net, {"error_model": "numpy", "cache": True}),
+    (_net_step, _OPTS),
+    (advance, {"error_model": "numpy", "cache": True}),  # one loop compiled for each channel (``net`` None or not)
     (_block_run, {"error_model": "numpy", "pipeline_class": _NoAlias}),  # called, not inlined: see _NoAlias
     (run_lanes, {"error_model": "numpy", "cache": True, "parallel": True, "nogil": True}),  # see maps.load_plotting
 )
-_ONE_LANE = (_fifo_step, advance_net)
-"""The loops that step one lane (``advance_lane`` through ``_fifo_step``): their tick calls ``vecmath.CALLED``'s exp
+_ONE_LANE = (_fifo_step, _net_step)
+"""The steps of one lane (``advance``'s over either channel): their tick calls ``vecmath.CALLED``'s exp
 and sin instead of inlining them: a loop over one lane gains nothing from inlining, which copies their IR into
 every call site and makes each loop longer to compile (docs/performance.md); the doubles and the speed are the
 same. The batch's ``_block_run`` inlines them, so that its loop over a block's lanes vectorises."""
@@ -183,7 +183,7 @@ _BUILT: dict[str, SimpleNamespace] = {}
 
 
 def loops(structure: str) -> SimpleNamespace:
-    """The compiled loops of one structure: ``tick`` with its laws bound, ``advance_lane`` and ``run_lanes``
+    """The compiled loops of one structure: ``tick`` with its laws bound, ``advance`` and ``run_lanes``
     (each compiled on its first call, or loaded from the disk cache)."""
     ns = _BUILT.get(structure)
     if ns is None:

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from .batch import run_batch
+from .catalog import WAVE
 from .params import ParamError, Params
 from .structures import LABELS
 
@@ -112,12 +113,9 @@ def slave_port_resistance(p: Params, f_lo: float = 0.01, f_hi: float = 1e3) -> t
     return float(re[i]), float(f[i])
 
 
-_WAVE = ("wvt", "wvc", "ye2009_force", "ye2010_trajectory")
-
-
 def divergence_hint(p: Params) -> str | None:
     """Why a wave structure with the PD slave may diverge at any dt: its slave port is not passive (or None)."""
-    if p.ideal_slave or p.structure not in _WAVE:
+    if p.ideal_slave or p.structure not in WAVE:
         return None
     r, f = slave_port_resistance(p)
     if r >= 0.0:

@@ -22,6 +22,8 @@ to vector instructions, ``compiler.VECTOR_WIDTH`` lanes at a time (``_block_run`
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
@@ -120,35 +122,67 @@ _start = njit(**_OPTS)(stability.start)
 _window_steps = njit(**_OPTS)(stability.window_steps)
 
 
-def _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext):
-    """Step k over the FIFO rings: read the packets of slots (i_f, i_b, i_r), tick, write the sent ones there.
+RING = ("f1", "f2", "b1", "b2", "h_m", "h_s")
+"""The rows of a lane's FIFO rings (``Lane.rings``: len(RING) x (nf + nb) slots): the forward waves 1-2 (their
+first nf slots), the backward waves 1-2 (nb slots), the histories h_m, h_s (nf + nb slots); ``F1`` .. ``HS``
+name the rows in the loops."""
+F1, F2, B1, B2, HM, HS = range(len(RING))
 
-    rings: (6, >= nf + nb) slots: forward 1-2 (nf long), backward 1-2 (nb), histories h_m, h_s (nf + nb)."""
-    rx = pipeline.Packets(rings[0, i_f], rings[1, i_f], rings[2, i_b], rings[3, i_b], rings[4, i_r], rings[5, i_r])
+
+class Slots(NamedTuple):
+    """The ring slots step k reads and writes: forward (of nf), backward (of nb), history (of nf + nb)."""
+
+    f: int
+    b: int
+    r: int
+
+
+class Wire(NamedTuple):
+    """One direction of the network channel (``channel.Side``, ``channel.Link``): the sender's history h (v1, v2,
+    the cumulative primary-wave energy, per packet), the arrival slots arr, the receiver's held packet (a
+    one-record array), the link's record (one-record array) and its delay trace table."""
+
+    h: np.ndarray
+    arr: np.ndarray
+    held: np.ndarray
+    link: np.ndarray
+    tab: np.ndarray
+
+
+class Net(NamedTuple):
+    """The network channel of one lane: both directions, and whether the wave energy limiter is on."""
+
+    fwd: Wire
+    back: Wire
+    lim: bool
+
+
+class Advanced(NamedTuple):
+    """What ``advance`` returns: the steps done, the next step, the lane's state and watch
+    (``stability.Watch``), and the stopping step's code (``stability.step``; 0: it did not stop)."""
+
+    done: int
+    k: int
+    x: pipeline.State
+    w: stability.Watch
+    code: int
+
+
+@njit(**_OPTS)
+def _next(i, n):
+    """The slot after slot i of a ring of n slots."""
+    return 0 if i + 1 == n else i + 1
+
+
+def _fifo_step(c, x, rings, s, k, f_ext):
+    """Step k over the FIFO rings (``RING``): read the packets of slots s (``Slots``), tick, write the sent ones
+    there."""
+    f, b, r = s.f, s.b, s.r
+    rx = pipeline.Packets(rings[F1, f], rings[F2, f], rings[B1, b], rings[B2, b], rings[HM, r], rings[HS, r])
     x, tx, row = tick(c, x, rx, k * c.dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
-    rings[0, i_f], rings[1, i_f], rings[2, i_b], rings[3, i_b] = tx.f1, tx.f2, tx.b1, tx.b2
-    rings[4, i_r], rings[5, i_r] = tx.h_m, tx.h_s
+    rings[F1, f], rings[F2, f], rings[B1, b], rings[B2, b] = tx.f1, tx.f2, tx.b1, tx.b2
+    rings[HM, r], rings[HS, r] = tx.h_m, tx.h_s
     return x, row
-
-
-def advance_lane(c, x, w, rings, nf, nb, k, j, n, f_ext, rows, limit):
-    """One lane (the offline run, the live lane, a ghost): up to n steps from step k, state x, watch w
-    (``stability.Watch``), over the FIFO rings (``_fifo_step``) at phase j = k - k0; column i of ``rows``
-    (signals x steps) <- step k + i. Stops after a step that counts as unstable (``stability.step``, force
-    limit ``limit``). Returns (steps done, next k, state, watch, the stopping step's code or 0)."""
-    nr = nf + nb
-    i_f, i_b, i_r = j % nf, j % nb, j % nr
-    for i in range(n):
-        x, row = _fifo_step(c, x, rings, i_f, i_b, i_r, k, f_ext)
-        _store(rows, i, row)
-        k += 1
-        i_f = 0 if i_f + 1 == nf else i_f + 1
-        i_b = 0 if i_b + 1 == nb else i_b + 1
-        i_r = 0 if i_r + 1 == nr else i_r + 1
-        w, code = _watch(w, row, limit)
-        if code:
-            return i + 1, k, x, w, code
-    return n, k, x, w, 0
 
 
 _limit_wave = njit(**_OPTS)(channel.limit_wave)
@@ -156,9 +190,10 @@ _draw = channel.draw
 
 
 @njit(**_OPTS)
-def _receive(h, arr, held, slot, lim, dt):
+def _receive(wire, slot, lim, dt):
     """The newest packet that arrived at ``slot``, if newer than the one held, becomes the held one; the slot
     empties. Returns (value 1, through the wave energy limiter if ``lim``, value 2)."""
+    h, arr, held = wire.h, wire.arr, wire.held[0]
     s = arr[slot]
     if s > held.last:
         cap = arr.shape[0]
@@ -172,44 +207,53 @@ def _receive(h, arr, held, slot, lim, dt):
 
 
 @njit(**_OPTS)
-def _send(h, arr, held, link, tab, slot, k, v1, v2, dt):
+def _send(wire, slot, k, v1, v2, dt):
     """Packet k (v1, v2, the cumulative primary-wave energy) into the sender's history; its arrival slot."""
+    h, arr, held = wire.h, wire.arr, wire.held[0]
     held.sent = held.sent + 0.5 * dt * v1 * v1
     h[0, slot], h[1, slot], h[2, slot] = v1, v2, held.sent
-    a = _draw(link, tab, k)
+    a = _draw(wire.link[0], wire.tab, k)
     if a >= 0:
         arr[a % arr.shape[0]] = k
 
 
-def advance_net(
-    c, x, w, rings, nf, nb, k, j, n, f_ext, rows, limit, lim, fh, farr, fheld, flink, ftab, bh, barr, bheld, blink, btab
-):
-    """``advance_lane`` over the network channel (``channel`` module doc): per-packet delay and loss, newest
-    packet kept, hold when nothing new, the wave energy limiter on the primary waves if ``lim``. Each direction:
-    the sender's history h, arrival slots arr, the receiver's held record, the link record and its trace table
-    (``channel.Side``, ``channel.Link``); histories h_m, h_s stay rings 4-5 of one nominal round trip."""
-    nr = nf + nb
-    i_r = j % nr
-    cap = farr.shape[0]
+def _net_step(c, x, rings, s, k, f_ext, net):
+    """Step k over the network channel (``channel`` module doc): per-packet delay and loss, the newest packet
+    kept, held when nothing new, the wave energy limiter on the primary waves if ``net.lim``; the histories h_m,
+    h_s stay rings ``HM``, ``HS`` of one nominal round trip."""
     dt = c.dt
-    F, B = fheld[0], bheld[0]
-    FL, BL = flink[0], blink[0]
+    slot = k % net.fwd.arr.shape[0]
+    rf1, rf2 = _receive(net.fwd, slot, net.lim, dt)
+    rb1, rb2 = _receive(net.back, slot, net.lim, dt)
+    rx = pipeline.Packets(rf1, rf2, rb1, rb2, rings[HM, s.r], rings[HS, s.r])
+    x, tx, row = tick(c, x, rx, k * dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
+    rings[HM, s.r], rings[HS, s.r] = tx.h_m, tx.h_s
+    _send(net.fwd, slot, k, tx.f1, tx.f2, dt)
+    _send(net.back, slot, k, tx.b1, tx.b2, dt)
+    return x, row
+
+
+def advance(c, x, w, rings, nf, nb, k, j, n, f_ext, rows, limit, net):
+    """One lane (the offline run, the live lane, a ghost): up to n steps from step k, state x, watch w
+    (``stability.Watch``), at phase j = k - k0 of its rings (``RING``), over the FIFO rings (``net`` None:
+    ``_fifo_step``) or the network channel (``net``, a ``Net``: ``_net_step``); column i of ``rows`` (signals x
+    steps) <- step k + i. Stops after a step that counts as unstable (``stability.step``, force limit
+    ``limit``). Returns ``Advanced``. The one driver of both channels: numba compiles one loop for each (the
+    branch on ``net is None`` is decided when it compiles)."""
+    nr = nf + nb
+    s = Slots(j % nf, j % nb, j % nr)
     for i in range(n):
-        slot = k % cap
-        rf1, rf2 = _receive(fh, farr, F, slot, lim, dt)
-        rb1, rb2 = _receive(bh, barr, B, slot, lim, dt)
-        rx = pipeline.Packets(rf1, rf2, rb1, rb2, rings[4, i_r], rings[5, i_r])
-        x, tx, row = tick(c, x, rx, k * dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
-        rings[4, i_r], rings[5, i_r] = tx.h_m, tx.h_s
-        _send(fh, farr, F, FL, ftab, slot, k, tx.f1, tx.f2, dt)
-        _send(bh, barr, B, BL, btab, slot, k, tx.b1, tx.b2, dt)
+        if net is None:
+            x, row = _fifo_step(c, x, rings, s, k, f_ext)
+        else:
+            x, row = _net_step(c, x, rings, s, k, f_ext, net)
         _store(rows, i, row)
         k += 1
-        i_r = 0 if i_r + 1 == nr else i_r + 1
+        s = Slots(_next(s.f, nf), _next(s.b, nb), _next(s.r, nr))
         w, code = _watch(w, row, limit)
         if code:
-            return i + 1, k, x, w, code
-    return n, k, x, w, 0
+            return Advanced(i + 1, k, x, w, code)
+    return Advanced(n, k, x, w, 0)
 
 
 @njit(**_OPTS)
@@ -309,11 +353,7 @@ def _block_run(
                     kept[q, l, k // decimate] = row[keep[q]]
         if k % 64 == 63 and not np.any(alive[:n]):  # every lane diverged: stop
             break
-        i_f = 0 if i_f + 1 == nf else i_f + 1
-        i_b = 0 if i_b + 1 == nb else i_b + 1
-        i_r = 0 if i_r + 1 == nr else i_r + 1
-        iv = 0 if iv + 1 == sf else iv + 1
-        jf = 0 if jf + 1 == sb else jf + 1
+        i_f, i_b, i_r, iv, jf = _next(i_f, nf), _next(i_b, nb), _next(i_r, nr), _next(iv, sf), _next(jf, sb)
     if keep is not None:
         for l in range(n):
             if dstep[l] >= 0:

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from . import resources
-from .params import FIELDS, ParamError, Params
+from .params import ParamError, Params, field_table
 from .presets import make_params
 from .realtime import (
     GHOST_WIDTH,
@@ -125,20 +125,6 @@ def _text(where: str, d: dict, key: str, required: bool = True) -> str:
     return v.strip()
 
 
-def _fields(where: str, table: Any) -> dict[str, Any]:
-    """A table of field = value, each checked (ints taken as floats where the field is a float)."""
-    if not isinstance(table, dict):
-        raise ParamError(f"{where}: must be a table of field = value")
-    out = {}
-    for key, value in table.items():
-        if key not in FIELDS:
-            raise ParamError(f"{where}: unknown field {key!r}")
-        if FIELDS[key].kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        out[key] = value
-    return out
-
-
 def _step(where: str, d: Any, p: Params) -> tuple[Step, Params]:
     """One checked step, and the lesson's parameters once it is applied to ``p``."""
     if not isinstance(d, dict):
@@ -147,7 +133,7 @@ def _step(where: str, d: Any, p: Params) -> tuple[Step, Params]:
     if unknown:
         raise ParamError(f"{where}: unknown key {unknown[0]!r}: allowed {', '.join(STEP_KEYS)}")
     title, caption = _text(where, d, "title"), _text(where, d, "caption")
-    changes = _fields(f"{where}: set", d.get("set", {}))
+    changes = field_table(f"{where}: set", d.get("set", {}))
     try:
         if changes:
             set_params_command(p, **changes)  # each field and the combination, as the runner would
@@ -205,7 +191,7 @@ def load_lesson(lesson: str) -> Lesson:
     if preset is not None and not isinstance(preset, str):
         raise ParamError(f"{label}: preset must be a preset name")
     try:
-        p = make_params(preset, _fields(f"{label}: params", data.get("params", {})))
+        p = make_params(preset, field_table(f"{label}: params", data.get("params", {})))
     except ParamError as e:
         raise ParamError(f"{label}: {e}") from None
     steps = data.get("step")

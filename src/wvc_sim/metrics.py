@@ -16,9 +16,9 @@ Reservoirs (WVC, Eqs. 23-24, the paper's J): their minima over the run, E_m_min 
 negative", ``tune.allowance``). For the other structures they are of what their E_m, E_s signals hold (E'(0)
 unchanged, or TDPA's observed energies).
 
-The trace path (arrays over time, ``trace_sums``), the streaming path (``Stream``: chunks of one lane's rows,
-constant memory) and the compiled batch (running sums per lane, ``kernel``) produce the same SUMS, and ``finish``
-turns sums into figures once.
+One accumulator gives the SUMS in Python: ``Stream`` (chunks of one lane's rows, constant memory), which
+``trace_sums`` feeds a whole trace at once; the compiled batch keeps the same sums step by step
+(``kernel._add_sample``), and ``finish`` turns sums into figures once.
 """
 
 from __future__ import annotations
@@ -123,39 +123,11 @@ def from_trace(p: Params, data: np.ndarray, diverged: str | None) -> dict:
 
 
 def trace_sums(p: Params, data: np.ndarray) -> dict:
-    """The SUMS of one lane's full trace."""
-    (nf, nb), n = shift_steps(p), data.shape[0]
-    v, x, xsdd, xsd, fs, fmd, fpmd, ech = (data[:, i] for i in (_V, _X, _XSDD, _XSD, _FS, _FMD, _FPMD, INDEX["E_ch"]))
-    with np.errstate(all="ignore"):  # a diverged run's last rows may overflow the sums: the figures say so
-        dv = v[: max(n - nf, 0)]
-        df = fs[: max(n - nb, 0)]
-        nv_, nf_ = xsdd[nf:], fpmd[nb:]
-        ev = nv_ - p.k_p * dv
-        ex = xsd[nf:] - p.k_p * x[: max(n - nf, 0)]
-        ef = fmd[nb:] - df
-        esc = np.cumsum(scaling_power(p.dt, p.k_p, v, fmd, fpmd))
-        s = {
-            "n_v": ev.size,
-            "n_f": ef.size,
-            "s_ev": _dot(ev, ev),
-            "s_ex": _dot(ex, ex),
-            "s_ef": _dot(ef, ef),
-            "s_vnd": _dot(nv_, dv),
-            "s_vdd": _dot(dv, dv),
-            "s_fnd": _dot(nf_, df),
-            "s_fdd": _dot(df, df),
-            "peak_fs": float(np.max(np.abs(fs))) if n else 0.0,
-            "min_ech": float(np.min(ech)) if n else 0.0,
-            "E_m": data[-1, INDEX["E_m"]] if n else p.E_m0,
-            "E_s": data[-1, INDEX["E_s"]] if n else p.E_s0,
-            "E_ch": data[-1, INDEX["E_ch"]] if n else 0.0,
-            "E_sc": float(esc[-1]) if n else 0.0,
-            "min_esc": float(esc.min()) if n else 0.0,
-            "min_em": float(np.min(data[:, INDEX["E_m"]])) if n else p.E_m0,
-            "min_es": float(np.min(data[:, INDEX["E_s"]])) if n else p.E_s0,
-            "steps": n,
-        }
-    return s
+    """The SUMS of one lane's full trace: ``Stream`` fed the whole trace at once (the one accumulator of the
+    figures in Python; ``kernel._add_sample`` is the same sums, step by step, in the compiled batch)."""
+    acc = Stream(p)
+    acc.update(data)
+    return acc.sums()
 
 
 def scaling_power(p_dt: float, k_p, v, fmd, fpmd):
@@ -227,9 +199,13 @@ class Stream:
         s["steps"] = self.k
         self.tail = back[-self.h :] if self.h else back[:0]
 
-    def finish(self, diverged: str | None) -> dict:
+    def sums(self) -> dict:
+        """The SUMS of the rows fed so far (a run of no rows: its extremes are its start's)."""
         s = dict(self.s)
         if not self.k:
             s.update(min_ech=0.0, min_esc=0.0, min_em=self.p.E_m0, min_es=self.p.E_s0)
+        return s
+
+    def finish(self, diverged: str | None) -> dict:
         with np.errstate(all="ignore"):
-            return finish(s, self.p.k_p, self.p.k_f, diverged, scalar=True)
+            return finish(self.sums(), self.p.k_p, self.p.k_f, diverged, scalar=True)

@@ -11,8 +11,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-STRUCTURES = ("direct", "wvt", "wvc", "bate2011", "ye2009_force", "ye2010_trajectory", "tdpa")
-RECONSTRUCTED = ("bate2011", "ye2009_force", "ye2010_trajectory")
+from .catalog import RECONSTRUCTED, STRUCTURES  # noqa: F401 (re-exported: the names users import from here)
+
 """Structures whose equations are reconstructed from the paper's description (docs/model.md §5), not a primary
 source."""
 NOT_IMPLEMENTED = {
@@ -276,6 +276,26 @@ def parse_value(name: str, text: str) -> Any:
             raise ParamError(f"{name}={text!r} refused: not a number; allowed {spec.allowed()}") from None
     check_value(name, value)
     return value
+
+
+def field_table(where: str, table: Any) -> dict[str, Any]:
+    """A TOML table of field = value (a preset's ``[params]``, a lesson's), each field known and its value in range
+    (``check_value``; a TOML integer taken as a float where the field is a float); ``ParamError`` naming ``where``
+    and the field. The one reader of such tables (``presets``, ``lessons``)."""
+    if not isinstance(table, dict):
+        raise ParamError(f"{where}: must be a table of field = value")
+    out = {}
+    for key, value in table.items():
+        if key not in FIELDS:
+            raise ParamError(f"{where}: unknown field {key!r}")
+        if FIELDS[key].kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        try:
+            check_value(key, value)
+        except ParamError as e:
+            raise ParamError(f"{where}: {e}") from None
+        out[key] = value
+    return out
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:

@@ -10,7 +10,7 @@ from typing import Any
 
 from . import resources
 from .inputs import check_files
-from .params import FIELDS, ParamError, Params, check_value
+from .params import ParamError, Params, field_table
 from .userfiles import read_toml
 
 
@@ -28,23 +28,10 @@ def _read(preset: str) -> tuple[str, dict[str, Any]]:
 def load_preset(preset: str) -> dict[str, Any]:
     """The checked field overrides of ``preset`` (a shipped name or a path to a TOML file)."""
     label, data = _read(preset)
-    params = data.get("params", {})
-    if not isinstance(params, dict):
-        raise ParamError(f"{label}: 'params' must be a table of field = value")
     unknown = set(data) - {"params", "title", "figure"}
     if unknown:
         raise ParamError(f"{label}: unknown top-level key {sorted(unknown)[0]!r}: allowed params, title, figure")
-    out = dict(params)
-    for key, value in out.items():
-        if key not in FIELDS:
-            raise ParamError(f"{label}: unknown key {key!r}")
-        if FIELDS[key].kind is float and isinstance(value, int) and not isinstance(value, bool):
-            out[key] = float(value)
-        try:
-            check_value(key, out[key])
-        except ParamError as e:
-            raise ParamError(f"{label}: {e}") from None
-    return out
+    return field_table(f"{label}: params", data.get("params", {}))
 
 
 def preset_meta(preset: str) -> dict[str, Any]:

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import channel, compiler, metrics, pipeline, stability
+from . import channel, compiler, kernel, metrics, pipeline, stability
+from .catalog import WAVE
 from .inputs import trace_samples
 from .params import Params, restarts_channel
 from .signals import INDEX, NAMES
-from .structures import REGISTRY
 
 _FS = INDEX["f_s"]
 _FMD = INDEX["f_md"]
@@ -64,7 +64,7 @@ class Lane:
 
     Its rows hold ``signals`` (default: all of SIGNALS). It steps with its structure's compiled loops
     (``compiler.loops``), or with ``compiled=False`` the same loops as plain Python (``compiler.plain_loops``, until
-    ``use_compiled``): ``advance_lane`` over the constant channel, ``advance_net`` over the network channel,
+    ``use_compiled``): ``kernel.advance`` over the constant channel or the network channel,
     and stops at a step that counts as unstable (``stability``; ``watch`` is the rule's state since the channel
     started, ``diverged`` says why)."""
 
@@ -138,16 +138,17 @@ class Lane:
     def reset_channel(self) -> None:
         """Empty delay lines and histories (a new delay or structure restarts the channel)."""
         p = self.p
-        self.rings = np.zeros((6, p.n_fwd + p.n_back))  # slots: forward 1-2, backward 1-2, histories h_m, h_s
+        self.rings = np.zeros((len(kernel.RING), p.n_fwd + p.n_back))  # kernel.RING: forward, backward, histories
         self.k0 = self.k  # ring index origin
         self.net = channel.Net(p, self.k) if p.network else None
-        self._limit = p.wave_energy_limit and REGISTRY[p.structure].WAVE_CHANNEL
+        self._limit = p.wave_energy_limit and p.structure in WAVE
 
     def _fifo(self) -> tuple[np.ndarray, ...]:
-        """The six FIFO rings as views of their lengths (forward 1-2, backward 1-2, histories)."""
+        """The FIFO rings (``kernel.RING``'s order) as views of their lengths: forward 1-2 (nf), backward 1-2 (nb),
+        histories (nf + nb)."""
         nf, nb = self.p.n_fwd, self.p.n_back
-        r = self.rings
-        return r[0, :nf], r[1, :nf], r[2, :nb], r[3, :nb], r[4, : nf + nb], r[5, : nf + nb]
+        r, K = self.rings, kernel
+        return r[K.F1, :nf], r[K.F2, :nf], r[K.B1, :nb], r[K.B2, :nb], r[K.HM, : nf + nb], r[K.HS, : nf + nb]
 
     def set_params(self, p: Params, restart_channel: bool = False) -> None:
         """Change parameters between steps; the plant state is kept.
@@ -162,7 +163,7 @@ class Lane:
             self.x = self.x._replace(E_m=float(p.E_m0), Ein_m=0.0, Eout_m=0.0, E_s=float(p.E_s0), Ein_s=0.0, Eout_s=0.0)
             self._start_watch()
             return
-        self._limit = p.wave_energy_limit and REGISTRY[p.structure].WAVE_CHANNEL
+        self._limit = p.wave_energy_limit and p.structure in WAVE
         if p.network and self.net is None:
             self.net = channel.Net(p, self.k, self._fifo(), self.k0)
         elif p.network:
@@ -188,38 +189,27 @@ class Lane:
             rows.extend(map(tuple, out.tolist()))
         return done
 
-    def _net(self, p: Params, args: tuple, F, B, rec) -> tuple:
-        """``advance_net`` of the loops, with the two directions' state (``channel.Side``)."""
-        return self._loops.advance_net(
-            *args,
-            float(p.force_limit),
-            bool(self._limit),
-            F.h,
-            F.arr,
-            rec(F.held),
-            rec(F.link.rec),
-            F.link.tab,
-            B.h,
-            B.arr,
-            rec(B.held),
-            rec(B.link.rec),
-            B.link.tab,
-        )
+    def _net(self, rec) -> kernel.Net | None:
+        """The network channel's state as the loops read it (``kernel.Net``; ``rec`` makes each one-record array
+        what the loops index), or None over the FIFO rings."""
+        if self.net is None:
+            return None
+        F, B = self.net.fwd, self.net.bwd
+        fwd = kernel.Wire(F.h, F.arr, rec(F.held), rec(F.link.rec), F.link.tab)
+        back = kernel.Wire(B.h, B.arr, rec(B.held), rec(B.link.rec), B.link.tab)
+        return kernel.Net(fwd, back, bool(self._limit))
 
     def step_into(self, n: int, out: np.ndarray) -> int:
         """``advance``, column i of ``out`` (every signal x steps) <- step i. Returns the steps run."""
-        p, net = self.p, self.net
+        p = self.p
         args = (self._rec, self.x, self.watch, self.rings, p.n_fwd, p.n_back, self.k, self.k - self.k0, n, self.f_ext)
-        args = (*args, out)
-        if net is None:
-            done, self.k, self.x, self.watch, code = self._loops.advance_lane(*args, float(p.force_limit))
-        else:
-            F, B = net.fwd, net.bwd
-            if self.compiled:
-                done, self.k, self.x, self.watch, code = self._net(p, args, F, B, _same)
-            else:  # plain Python reads a record's fields as attributes; the hash's uint64 arithmetic wraps, as compiled
-                with np.errstate(over="ignore"):
-                    done, self.k, self.x, self.watch, code = self._net(p, args, F, B, _records)
+        if self.compiled:
+            r = self._loops.advance(*args, out, float(p.force_limit), self._net(_same))
+        else:  # plain Python reads a record's fields as attributes; the hash's uint64 arithmetic wraps, as compiled
+            with np.errstate(over="ignore"):
+                r = self._loops.advance(*args, out, float(p.force_limit), self._net(_records))
+        done, code = r.done, r.code
+        self.k, self.x, self.watch = r.k, r.x, r.w
         if done:
             row = out[:, done - 1]
             self.last_row = tuple(row.tolist()) if self._pick is None else self._pick(row.tolist())

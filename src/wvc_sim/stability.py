@@ -27,11 +27,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .catalog import RESERVOIRS
+
 BLOWUP = 1e12
 """|f_md| past this counts as non-finite: the run has blown up."""
 E_TOL = 1e-3
 """J: the energy rule's tolerance (rounding, and energies too small to matter: shown in plain text)."""
-RESERVOIRS = ("wvc",)
 """The structures whose compensation draws on energy reservoirs (Eqs. 23-26): the ones the energy rule judges."""
 GROWTH = 1.4
 """A window's peak |f_s| over the previous one's that counts as growth."""

@@ -40,6 +40,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from . import budget, compiler
+from .catalog import RESERVOIRS
 from .maps import METRIC_CHOICES, batch_metrics, check_bounds, fields_of, split_range
 from .metrics import Stream
 from .params import ParamError, Params, check_value
@@ -52,7 +53,6 @@ DEFAULT_BOUNDS = {"reg_beta": (0.0, 2.0), "E0": (0.1, 50.0), "b": (1.0, 200.0)}
 PAPER = {"reg_beta": 0.2, "E0": 10.0, "b": 40.0}
 """The paper's simulation choice (§5.2: α = 1, β = 0.2, E'(0) = 10 J, b = 40 N s/m)."""
 ENERGY_TOL = 1e-9  # J
-RESERVOIR_STRUCTURES = ("wvc",)
 """The structures with energy reservoirs (Eqs. 23-26): their compensation is allowed the reservoirs' energy."""
 FULL_GAIN = 0.99
 """A WVC optimum whose mean gain is above this is direct force feedback (k = 1 is Eq. 16; ρ < 0.005 leaves WVT's
@@ -109,7 +109,7 @@ def allowance(met: dict[str, np.ndarray], ps: Sequence[Params]) -> dict[str, np.
         allowed nothing (Eq. 11: E_ch >= 0): ``energy_over`` is what it generated, 0 for WVC.
 
     Returns ``reservoirs_min`` and ``energy_over`` per lane."""
-    res = np.array([p.structure in RESERVOIR_STRUCTURES for p in ps])
+    res = np.array([p.structure in RESERVOIRS for p in ps])
     gen = np.asarray(met["energy_generated"], float)
     return {
         "reservoirs_min": np.where(res, np.minimum(met["E_m_min"], met["E_s_min"]), np.inf),
@@ -165,7 +165,7 @@ def lane_report(p: Params, metric: str) -> dict[str, Any]:
         acc.update(data)
         gain += float(np.sum(data[:, INDEX["k_m"]] + data[:, INDEX["k_s"]]))
     m = void_tracking(acc.finish(lane.diverged), lane.diverged)  # a stopped run has no tracking figures
-    res = p.structure in RESERVOIR_STRUCTURES
+    res = p.structure in RESERVOIRS
 
     def num(v):
         return math.nan if v is None else float(v)
@@ -274,7 +274,7 @@ class TuneResult:
         gen = f"generated {f['energy_generated']:.3g} J"
         if self.max_energy is not None:
             return f"{gen} of the {self.max_energy:g} J allowed (--max-energy)"
-        if self.params.structure not in RESERVOIR_STRUCTURES:
+        if self.params.structure not in RESERVOIRS:
             return f"{gen}, none allowed (no reservoirs: E_ch >= 0, Eq. 11)"
         return (
             f"{gen}, allowed {f['energy_allowed']:.3g} J (E'(0) and what the reservoirs collected), reservoirs' "
@@ -289,7 +289,7 @@ class TuneResult:
             return f"it generates {f['energy_generated']:.3g} J > {self.max_energy:g} J"
         if f["reservoirs_min"] < -ENERGY_TOL:
             return f"a reservoir falls to {f['reservoirs_min']:.3g} J"
-        if self.params.structure not in RESERVOIR_STRUCTURES and f["energy_generated"] > ENERGY_TOL:
+        if self.params.structure not in RESERVOIRS and f["energy_generated"] > ENERGY_TOL:
             return f"it generates {f['energy_generated']:.3g} J, none allowed"
         return "its metric is not finite"
 
@@ -329,7 +329,7 @@ class TuneResult:
                 f"  DEGENERATE optimum: its regulator gain k averages {f['gain_mean']:.3g} < {DEGENERATE_GAIN:g} over "
                 f"the run, the compensation is effectively off: this is plain WVT (docs/analysis.md){cost}"
             )
-        if self.params.structure in RESERVOIR_STRUCTURES and f and f["gain_mean"] > FULL_GAIN:
+        if self.params.structure in RESERVOIRS and f and f["gain_mean"] > FULL_GAIN:
             peak = f"peak |f_s| {f['peak_contact_force']:.3g} N"
             if pf:
                 peak += f" against the paper's choice's {pf['peak_contact_force']:.3g} N"
@@ -495,7 +495,7 @@ def _result(base, bl, metric, max_energy, x, scans: Scans, paper, gens: int, lan
         max_energy=max_energy,
         figures=figs[0],
         paper_figures=figs[1],
-        degenerate=base.structure in RESERVOIR_STRUCTURES and bool(figs[0]["gain_mean"] < DEGENERATE_GAIN),
+        degenerate=base.structure in RESERVOIRS and bool(figs[0]["gain_mean"] < DEGENERATE_GAIN),
     )
 
 

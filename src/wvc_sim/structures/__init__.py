@@ -18,15 +18,15 @@ loops (docs/model.md §3.2); the floor is exact for a law whose xsd_dot falls as
 (r1, r2): the packet received this tick (sent one delay ago); (t1, t2): the packet sent; h: a side-local
 history value one round trip old, returned updated; E, E_in, E_out: the side's energy states. FORWARD/BACKWARD
 name what the channel carries.
-WAVE_CHANNEL: slot 1 of each direction is a wave variable, so the network channel's wave energy limiter applies
-(``wvc_sim.channel``); the power-variable structures (direct, bate2011, tdpa) are not limited.
+What a structure is (its label, whether its channel carries waves, its reservoirs, whether it is reconstructed) is
+``wvc_sim.catalog``.
 """
 
 from __future__ import annotations
 
 from types import ModuleType
 
-from ..params import STRUCTURES
+from ..catalog import LABELS, STRUCTURES  # noqa: F401 (LABELS re-exported: what the UI imports)
 from . import bate2011, direct, tdpa, wvc, wvt, ye2009_force, ye2010_trajectory
 
 REGISTRY: dict[str, ModuleType] = {
@@ -39,13 +39,3 @@ REGISTRY: dict[str, ModuleType] = {
     "tdpa": tdpa,
 }
 assert tuple(REGISTRY) == STRUCTURES
-
-LABELS = {
-    "direct": "direct force feedback",
-    "wvt": "WVT (wave variables)",
-    "wvc": "WVC (this paper)",
-    "bate2011": "[36] Bate 2011 (reconstructed)",
-    "ye2009_force": "[37] Ye & Liu 2009, force (reconstructed)",
-    "ye2010_trajectory": "[38] Ye & Liu 2010, trajectory (reconstructed)",
-    "tdpa": "TDPA (time-domain passivity)",
-}

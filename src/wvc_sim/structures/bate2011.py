@@ -12,8 +12,6 @@ from .outputs import MasterOut, SlaveOut
 
 FORWARD = ("f_md",)
 BACKWARD = ("f_s",)
-RECONSTRUCTED = True
-WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) does not apply
 
 
 def master(c, X, r1, r2, h, E, Ein, Eout):

@@ -9,8 +9,6 @@ from .outputs import MasterOut, SlaveOut
 
 FORWARD = ("xmp_dot",)
 BACKWARD = ("f_s",)
-RECONSTRUCTED = False
-WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) does not apply
 
 
 def master(c, X, r1, r2, h, E, Ein, Eout):

@@ -18,8 +18,6 @@ from .outputs import MasterOut, SlaveOut
 
 FORWARD = ("xmp_dot", "E_in_master")
 BACKWARD = ("f_s", "E_in_slave")
-RECONSTRUCTED = False
-WAVE_CHANNEL = False  # power variables: the wave energy limiter (channel.py) does not apply
 
 
 def master(c, X, r1, r2, h, E, Ein, Eout):

@@ -24,8 +24,6 @@ from .outputs import MasterOut, SlaveOut
 
 FORWARD = ("u_m", "v_m")
 BACKWARD = ("v_s", "u_s")
-RECONSTRUCTED = False
-WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter applies (channel.py)
 
 
 def master(c, X, r1, r2, h, E, Ein, Eout):

@@ -14,8 +14,6 @@ from .outputs import SlaveOut
 
 FORWARD = ("u_m",)
 BACKWARD = ("v_s",)
-RECONSTRUCTED = True
-WAVE_CHANNEL = True  # slot 1 of each direction is a wave: the energy limiter applies (channel.py)
 
 
 master = wvt.master
