@@ -17,17 +17,22 @@ from .simulate import Lane
 from .structures import REGISTRY
 
 
-def start_compiling(structures=tuple(REGISTRY), say=None) -> subprocess.Popen | None:
+def start_compiling(structures=tuple(REGISTRY), say=None, after_s: float = 0.0) -> subprocess.Popen | None:
     """A process that compiles the one-lane loops of ``structures`` into the disk cache (``warm``, spread over the
-    cores), if any is not there yet; else None. Start it before this process raises its priority or pins its
-    core (``process_runner``): it inherits both."""
+    cores), if any is not there yet; else None. It waits ``after_s`` before it imports anything (the live lane's
+    first seconds belong to the browser building its page: ``realtime.compiling.LOAD_AFTER_S``), then runs at the
+    lowest priority. Start it before this process raises its priority or pins its core (``process_runner``): it
+    inherits both."""
     cold = [s for s in structures if not compiler.on_disk(s, batch=False)]
     if not cold:
         return None
     if say is not None:
         say("compiling the simulation loops for this machine in the background (once; cached on disk) ...")
-    code = f"import os; os.nice(19); from wvc_sim import warmup; warmup.warm({tuple(cold)!r}, batch=False)"
-    # niced: the page comes first; a session of its own, so that a stop ends it and the helper it spreads to
+    code = (
+        f"import time; time.sleep({float(after_s)!r}); import os; os.nice(19); from wvc_sim import warmup; "
+        f"warmup.warm({tuple(cold)!r}, batch=False)"
+    )
+    # a session of its own, so that a stop ends it and the helper it spreads to
     return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, start_new_session=True)
 
 

@@ -7,9 +7,9 @@ them into the disk cache (``warmup.start_compiling``; None when the cache has th
 process (``warmup.warm``, from the disk cache) in a thread of its own, and sets ``ready``; the runner looks at
 ``ready`` between steps (``Runner``).
 
-When the loops are on disk (a later start) the load waits ``LOAD_AFTER_S`` first: it takes about half a second of
-a core (numba's own set-up, mostly), and at the start that core is what the browser needs to build the page; the
-plain loops keep the 1 kHz meanwhile, with the same doubles.
+Neither the compile nor the load starts before ``LOAD_AFTER_S``: the compile (a first start) takes both cores for
+a minute, the load (a later one) half a second of a core (numba's own set-up, mostly), and at the start those cores
+are what the browser needs to build the page; the plain loops keep the 1 kHz meanwhile, with the same doubles.
 """
 
 from __future__ import annotations
@@ -23,8 +23,9 @@ import threading
 from .. import warmup
 
 LOAD_AFTER_S = 5.0
-"""How long a later start runs on the plain loops before it loads the compiled ones from the disk cache: past the
-browser's first page build (about 2 s here), so the load does not slow it (measured: ``measure start``)."""
+"""How long a start runs on the plain loops before the compiled ones are compiled (a first start) or loaded from
+the disk cache: past the browser's first page build (2-3 s here), which they would slow (measured: ``measure
+start``)."""
 
 STATES = ("compiling", "loading", "compiled", "failed")
 """What ``Compiling.state`` says: a process compiles them; this one loads them; loaded; loading failed."""

@@ -39,7 +39,7 @@ from .. import warmup
 from ..params import Params
 from ..signals import NAMES
 from .commands import Command, CommandSender
-from .compiling import Compiling
+from .compiling import LOAD_AFTER_S, Compiling
 from .ghosts import GHOST_WIDTH
 from .ring import SignalRing
 from .runner import Runner, say
@@ -113,7 +113,7 @@ def _child(conn: Connection, start: ChildStart) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # the first time on this machine a process compiles the loops (over both cores) while the sim runs them as plain
     # Python (``realtime.compiling``): started before the sim takes its core and priority, which it must not inherit
-    helper = warmup.start_compiling(say=say)
+    helper = warmup.start_compiling(say=say, after_s=LOAD_AFTER_S)
     _raise_priority()
     _pin()
     gc.freeze()  # everything imported so far is permanent: a full collection never walks it mid-session
