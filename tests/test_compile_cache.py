@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from wvc_sim import compiler, kernel
 from wvc_sim.structures import REGISTRY
 
@@ -59,3 +61,18 @@ def test_a_reordered_sums_layout_gives_other_loop_names(tmp_path):
     metrics.write_text(text.replace('    "n_v",\n    "n_f",\n', '    "n_f",\n    "n_v",\n'))  # two sums swapped
     after, name = _tag(copy)
     assert after != before and name == f"advance_direct_{after}"  # other names: the old cache is not looked up
+
+
+@pytest.mark.slow
+def test_map_says_it_compiles_on_a_first_run_only(tmp_path):
+    """A first map on this machine says, before the pause, that its batch loop compiles; the next one, whose loop
+    is on disk, says nothing of it (the loops a map does not use, the one-lane ones, are not on disk either)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    argv = ["map", "--x", "b:10:20:2", "--y", "delay_s:0.05:0.1:2", "--duration", "0.05", "--out", str(tmp_path)]
+    code = f"import sys; from wvc_sim.cli import main; sys.exit(main({argv!r}))"
+    said = []
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
+        assert out.returncode == 0, out.stderr[-2000:]
+        said.append("compiling the batch loops of wvc" in out.stderr)
+    assert said == [True, False]

@@ -274,11 +274,10 @@ def _global_names(code: types.CodeType) -> set[str]:
 
 
 def on_disk(structure: str, batch: bool) -> bool:
-    """Whether the disk cache has an index for each of the structure's cached loops (``warm``'s guess of a
-    cold cache; a stale entry is still recompiled when loaded)."""
-    ns = loops(structure)
-    names = [fn.__name__ for fn, opts in LOOPS if opts.get("cache") and (batch or fn.__name__ != "run_lanes")]
-    return all(os.path.exists(getattr(ns, name)._cache._cache_file._index_path) for name in names)
+    """Whether the disk cache has an index for the structure's one-lane loop (``advance``) or, with ``batch``, its
+    batch loop (``run_lanes``): a guess of a cold cache (a stale entry is still recompiled when loaded)."""
+    loop = getattr(loops(structure), "run_lanes" if batch else "advance")
+    return os.path.exists(loop._cache._cache_file._index_path)
 
 
 PLAIN_MAX_STEPS = 400_000
@@ -298,8 +297,8 @@ def say_if_cold(structures, say=None) -> None:
     cold = [s for s in structures if not on_disk(s, batch=True)]
     if cold and say is not None:
         say(
-            f"compiling the batch loops of {', '.join(cold)} for this machine first (once, about a minute each; "
-            "cached on disk for later runs) ..."
+            f"compiling the batch loops of {', '.join(cold)} for this machine first (once: seconds to a minute "
+            "each, by machine; cached on disk for later runs) ..."
         )
 
 

@@ -44,7 +44,7 @@ def warm(structures=tuple(REGISTRY), batch: bool = True, say=None, spread: bool 
     has more than one core, a second process compiles every other one of them into the disk cache meanwhile
     (``spread``), and this one then loads them. Returns the seconds it took."""
     t0 = time.perf_counter()
-    cold = [s for s in structures if not compiler.on_disk(s, batch)]
+    cold = [s for s in structures if not compiler.on_disk(s, False) or (batch and not compiler.on_disk(s, True))]
     if cold and say is not None:
         say("compiling the simulation loops for this machine (once; cached on disk for later starts) ...")
     helper, theirs = None, []
