@@ -7,6 +7,7 @@ step as plain Python (``compile_pays``). Loading or compiling them ahead of a ru
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import sys
@@ -90,12 +91,24 @@ def _module_level(body: list) -> list:
 
 
 _PACKAGE = Path(kernel.__file__).parent.resolve()
-SOURCE = hashlib.sha1(
-    b"".join(f.relative_to(_PACKAGE).as_posix().encode() + b"\0" + f.read_bytes() for f in sources())
-).hexdigest()[:10]
-"""A hash of every module the loops are built from (``sources``): in the compiled functions' names, so that the
-disk cache (which watches only ``kernel.py``, where the loops' code is) never serves a loop compiled from other
-code: a changed equation, layout or field order gives other names, and the old entries are never looked up."""
+
+
+@functools.cache
+def source() -> str:
+    """A hash of every module the loops are built from (``sources``): in the compiled functions' names, so that the
+    disk cache (which watches only ``kernel.py``, where the loops' code is) never serves a loop compiled from other
+    code: a changed equation, layout or field order gives other names, and the old entries are never looked up.
+    Worked out at the first ``loops`` (75 ms of reading and parsing), not at import: a process that only imports
+    the package (the demo's UI) never pays it. Also ``compiler.SOURCE``."""
+    text = b"".join(f.relative_to(_PACKAGE).as_posix().encode() + b"\0" + f.read_bytes() for f in sources())
+    return hashlib.sha1(text).hexdigest()[:10]
+
+
+def __getattr__(name: str):
+    """``SOURCE``: ``source()``, when first asked for (PEP 562)."""
+    if name == "SOURCE":
+        return source()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _vector_width(features: str) -> int:
@@ -188,7 +201,7 @@ def loops(structure: str) -> SimpleNamespace:
     ns = _BUILT.get(structure)
     if ns is None:
         _known(structure)
-        tag = f"{structure}_{SOURCE}"
+        tag = f"{structure}_{source()}"
         g = pipeline.bind(structure, tag, vecmath, njit(**_OPTS))
         lane_tick = pipeline.bind(structure, f"{tag}_lane", vecmath.CALLED, njit(**_OPTS))["tick"]
         for fn, opts in LOOPS:
