@@ -177,12 +177,30 @@ class Demo:
     def frame(self) -> None:
         snap = self.runner.snapshot
         self.ui.lesson.tick(snap)
-        ring = self.runner.ring
+        active = tuple(s for s, _ in snap.ghosts)
+        clients = self.server.get_clients()  # drawn for the pages viser counts: with none, the bookkeeping alone
+        text_due = self._frame % TEXT_EVERY == 0 or (bool(clients) and snap.params is not self.ui.shown)
+        if text_due:  # the indicators follow a change at once
+            self._score(snap, active)
+        row = self._draw(snap, active, text_due) if clients else None
+        if snap.diverged and self._notified != snap.diverged and clients:
+            body = divergence_message(snap, row)
+            for client in clients.values():
+                self.notices.show(client, "Unstable: the simulation paused itself", body, color="red")
+        elif self._notified and not snap.diverged:  # reset: its "press Reset" is done with
+            self.notices.clear()
+        self._notified = snap.diverged
+        self._frame += 1
+        self.last_frame_wall = time.perf_counter()
+
+    def _draw(self, snap, active: tuple[str, ...], text_due: bool) -> np.ndarray | None:
+        """One frame of the scene, the plots, the widgets and the texts, in one message batch (``Stream.frame``).
+        Returns the newest finite signal row (None before the first)."""
         p = snap.params
+        ring, gring = self.runner.ring, self.runner.ghost_ring
         recent, _ = ring.read(max(snap.epoch_start, snap.ring_count - max(p.n_fwd, p.n_back) - 1), snap.ring_count)
         recent = finite_rows(recent)
-        active = tuple(s for s, _ in snap.ghosts)
-        gring = self.runner.ghost_ring
+        row = recent[-1] if recent.shape[0] else None
         self._ghost_xs = {s: x for s, x in self._ghost_xs.items() if s in active}
         if active and snap.ring_count > snap.epoch_start:  # the ghost tools: their newest finite position
             last = gring.read(snap.ring_count - 1, snap.ring_count)[0]
@@ -191,28 +209,7 @@ class Demo:
                 x = values[GHOST_SLOT[s] + GHOST_INDEX["x_s"]] if values else math.nan
                 if math.isfinite(x):
                     self._ghost_xs[s] = x
-        row = recent[-1] if recent.shape[0] else None
         dragging = time.monotonic() - self.ui.drag_time < 0.5
-        text_due = self._frame % TEXT_EVERY == 0 or p is not self.ui.shown  # indicators follow a change at once
-        if text_due:
-            self._score(snap, active)
-        if self.server.get_clients():  # drawn for the pages that watch: with none, the bookkeeping alone
-            self._draw(snap, recent, row, active, dragging, text_due)
-        if snap.diverged and self._notified != snap.diverged:
-            body = divergence_message(snap, row)
-            for client in self.server.get_clients().values():
-                self.notices.show(client, "Unstable: the simulation paused itself", body, color="red")
-        elif self._notified and not snap.diverged:  # reset: its "press Reset" is done with
-            self.notices.clear()
-        self._notified = snap.diverged
-        self._frame += 1
-        self.last_frame_wall = time.perf_counter()
-
-    def _draw(
-        self, snap, recent: np.ndarray, row: np.ndarray | None, active: tuple[str, ...], dragging: bool, text_due: bool
-    ) -> None:
-        """One frame of the scene, the plots, the widgets and the texts, in one message batch (``Stream.frame``)."""
-        p = snap.params
         with self.stream.frame():
             self.ui.sync(p)
             self.ui.compare.sync(snap)
@@ -221,7 +218,7 @@ class Demo:
             self.scene.update_ghosts(self._ghost_xs)
             n = round(WINDOW_S / p.dt)
             a, b = max(snap.epoch_start, snap.ring_count - n), snap.ring_count
-            t, main, ghost = self.window.update(self.runner.ring, self.runner.ghost_ring, a, b, -(-n // BUCKETS))
+            t, main, ghost = self.window.update(ring, gring, a, b, -(-n // BUCKETS))
             which = PLOT_GROUPS[self._frame % len(PLOT_GROUPS)]
             self.ui.plots.update(t, main, ghost, p, active, COLORS, SHORT, which)
             if text_due:
@@ -229,6 +226,7 @@ class Demo:
                 self.ui.refresh(snap, row, self.scores.main.scaling_energy)
                 self.ui.plots.set_readout(self.scores.main, self.runner.stats())
                 self.ui.record.refresh(self.server.get_clients().values())
+        return row
 
     def recover(self) -> None:
         """The sim child died: tell every page at once, close the recording, restart the sim from its last

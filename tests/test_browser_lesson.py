@@ -272,16 +272,18 @@ SHOWN = ENABLED.replace("if (!off) out.push(", "out.push(")
 """The page's visible inputs, usable or not (``ENABLED`` without its test of being disabled)."""
 
 
-def settled(page, timeout: float = 10.0) -> list[str]:
-    """The page's visible inputs (``SHOWN``) once they are the same in two looks 0.3 s apart: the tab drawn."""
-    end, last = time.monotonic() + timeout, None
-    while time.monotonic() < end:
-        now = page.evaluate(SHOWN)
-        if now == last:
-            return now
-        last = now
-        time.sleep(0.3)
-    raise AssertionError(f"the page's inputs never settled: {last}")
+SETTLED = f"""(frames) => {{
+  const now = JSON.stringify(({SHOWN})());
+  if (window.__shown !== now) {{ window.__shown = now; window.__same = 0; return false; }}
+  return ++window.__same >= frames;
+}}"""
+"""True once the page's visible inputs (``SHOWN``) have been the same for ``frames`` animation frames in a row."""
+
+
+def settled(page, frames: int = 10) -> list[str]:
+    """The page's visible inputs (``SHOWN``) once a tab is drawn: unchanged over ``frames`` frames it painted."""
+    page.wait_for_function(SETTLED, arg=frames, polling="raf", timeout=10_000)
+    return page.evaluate(SHOWN)
 
 
 def test_a_viewer_sees_every_input_disabled(tmp_path):

@@ -11,6 +11,8 @@ from wvc_sim import Params
 from wvc_sim.params import STRUCTURES
 from wvc_sim.realtime.process_runner import ProcessRunner
 
+from .browser import wait_for
+
 pytestmark = pytest.mark.slow
 
 
@@ -40,9 +42,8 @@ def test_live_structure_switches_and_ghosts_compile_nothing():
     r = ProcessRunner(Params(structure="wvc"))
     try:
         r.start(timeout=600)
-        end = time.monotonic() + 600  # a hang guard: the loops load from the disk cache a few seconds in
-        while r.snapshot.loops != "compiled" and time.monotonic() < end:
-            time.sleep(0.05)
+        # the loops load from the disk cache a few seconds in (600 s: a hang guard)
+        assert wait_for(lambda: r.snapshot.loops == "compiled", 600)
         before = _stats_after(r, r.snapshot.steps)
         assert before["compiled_loops"] == 2 * len(STRUCTURES)  # constant and network lane loops, all structures
         for structure in (*STRUCTURES, "wvc"):

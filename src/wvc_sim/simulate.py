@@ -203,7 +203,7 @@ class Lane:
         """``advance``, column i of ``out`` (every signal x steps) <- step i. Returns the steps run."""
         p = self.p
         args = (self._rec, self.x, self.watch, self.rings, p.n_fwd, p.n_back, self.k, self.k - self.k0, n, self.f_ext)
-        if self.compiled:
+        if self.compiled or self.net is None:
             r = self._loops.advance(*args, out, float(p.force_limit), self._net(_same))
         else:  # plain Python reads a record's fields as attributes; the hash's uint64 arithmetic wraps, as compiled
             with np.errstate(over="ignore"):
