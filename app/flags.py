@@ -108,6 +108,8 @@ def check(args) -> None:
     """Convert and check the parsed flags in place (FlagError on the first bad one)."""
     lo, hi = PORT_RANGE
     args.port = whole("--port", args.port, lo, hi, " (0: any free port)")
+    if args.device_port is not None:
+        args.device_port = whole("--device-port", args.device_port, lo, hi, " (0: any free port)")
     lo, hi = RATE_RANGE
     args.rate = number("--rate", args.rate, f"a real-time factor in [{lo:g}, {hi:g}]", lambda v: lo <= v <= hi)
     if args.duration is not None:
@@ -160,6 +162,22 @@ def check_port(host: str, port: int) -> None:
                     "this machine (127.0.0.1; 0.0.0.0 for every interface)"
                 ) from e
             raise PortBusy(f"--host={host} --port={port} refused: cannot bind it ({e.strerror or e})") from e
+
+
+def check_udp_port(host: str, port: int) -> None:
+    """Raise ``PortBusy`` naming ``--device-port`` if UDP ``host:port`` cannot be bound now (the sim binds it)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            if e.errno == errno.EADDRINUSE:
+                why = "is busy: stop the other program, or --device-port 0 (any free port)"
+            elif e.errno in (errno.EACCES, errno.EPERM):
+                why = "is not ours to bind (ports below 1024 need privileges); allowed a port in [1024, 65535], or 0"
+            else:
+                why = f"cannot be bound ({e.strerror or e})"
+            raise PortBusy(f"--device-port={port} refused: UDP port {port} on {host} {why}") from e
 
 
 class Parser(argparse.ArgumentParser):

@@ -39,12 +39,13 @@ from wvc_sim.lessons import load_lesson
 from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
 from wvc_sim.presets import load_preset, preset_names
 from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, RATE_RANGE, Runner, read_with_ghosts, set_ghosts_command
+from wvc_sim.realtime.bridge import DevicePort
 from wvc_sim.realtime.process_runner import ProcessRunner
 from wvc_sim.recording import RecordingError
 from wvc_sim.signals import INDEX
 
 from .compare import COLORS, SHORT, Scores
-from .flags import MAX_CLIENTS_RANGE, FlagError, Parser, PortBusy, check_port
+from .flags import MAX_CLIENTS_RANGE, FlagError, Parser, PortBusy, check_port, check_udp_port
 from .flags import check as check_flags
 from .guard import MAX_CLIENTS, MAX_PER_ADDRESS, Guard
 from .lesson import LAYOUTS
@@ -98,11 +99,16 @@ class Demo:
         in_process: bool = False,
         guard: Guard | None = None,
         layout: str = "default",
+        device_port: int | None = None,
     ):
         check_port(host, port)
         self.guard = guard or Guard(host)
+        device = None
+        if device_port is not None:  # the presenter's token asked of a device wherever it is asked of a page
+            check_udp_port(host, device_port)
+            device = DevicePort(host, device_port, self.guard.token)
         runner_type = Runner if in_process else ProcessRunner
-        self.runner = runner_type(params, rate=rate, max_steps=max_steps)
+        self.runner = runner_type(params, rate=rate, max_steps=max_steps, device=device)
         # viser prints its banner (its plain URL: a viewer's, beyond loopback) even with verbose=False; main() prints
         # the demo's own URLs, the presenter's first.
         with self.guard.serving(), contextlib.redirect_stdout(io.StringIO()):
@@ -130,6 +136,7 @@ class Demo:
         self._epoch = 0
         self._frame = 0
         self._notified: str | None = None
+        self._device_fault: str | None = None
         self.last_frame_wall = 0.0
         self.server.on_client_connect(self._on_connect)
 
@@ -190,6 +197,18 @@ class Demo:
         elif self._notified and not snap.diverged:  # reset: its "press Reset" is done with
             self.notices.clear()
         self._notified = snap.diverged
+        fault = snap.device.fault if snap.device is not None else None
+        if fault and fault != self._device_fault:
+            for client in clients.values():
+                self.notices.show(
+                    client,
+                    "Master device lost: the session paused",
+                    f"{fault}. Its force was ramped to 0; the model operator drives the master until a device sends "
+                    "again. Press Resume to go on.",
+                    color="yellow",
+                    with_close_button=True,
+                )
+        self._device_fault = fault
         self._frame += 1
         self.last_frame_wall = time.perf_counter()
 
@@ -334,6 +353,12 @@ def _session_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--in-process", action="store_true", help="run the 1 kHz sim as a thread of this process")
     ap.add_argument("--record", metavar="FILE.rrd", help="record the session (rerun) from the start to the stop")
     ap.add_argument(
+        "--device-port",
+        default=None,
+        metavar="PORT",
+        help="listen for a master haptic device on this UDP port, on --host (docs/device.md; 0: any free port)",
+    )
+    ap.add_argument(
         "--ghosts",
         default="",
         metavar="S1,S2|all",
@@ -428,7 +453,16 @@ def main(argv: list[str] | None = None) -> int:
     guard = guard_from(args)
     try:
         demo = Demo(
-            params, args.host, args.port, args.rate, max_steps, args.recordings_dir, args.in_process, guard, args.layout
+            params,
+            args.host,
+            args.port,
+            args.rate,
+            max_steps,
+            args.recordings_dir,
+            args.in_process,
+            guard,
+            args.layout,
+            args.device_port,
         )
     except PortBusy as e:
         print(f"wvc-demo: error: {e}", file=sys.stderr)
@@ -467,6 +501,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wvc-demo: viewers (watch only): {viewer}", flush=True)
             print(f"wvc-demo: serving on {args.host} port {demo.port}; keep the presenter URL private", flush=True)
         demo.start()  # the page loads meanwhile; returns once the sim is stepping
+        dev = demo.runner.snapshot.device
+        if dev is not None:
+            token = f", its first datagram carrying the token {guard.token}" if guard.token else ""
+            print(f"wvc-demo: master device: UDP {args.host} port {dev.port}{token} (docs/device.md)", flush=True)
         t_end = time.monotonic() + (sim_s / args.rate * 1.5 + 5.0 if sim_s is not None else 1e18)
         lesson_over = (lambda: demo.ui.lesson.done) if args.headless and lesson is not None else (lambda: False)
         demo.publish(until=lambda: demo.runner.finished.is_set() or lesson_over() or time.monotonic() > t_end)

@@ -96,6 +96,8 @@ LOOPS = {  # what the status line says of the loops the sim steps with (``realti
     "the same equations as plain Python meanwhile. Ghosts, maps and the tuner may be slow until then.",
     "loading": "  \n**Loading** the compiled simulation loops: the sim runs as plain Python meanwhile.",
     "failed": "  \n⚠️ The compiled loops could not be loaded: the sim runs as plain Python (slower, the same doubles).",
+    "cached": "  \nThe simulation loops are compiled for the next start; with a master device this session stays on "
+    "plain Python (a load would stall the force loop for up to ~50 ms).",
 }
 """Every message but the compiled one says "plain Python" (what ``tests.benchmarks.measure start`` waits to go)."""
 
@@ -108,7 +110,26 @@ def status_line(snap) -> str:
         state = f"⛔ **diverged** ({snap.diverged}) — press Reset"
     run = f" · run {snap.run}" if snap.run > 1 else ""
     head = f"**{LABELS[snap.params.structure]}** · t = {snap.sim_time:.1f} s · {state} · step {snap.k}{run}"
-    return head + LOOPS[snap.loops]
+    dev, lost = snap.device, ""
+    if dev is not None and dev.address is None and dev.fault:
+        lost = f"  \n⚠️ **device lost**: {dev.fault}; the session paused, the force went to 0"
+    return head + LOOPS[snap.loops] + lost
+
+
+def device_line(dev) -> str:
+    """The Operator tab's first line: who the master is with a device port (``Snapshot.device``), and its counters."""
+    if dev is None:
+        return ""
+    if dev.address is None:
+        return (
+            f"🕹️ no master device: waiting on UDP port {dev.port} (docs/device.md); the operator below drives the "
+            "master" + (f". Last device: {dev.fault}." if dev.fault else "")
+        )
+    dropped = dev.malformed + dev.oversized + dev.out_of_order
+    return (
+        f"🕹️ **device** {dev.address} is the master: the operator below is set aside. {dev.received} samples, "
+        f"{dev.answered} answered, {dropped} dropped, {dev.refused} refused; port energy W = {dev.energy:+.4f} J"
+    )
 
 
 class Ui:
@@ -193,6 +214,7 @@ class Ui:
 
     def _add_operator(self, gui) -> None:
         """The Operator tab: who drives the master (slider, sinusoid, hand target, force) and how."""
+        self.device = gui.add_markdown(device_line(self.runner.snapshot.device))
         self.mode = gui.add_dropdown("Operator", MODES)
         self.amplitude = gui.add_slider("sinusoid amplitude [N]", min=0.0, max=5.0, step=0.05, initial_value=1.0)
         self.omega = gui.add_slider("sinusoid ω [rad/s]", min=0.0, max=20.0, step=0.1, initial_value=1.0)
@@ -413,6 +435,7 @@ class Ui:
             else ""
         )
         self.indicators.content = indicators(p, row, e_sc, snap.diverged, snap.energy)
+        self.device.content = device_line(snap.device)
         self.network.refresh(snap, row)
 
 

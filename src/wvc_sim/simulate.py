@@ -54,6 +54,13 @@ class _Fields:
         self._a[name][0] = value
 
 
+DEVICE_MASTER = {"M_i": 1.0, "dt_i": 0.0, "G": 0.0, "amplitude": 0.0, "f_bias": 0.0, "hand": 0.0}
+"""The master's coefficients while a device is the master (``Lane.set_device``, docs/device.md): in ``pipeline.tick``
+X = k_p (M_i xm_dot + dt_i f_h) becomes k_p xm_dot, the device's own velocity, with G = 0 (a law's f_md does not
+move a device within the step: the device's own dynamics do, in the world), and the master's update keeps xm_dot;
+no model operator force."""
+
+
 def _records(a: np.ndarray) -> tuple[_Fields]:
     """A one-record structured array as plain Python indexes and reads it (``compiler.plain_loops``: ``a[0].field``)."""
     return (_Fields(a),)
@@ -77,6 +84,7 @@ class Lane:
         compiled: bool = True,
     ):
         self.compiled = compiled
+        self.device = False
         self._set_signals(signals)
         f_ext = f_ext if f_ext is not None else trace_samples(p, p.steps, trace)
         self.f_ext = np.zeros(0) if f_ext is None else np.asarray(f_ext, dtype=float)
@@ -100,13 +108,31 @@ class Lane:
         return g
 
     def _build(self, p: Params) -> None:
-        """The coefficients of p and its structure's loops: compiled, or plain Python (``compiler.plain_loops``)."""
+        """The coefficients of p (with a device as the master: ``DEVICE_MASTER``) and its structure's loops:
+        compiled, or plain Python (``compiler.plain_loops``)."""
         self.p = p
         self.c = pipeline.coefficients(p)
+        if self.device:
+            self.c = self.c._replace(**DEVICE_MASTER)
         if self.compiled:
-            self._rec, self._loops = pipeline.coefficient_array([p])[0], compiler.loops(p.structure)
+            rec = pipeline.coefficient_array([p])
+            for name, value in DEVICE_MASTER.items() if self.device else ():
+                rec[name] = value
+            self._rec, self._loops = rec[0], compiler.loops(p.structure)
         else:
             self._rec, self._loops = self.c, compiler.plain_loops(p.structure)
+
+    def set_device(self, on: bool) -> None:
+        """From the next step, a device is the master (``DEVICE_MASTER``; ``drive`` gives its state) or, not ``on``,
+        the model master and operator of the parameters again, from the state the device left."""
+        if on != self.device:
+            self.device = on
+            self._build(self.p)
+
+    def drive(self, x_m: float, xm_dot: float) -> None:
+        """The master's position and velocity from a device sample, held until the next (``set_device``): each step
+        then integrates x_m by xm_dot, as the row shows it."""
+        self.x = self.x._replace(xm=x_m, xm_dot=xm_dot)
 
     def use_compiled(self) -> None:
         """From the next step on, the compiled loops (loaded: ``warmup.warm``) instead of the plain ones: the same

@@ -24,6 +24,11 @@
         launch to a live page (its step count advancing in a real tab): ``wvc-demo`` on a first-ever start (an
         empty numba cache: ``NUMBA_CACHE_DIR``) and on a later one, against a bare viser page whose count
         advances, started and opened the same way (the floor), in the same run; and how long the compile took
+    python -m tests.benchmarks.measure device [--rate HZ] [--duration S]
+        ``wvc-demo --headless --device-port 0 --preset paper_fig14_wvc`` in a subprocess and the stand-in device
+        (examples/devices/standin.py) in another, at ``--rate`` for ``--duration`` s: the share of its datagrams
+        answered, the round trip p50/p99, the largest force it felt, malformed answers, its port energy, and the
+        sim's pacing (overruns, lateness) and its device counters
 
 ``tab``, ``latency``, ``page``, ``classroom`` and ``start`` use Debian's Chromium through Playwright, as the browser
 tests do.
@@ -657,6 +662,43 @@ def churn(cycles: int) -> dict:
     return out
 
 
+def device(rate: float, duration_s: float) -> dict:
+    """The stand-in device against ``wvc-demo --headless --device-port`` (both subprocesses; module doc)."""
+    import os
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        stats_path = os.path.join(tmp, "stats.json")
+        cmd = [sys.executable, "-m", "wvc_demo.main", "--headless", "--port", "0", "--device-port", "0"]
+        cmd += ["--preset", "paper_fig14_wvc", "--duration", str(duration_s + 6.0), "--stats-json", stats_path]
+        demo = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for line in demo.stdout:
+            if line.startswith("wvc-demo: master device:"):
+                port = int(line.split(" port ")[1].split()[0])
+                break
+        else:
+            raise RuntimeError(f"wvc-demo did not start: {demo.stderr.read()[-2000:]}")
+        threading.Thread(target=lambda: demo.stdout.read(), daemon=True).start()  # drain
+        standin = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "devices", "standin.py")
+        dev = subprocess.run(
+            [sys.executable, standin, "--port", str(port), "--rate", str(rate), "--duration", str(duration_s)],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        demo.wait(duration_s + 60.0)
+        with open(stats_path) as fh:
+            stats = json.load(fh)
+    keys = ("overruns", "lateness_p50_ms", "lateness_p99_ms", "sim_cpu_percent", "ui_cpu_percent")
+    return {
+        "device": json.loads(dev.stdout),
+        "sim": {k: stats[k] for k in keys} | {k: v for k, v in stats.items() if k.startswith("device_")},
+        "rate_hz": rate,
+        "duration_s": duration_s,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.benchmarks.measure", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -682,8 +724,11 @@ def main(argv: list[str] | None = None) -> int:
     cl.add_argument("--slow-kbps", type=float, default=100.0, help="link of one more viewer in the largest phase")
     sub.add_parser("start").add_argument("--runs", type=int, default=1, help="first-ever + later starts, each")
     sub.add_parser("churn").add_argument("--cycles", type=int, default=1000, help="connect/disconnect cycles")
+    dv = sub.add_parser("device")
+    dv.add_argument("--rate", type=float, default=1000.0, help="the stand-in device's loop rate [Hz]")
+    dv.add_argument("--duration", type=float, default=20.0, help="seconds the device runs")
     args = ap.parse_args(argv)
-    if args.what not in ("ghosts", "churn") and CHROMIUM is None:
+    if args.what not in ("ghosts", "churn", "device") and CHROMIUM is None:
         print("tests.benchmarks.measure: needs Debian chromium (apt-get install chromium)", file=sys.stderr)
         return 2
     with contextlib.redirect_stdout(sys.stderr):  # viser prints its address banner to stdout; the JSON goes there alone
@@ -701,6 +746,8 @@ def _measure(args) -> dict:
         return start(args.runs)
     if args.what == "churn":
         return churn(args.cycles)
+    if args.what == "device":
+        return device(args.rate, args.duration)
     if args.what == "classroom":
         return classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
     return tab(args.duration) if args.what == "tab" else latency(args.presses)

@@ -10,6 +10,12 @@ process (``warmup.warm``, from the disk cache) in a thread of its own, and sets 
 Neither the compile nor the load starts before ``LOAD_AFTER_S``: the compile (a first start) takes both cores for
 a minute, the load (a later one) half a second of a core (numba's own set-up, mostly), and at the start those cores
 are what the browser needs to build the page; the plain loops keep the 1 kHz meanwhile, with the same doubles.
+
+A load holds the interpreter lock in numba's and LLVM's C code for up to ~50 ms at a time (measured here), and the
+1 kHz loop waits behind it. A plot does not show that; a master device's hand feels it (a force held 50 ms). With a
+device (``realtime.bridge``) the sim process therefore loads the loops before its first step when they are on disk,
+and otherwise stays on the plain loops for the whole session (``load=False``): the compile still fills the disk
+cache, for the next start (state "cached").
 """
 
 from __future__ import annotations
@@ -27,16 +33,17 @@ LOAD_AFTER_S = 5.0
 the disk cache: past the browser's first page build (2-3 s here), which they would slow (measured: ``measure
 start``)."""
 
-STATES = ("compiling", "loading", "compiled", "failed")
-"""What ``Compiling.state`` says: a process compiles them; this one loads them; loaded; loading failed."""
+STATES = ("compiling", "loading", "compiled", "failed", "cached")
+"""What ``Compiling.state`` says: a process compiles them; this one loads them; loaded; loading failed; compiled
+into the disk cache for the next start, not loaded in this session (``load=False``)."""
 
 
 class Compiling:
     """The one-lane loops of every structure, compiled (by ``helper``, if not on disk) and loaded in a thread."""
 
-    def __init__(self, helper: subprocess.Popen | None, load_after_s: float = LOAD_AFTER_S):
+    def __init__(self, helper: subprocess.Popen | None, load_after_s: float = LOAD_AFTER_S, load: bool = True):
         self.helper = helper
-        self.load_after_s = load_after_s
+        self.load_after_s, self.load = load_after_s, load
         self._closed = threading.Event()
         self.ready = threading.Event()
         self.state = "compiling" if helper is not None else "loading"
@@ -64,6 +71,9 @@ class Compiling:
             else:  # on disk: loaded once the page is built
                 self._closed.wait(self.load_after_s)
             if self._closed.is_set():
+                return
+            if not self.load:
+                self.state = "cached"
                 return
             self.state = "loading"
             warmup.warm(batch=False, spread=False)  # from the disk cache (compiled here if the helper failed)

@@ -123,7 +123,11 @@ def _child(conn: Connection, start: ChildStart) -> None:
     resource_tracker.unregister(shm._name, "shared_memory")
     ring, ghost_ring = _shared_rings(shm, start.capacity)
     try:
-        runner = Runner(start.params, ring=ring, ghost_ring=ghost_ring, compiling=Compiling(helper), **start.kwargs)
+        # a device feels a load's stall (``realtime.compiling``): on disk, the loops load before the first step;
+        # else the session keeps the plain loops
+        with_device = start.kwargs.get("device") is not None
+        compiling = None if with_device and helper is None else Compiling(helper, load=not with_device)
+        runner = Runner(start.params, ring=ring, ghost_ring=ghost_ring, compiling=compiling, **start.kwargs)
         while (msg := conn.recv()) != GO:  # loaded and waiting for ``start``; commands sent before it queue
             if msg is None:
                 return

@@ -8,6 +8,9 @@ steps and appended to ``log`` as ``(step, command)``; the ghosts (``ghosts``) st
 ``Compiling``, the lanes start on the plain-Python loops and switch to the compiled ones between two steps once they
 are loaded (``realtime.compiling``); without, the runner loads (or compiles) them before it starts.
 
+With a ``DevicePort``, a master device drives the main lane and its ghosts (``realtime.bridge``): each wake takes
+its newest sample before stepping and answers it after; a device gone silent pauses the session.
+
 Clock and sleep are injected, so tests drive the loop with a fake clock.
 """
 
@@ -24,14 +27,16 @@ import numpy as np
 
 from .. import compiler, warmup
 from ..params import ParamError, Params
-from ..signals import NAMES
+from ..signals import INDEX, NAMES
 from ..simulate import Lane
+from .bridge import CONNECTED, LOST, Bridge, DevicePort
 from .commands import Command, CommandSender, Pause, Reset, Resume, SetRate, apply_to_lane
 from .compiling import Compiling
 from .ghosts import GHOST_CHUNK, GHOST_WIDTH, Ghosts
 from .ring import SignalRing
 from .snapshot import Snapshot
 
+_T, _FP_MD = INDEX["t"], INDEX["fp_md"]
 _BIN_S = 1e-5  # lateness histogram: 10 µs bins up to 0.2 s
 _N_BINS = 20000
 
@@ -61,6 +66,7 @@ class Runner(CommandSender):
         ring: SignalRing | None = None,
         ghost_ring: SignalRing | None = None,
         compiling: Compiling | None = None,
+        device: DevicePort | None = None,
     ):
         self.initial_params = params
         self.compiling = compiling
@@ -92,6 +98,7 @@ class Runner(CommandSender):
         self._pending = array.array("d")  # main rows stepped but not yet in the ring (see _publish)
         self._unpublished = 0
         self._t_start = self._cpu_start = self._t_end = self._cpu_end = None
+        self.bridge = Bridge(device, say) if device is not None else None
         self.snapshot = self._make_snapshot()
 
     # --- any thread -------------------------------------------------------------------------------------
@@ -144,6 +151,7 @@ class Runner(CommandSender):
             "overruns": self.overruns,
             "cpu_percent": 100.0 * cpu / wall if wall > 0 else 0.0,
             "compiled_loops": compiler.signatures(),  # constant after the start: nothing compiles while it runs
+            **(self.snapshot.device.counters() if self.snapshot.device is not None else {}),
         }
 
     # --- the sim thread ---------------------------------------------------------------------------------
@@ -162,7 +170,11 @@ class Runner(CommandSender):
                 if self._queue:
                     self._drain()
                     since_snap = self.snapshot_every
+                if self.bridge is not None and self._poll_device(clock()):
+                    since_snap = self.snapshot_every
                 if self._paused:
+                    if self.bridge is not None:
+                        self._answer_device(clock())
                     if since_snap >= self.snapshot_every:  # readers see the pause (and any command) at once
                         self.snapshot = self._make_snapshot()
                         since_snap = 0
@@ -185,6 +197,8 @@ class Runner(CommandSender):
                 if self.max_steps is not None:
                     n = min(n, self.max_steps - self.steps)
                 done = lane.advance(n, pending)
+                if self.bridge is not None:
+                    self._answer_device(clock())
                 self.good_params, self.good_rate = lane.p, self._rate
                 self._unpublished += done
                 if not ghosts.lanes or self._unpublished >= GHOST_CHUNK or lane.diverged:
@@ -211,9 +225,49 @@ class Runner(CommandSender):
             raise
         finally:
             self._publish()
+            if self.bridge is not None:
+                self._let_device_go(clock())
             self._t_end, self._cpu_end = clock(), self._cpu()
             self.snapshot = self._make_snapshot()
             self.finished.set()
+
+    def _poll_device(self, now: float) -> bool:
+        """Take the device's newest sample as the master's state (``Lane.drive``, the ghosts too: they step up to the
+        main lane first); a device that connects becomes the master, one lost pauses the session. True when the
+        session's state changed (a connection or a loss)."""
+        got = self.bridge.poll(now)
+        if got.event is not None:
+            self._publish()
+            on = got.event == CONNECTED
+            for g in (self.lane, *self.ghosts.lanes.values()):
+                g.set_device(on)
+            if got.event == LOST:
+                self._paused = True
+        if got.sample is not None and self.lane.device:
+            if self.ghosts.lanes and self._unpublished:
+                self._publish()
+            x, v = got.sample.x_m, got.sample.xm_dot
+            for g in (self.lane, *self.ghosts.lanes.values()):
+                g.drive(x, v)
+        return got.event is not None
+
+    def _answer_device(self, now: float) -> None:
+        """Answer the samples taken with the newest step's F'_md (ramped to 0 while the session does not step)."""
+        row = self.lane.last_row
+        t, f = (row[_T], row[_FP_MD]) if row is not None else (0.0, 0.0)
+        self.bridge.answer(now, t, f, running=not (self._paused or self._stop or self.lane.diverged))
+
+    def _let_device_go(self, now: float) -> None:
+        """At the end of the loop: the device's force ramped to 0 (``Bridge.answer``), then the socket closed."""
+        end = now + self.bridge.ramp_s
+        while True:
+            now = self._clock()
+            self.bridge.poll(now)
+            self._answer_device(now)
+            if now >= end:
+                break
+            self._sleep(self.idle_s / 5)
+        self.bridge.close()
 
     def _use_compiled(self) -> None:
         """The main lane and the ghosts on their compiled loops from the next step (``Lane.use_compiled``)."""
@@ -281,4 +335,5 @@ class Runner(CommandSender):
             k=lane.k,
             run=self.run_number,
             loops="compiled" if lane.compiled else self.compiling.state,
+            device=self.bridge.state() if self.bridge is not None else None,
         )

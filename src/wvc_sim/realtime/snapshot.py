@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..params import Params
+from .bridge import DeviceState
 
 
 @dataclass(frozen=True)
@@ -26,6 +27,7 @@ class Snapshot:
     k: int = 0  # the session clock's step count: steps since the last Reset (``realtime.clock``)
     run: int = 1  # 1 before the first Reset, one more at each (``realtime.clock``)
     loops: str = "compiled"  # what the lanes step with: compiled, or plain Python while "compiling"/"loading"
+    device: DeviceState | None = None  # the master-device bridge (``realtime.bridge``), None without one
 
     @property
     def sim_time(self) -> float:

@@ -1,0 +1,244 @@
+"""The master-device bridge (docs/device.md): the protocol, the runner with a device as its master, robustness against
+bad datagrams and a second device, the silence fault, and the energy oracle at the device port.
+
+The runner runs on a fake clock; the stand-in device (examples/devices/standin.py) steps inside the fake sleep, at its
+own rate, over real loopback UDP sockets (a datagram sent on loopback is in the receiver's buffer when ``sendto``
+returns): every run is deterministic and takes no wall time to speak of.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import math
+import socket
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wvc_sim import device as proto
+from wvc_sim.params import Params
+from wvc_sim.presets import make_params
+from wvc_sim.realtime import Reset, Resume, Runner
+from wvc_sim.realtime.bridge import DevicePort
+from wvc_sim.signals import INDEX
+
+_spec = importlib.util.spec_from_file_location(
+    "standin", Path(__file__).resolve().parents[1] / "examples" / "devices" / "standin.py"
+)
+standin = importlib.util.module_from_spec(_spec)
+sys.modules["standin"] = standin  # dataclasses look their module up there
+_spec.loader.exec_module(standin)
+
+
+class Lockstep:
+    """A fake clock whose sleep lets a stand-in device (``standin.Mass`` + ``standin.Link``) run its own loop at
+    ``rate`` Hz: at each of its ticks it takes the answers, steps its mass under the hand and the held force (adding
+    F dx to W, ``work``), and sends its new sample. ``silent_after``: the device stops sending from then on."""
+
+    def __init__(self, rate: float = 1000.0, hand=None, silent_after: float = math.inf, token: str | None = None):
+        self.t, self.h = 0.0, 1.0 / rate
+        self.hand = hand or standin.sinusoid()
+        self.mass = standin.Mass()
+        self.silent_after, self.token = silent_after, token
+        self.link: standin.Link | None = None
+        self.k = 0
+        self.work: list[float] = [0.0]  # W after each device tick
+        self.forces: list[tuple[float, float]] = []  # (time, force rendered) per device tick
+
+    def attach(self, port: int) -> None:
+        self.link = standin.Link("127.0.0.1", port, self.token)
+
+    def clock(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        end = self.t + max(s, 1e-6)
+        while self.link is not None and self.k * self.h <= end:
+            self.t = max(self.t, self.k * self.h)
+            self._tick()
+        self.t = end
+
+    def _tick(self) -> None:
+        F = self.link.receive(self.t)
+        if self.k * self.h < self.silent_after:
+            self.work.append(self.work[-1] + F * self.mass.step(self.h, self.hand(self.k * self.h), F))
+            self.forces.append((self.t, F))
+            self.link.send(self.t, self.k * self.h, self.mass.x, self.mass.v)
+        else:
+            self.forces.append((self.t, F))
+        self.k += 1
+
+
+def device_runner(p: Params, steps: int, dev: Lockstep, **port) -> Runner:
+    r = Runner(p, clock=dev.clock, sleep=dev.sleep, cpu_clock=lambda: 0.0, max_steps=steps, device=DevicePort(**port))
+    dev.attach(r.bridge.port)
+    return r
+
+
+def rows(r: Runner) -> np.ndarray:
+    return r.ring.read(0, r.ring.count)[0]
+
+
+def test_protocol_round_trip_and_refusals():
+    s = proto.Sample(7, 1.5, -0.01, 0.2)
+    data = proto.pack_sample(s, "tok")
+    assert len(data) == 32 + 3 and proto.unpack_sample(data) == (s, b"tok")
+    f = proto.Force(7, 2.0, -1.25)
+    assert len(proto.pack_force(f)) == 24 and proto.unpack_force(proto.pack_force(f)) == f
+    with pytest.raises(proto.Malformed) as e:
+        proto.unpack_sample(b"WVCD" + bytes(200))
+    assert e.value.kind == "oversized"
+    for bad in (b"", b"WVCX" + bytes(28), proto.SAMPLE.pack(b"WVCD", 1, 0.0, math.nan, 0.0)):
+        with pytest.raises(proto.Malformed) as e:
+            proto.unpack_sample(bad)
+        assert e.value.kind == "malformed"
+    assert proto.newer(0, 0xFFFFFFFF) and proto.newer(5, 4) and not proto.newer(4, 5) and not proto.newer(4, 4)
+
+
+def test_the_device_is_the_master():
+    """Every step's x'_m_dot is k_p times the held device velocity, and x_m integrates it from the device's position:
+    the rows show the device's motion; the device renders the force of the step after its sample."""
+    dev = Lockstep(rate=1000.0)
+    r = device_runner(make_params("paper_fig14_wvc"), 3000, dev)
+    r.run()
+    assert r.snapshot.device.received == 3000 - 1 or r.snapshot.device.received >= 2990
+    a = rows(r)
+    xm, xm_dot = a[:, INDEX["x_m"]], a[:, INDEX["xm_dot"]]
+    assert np.abs(xm).max() > 1e-3  # the hand moved it
+    # the device's own trajectory: its position at each tick, as the sim saw it one step later
+    assert np.allclose(np.diff(xm[1000:]), 1e-3 * xm_dot[1001:], atol=1e-6)
+    assert r.snapshot.device.answered == r.snapshot.device.received
+    assert max(abs(F) for _, F in dev.forces) > 0.05  # it feels the tissue
+    assert r.snapshot.device.malformed == r.snapshot.device.out_of_order == r.snapshot.device.refused == 0
+    assert dev.link.report.malformed_answers == 0
+
+
+@pytest.mark.parametrize("rate", [1000.0, 500.0])
+@pytest.mark.parametrize(
+    ("preset", "stored"),
+    [("paper_fig13_wvt", 0.0), ("paper_fig14_wvc", None)],
+)
+def test_passive_at_the_device_port(rate, preset, stored):
+    """The energy oracle at the device port: W(t) = sum F dx, the work the device did on the sim side through the forces
+    it rendered (held between answers, one sample and a round trip late), never falls below what the sim side stored
+    at the start: 0 for WVT, the reservoirs' share for WVC ((E'_m(0) + E'_s(0)) / 2, the paper's convention of twice
+    the physical energy, through the scales), at 1 kHz and at 500 Hz, for a smooth hand and a shaking one."""
+    p = make_params(preset)
+    allowed = stored if stored is not None else (p.E_m0 + p.E_s0) / 2.0
+    for hand in (standin.sinusoid(), lambda t: 3.0 * math.sin(40.0 * t) + math.sin(t)):
+        dev = Lockstep(rate=rate, hand=hand)
+        r = device_runner(p, 6000, dev)
+        r.run()
+        assert not r.snapshot.diverged
+        assert min(dev.work) >= -allowed - 1e-9, (min(dev.work), allowed)
+        assert abs(dev.work[-1] - r.snapshot.device.energy) < 1e-6 + 0.02 * abs(dev.work[-1])  # the sim's own count
+
+
+def test_the_oracle_sees_an_active_port():
+    """The same oracle on direct force feedback with the paper's delay, an active structure: the device gets back more
+    energy than it put in (W < 0), so the oracle can fail."""
+    p = Params(structure="direct", force_limit=1e5)
+    dev = Lockstep(rate=1000.0, hand=lambda t: 3.0 * math.sin(40.0 * t) + math.sin(t))
+    r = device_runner(p, 6000, dev)
+    r.run()
+    assert min(dev.work) < -1e-3
+
+
+def test_silence_ramps_the_force_to_zero_and_pauses():
+    """A device that stops sending is lost after 100 ms: the session pauses and says why, the force sent to it ramps to
+    0 (answers keep coming, unsolicited); the model master takes over; a device that comes back is the master again."""
+    dev = Lockstep(rate=1000.0, hand=lambda t: 2.0, silent_after=1.0)
+    r = device_runner(make_params("paper_fig14_wvc"), 3000, dev)
+    hooks = []
+    sleep = dev.sleep
+
+    def watched(s):
+        sleep(s)
+        hooks.append((dev.t, r._paused, r.lane.device))
+        if dev.t > 1.5 and not r._stop:
+            r._stop = True
+
+    r._sleep = watched
+    r.run()
+    snap = r.snapshot
+    assert snap.paused and snap.device.address is None
+    assert "sent nothing for 100 ms" in snap.device.fault
+    lost_at = min(t for t, paused, _ in hooks if paused)
+    assert 1.09 <= lost_at <= 1.12
+    assert not r.lane.device
+    during = [F for t, F in dev.forces if 1.0 <= t < lost_at]
+    after = [F for t, F in dev.forces if t >= lost_at + 0.1 + 2e-3]
+    assert abs(during[-1]) > 0.05 and after and all(F == 0.0 for F in after)
+    ramp = [F for t, F in dev.forces if lost_at <= t < lost_at + 0.1]
+    assert all(abs(b) <= abs(a) + 1e-12 for a, b in itertools.pairwise(ramp))
+
+
+def test_malformed_floods_and_a_second_device():
+    """Garbage, oversized and out-of-order datagrams and a second device's samples are counted and dropped; the device
+    keeps its session and every one of its samples is answered."""
+    dev = Lockstep(rate=1000.0)
+    r = device_runner(make_params("paper_fig14_wvc"), 2000, dev)
+    other = standin.Link("127.0.0.1", r.bridge.port)
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = {"bad": 0, "big": 0, "old": 0, "second": 0}
+    sleep = dev.sleep
+
+    def hostile(s):
+        sleep(s)
+        if 0.2 < dev.t < 1.5:
+            for junk in (b"", b"WVCD", b"\xff" * 32, proto.SAMPLE.pack(b"WVCD", 9, math.inf, 0.0, 0.0)):
+                flood.sendto(junk, ("127.0.0.1", r.bridge.port))
+                sent["bad"] += 1
+            flood.sendto(b"WVCD" + bytes(4000), ("127.0.0.1", r.bridge.port))
+            sent["big"] += 1
+            old = proto.pack_sample(proto.Sample(dev.link.seq - 5, 0.0, 1.0, 1.0))
+            dev.link.sock.sendto(old, ("127.0.0.1", r.bridge.port))  # from the device's own address: out of order
+            sent["old"] += 1
+            other.send(dev.t, dev.t, 0.5, 0.5)
+            sent["second"] += 1
+
+    r._sleep = hostile
+    r.run()
+    d = r.snapshot.device
+    assert d.malformed == sent["bad"] and d.oversized == sent["big"] and d.out_of_order == sent["old"]
+    assert d.refused == sent["second"] > 100
+    assert d.address is not None and d.address.endswith(str(dev.link.sock.getsockname()[1]))
+    dev.link.receive(dev.t)  # the last answer, sent after the device's last tick
+    assert d.answered == d.received == dev.link.report.answered
+    assert other.receive(dev.t) == 0.0 and other.report.answered == 0  # the second device got nothing
+    assert np.abs(rows(r)[:, INDEX["x_m"]]).max() < 0.1  # its samples never drove the master
+    flood.close()
+
+
+def test_token_beyond_loopback():
+    """With a token asked, a first datagram with a wrong one is refused; with it, the device connects."""
+    dev = Lockstep(rate=1000.0, token="wrong")
+    r = device_runner(make_params("paper_fig14_wvc"), 300, dev, token="s3cret")
+    r.run()
+    assert r.snapshot.device.received == 0 and r.snapshot.device.refused > 0
+    dev = Lockstep(rate=1000.0, token="s3cret")
+    r = device_runner(make_params("paper_fig14_wvc"), 300, dev, token="s3cret")
+    r.run()
+    assert r.snapshot.device.received >= 290 and r.snapshot.device.refused == 0
+
+
+def test_reset_and_resume_with_a_device():
+    """Reset restarts the session with the device still the master; Resume after a loss goes on with the model."""
+    dev = Lockstep(rate=1000.0)
+    r = device_runner(make_params("paper_fig14_wvc"), 1500, dev)
+    sleep = dev.sleep
+    done = []
+
+    def reset_once(s):
+        sleep(s)
+        if dev.t > 0.5 and not done:
+            done.append(1)
+            r.submit(Reset())
+            r.submit(Resume())
+
+    r._sleep = reset_once
+    r.run()
+    assert r.lane.device and r.snapshot.device.address is not None and r.run_number == 2
