@@ -61,6 +61,8 @@ def refused(*args: str, cwd, preexec_fn=None) -> str:
         (("--next-after", "0"), "--next-after=0", "(0, 3600]"),
         (("--software-render-scale", "0"), "--software-render-scale=0", "[0.25, 1]"),
         (("--ghosts", "wvt,foo"), "--ghosts=wvt,foo", "'foo' is not a structure; allowed a comma-separated list"),
+        (("--device-port", "70000"), "--device-port=70000", "[0, 65535]"),
+        (("--device-port", "udp"), "--device-port=udp", "[0, 65535]"),
     ],
 )
 def test_a_value_out_of_range_is_refused_naming_the_flag_and_its_range(args, flag, allowed, tmp_path):
@@ -94,6 +96,14 @@ def test_a_busy_port_is_reported_as_busy(tmp_path):
         port = taken.getsockname()[1]
         line = refused("--port", str(port), *RUN, cwd=tmp_path)
     assert line.startswith(f"wvc-demo: error: --port={port} refused: ") and "is busy" in line, line
+
+
+def test_a_busy_device_port_is_reported_as_busy(tmp_path):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        line = refused("--port", "0", *RUN, "--device-port", str(port), cwd=tmp_path)
+    assert line.startswith(f"wvc-demo: error: --device-port={port} refused: UDP port {port}") and "busy" in line, line
 
 
 def test_an_address_not_of_this_machine_is_reported_as_such_not_as_busy(tmp_path):

@@ -104,7 +104,7 @@ def test_the_device_is_the_master():
     dev = Lockstep(rate=1000.0)
     r = device_runner(make_params("paper_fig14_wvc"), 3000, dev)
     r.run()
-    assert r.snapshot.device.received == 3000 - 1 or r.snapshot.device.received >= 2990
+    assert r.snapshot.device.received == dev.link.report.sent > 3000  # every sample taken (through the end's ramp)
     a = rows(r)
     xm, xm_dot = a[:, INDEX["x_m"]], a[:, INDEX["xm_dot"]]
     assert np.abs(xm).max() > 1e-3  # the hand moved it
@@ -242,3 +242,37 @@ def test_reset_and_resume_with_a_device():
     r._sleep = reset_once
     r.run()
     assert r.lane.device and r.snapshot.device.address is not None and r.run_number == 2
+
+
+@pytest.mark.slow
+def test_the_demo_serves_a_device(tmp_path):
+    """``wvc-demo --headless --device-port 0`` and the stand-in device, for real: a process of its own, its pacing and
+    the device's datagrams as they come. Every sample the sim took is answered; the device feels the tissue."""
+    import json
+    import os
+    import signal
+    import subprocess
+
+    stats = tmp_path / "stats.json"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "wvc_demo.main", "--headless", "--port", "0", "--device-port", "0"]
+    cmd += ["--preset", "paper_fig14_wvc", "--duration", "600", "--stats-json", str(stats)]
+    demo = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    try:
+        for line in demo.stdout:
+            if line.startswith("wvc-demo: master device:"):
+                port = int(line.split(" port ")[1].split()[0])
+                break
+        else:
+            pytest.fail(f"no device port printed: {demo.stderr.read()[-2000:]}")
+        report = standin.run("127.0.0.1", port, rate=1000.0, duration=2.0)
+    finally:
+        demo.send_signal(signal.SIGTERM)
+        _, err = demo.communicate(timeout=120)
+    assert demo.returncode == 0, err[-2000:]
+    s = json.loads(stats.read_text())
+    assert s["device_received"] == report.sent and s["device_answered"] == s["device_received"]
+    assert report.answered == report.sent and report.malformed_answers == 0
+    assert s["device_malformed"] == s["device_refused"] == s["device_out_of_order"] == 0
+    assert report.max_force_N > 0.05
+    assert "device 127.0.0.1:" in err and "connected: it is the master" in err

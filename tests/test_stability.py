@@ -72,6 +72,9 @@ def every_setup_of_the_paper():
 
 STOP_AT_THE_LIMIT = {"preset paper_fig12_direct", "preset experiment_wvc_500J", "paper fig12_direct"}
 """The set-ups that diverge by the force limit, as they did before the energy and growth rules."""
+GROW_PAST_THEIR_LENGTH = {"preset paper_s53_contact_wvt"}
+"""Stable over their own length, unstable in this model beyond it: WVT at the experiment's b = 1.2 with the model's PD
+slave (Eq. 44) in contact grows from the start and passes the force limit at t = 43 s (docs/device.md)."""
 
 
 @pytest.mark.parametrize("duration_s", [None, 400.0])
@@ -85,6 +88,8 @@ def test_no_paper_setup_false_alarms(duration_s):
         if name in STOP_AT_THE_LIMIT:
             assert why is not None and LIMIT in why, name
             assert m["steps"] == 22828, name  # t = 22.83 s, as before
+        elif name in GROW_PAST_THEIR_LENGTH and duration_s is not None:
+            assert why is not None and LIMIT in why and 40.0 < m["steps"] * p.dt < 50.0, (name, why)
         else:
             assert why is None, (name, why)
 

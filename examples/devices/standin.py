@@ -111,6 +111,10 @@ class Link:
                 self._newest, self.force = f.seq, f.fp_md
         return self.force
 
+    def pending(self) -> int:
+        """Samples sent and not answered yet."""
+        return len(self._sent_at)
+
     def close(self) -> Report:
         self.sock.close()
         r = self.report
@@ -131,7 +135,7 @@ def run(
     mass: Mass | None = None,
 ) -> Report:
     """The device's own loop at ``rate`` Hz for ``duration`` s, on absolute deadlines: take the answers, step the
-    mass under the hand and the newest force, send the new sample. Then it waits a moment for the last answers."""
+    mass under the hand and the newest force, send the new sample. Then it waits for the last answers (2 s at most)."""
     hand, mass = hand or sinusoid(), mass or Mass()
     link, h = Link(host, port, token), 1.0 / rate
     t0 = time.perf_counter()
@@ -145,8 +149,8 @@ def run(
         link.report.energy_J += F * mass.step(h, hand(k * h), F)
         k += 1
         link.send(time.perf_counter(), k * h, mass.x, mass.v)
-    end = time.perf_counter() + 0.05
-    while time.perf_counter() < end:
+    end = time.perf_counter() + 2.0  # the last answers: one sim step away, unless the sim has stopped
+    while link.pending() and time.perf_counter() < end:
         link.receive(time.perf_counter())
         time.sleep(1e-3)
     return link.close()

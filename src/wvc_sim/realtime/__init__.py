@@ -12,7 +12,7 @@ One job per module: ``commands`` (the command records, their validation, what ea
 (the ghost lanes and their ring slots), ``ring`` (the output rings), ``snapshot`` (the published state),
 ``runner`` (the paced loop), ``replay`` (a session re-simulated offline from its log), ``clock`` (the session clock:
 t and the step count since the last Reset, for any log step), ``compiling`` (the live lane's compiled loops, made
-ready while it runs as plain Python). The names below are
+ready while it runs as plain Python), ``bridge`` (a master device over UDP, docs/device.md). The names below are
 re-exported from them.
 """
 
