@@ -203,8 +203,8 @@ class Demo:
                 self.notices.show(
                     client,
                     "Master device lost: the session paused",
-                    f"{fault}. Its force was ramped to 0; the model operator drives the master until a device sends "
-                    "again. Press Resume to go on.",
+                    f"{fault[:1].upper()}{fault[1:]}. Its force was ramped to 0; the model operator drives the master "
+                    "until a device sends again. Press Resume to go on.",
                     color="yellow",
                     with_close_button=True,
                 )

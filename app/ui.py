@@ -122,12 +122,12 @@ def device_line(dev) -> str:
         return ""
     if dev.address is None:
         return (
-            f"🕹️ no master device: waiting on UDP port {dev.port} (docs/device.md); the operator below drives the "
+            f"no master device: waiting on UDP port {dev.port} (docs/device.md); the operator below drives the "
             "master" + (f". Last device: {dev.fault}." if dev.fault else "")
         )
     dropped = dev.malformed + dev.oversized + dev.out_of_order
     return (
-        f"🕹️ **device** {dev.address} is the master: the operator below is set aside. {dev.received} samples, "
+        f"**Master device** {dev.address} is the master: the operator below is set aside. {dev.received} samples, "
         f"{dev.answered} answered, {dropped} dropped, {dev.refused} refused; port energy W = {dev.energy:+.4f} J"
     )
 

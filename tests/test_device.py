@@ -276,3 +276,30 @@ def test_the_demo_serves_a_device(tmp_path):
     assert s["device_malformed"] == s["device_refused"] == s["device_out_of_order"] == 0
     assert report.max_force_N > 0.05
     assert "device 127.0.0.1:" in err and "connected: it is the master" in err
+
+
+@pytest.mark.slow
+def test_the_page_says_device(tmp_path):
+    """In a real Chromium page: the Operator tab names the device while it drives the master; once it goes silent, the
+    status line says the device was lost and the session paused."""
+    import threading
+
+    from .browser import browser_page, require_browser, running_demo, wait_for
+
+    require_browser()
+    with running_demo(str(tmp_path), params=make_params("paper_fig14_wvc"), device_port=0) as d:
+        port = d.runner.snapshot.device.port
+        with browser_page(d, 1280, 720) as pg:
+            pg.get_by_role("tab", name="Operator").click()
+            pg.get_by_text("no master device: waiting on UDP port").wait_for()
+            go = threading.Event()
+            dev = threading.Thread(target=lambda: standin.run("127.0.0.1", port, 1000.0, 60.0, stop=go))
+            dev.start()
+            try:
+                pg.get_by_text("is the master: the operator below is set aside").wait_for()
+                assert wait_for(lambda: d.runner.snapshot.device.received > 500)
+            finally:
+                go.set()
+                dev.join()
+            pg.get_by_text("device lost").first.wait_for()
+            assert d.runner.snapshot.paused

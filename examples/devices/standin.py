@@ -133,14 +133,16 @@ def run(
     hand: Callable[[float], float] | None = None,
     token: str | None = None,
     mass: Mass | None = None,
+    stop=None,
 ) -> Report:
     """The device's own loop at ``rate`` Hz for ``duration`` s, on absolute deadlines: take the answers, step the
-    mass under the hand and the newest force, send the new sample. Then it waits for the last answers (2 s at most)."""
+    mass under the hand and the newest force, send the new sample (``stop``: an event that ends it sooner). Then it
+    waits for the last answers (2 s at most)."""
     hand, mass = hand or sinusoid(), mass or Mass()
     link, h = Link(host, port, token), 1.0 / rate
     t0 = time.perf_counter()
     k = 0
-    while k * h < duration:
+    while k * h < duration and not (stop is not None and stop.is_set()):
         deadline = t0 + k * h
         while (now := time.perf_counter()) < deadline:
             time.sleep(min(deadline - now, 2e-4) if deadline - now > 3e-4 else 0)
