@@ -29,6 +29,8 @@ from typing import NamedTuple
 from .. import device as proto
 
 CONNECTED, LOST = "connected", "lost"
+COUNTS = ("received", "answered", "malformed", "oversized", "out_of_order", "refused")
+"""The bridge's counters (``DeviceState``'s fields of the same names)."""
 _MAX_NOTED = 256
 """Addresses whose refusal is logged (once each); past this many, refusals are only counted."""
 
@@ -61,8 +63,7 @@ class DeviceState:
 
     def counters(self) -> dict[str, float | int]:
         """The figures of ``Runner.stats`` (keys ``device_*``)."""
-        names = ("received", "answered", "malformed", "oversized", "out_of_order", "refused", "energy")
-        return {f"device_{k}": getattr(self, k) for k in names}
+        return {f"device_{k}": getattr(self, k) for k in (*COUNTS, "energy")}
 
 
 class Polled(NamedTuple):
@@ -206,18 +207,9 @@ class Bridge:
             self._say(line)
 
     def state(self) -> DeviceState:
-        return DeviceState(
-            port=self.port,
-            address=None if self._peer is None else _address(self._peer),
-            fault=self.fault,
-            received=self.received,
-            answered=self.answered,
-            malformed=self.malformed,
-            oversized=self.oversized,
-            out_of_order=self.out_of_order,
-            refused=self.refused,
-            energy=self.energy,
-        )
+        address = None if self._peer is None else _address(self._peer)
+        counts = {k: getattr(self, k) for k in COUNTS}
+        return DeviceState(port=self.port, address=address, fault=self.fault, energy=self.energy, **counts)
 
     def close(self) -> None:
         self._sock.close()
