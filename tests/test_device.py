@@ -116,23 +116,37 @@ def test_the_device_is_the_master():
     assert dev.link.report.malformed_answers == 0
 
 
+smooth = standin.sinusoid()
+
+
+def shaking(t):
+    return 3.0 * math.sin(40.0 * t) + math.sin(t)
+
+
 @pytest.mark.parametrize("rate", [1000.0, 500.0])
 @pytest.mark.parametrize(
-    ("preset", "stored"),
-    [("paper_fig13_wvt", 0.0), ("paper_fig14_wvc", None)],
+    ("preset", "stored", "hands"),
+    [
+        ("paper_fig13_wvt", 0.0, (smooth, shaking)),
+        ("paper_fig14_wvc", None, (smooth, shaking)),
+        ("tdpa_baseline", 0.0, (smooth,)),
+    ],
 )
-def test_passive_at_the_device_port(rate, preset, stored):
+def test_passive_at_the_device_port(rate, preset, stored, hands):
     """The energy oracle at the device port: W(t) = sum F dx, the work the device did on the sim side through the forces
     it rendered (held between answers, one sample and a round trip late), never falls below what the sim side stored
-    at the start: 0 for WVT, the reservoirs' share for WVC ((E'_m(0) + E'_s(0)) / 2, the paper's convention of twice
-    the physical energy, through the scales), at 1 kHz and at 500 Hz, for a smooth hand and a shaking one."""
+    at the start: 0 for WVT and TDPA (its master's damping a force when a device imposes the velocity), the reservoirs'
+    share for WVC ((E'_m(0) + E'_s(0)) / 2, the paper's convention of twice the physical energy), at 1 kHz and at
+    500 Hz, for a smooth hand and a shaking one, each feeling the tissue. (TDPA starts with empty observers: a hand
+    that starts fast is held still by its slave's controller, nothing to test; docs/device.md.)"""
     p = make_params(preset)
     allowed = stored if stored is not None else (p.E_m0 + p.E_s0) / 2.0
-    for hand in (standin.sinusoid(), lambda t: 3.0 * math.sin(40.0 * t) + math.sin(t)):
+    for hand in hands:
         dev = Lockstep(rate=rate, hand=hand)
         r = device_runner(p, 6000, dev)
         r.run()
         assert not r.snapshot.diverged
+        assert max(abs(F) for _, F in dev.forces) > 0.05
         assert min(dev.work) >= -allowed - 1e-9, (min(dev.work), allowed)
         assert abs(dev.work[-1] - r.snapshot.device.energy) < 1e-6 + 0.02 * abs(dev.work[-1])  # the sim's own count
 
@@ -145,6 +159,34 @@ def test_the_oracle_sees_an_active_port():
     r = device_runner(p, 6000, dev)
     r.run()
     assert min(dev.work) < -1e-3
+
+
+def test_ghosts_follow_the_device():
+    """Ghost lanes are driven by the same samples at the same steps: each ghost's xm_dot is the main lane's, step for
+    step, added before the device connected or while it drives."""
+    from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, read_with_ghosts, set_ghosts_command
+
+    dev = Lockstep(rate=500.0)
+    r = device_runner(make_params("paper_fig14_wvc"), 2000, dev)
+    r.submit(set_ghosts_command(["wvt"]))
+    sleep, added = dev.sleep, []
+
+    def add_later(s):
+        sleep(s)
+        if dev.t > 0.7 and not added:
+            added.append(1)
+            r.submit(set_ghosts_command(["wvt", "tdpa"]))
+
+    r._sleep = add_later
+    r.run()
+    main, ghost, _ = read_with_ghosts(r.ring, r.ghost_ring, 0)
+    v = main[:, INDEX["xm_dot"]]
+    assert np.abs(v).max() > 1e-3
+    for s in ("wvt", "tdpa"):
+        g = ghost[:, GHOST_SLOT[s] + GHOST_INDEX["xm_dot"]]
+        live = ~np.isnan(g)
+        assert live.sum() > (1900 if s == "wvt" else 1000)
+        assert np.array_equal(g[live], v[live]), s
 
 
 def test_silence_ramps_the_force_to_zero_and_pauses():

@@ -24,17 +24,24 @@ def master(c, X, r1, r2, h, E, Ein, Eout):
     """r1 = f_s(t-T), r2 = E_in^S(t-T). Without the controller x'_m_dot = x0 = X - G f_s(t-T). When active, alpha
     is the damping for which the implicit port x'_m_dot = y = x0/(1 + G alpha) lets out exactly the energy left,
     A = E_in^S(t-T) - E_out:  -f_md y dt = A with f_md = f_s(t-T) + (x0 - y)/G, i.e. the root between 0 and x0 of
-    y^2 - (G f_s(t-T) + x0) y - G A/dt = 0."""
+    y^2 - (G f_s(t-T) + x0) y - G A/dt = 0.
+    With a device as the master (G = 0: it imposes x'_m_dot = x0, docs/device.md) the same energy is let out by the
+    force alone, the module doc's impedance form: f_md = -A/(dt x0), the limit of the above as G -> 0."""
     dt, eps, G = c.dt, c.tdpa_eps, c.G
     x0 = X - G * r1
+    A = max(r2 - Eout, 0.0)
     w = r2 - (Eout + dt * max(-r1 * x0, 0.0))
     act = (w < 0.0) & (abs(x0) > eps)
-    B = G * r1 + x0
-    root = 0.5 * (B + (-1.0 if x0 < 0.0 else 1.0) * math.sqrt(B * B + 4.0 * G * max(r2 - Eout, 0.0) / dt))
-    xmp = root if act else x0
-    fmd = r1 + (x0 - xmp) / G
-    big = abs(xmp) > eps
-    alpha = (x0 - xmp) / (G * xmp) if act & big else 0.0
+    if G > 0.0:
+        B = G * r1 + x0
+        root = 0.5 * (B + (-1.0 if x0 < 0.0 else 1.0) * math.sqrt(B * B + 4.0 * G * A / dt))
+        xmp = root if act else x0
+        fmd = r1 + (x0 - xmp) / G
+        alpha = (x0 - xmp) / (G * xmp) if act & (abs(xmp) > eps) else 0.0
+    else:
+        xmp = x0
+        fmd = -A / (dt * x0) if act else r1
+        alpha = (fmd - r1) / x0 if act else 0.0
     p = fmd * xmp
     Ein = Ein + dt * max(p, 0.0)
     Eout = Eout + dt * max(-p, 0.0)
