@@ -86,6 +86,11 @@ def network_status(p: Params, row) -> str:
     name = LABELS[p.structure]
     if not wave:
         lines.append(f"wave energy limit: does not apply to {name} (power variables)")
+    elif p.wave_rate_scaling:
+        lines.append(
+            "rate scaling **on** (√(1 − dT/dt), Lozano-Chopra-Spong; replaces the limiter): the primary waves carry "
+            "exactly the energy sent"
+        )
     elif not p.wave_energy_limit:
         lines.append(f"wave energy limit **off**: {name}'s channel may generate energy under jitter or loss")
     elif p.structure == "wvc":
@@ -126,6 +131,7 @@ class NetworkPanel:
         with gui.add_folder("Trace, seed, remedy"):
             self.trace = gui.add_checkbox("Zigbee delay trace (RTT ≈ 135 ms)", bool(p0.delay_trace))
             self.limit = gui.add_checkbox("wave energy limit (passivity remedy)", p0.wave_energy_limit)
+            self.rate_scaling = gui.add_checkbox("rate scaling √(1 − dT/dt) instead", p0.wave_rate_scaling)
             self.seed = gui.add_number("seed", p0.seed, step=1)
         gui.add_markdown(REMEDY)
 
@@ -136,6 +142,7 @@ class NetworkPanel:
         self._bind(self.loss, "loss", _num, lambda v: v)
         self._bind(self.loss_burst, "loss_burst", _num, lambda v: v)
         self._bind(self.limit, "wave_energy_limit", bool, bool)
+        self._bind(self.rate_scaling, "wave_rate_scaling", bool, bool)
         self._bind(self.seed, "seed", _int, lambda v: v)
         self._bind(self.trace, "delay_trace", bool, bool, changes=self._trace_changes)
 

@@ -26,6 +26,8 @@ KEYS = (
     "achieved_k_f_std",
     "E_m_min",
     "E_s_min",
+    "rmse_position_now",
+    "rmse_force_now",
 )
 assert "s_ev" in SUMS
 

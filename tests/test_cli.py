@@ -23,6 +23,8 @@ JSON_KEYS = {
     "channel_energy_min",
     "achieved_k_p_mean",
     "achieved_k_f_mean",
+    "rmse_position_now",
+    "rmse_force_now",
 }
 
 

@@ -74,7 +74,7 @@ def reference_net(p: Params, steps: int):
     c, tick = pipeline.coefficients(p), pipeline.bound_tick(p.structure, vecmath)
     net = channel.Net(p, 0)
     cap, nr = net.cap, p.n_fwd + p.n_back
-    lim = p.wave_energy_limit and p.structure in WAVE
+    remedy = channel.REMEDIES[channel.remedy(p, p.structure in WAVE)]
     hm, hs = [0.0] * nr, [0.0] * nr
     x, rows, w = pipeline.initial_state(c), [], watch(p, c)
     for k in range(steps):
@@ -85,8 +85,9 @@ def reference_net(p: Params, steps: int):
                 held["last"], held["v1"], held["v2"], held["vS"] = s, *side.h[:, s % cap]
             side.arr[k % cap] = channel.EMPTY
             v1 = float(held["v1"])
-            if lim:
-                v1, held["rel"] = channel.limit_wave(v1, float(held["rel"]), float(held["vS"]), p.dt)
+            if remedy != "none":
+                release = channel.limit_wave if remedy == "limit" else channel.rate_wave
+                v1, held["rel"] = release(v1, float(held["rel"]), float(held["vS"]), p.dt)
             got += [v1, float(held["v2"])]
         x, tx, row = tick(c, x, pipeline.Packets(*got, hm[k % nr], hs[k % nr]), k * p.dt, 0.0)
         hm[k % nr], hs[k % nr] = tx.h_m, tx.h_s
@@ -108,6 +109,7 @@ NETWORKS = {
     "uniform jitter + loss": dict(jitter_model="uniform", jitter_s=0.01, loss=0.2, seed=3),
     "walk + bursts": dict(jitter_model="walk", jitter_s=0.008, jitter_rate_hz=300.0, loss=0.3, loss_burst=8.0),
     "gaussian, no limiter": dict(jitter_model="gaussian", jitter_s=0.005, wave_energy_limit=False, seed=5),
+    "walk, rate scaling": dict(jitter_model="walk", jitter_s=0.008, jitter_rate_hz=300.0, wave_rate_scaling=True),
     "delay trace": dict(delay_trace="zigbee_rtt135.csv", delay_s=0.0675),
 }
 

@@ -203,6 +203,7 @@ def test_lossy_jittery_batch_lanes_equal_single_runs(structure):
         dict(jitter_model="walk", jitter_s=0.01, jitter_rate_hz=400.0, loss=0.3, loss_burst=20.0, seed=2),
         dict(jitter_model="gaussian", jitter_s=0.005, seed=3, wave_energy_limit=False),
         dict(delay_trace="zigbee_rtt135.csv", loss=0.05, seed=4),
+        dict(delay_trace="zigbee_rtt135.csv", wave_energy_limit=False, wave_rate_scaling=True, loss=0.05, seed=5),
     ]
     ps = [Params(**base, **v) for v in variants]
     res = run_batch(ps, keep=("f_s", "E_ch", "xsd_dot"), decimate=1)
@@ -281,3 +282,44 @@ def test_parse_seed_and_flags_from_text():
     assert isinstance(got["seed"], int)
     with pytest.raises(ParamError, match="seed"):
         parse_overrides(["seed=1e30"])
+
+
+def _varying_delay_trace(path, seed: int, rate_max: float = 0.5, duration_s: float = 6.0) -> float:
+    """A delay trace (t, fwd, back) that moves between 50 and 400 ms with slopes |dT/dt| <= ``rate_max``: piecewise
+    linear, a new slope at random knots 0.05-0.5 s apart, each direction its own. Returns its mean delay."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, 0.01)
+    cols = []
+    for _ in range(2):
+        d, slope, next_knot, out = rng.uniform(0.05, 0.4), 0.0, 0.0, []
+        for ti in t:
+            if ti >= next_knot:
+                slope, next_knot = rng.uniform(-rate_max, rate_max), ti + rng.uniform(0.05, 0.5)
+            out.append(d)
+            d += slope * 0.01
+            if not 0.05 <= d <= 0.4:
+                d, slope = min(max(d, 0.05), 0.4), -slope
+        cols.append(out)
+    np.savetxt(path, np.column_stack([t, *cols]), delimiter=",", header="t_s,fwd_s,back_s", comments="")
+    return float(np.mean(cols))
+
+
+def test_rate_scaling_keeps_the_wave_channel_passive_under_a_time_varying_delay(tmp_path):
+    """Lozano-Chopra-Spong's sqrt(1 - dT/dt), as the channel's option (``wave_rate_scaling``): over random delay traces
+    with |dT/dt| up to 0.5 (50-400 ms), WVT's channel energy stays >= 0 with it; without any remedy it goes negative
+    on at least one of them; WVC with it, under the paper's operator, spends no more than at a constant delay and does
+    not diverge (under a harder push, 3 sin 6t, WVC exceeds its energy rule at a constant delay too)."""
+    worst_without = 0.0
+    for seed in range(6):
+        path = tmp_path / f"trace{seed}.csv"
+        mean = _varying_delay_trace(path, seed)
+        base = dict(delay_trace=str(path), delay_s=mean, duration_s=6.0, omega=6.0, amplitude=3.0)
+        on = run(Params(structure="wvt", b=5.0, wave_energy_limit=False, wave_rate_scaling=True, **base))
+        assert on.diverged is None and np.nanmin(on["E_ch"]) >= -1e-9, seed
+        off = run(Params(structure="wvt", b=5.0, wave_energy_limit=False, **base))
+        worst_without = min(worst_without, float(np.nanmin(off["E_ch"])))
+        paper = {**base, "omega": 1.0, "amplitude": 1.0}  # the paper's operator: WVC at 3 sin 6t spends its reservoirs
+        wvc = run(Params(structure="wvc", wave_energy_limit=False, wave_rate_scaling=True, **paper))
+        assert wvc.diverged is None, (seed, wvc.diverged)
+        assert np.nanmin(wvc["E_ch"]) > -0.1  # what its compensation spends at a constant delay: -0.01 .. -0.04 J
+    assert worst_without < -1e-3

@@ -155,3 +155,19 @@ def test_reconstructed_structures_track_as_the_paper_describes():
     assert f["rmse_force"] < 1e-12 and f["rmse_velocity"] == pytest.approx(6.6e-3, rel=0.05)
     assert v["rmse_velocity"] < 1e-12 and v["rmse_force"] == pytest.approx(0.14, rel=0.05)
     assert bt["rmse_velocity"] < 2e-4 and bt["rmse_force"] > 0.3
+
+
+def test_the_errors_now_are_the_unshifted_ones(paper_runs):
+    """rmse_position_now = rms(x_sd - k_p x_m), rmse_force_now = rms(F'_md - k_f f_s), over every step, by numpy from
+    the trace (an oracle apart from the accumulators); and without the shift they are what the lag costs: for WVC at
+    the paper's set-up, most of it (the shifted errors are several times smaller)."""
+    for tr in paper_runs.values():
+        p, m = tr.params, tr.metrics
+        if tr.diverged:
+            continue
+        ex = tr["x_sd"] - p.k_p * tr["x_m"]
+        ef = tr["fp_md"] - p.k_f * tr["f_s"]
+        assert m["rmse_position_now"] == pytest.approx(np.sqrt(np.mean(ex * ex)), rel=1e-12)
+        assert m["rmse_force_now"] == pytest.approx(np.sqrt(np.mean(ef * ef)), rel=1e-12)
+    w = paper_runs["wvc"].metrics
+    assert w["rmse_position_now"] > 2.0 * w["rmse_position"] and w["rmse_force_now"] > 5.0 * w["rmse_force"]

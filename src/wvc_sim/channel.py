@@ -49,6 +49,15 @@ With a constant delay and no loss the test never fires (R + e is computed from t
 order, as S), so results are bit-for-bit those of the constant channel. Wave energy the limiter withheld
 (a lost or overtaken packet's share) stays available and is released with later waves.
 
+**Passivity: rate scaling** (``wave_rate_scaling``, off by default; it replaces the limiter when on). Lozano, Chopra
+and Spong's remedy for a time-varying delay T(t): the receiver scales the wave by sqrt(1 - dT/dt), so that the energy
+it releases over dt is the energy sent over the span d(t - T) of send times it covers. Its discrete form here, exact in
+energy: at each tick the receiver releases all the wave energy of the packets sent since the last one it used,
+sign(w) sqrt(2 (S - R)/dt) with S and R as above (``rate_wave``): sqrt(1 - dT/dt) = sqrt(s_j - s_{j-1}) for equal
+waves, 0 for a held packet (dT/dt = 1), sqrt(2) after an overtaken or lost one. So sum 1/2 w_recv^2 dt = sum 1/2
+w_sent^2 dt over the packets used, E_ch >= 0 as with the limiter; at a constant delay and no loss it releases the
+packet's own wave (sqrt(1) = 1, up to the rounding of the square root of a difference of sums).
+
 The limiter acts on the **primary** wave of each direction (slot 1: u_m forward, v_s backward) of the wave
 structures (``catalog.WAVE``: wvt, wvc, ye2009_force, ye2010_trajectory). WVC also
 sends v_m forward and u_s backward for its compensation terms Delta u, Delta v; those are used as received
@@ -95,6 +104,26 @@ def limit_wave(w, released, sent, dt):
         a = sent - released
         return (math.copysign(math.sqrt(2.0 * a / dt), w) if a > 0.0 else 0.0), sent
     return w, released + e
+
+
+def rate_wave(w, released, sent, dt):
+    """Rate scaling (module doc): release all the wave energy sent since the last release, sign(w) sqrt(2 (sent -
+    released)/dt) (0 if none), released = sent. Returns (wave released, energy released so far). Plain Python that
+    ``wvc_sim.kernel`` compiles."""
+    a = sent - released
+    return (math.copysign(math.sqrt(2.0 * a / dt), w) if a > 0.0 else 0.0), sent
+
+
+REMEDIES = ("none", "limit", "rate")
+"""What a wave receiver does to the primary wave (``remedy``): nothing, the energy limiter, rate scaling."""
+
+
+def remedy(p: Params, wave: bool) -> int:
+    """The index in ``REMEDIES`` of the primary-wave remedy for set-up p (``wave``: its structure's channel carries
+    waves; else none)."""
+    if not wave:
+        return 0
+    return 2 if p.wave_rate_scaling else 1 if p.wave_energy_limit else 0
 
 
 _U30, _U27, _U31, _U32, _U16, _U48 = (np.uint64(n) for n in (30, 27, 31, 32, 16, 48))

@@ -42,6 +42,8 @@ SUMMARY_KEYS = (
     "rmse_velocity",
     "rmse_position",
     "rmse_force",
+    "rmse_position_now",
+    "rmse_force_now",
     "peak_contact_force",
     "E_m_final",
     "E_s_final",
@@ -169,7 +171,8 @@ def cmd_compare(args) -> int:
     if args.json:
         print(json.dumps(rows, allow_nan=False, default=_finite))
         return 0
-    cols = ("rmse_velocity", "rmse_position", "rmse_force", "peak_contact_force", "energy_generated")
+    cols = ("rmse_velocity", "rmse_position", "rmse_force", "rmse_position_now", "rmse_force_now")
+    cols += ("peak_contact_force", "energy_generated")
     print(f"{'structure':46s} {'b':>6s} {'diverged':>8s} " + " ".join(f"{c:>18s}" for c in cols))
     for r in rows:
         if r.get("not_implemented"):

@@ -94,6 +94,8 @@ def _no_sums(c):
         s_vdd=0.0,
         s_fnd=0.0,
         s_fdd=0.0,
+        s_exn=0.0,
+        s_efn=0.0,
         peak_fs=0.0,
         min_ech=np.inf,
         E_m=c.E_m0,
@@ -150,11 +152,12 @@ class Wire(NamedTuple):
 
 
 class Net(NamedTuple):
-    """The network channel of one lane: both directions, and whether the wave energy limiter is on."""
+    """The network channel of one lane: both directions, and the primary waves' remedy (``channel.REMEDIES``: 0
+    none, 1 the wave energy limiter, 2 rate scaling)."""
 
     fwd: Wire
     back: Wire
-    lim: bool
+    remedy: int
 
 
 class Advanced(NamedTuple):
@@ -186,13 +189,14 @@ def _fifo_step(c, x, rings, s, k, f_ext):
 
 
 _limit_wave = njit(**_OPTS)(channel.limit_wave)
+_rate_wave = njit(**_OPTS)(channel.rate_wave)
 _draw = channel.draw
 
 
 @njit(**_OPTS)
-def _receive(wire, slot, lim, dt):
+def _receive(wire, slot, remedy, dt):
     """The newest packet that arrived at ``slot``, if newer than the one held, becomes the held one; the slot
-    empties. Returns (value 1, through the wave energy limiter if ``lim``, value 2)."""
+    empties. Returns (value 1, through the ``remedy``: 1 the wave energy limiter, 2 rate scaling; value 2)."""
     h, arr, held = wire.h, wire.arr, wire.held[0]
     s = arr[slot]
     if s > held.last:
@@ -201,8 +205,10 @@ def _receive(wire, slot, lim, dt):
         held.last, held.v1, held.v2, held.vS = s, h[0, j], h[1, j], h[2, j]
     arr[slot] = channel.EMPTY
     v1 = held.v1
-    if lim:
+    if remedy == 1:
         v1, held.rel = _limit_wave(v1, held.rel, held.vS, dt)
+    elif remedy == 2:
+        v1, held.rel = _rate_wave(v1, held.rel, held.vS, dt)
     return v1, held.v2
 
 
@@ -219,12 +225,12 @@ def _send(wire, slot, k, v1, v2, dt):
 
 def _net_step(c, x, rings, s, k, f_ext, net):
     """Step k over the network channel (``channel`` module doc): per-packet delay and loss, the newest packet
-    kept, held when nothing new, the wave energy limiter on the primary waves if ``net.lim``; the histories h_m,
+    kept, held when nothing new, the remedy ``net.remedy`` on the primary waves; the histories h_m,
     h_s stay rings ``HM``, ``HS`` of one nominal round trip."""
     dt = c.dt
     slot = k % net.fwd.arr.shape[0]
-    rf1, rf2 = _receive(net.fwd, slot, net.lim, dt)
-    rb1, rb2 = _receive(net.back, slot, net.lim, dt)
+    rf1, rf2 = _receive(net.fwd, slot, net.remedy, dt)
+    rb1, rb2 = _receive(net.back, slot, net.remedy, dt)
     rx = pipeline.Packets(rf1, rf2, rb1, rb2, rings[HM, s.r], rings[HS, s.r])
     x, tx, row = tick(c, x, rx, k * dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
     rings[HM, s.r], rings[HS, s.r] = tx.h_m, tx.h_s
@@ -257,10 +263,11 @@ def advance(c, x, w, rings, nf, nb, k, j, n, f_ext, rows, limit, net):
 
 
 @njit(**_OPTS)
-def _add_sample(a, row, k, k_p, dt, nf, nb, dv, dx, df):
-    """The running sums a (``metrics.Sums``) with step k's row added (``metrics`` module doc; E_sc by Eq. 30 as
-    ``metrics.scaling_power``), given xm_dot and x_m of step k - nf (dv, dx; nf = N_fwd) and f_s of step
-    k - nb (df; nb = N_back): the shifts, read from the lane's histories before this step is written there."""
+def _add_sample(a, row, k, k_p, k_f, dt, nf, nb, dv, dx, df):
+    """The running sums a (``metrics.Sums``) with step k's row added (``metrics`` module doc: the shifted errors and
+    the errors now; E_sc by Eq. 30 as ``metrics.scaling_power``), given xm_dot and x_m of step k - nf (dv, dx;
+    nf = N_fwd) and f_s of step k - nb (df; nb = N_back): the shifts, read from the lane's histories before this step
+    is written there."""
     xsdd = row.xsd_dot
     s_ev, s_ex, s_vnd, s_vdd, n_v = a.s_ev, a.s_ex, a.s_vnd, a.s_vdd, a.n_v
     s_ef, s_fnd, s_fdd, n_f = a.s_ef, a.s_fnd, a.s_fdd, a.n_f
@@ -279,6 +286,8 @@ def _add_sample(a, row, k, k_p, dt, nf, nb, dv, dx, df):
         s_fdd += df * df
         n_f += 1.0
     E_sc = a.E_sc + dt * row.xm_dot * (row.fp_md - k_p * row.f_md)
+    exn = row.x_sd - k_p * row.x_m
+    efn = row.fp_md - k_f * row.f_s
     return Sums(
         n_v=n_v,
         n_f=n_f,
@@ -289,6 +298,8 @@ def _add_sample(a, row, k, k_p, dt, nf, nb, dv, dx, df):
         s_vdd=s_vdd,
         s_fnd=s_fnd,
         s_fdd=s_fdd,
+        s_exn=a.s_exn + exn * exn,
+        s_efn=a.s_efn + efn * efn,
         peak_fs=max(a.peak_fs, abs(row.f_s)),
         min_ech=min(a.min_ech, row.E_ch),
         E_m=row.E_m,
@@ -339,7 +350,7 @@ def _block_run(
             _store_state(X, l, x)
             f1[i_f, l], f2[i_f, l], b1[i_b, l], b2[i_b, l], hm[i_r, l], hs[i_r, l] = tx
             was = _sums(sums, l)
-            now = _add_sample(was, row, k, c.k_p, c.dt, sf, sb, hv[iv, l], hx[iv, l], hf[jf, l])
+            now = _add_sample(was, row, k, c.k_p, c.k_f, c.dt, sf, sb, hv[iv, l], hx[iv, l], hf[jf, l])
             live = alive[l]
             _store_sums(sums, l, now if live else was)
             wn, code = _watch(_watch_row(WT, l), row, limit[l])

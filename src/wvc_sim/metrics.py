@@ -2,6 +2,9 @@
 
 RMSE_v = rms(xsd_dot(i) - k_p xm_dot(i-N)),  RMSE_x = rms(x_sd(i) - k_p x_m(i-N)),  RMSE_f = rms(f_md(i) - f_s(i-N))
 over i >= N (the paper prints (i-1), a typo for the one-trip shift; N forward for motion, backward for force).
+The errors "now", at the same instant and over every step, what the shift hides (the lag that a predictor attacks):
+RMSE_x,now = rms(x_sd(i) - k_p x_m(i)),  RMSE_f,now = rms(F'_md(i) - k_f f_s(i)) (the force the operator feels against
+the scaled contact force).
 With a recorded delay trace, N is the trace's mean delay each way (``shift_steps``), not the nominal delay_s.
 Achieved scales (Table 4): per-sample ratios xsd_dot(i)/xm_dot(i-N) and f'_md(i)/f_s(i-N), averaged with
 weights den^2 so that zero crossings of the denominator do not dominate (the paper does not say how it
@@ -42,6 +45,8 @@ SUMS = (
     "s_vdd",
     "s_fnd",
     "s_fdd",
+    "s_exn",
+    "s_efn",
     "peak_fs",
     "min_ech",
     "E_m",
@@ -83,6 +88,8 @@ def finish(s: dict, k_p, k_f, diverged, scalar: bool) -> dict:
             "rmse_velocity": _sqrt_ratio(s["s_ev"], s["n_v"]),
             "rmse_position": _sqrt_ratio(s["s_ex"], s["n_v"]),
             "rmse_force": _sqrt_ratio(s["s_ef"], s["n_f"]),
+            "rmse_position_now": _sqrt_ratio(s["s_exn"], s["steps"]),
+            "rmse_force_now": _sqrt_ratio(s["s_efn"], s["steps"]),
             "peak_contact_force": s["peak_fs"],
             "E_m_final": s["E_m"],
             "E_s_final": s["E_s"],
@@ -187,6 +194,10 @@ class Stream:
                 s["s_ef"] += _dot(ef, ef)
                 s["s_fnd"] += _dot(cur[:, _FPMD], df)
                 s["s_fdd"] += _dot(df, df)
+            exn = rows[:, _XSD] - p.k_p * rows[:, _X]
+            efn = rows[:, _FPMD] - p.k_f * rows[:, _FS]
+            s["s_exn"] += _dot(exn, exn)
+            s["s_efn"] += _dot(efn, efn)
             esc = s["E_sc"] + np.cumsum(scaling_power(p.dt, p.k_p, rows[:, _V], rows[:, _FMD], rows[:, _FPMD]))
             s["peak_fs"] = float(np.maximum(s["peak_fs"], np.max(np.abs(rows[:, _FS]))))  # NaN stays, as from_trace
             s["min_ech"] = float(np.minimum(s["min_ech"], np.min(rows[:, INDEX["E_ch"]])))

@@ -111,6 +111,10 @@ FIELDS: dict[str, Field] = {
         bool,
         doc="wave channels: the receiver releases at most the wave energy sent (keeps E_ch >= 0 under jitter and loss)",
     ),
+    "wave_rate_scaling": Field(
+        bool,
+        doc="wave channels: scale the received wave by sqrt(1 - dT/dt) (Lozano-Chopra-Spong), in place of the limiter",
+    ),
 }
 
 
@@ -163,6 +167,7 @@ class Params:
     loss_burst: float = 0.0
     seed: int = 0
     wave_energy_limit: bool = True
+    wave_rate_scaling: bool = False
 
     def __post_init__(self) -> None:
         for name in FIELDS:

@@ -167,7 +167,7 @@ class Lane:
         self.rings = np.zeros((len(kernel.RING), p.n_fwd + p.n_back))  # kernel.RING: forward, backward, histories
         self.k0 = self.k  # ring index origin
         self.net = channel.Net(p, self.k) if p.network else None
-        self._limit = p.wave_energy_limit and p.structure in WAVE
+        self._remedy = channel.remedy(p, p.structure in WAVE)
 
     def _fifo(self) -> tuple[np.ndarray, ...]:
         """The FIFO rings (``kernel.RING``'s order) as views of their lengths: forward 1-2 (nf), backward 1-2 (nb),
@@ -189,7 +189,7 @@ class Lane:
             self.x = self.x._replace(E_m=float(p.E_m0), Ein_m=0.0, Eout_m=0.0, E_s=float(p.E_s0), Ein_s=0.0, Eout_s=0.0)
             self._start_watch()
             return
-        self._limit = p.wave_energy_limit and p.structure in WAVE
+        self._remedy = channel.remedy(p, p.structure in WAVE)
         if p.network and self.net is None:
             self.net = channel.Net(p, self.k, self._fifo(), self.k0)
         elif p.network:
@@ -223,7 +223,7 @@ class Lane:
         F, B = self.net.fwd, self.net.bwd
         fwd = kernel.Wire(F.h, F.arr, rec(F.held), rec(F.link.rec), F.link.tab)
         back = kernel.Wire(B.h, B.arr, rec(B.held), rec(B.link.rec), B.link.tab)
-        return kernel.Net(fwd, back, bool(self._limit))
+        return kernel.Net(fwd, back, self._remedy)
 
     def step_into(self, n: int, out: np.ndarray) -> int:
         """``advance``, column i of ``out`` (every signal x steps) <- step i. Returns the steps run."""

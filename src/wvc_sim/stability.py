@@ -144,6 +144,8 @@ TRACKING = (
     "rmse_velocity",
     "rmse_position",
     "rmse_force",
+    "rmse_position_now",
+    "rmse_force_now",
     "achieved_k_p_mean",
     "achieved_k_p_std",
     "achieved_k_f_mean",
