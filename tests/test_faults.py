@@ -40,7 +40,9 @@ def test_kill_9_of_the_sim_child_is_announced_and_recovered(tmp_path):
             assert c.wait_note("Simulation restarted", 60) is not None
             s0 = d.runner.snapshot.steps
             assert wait_for(lambda: d.runner.snapshot.steps > s0 + 200, 20)  # stepping again
-            assert d.runner.snapshot.params.k_p == 0.7 and d.ui.k_p.value == 0.7  # from its last parameters
+            assert d.runner.snapshot.params.k_p == 0.7  # from its last parameters
+            # the panel follows the sim at the publisher's next frames (``Ui.sync``), not at this instant
+            assert wait_for(lambda: d.ui.k_p.value == 0.7), d.ui.k_p.value
             assert not rec.recording
             r = read_recording(rec.path)
             assert r.has_footer and r.signals.shape[0] >= 500
