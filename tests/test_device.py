@@ -345,3 +345,39 @@ def test_the_page_says_device(tmp_path):
                 dev.join()
             pg.get_by_text("device lost").first.wait_for()
             assert d.runner.snapshot.paused
+
+
+def test_a_device_session_replays_from_its_log_and_rows(tmp_path):
+    """The runner logs when a device connects and is lost (``DeviceMaster``); the replay drives those steps with the
+    recorded motion, and reproduces the session: every signal, the ghosts too, through a recording file read back
+    with rerun's reader. Without the rows, a replay of the device's steps is refused."""
+    from wvc_sim.realtime import DeviceMaster, replay_session, set_ghosts_command
+    from wvc_sim.recording import read_recording, replay_recording, write_recording
+    from wvc_sim.recording.figures import deviation_by_group
+
+    dev = Lockstep(rate=500.0, hand=shaking, silent_after=1.2)
+    p = make_params("paper_fig14_wvc")
+    r = device_runner(p, 2500, dev)
+    r.submit(set_ghosts_command(["wvt"]))
+    sleep = dev.sleep
+
+    def resume_after_loss(s):
+        sleep(s)
+        if r._paused and dev.t > 1.4 and not r._queue:
+            r.submit(Resume())
+
+    r._sleep = resume_after_loss
+    r.run()
+    ons = [cmd.on for _, cmd in r.log if isinstance(cmd, DeviceMaster)]
+    assert ons == [True, False]  # connected, then lost: the model drove the rest
+    a = rows(r)
+    again, ghosts = replay_session(p, r.log, a.shape[0], a)
+    assert again.shape == a.shape
+    np.testing.assert_allclose(again, a, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="master device"):
+        replay_session(p, r.log, a.shape[0])
+    path = write_recording(tmp_path / "device.rrd", p, r.log, a, ghosts=ghosts)
+    rec = read_recording(path)
+    assert [c.on for _, c in rec.commands if isinstance(c, DeviceMaster)] == [True, False]
+    orig, new, _ = replay_recording(rec)
+    assert max(deviation_by_group(orig, new).values()) <= 1e-12

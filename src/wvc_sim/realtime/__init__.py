@@ -2,7 +2,8 @@
 
 Thread boundary (no viser here, nothing slow in the loop):
 
-- in: frozen commands (``SetParams``, ``Reset``, ``Pause``, ``Resume``, ``SetRate``, ``SetGhosts``, ``Note``) queued
+- in: frozen commands (``SetParams``, ``Reset``, ``Pause``, ``Resume``, ``SetRate``, ``SetGhosts``, ``Note``; the
+  runner's own ``DeviceMaster``) queued
   by any thread, applied between steps and appended to ``log`` as ``(step, command)``; ``replay`` re-simulates a log
   exactly (a ``Note`` changes nothing but the log).
 - out: ``ring`` (a preallocated numpy ring of signal rows with a monotonically increasing write counter,
@@ -24,6 +25,7 @@ from .commands import (
     RATE_RANGE,
     Command,
     CommandSender,
+    DeviceMaster,
     Note,
     Pause,
     Reset,
@@ -66,6 +68,7 @@ __all__ = [
     "RATE_RANGE",
     "Command",
     "CommandSender",
+    "DeviceMaster",
     "Ghosts",
     "Note",
     "Pause",

@@ -56,6 +56,15 @@ class SetGhosts:
 
 
 @dataclass(frozen=True)
+class DeviceMaster:
+    """A master device drives the master from the next step (``on``: ``Lane.set_device``), or no longer does. The
+    runner logs it when a device connects or is lost (``realtime.bridge``), so a recording knows which steps a device
+    drove, and a replay drives them with the recorded motion (``replay_session``)."""
+
+    on: bool
+
+
+@dataclass(frozen=True)
 class Note:
     """A text event at a step boundary: a teacher's note or bookmark, or a lesson caption as it is shown.
     It changes nothing in the physics; it goes in the command log (so a recording holds it at its exact step)."""
@@ -64,7 +73,7 @@ class Note:
     text: str
 
 
-Command = SetParams | Reset | Pause | Resume | SetRate | SetGhosts | Note
+Command = SetParams | Reset | Pause | Resume | SetRate | SetGhosts | DeviceMaster | Note
 RATE_RANGE = (0.05, 20.0)
 NOTE_KINDS = ("note", "bookmark", "caption")
 NOTE_MAX_CHARS = 4000
@@ -138,3 +147,5 @@ def apply_to_lane(lane: Lane, cmd: Command) -> None:
         if cmd.params is not None:
             lane.set_params(cmd.params)
         lane.reset()
+    elif isinstance(cmd, DeviceMaster):
+        lane.set_device(cmd.on)

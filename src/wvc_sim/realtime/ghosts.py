@@ -18,7 +18,7 @@ import numpy as np
 
 from ..params import STRUCTURES, Params
 from ..simulate import Lane
-from .commands import Command, Reset, SetGhosts, SetParams
+from .commands import Command, DeviceMaster, Reset, SetGhosts, SetParams
 from .ring import SignalRing
 
 PAPER_B = {"bate2011": 600.0}
@@ -64,6 +64,9 @@ class Ghosts:
         elif isinstance(cmd, SetParams):
             for s, g in self.lanes.items():
                 g.set_params(ghost_params(main.p, s), restart_channel=cmd.restart_channel)
+        elif isinstance(cmd, DeviceMaster):
+            for g in self.lanes.values():
+                g.set_device(cmd.on)
         elif isinstance(cmd, Reset):
             for s, g in self.lanes.items():
                 if cmd.params is not None:

@@ -30,7 +30,7 @@ from ..params import ParamError, Params
 from ..signals import INDEX, NAMES
 from ..simulate import Lane
 from .bridge import CONNECTED, LOST, Bridge, DevicePort
-from .commands import Command, CommandSender, Pause, Reset, Resume, SetRate, apply_to_lane
+from .commands import Command, CommandSender, DeviceMaster, Pause, Reset, Resume, SetRate, apply_to_lane
 from .compiling import Compiling
 from .ghosts import GHOST_CHUNK, GHOST_WIDTH, Ghosts
 from .ring import SignalRing
@@ -238,9 +238,7 @@ class Runner(CommandSender):
         got = self.bridge.poll(now)
         if got.event is not None:
             self._publish()
-            on = got.event == CONNECTED
-            for g in (self.lane, *self.ghosts.lanes.values()):
-                g.set_device(on)
+            self._apply(DeviceMaster(got.event == CONNECTED))
             if got.event == LOST:
                 self._paused = True
         if got.sample is not None and self.lane.device:
@@ -298,11 +296,9 @@ class Runner(CommandSender):
             if isinstance(cmd, Resume) and self.lane.diverged:
                 continue  # only Reset recovers a diverged run
             try:
-                apply_to_lane(self.lane, cmd)
+                self._apply(cmd)
             except ParamError:
                 continue  # checked when sent, but against a snapshot a step or two old: the sim keeps going
-            self.log.append((self.steps, cmd))
-            self.ghosts.apply(self.lane, cmd)
             was_paused = self._paused
             if isinstance(cmd, Reset):
                 self._paused = False
@@ -316,6 +312,12 @@ class Runner(CommandSender):
                 self._rate = cmd.factor
             if isinstance(cmd, SetRate) or (was_paused and not self._paused):
                 self._anchor(self._clock())  # new pace, or no debt for the time spent paused
+
+    def _apply(self, cmd: Command) -> None:
+        """A command to the main lane, then the ghosts, logged at this step (``ParamError`` before any of it)."""
+        apply_to_lane(self.lane, cmd)
+        self.log.append((self.steps, cmd))
+        self.ghosts.apply(self.lane, cmd)
 
     def _make_snapshot(self) -> Snapshot:
         lane = self.lane

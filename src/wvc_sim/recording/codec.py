@@ -30,6 +30,8 @@ def encode_command(cmd: rt.Command) -> dict[str, Any]:
         return {"type": "SetGhosts", "structures": list(cmd.structures)}
     if isinstance(cmd, rt.Note):
         return {"type": "Note", "kind": cmd.kind, "text": cmd.text}
+    if isinstance(cmd, rt.DeviceMaster):
+        return {"type": "DeviceMaster", "on": cmd.on}
     raise TypeError(f"not a command: {cmd!r}")
 
 
@@ -63,6 +65,10 @@ def decode_command(d: Any) -> rt.Command:
         return rt.set_ghosts_command(structures)
     if kind == "Note":
         return rt.note_command(d.get("kind"), d.get("text"))
+    if kind == "DeviceMaster":
+        if not isinstance(d.get("on"), bool):
+            raise ValueError("DeviceMaster: on must be true or false")
+        return rt.DeviceMaster(d["on"])
     raise ValueError(f"unknown command type {str(kind)[:40]!r}")
 
 
@@ -94,6 +100,8 @@ def describe_command(cmd: rt.Command) -> str:
         return "ghosts: " + (", ".join(cmd.structures) or "none")
     if isinstance(cmd, rt.Note):
         return f"{cmd.kind}: {cmd.text}"
+    if isinstance(cmd, rt.DeviceMaster):
+        return "a master device drives the master" if cmd.on else "the master device let go: the model drives"
     return type(cmd).__name__.lower()
 
 

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from ..params import ParamError, Params
-from ..realtime import GHOST_K, GHOST_SLOT, Command, Reset, SetParams, replay_session
+from ..realtime import GHOST_K, GHOST_SLOT, Command, DeviceMaster, Reset, SetParams, replay_session
 from .reader import Recording, read_recording
 
 
@@ -57,7 +57,11 @@ def replay_recording(
     recorded steps (NaN where no ghost ran), as ``write_recording`` takes them."""
     rec = path if isinstance(path, Recording) else read_recording(path)
     p, log = replay_log(rec, overrides)
-    full, gfull = replay_session(p, log, rec.end_step)
+    drive = None
+    if any(isinstance(cmd, DeviceMaster) for _, cmd in log):  # the device's steps, driven by their recorded motion
+        drive = np.full((rec.end_step, rec.signals.shape[1]), np.nan)
+        drive[rec.steps] = rec.signals
+    full, gfull = replay_session(p, log, rec.end_step, drive)
     replayed = np.full_like(rec.signals, np.nan)
     ok = rec.steps < full.shape[0]
     replayed[ok] = full[rec.steps[ok]]
