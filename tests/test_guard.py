@@ -66,10 +66,19 @@ def demo(tmp_path_factory):
         yield d
 
 
+def joined(demo, **kw) -> Client:
+    """A raw client once viser has registered it (its first camera message in): until then the guard drops its
+    controls as early (``Guard.screen``). Waiting for "at least one client" instead raced with the previous test's
+    client, still listed while it closed: a control sent then was dropped (seen on a loaded CI machine)."""
+    before = set(demo.server.get_clients())
+    c = Client(demo.port, **kw)
+    assert wait_for(lambda: set(demo.server.get_clients()) - before)
+    return c
+
+
 @pytest.fixture
 def client(demo):
-    c = Client(demo.port)
-    assert wait_for(lambda: len(demo.server.get_clients()) >= 1)
+    c = joined(demo)
     yield c
     c.close()
 
@@ -267,8 +276,7 @@ def test_a_client_that_went_away_leaves_nothing_behind(demo):
     """Once a client has disconnected, nothing keeps its connection or viser's handle of it (the guard's map of
     connections kept each one for good, a weak map whose values held their keys: ~16 kB a connection,
     ``python -m tests.benchmarks.measure churn``)."""
-    c = Client(demo.port)
-    assert wait_for(lambda: len(demo.server.get_clients()) >= 1)
+    c = joined(demo)
     connection = weakref.ref(kept(demo, c).connection)
     assert wait_for(lambda: demo.guard._client_id(kept(demo, c)) in demo.server.get_clients())
     handle = weakref.ref(demo.server.get_clients()[demo.guard._client_id(kept(demo, c))])
