@@ -282,7 +282,9 @@ class Ui:
         """Input ``handle`` sets ``field``: its value is read on viser's event loop the moment it arrives (an async
         callback runs there, before any other message) and validated once (``runner.set_params``) on the UI's own
         single worker thread, in the order the values came; ``sync`` leaves the widget alone until the sim has
-        applied it (``_asked``), so no write-back of an older value can meet it."""
+        applied it (``_asked``, recorded on the event loop as the value arrives: a sync between its arrival and the
+        worker's turn, such as the first one after a page connects, which writes every field, would write it back),
+        so no write-back of an older value can meet it."""
         self._bound.append((handle, field, from_sim))
 
         def apply(client, raw) -> None:
@@ -296,8 +298,11 @@ class Ui:
         async def on_update(event) -> None:
             if event.client is None:  # our own write-back
                 return
+            raw = handle.value
+            with contextlib.suppress(ParamError, TypeError, ValueError):  # refused by ``apply``, on the worker
+                self._asked[field] = (to_sim(raw), time.monotonic() + ASKED_S)  # from now on, not written back
             with contextlib.suppress(RuntimeError):  # RuntimeError: closing, nothing more is applied
-                self._worker.submit(apply, event.client, handle.value).add_done_callback(_log_error)
+                self._worker.submit(apply, event.client, raw).add_done_callback(_log_error)
 
         handle.on_update(on_update)
 
@@ -403,8 +408,8 @@ class Ui:
             asked = self._asked.get(field)
             if asked is not None:
                 value, until = asked
-                if getattr(p, field) == value or now > until:  # applied (or superseded: the sim decides)
-                    del self._asked[field]
+                if (getattr(p, field) == value or now > until) and self._asked.get(field) is asked:
+                    self._asked.pop(field, None)  # applied (or superseded: the sim decides); not a newer one
                 if now <= until:
                     continue
             if old is None or getattr(old, field) != getattr(p, field):

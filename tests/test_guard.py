@@ -497,16 +497,20 @@ def test_a_client_that_stops_reading_is_dropped():
 
 
 def test_a_value_is_kept_though_a_write_back_lands_before_it_is_applied(demo, client):
-    """The value an input arrives with is what reaches the sim, even when the publisher writes the widget back
-    (its sync of an older applied value) before the value is applied. Read later, from a worker thread (as
-    before), the written-back value was applied instead and the client's was lost."""
+    """The value an input arrives with is what reaches the sim and what the widget keeps, even when the publisher
+    syncs the widgets (with an older applied value, or the first sync after a page connects, which writes every
+    field) before the value is applied: ``Ui._asked`` is recorded on viser's event loop as the value arrives.
+    Recorded later, on the UI's worker (as before), that first sync wrote the widget back (a fresh-clone CI run
+    failed so); read later still (before that), the written-back value was applied and the client's lost."""
     gate = threading.Event()
     demo.ui._worker.submit(gate.wait, 30)  # the UI's worker busy: the arriving value must wait
     try:
         client.value(demo.ui.k_p, 0.3)
         assert wait_for(lambda: demo.ui.k_p.value == 0.3)  # viser applied it to the widget
-        demo.ui.sync(demo.runner.snapshot.params.replace(k_p=0.9))  # a write-back before the value is applied
-        assert demo.ui.k_p.value == 0.9
+        demo.ui.sync(demo.runner.snapshot.params.replace(k_p=0.9))  # a sync before the value is applied
+        demo.ui.shown = None
+        demo.ui.sync(demo.runner.snapshot.params)  # as the first sync with a page: every field written
+        assert demo.ui.k_p.value == 0.3  # left as the page set it
     finally:
         gate.set()
     assert wait_for(lambda: sim(demo, "k_p") == 0.3)
