@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from wvc_sim.catalog import LABELS, WAVE
+from wvc_sim.catalog import LABELS, RESERVOIRS, WAVE
 from wvc_sim.channel import load_delay_trace
 from wvc_sim.params import FIELDS, JITTER_MODELS, ParamError, Params
 from wvc_sim.signals import INDEX
@@ -93,7 +93,7 @@ def network_status(p: Params, row) -> str:
         )
     elif not p.wave_energy_limit:
         lines.append(f"wave energy limit **off**: {name}'s channel may generate energy under jitter or loss")
-    elif p.structure == "wvc":
+    elif p.structure in RESERVOIRS:
         lines.append("wave energy limit **on** (primary waves); WVC's compensation is paid from its reservoirs")
     else:
         lines.append(f"wave energy limit **on**: {name}'s channel generates no energy")

@@ -18,6 +18,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from wvc_sim.catalog import RESERVOIRS
 from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, read_with_ghosts
 from wvc_sim.signals import INDEX
 from wvc_sim.structures import STRUCTURES
@@ -87,9 +88,9 @@ CHANNEL_ENERGY = Plot(
 
 def layout(name: str, structure: str) -> Plot | None:
     """Plot ``name`` under ``structure`` (the energy and gains plots follow it), or None where it is hidden."""
-    if name == "energy" and structure != "wvc":
+    if name == "energy" and structure not in RESERVOIRS:
         return TDPA_ENERGY if structure == "tdpa" else CHANNEL_ENERGY
-    if name == "gains" and structure != "wvc":
+    if name == "gains" and structure not in RESERVOIRS:
         return None
     return PLOTS[name]
 

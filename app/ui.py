@@ -16,6 +16,7 @@ from typing import Any
 
 import viser
 
+from wvc_sim.catalog import RESERVOIRS
 from wvc_sim.explain import passivity_note
 from wvc_sim.params import (
     FIELDS,
@@ -424,7 +425,7 @@ class Ui:
     def _follow_structure(self, structure: str) -> None:
         """The panel's title names the structure; WVC's regulator controls and plots show for WVC only."""
         self.server.gui.set_panel_label(panel_label(structure))
-        self.regulator.visible = structure == "wvc"
+        self.regulator.visible = structure in RESERVOIRS
         self.plots.set_structure(structure)
 
     def refresh(self, snap, row, e_sc: float | None = None) -> None:
@@ -462,7 +463,7 @@ def indicators(p: Params, row, e_sc: float | None = None, diverged: str | None =
     ]
     if row is not None:
         E_m, E_s, k_m, k_s, E_ch = (row[INDEX[k]] for k in ("E_m", "E_s", "k_m", "k_s", "E_ch"))
-        if p.structure == "wvc":
+        if p.structure in RESERVOIRS:
             for side, E, k in (("master E'_m", E_m, k_m), ("slave E'_s", E_s, k_s)):
                 state = "compensating" if k > 1e-3 else "**choked off** (reservoir empty)"
                 lines.append(f"{side} = {E:.3f} J, gain {k:.3f}: {state}")

@@ -48,15 +48,15 @@ def verdict(p: Params, w: stability.Watch, row) -> tuple[stability.Watch, str | 
 
 
 def reference(p: Params, steps: int, f_ext: list | None = None, elementary=vecmath):
-    """The plain-Python tick stepped over six FIFO lists: its rows (array) and the divergence reason (the plain
-    stability rule); its exp and sin from ``elementary`` (the compiled loops': ``vecmath``)."""
+    """The plain-Python tick stepped over eight FIFO lists (``kernel.RING``): its rows (array) and the divergence
+    reason (the plain stability rule); its exp and sin from ``elementary`` (the compiled loops': ``vecmath``)."""
     c = pipeline.coefficients(p)
     tick = pipeline.bound_tick(p.structure, elementary)
     nf, nb = p.n_fwd, p.n_back
-    rings = [[0.0] * n for n in (nf, nf, nb, nb, nf + nb, nf + nb)]
+    rings = [[0.0] * n for n in (nf, nf, nb, nb, nf + nb, nf + nb, nb, nb)]
     x, rows, w = pipeline.initial_state(c), [], watch(p, c)
     for k in range(steps):
-        idx = (k % nf, k % nf, k % nb, k % nb, k % (nf + nb), k % (nf + nb))
+        idx = (k % nf, k % nf, k % nb, k % nb, k % (nf + nb), k % (nf + nb), k % nb, k % nb)
         fe = 0.0 if f_ext is None else f_ext[min(k, len(f_ext) - 1)]
         x, tx, row = tick(c, x, pipeline.Packets(*(r[i] for r, i in zip(rings, idx))), k * p.dt, fe)
         for r, i, v in zip(rings, idx, tx):
@@ -75,7 +75,7 @@ def reference_net(p: Params, steps: int):
     net = channel.Net(p, 0)
     cap, nr = net.cap, p.n_fwd + p.n_back
     remedy = channel.REMEDIES[channel.remedy(p, p.structure in WAVE)]
-    hm, hs = [0.0] * nr, [0.0] * nr
+    hm, hs, pv, pu = [0.0] * nr, [0.0] * nr, [0.0] * p.n_back, [0.0] * p.n_back
     x, rows, w = pipeline.initial_state(c), [], watch(p, c)
     for k in range(steps):
         got = []
@@ -89,8 +89,9 @@ def reference_net(p: Params, steps: int):
                 release = channel.limit_wave if remedy == "limit" else channel.rate_wave
                 v1, held["rel"] = release(v1, float(held["rel"]), float(held["vS"]), p.dt)
             got += [v1, float(held["v2"])]
-        x, tx, row = tick(c, x, pipeline.Packets(*got, hm[k % nr], hs[k % nr]), k * p.dt, 0.0)
-        hm[k % nr], hs[k % nr] = tx.h_m, tx.h_s
+        j = k % p.n_back
+        x, tx, row = tick(c, x, pipeline.Packets(*got, hm[k % nr], hs[k % nr], pv[j], pu[j]), k * p.dt, 0.0)
+        hm[k % nr], hs[k % nr], pv[j], pu[j] = tx.h_m, tx.h_s, tx.p_v, tx.p_u
         for side, v1, v2 in ((net.fwd, tx.f1, tx.f2), (net.bwd, tx.b1, tx.b2)):
             held = side.held[0]
             held["sent"] = float(held["sent"]) + 0.5 * p.dt * v1 * v1

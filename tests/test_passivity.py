@@ -49,7 +49,7 @@ def test_sampled_tissue_reflects_less_than_it_receives_at_nyquist(b):
     x, vs, us = pipeline.initial_state(c), [], []
     for k in range(2000):
         u = (-1.0) ** k
-        x, tx, _ = tick(c, x, pipeline.Packets(u, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
+        x, tx, _ = tick(c, x, pipeline.Packets(u, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
         vs.append(tx.b1)
         us.append(u)
     ratio = math.sqrt(np.mean(np.square(vs[1000:])) / np.mean(np.square(us[1000:])))

@@ -27,6 +27,8 @@ class Structure:
     (``stability.allowance``)."""
     reconstructed: bool = False
     """Rebuilt from the paper's description, not from the authors' code (docs/model.md §5)."""
+    predicts: bool = False
+    """Its master side predicts with a local model of the slave and the tissue (``pipeline.predict``)."""
 
 
 CATALOG: dict[str, Structure] = {
@@ -41,9 +43,13 @@ CATALOG: dict[str, Structure] = {
         "[38] Ye & Liu 2010, trajectory (reconstructed)", "Ye'10 x", "#ff7f0e", wave=True, reconstructed=True
     ),
     "tdpa": Structure("TDPA (time-domain passivity)", "TDPA", "#2ca02c", wave=False),
+    "wvc_predict": Structure(
+        "WVC + wave prediction (beyond the paper)", "WVC+pred", "#1f77b4", wave=True, reservoirs=True, predicts=True
+    ),
 }
 STRUCTURES = tuple(CATALOG)
 LABELS = {name: s.label for name, s in CATALOG.items()}
 RECONSTRUCTED = tuple(name for name, s in CATALOG.items() if s.reconstructed)
 RESERVOIRS = tuple(name for name, s in CATALOG.items() if s.reservoirs)
 WAVE = tuple(name for name, s in CATALOG.items() if s.wave)
+PREDICTS = tuple(name for name, s in CATALOG.items() if s.predicts)

@@ -124,11 +124,11 @@ _start = njit(**_OPTS)(stability.start)
 _window_steps = njit(**_OPTS)(stability.window_steps)
 
 
-RING = ("f1", "f2", "b1", "b2", "h_m", "h_s")
+RING = ("f1", "f2", "b1", "b2", "h_m", "h_s", "p_v", "p_u")
 """The rows of a lane's FIFO rings (``Lane.rings``: len(RING) x (nf + nb) slots): the forward waves 1-2 (their
-first nf slots), the backward waves 1-2 (nb slots), the histories h_m, h_s (nf + nb slots); ``F1`` .. ``HS``
-name the rows in the loops."""
-F1, F2, B1, B2, HM, HS = range(len(RING))
+first nf slots), the backward waves 1-2 (nb slots), the histories h_m, h_s (nf + nb slots), wvc_predict's modelled
+backward waves (nb slots, a FIFO of the master's own, ``pipeline.predict``); ``F1`` .. ``PU`` name the rows."""
+F1, F2, B1, B2, HM, HS, PV, PU = range(len(RING))
 
 
 class Slots(NamedTuple):
@@ -181,10 +181,12 @@ def _fifo_step(c, x, rings, s, k, f_ext):
     """Step k over the FIFO rings (``RING``): read the packets of slots s (``Slots``), tick, write the sent ones
     there."""
     f, b, r = s.f, s.b, s.r
-    rx = pipeline.Packets(rings[F1, f], rings[F2, f], rings[B1, b], rings[B2, b], rings[HM, r], rings[HS, r])
+    rx = pipeline.Packets(
+        rings[F1, f], rings[F2, f], rings[B1, b], rings[B2, b], rings[HM, r], rings[HS, r], rings[PV, b], rings[PU, b]
+    )  # fmt: skip
     x, tx, row = tick(c, x, rx, k * c.dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
     rings[F1, f], rings[F2, f], rings[B1, b], rings[B2, b] = tx.f1, tx.f2, tx.b1, tx.b2
-    rings[HM, r], rings[HS, r] = tx.h_m, tx.h_s
+    rings[HM, r], rings[HS, r], rings[PV, b], rings[PU, b] = tx.h_m, tx.h_s, tx.p_v, tx.p_u
     return x, row
 
 
@@ -231,9 +233,9 @@ def _net_step(c, x, rings, s, k, f_ext, net):
     slot = k % net.fwd.arr.shape[0]
     rf1, rf2 = _receive(net.fwd, slot, net.remedy, dt)
     rb1, rb2 = _receive(net.back, slot, net.remedy, dt)
-    rx = pipeline.Packets(rf1, rf2, rb1, rb2, rings[HM, s.r], rings[HS, s.r])
+    rx = pipeline.Packets(rf1, rf2, rb1, rb2, rings[HM, s.r], rings[HS, s.r], rings[PV, s.b], rings[PU, s.b])
     x, tx, row = tick(c, x, rx, k * dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
-    rings[HM, s.r], rings[HS, s.r] = tx.h_m, tx.h_s
+    rings[HM, s.r], rings[HS, s.r], rings[PV, s.b], rings[PU, s.b] = tx.h_m, tx.h_s, tx.p_v, tx.p_u
     _send(net.fwd, slot, k, tx.f1, tx.f2, dt)
     _send(net.back, slot, k, tx.b1, tx.b2, dt)
     return x, row
@@ -315,14 +317,15 @@ def _add_sample(a, row, k, k_p, k_f, dt, nf, nb, dv, dx, df):
 
 def _block_run(
     C, n, nf, nb, sf, sb, steps, f_ext, limit, allow, keep, decimate, kept, sums, dstep,
-    X, WT, f1, f2, b1, b2, hm, hs, hv, hx, hf, alive,
+    X, WT, f1, f2, b1, b2, hm, hs, pv, pu, hv, hx, hf, alive,
 ):  # fmt: skip
     """The first n lanes of a block, which share their delays (nf, nb), metric shifts (sf, sb) and steps, from
     rest in lockstep: step k of every lane, then step k + 1. C: the lanes' coefficients (``COEFF_DTYPE`` fields
     x BLOCK, flat); out: metric sums (SUMS x BLOCK, flat), the diverging steps (-1: never), kept signals (kept x lanes x
     samples, every ``decimate``-th step; NaN after a divergence); limit, allow: the lanes' force limits and
     ``stability.allowance``; work arrays: X the states, WT their watches (``stability``), alive (lanes), the
-    FIFO rings f1, f2 (nf x lanes), b1, b2 (nb), hm, hs (nf + nb) and the metrics' histories hv, hx (sf), hf (sb).
+    FIFO rings f1, f2 (nf x lanes), b1, b2, pv, pu (nb), hm, hs (nf + nb) and the metrics' histories hv, hx (sf),
+    hf (sb).
 
     A step over the lanes is a loop over contiguous columns without a call in it (``vecmath``'s exp and sin are
     inline arithmetic), which the compiler vectorises if it can tell that no store of one lane feeds a load of
@@ -345,10 +348,12 @@ def _block_run(
     for k in range(steps):
         for l in range(n):
             c = _coefficients(C, l)
-            rx = pipeline.Packets(f1[i_f, l], f2[i_f, l], b1[i_b, l], b2[i_b, l], hm[i_r, l], hs[i_r, l])
+            rx = pipeline.Packets(
+                f1[i_f, l], f2[i_f, l], b1[i_b, l], b2[i_b, l], hm[i_r, l], hs[i_r, l], pv[i_b, l], pu[i_b, l]
+            )  # fmt: skip
             x, tx, row = tick(c, _state(X, l), rx, k * c.dt, _force(f_ext, k))  # noqa: F821 (bound per structure)
             _store_state(X, l, x)
-            f1[i_f, l], f2[i_f, l], b1[i_b, l], b2[i_b, l], hm[i_r, l], hs[i_r, l] = tx
+            f1[i_f, l], f2[i_f, l], b1[i_b, l], b2[i_b, l], hm[i_r, l], hs[i_r, l], pv[i_b, l], pu[i_b, l] = tx
             was = _sums(sums, l)
             now = _add_sample(was, row, k, c.k_p, c.k_f, c.dt, sf, sb, hv[iv, l], hx[iv, l], hf[jf, l])
             live = alive[l]
@@ -383,8 +388,9 @@ def run_lanes(C, blocks, f_ext, limit, allow, keep, decimate, kept, sums, dstep)
         WT = np.empty(len(stability.WATCH) * BLOCK)
         f1, f2, b1, b2 = np.zeros((nf, BLOCK)), np.zeros((nf, BLOCK)), np.zeros((nb, BLOCK)), np.zeros((nb, BLOCK))
         hm, hs = np.zeros((nf + nb, BLOCK)), np.zeros((nf + nb, BLOCK))
+        pv, pu = np.zeros((nb, BLOCK)), np.zeros((nb, BLOCK))
         hv, hx, hf = np.zeros((sf, BLOCK)), np.zeros((sf, BLOCK)), np.zeros((sb, BLOCK))
         _block_run(
             C[b], n, nf, nb, sf, sb, steps, f_ext, limit[b], allow[b], keep, decimate, kept[b], sums[b], dstep[b],
-            X, WT, f1, f2, b1, b2, hm, hs, hv, hx, hf, alive
+            X, WT, f1, f2, b1, b2, hm, hs, pv, pu, hv, hx, hf, alive
         )  # fmt: skip

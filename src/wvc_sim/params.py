@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from .catalog import RECONSTRUCTED, STRUCTURES  # noqa: F401 (re-exported: the names users import from here)
+from .catalog import PREDICTS, RECONSTRUCTED, STRUCTURES  # noqa: F401 (RECONSTRUCTED, STRUCTURES: re-exported)
 
 """Structures whose equations are reconstructed from the paper's description (docs/model.md §5), not a primary
 source."""
@@ -111,6 +111,12 @@ FIELDS: dict[str, Field] = {
         bool,
         doc="wave channels: the receiver releases at most the wave energy sent (keeps E_ch >= 0 under jitter and loss)",
     ),
+    "model_stiffness": Field(
+        float, 0.1, 10.0, True, doc="wvc_predict: its tissue model's stiffness beta_1 as a ratio to the truth"
+    ),
+    "model_damping": Field(
+        float, 0.1, 10.0, True, doc="wvc_predict: its tissue model's damping alpha_1 as a ratio to the truth"
+    ),
     "wave_rate_scaling": Field(
         bool,
         doc="wave channels: scale the received wave by sqrt(1 - dT/dt) (Lozano-Chopra-Spong), in place of the limiter",
@@ -168,6 +174,8 @@ class Params:
     seed: int = 0
     wave_energy_limit: bool = True
     wave_rate_scaling: bool = False
+    model_stiffness: float = 1.0
+    model_damping: float = 1.0
 
     def __post_init__(self) -> None:
         for name in FIELDS:
@@ -185,6 +193,14 @@ class Params:
                     f"loss_burst={self.loss_burst!r} refused: allowed 0 (independent losses) or "
                     f"[{lo:g}, 10000] packets (>= max(1, loss/(1-loss)) at loss={self.loss:g})"
                 )
+        if self.structure in PREDICTS and self.kb_alpha1 * self.model_damping < (
+            self.kb_beta1 * self.model_stiffness * self.kb_gamma1
+        ):
+            raise ParamError(
+                f"model_damping={self.model_damping:g} refused at model_stiffness={self.model_stiffness:g}: the "
+                "predictor's tissue model must be realisable, alpha_1 model_damping >= beta_1 model_stiffness gamma_1 "
+                f"(here >= {self.kb_beta1 * self.model_stiffness * self.kb_gamma1 / self.kb_alpha1:.3g})"
+            )
         if self.kb_alpha1 < self.kb_beta1 * self.kb_gamma1:
             raise ParamError(
                 f"kb_alpha1={self.kb_alpha1:g} refused: the tissue f + gamma_1 f' = beta_1 delta + alpha_1 delta' is "

@@ -33,8 +33,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .catalog import PREDICTS
 from .params import Params
 from .signals import Row
+
+PREDICT = False
+"""Bound per structure into ``tick`` (``bind``): its master predicts (``catalog.PREDICTS``). A compile-time constant
+of each structure's loops: the others compile without the prediction's code."""
 
 
 class State(NamedTuple):
@@ -54,6 +59,13 @@ class State(NamedTuple):
     Ein_s: float
     Eout_s: float
     E_ch: float
+    m_xs: float  # wvc_predict's local model of the slave and the tissue (``predict``); 0 for the others
+    m_xs_dot: float
+    m_xsd: float
+    m_w: float
+    m_E: float
+    fx_prev: float  # the operator's exogenous force and F'_md of the step before (the forward prediction)
+    fp_prev: float
 
 
 STATE = State._fields
@@ -68,6 +80,43 @@ class Packets(NamedTuple):
     b2: float
     h_m: float
     h_s: float
+    p_v: float  # wvc_predict's modelled backward waves v_s, u_s (a local FIFO of one backward delay; else 0)
+    p_u: float
+
+
+def _ahead(p: Params, K: float) -> tuple[float, float, float]:
+    """The velocity row of exp(A T) for the master M xddot + B xdot + K (x - x(t)) = f0 + fd s over the forward
+    delay T (``predict``): xdot(t + T) = phi_v xdot + phi_f f0 + phi_fd fd, state (x - x(t), xdot, f, fd)."""
+    import scipy.linalg
+
+    M, B = p.Mm, p.Bm + p.hand_b
+    A = np.array([[0.0, 1.0, 0.0, 0.0], [-K / M, -B / M, 1.0 / M, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    row = scipy.linalg.expm(A * (p.n_fwd * p.dt))[1]
+    return float(row[1]), float(row[2]), float(row[3])
+
+
+def _model_values(p: Params, d_slave: float) -> dict[str, float]:
+    """wvc_predict's tissue model (``predict``): the plant's, with beta_1 and alpha_1 times model_stiffness and
+    model_damping; and its forward prediction over the forward delay, in contact (the model's relaxed stiffness
+    reflected, k_p k_f beta_1, and the hand's spring) and out of it (the hand's alone)."""
+    k_i = p.kb_alpha1 * p.model_damping / p.kb_gamma1
+    decay = math.exp(-p.dt / p.kb_gamma1)
+    on = _ahead(p, p.k_p * p.k_f * p.kb_beta1 * p.model_stiffness + p.hand_k)
+    off = _ahead(p, p.hand_k)
+    return {
+        "m_k_i": k_i,
+        "m_w_gain": (1.0 - decay) * (p.kb_beta1 * p.model_stiffness - k_i),
+        "m_F_k": k_i * p.dt / (d_slave + p.dt * p.dt * k_i),
+        "m_H": k_i * p.dt
+        if p.ideal_slave
+        else k_i * p.dt**2 * (p.slave_kd + p.dt * p.slave_kp) / (d_slave + p.dt**2 * k_i),
+        "phi_v": on[0],
+        "phi_f": on[1],
+        "phi_fd": on[2],
+        "phi0_v": off[0],
+        "phi0_f": off[1],
+        "phi0_fd": off[2],
+    }
 
 
 def _coeff_values(p: Params) -> dict[str, float]:
@@ -115,6 +164,7 @@ def _coeff_values(p: Params) -> dict[str, float]:
         "tdpa_eps": p.tdpa_eps,
         "E_m0": p.E_m0,
         "E_s0": p.E_s0,
+        **_model_values(p, d_slave),
     }
 
 
@@ -136,7 +186,10 @@ def coefficient_array(ps) -> np.ndarray:
 
 def initial_state(c) -> State:
     """At rest at x = 0 (the tissue surface in bonded contact), hand filter on its target, reservoirs full."""
-    return State(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(c.hand_x), float(c.E_m0), 0.0, 0.0, float(c.E_s0), 0.0, 0.0, 0.0)
+    E_m0, E_s0 = float(c.E_m0), float(c.E_s0)
+    fx0 = float(c.f_bias + (c.hand_k * c.hand_x if c.hand else 0.0))  # the operator's exogenous force at t = 0
+    z = 0.0
+    return State(z, z, z, z, z, z, float(c.hand_x), E_m0, z, z, E_s0, z, z, z, z, z, z, z, E_s0, fx0, z)
 
 
 def with_globals(fn, tag: str, **names):
@@ -155,12 +208,13 @@ SIDES = ("master", "slave")
 def bind(structure: str, tag: str, elementary=math, wrap=lambda fn: fn) -> dict:
     """The laws of ``structure`` and ``tick`` bound to them (``with_globals``, named with ``tag``), their
     ``math.exp`` and ``math.sin`` taken from the module ``elementary``, each function passed through ``wrap``
-    (``wvc_sim.kernel``: numba's ``njit``). Returns {"master", "slave", "tick"}."""
+    (``wvc_sim.kernel``: numba's ``njit``). Returns {"master", "slave", "predict", "tick"}."""
     from .structures import REGISTRY
 
     law = REGISTRY[structure]
     g = {s: wrap(with_globals(getattr(law, s), tag, math=elementary)) for s in SIDES}
-    g["tick"] = wrap(with_globals(tick, tag, math=elementary, **g))
+    g["predict"] = wrap(with_globals(predict, tag, math=elementary, **g))
+    g["tick"] = wrap(with_globals(tick, tag, math=elementary, PREDICT=structure in PREDICTS, **g))
     return g
 
 
@@ -192,8 +246,11 @@ def tick(c, x, rx, t, f_ext):
         c.hand_x,
         c.hand_lp,
     )
-    xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch = x
-    rf1, rf2, rb1, rb2, h_m, h_s = rx
+    xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch = (
+        x.xm, x.xm_dot, x.xs, x.xs_dot, x.xsd, x.w, x.xh, x.E_m, x.Ein_m, x.Eout_m, x.E_s, x.Ein_s, x.Eout_s, x.E_ch
+    )  # fmt: skip
+    m_xs, m_xs_dot, m_xsd, m_w, m_E, fx_prev, fp_prev = x.m_xs, x.m_xs_dot, x.m_xsd, x.m_w, x.m_E, x.fx_prev, x.fp_prev
+    rf1, rf2, rb1, rb2, h_m, h_s, p_v, p_u = rx
     # Operator: sinusoid (§5.2), constant force, hand impedance to a low-passed target, tabulated trace.
     # Hand damping B_h sits in the master's implicit step; f_h0 is the rest of the operator force.
     xh = xh + hand_lp * (hand_x - xh)
@@ -201,8 +258,31 @@ def tick(c, x, rx, t, f_ext):
     if hand:
         fh = fh + hand_k * (xh - xm)
     X = k_p * (M_i * xm_dot + dt_i * fh)
-    mst = master(c, X, rb1, rb2, h_m, E_m, Ein_m, Eout_m)  # noqa: F821 (a structures.outputs.MasterOut)
+    fx = A * math.sin(omega * t) + f_bias + f_ext + (hand_k * xh if hand else 0.0)  # the exogenous part of fh
+    r1, r2, v_hat, u_hat, g = rb1, rb2, 0.0, 0.0, 0.0
+    if PREDICT:
+        pr = predict(c, rf1, rf2, m_xs, m_xs_dot, m_xsd, m_w, m_E)
+        m_xs, m_xs_dot, m_xsd, m_w, m_E, v_hat, u_hat = pr
+        g = c.reg_alpha * (1.0 - math.exp(-c.reg_beta * max(E_m, 0.0)))  # WVC's gain (Eq. 26): the reservoir pays
+        r1 = rb1 + g * (v_hat - p_v)  # Smith: the model's wave now, corrected by what returned against its own
+        r2 = rb2 + g * (u_hat - p_u)
+    E_m_was = E_m
+    mst = master(c, X, r1, r2, h_m, E_m, Ein_m, Eout_m)  # noqa: F821 (a structures.outputs.MasterOut)
     fmd, xmp, E_m, Ein_m, Eout_m = mst.f_md, mst.xmp_dot, mst.E, mst.E_in, mst.E_out
+    t1, t2 = mst.t1, mst.t2
+    if PREDICT:
+        if c.G > 0.0:  # the forward prediction: the master's own model (none for a device, whose dynamics it lacks)
+            on = m_xs - c.surface > 0.0 if unilateral else True
+            fd = (fx - fx_prev) / dt
+            f0 = fh - fp_prev
+            ahead = (
+                c.phi_v * xm_dot + c.phi_f * f0 + c.phi_fd * fd
+                if on
+                else c.phi0_v * xm_dot + c.phi0_f * f0 + c.phi0_fd * fd
+            )
+            d = 0.5 * c.sq2b * k_p * (ahead - xm_dot) * g
+            t1, t2 = t1 + d, t2 + d
+        E_m = E_m_was + dt * (rb1 * rb1 - t1 * t1)  # Eq. 24 with the waves really received and sent
     # Tissue (docs/model.md §6): w over the step by exact ZOH from the start's indentation;
     # f_0 = k_i (x_s - surface) + w+.
     # Unilateral: indentation floored at 0, w = 0 out of contact, f_s floored at 0 in the law (c.f_floor).
@@ -222,6 +302,7 @@ def tick(c, x, rx, t, f_ext):
     fs, xsd_dot, E_s, Ein_s, Eout_s = slv.f_s, slv.xsd_dot, slv.E, slv.E_in, slv.E_out
     E_ch = E_ch + dt * (fmd * xmp - fs * xsd_dot)  # Eq. 11 integrand
     fmd_p = k_f * fmd  # Eq. 28
+    fx_prev, fp_prev = fx, fmd_p
     xm_dot = M_i * xm_dot + dt_i * (fh - fmd_p)  # the master's new velocity (k_p xm_dot = x'_m_dot)
     xm = xm + dt * xm_dot
     if hand:
@@ -240,8 +321,36 @@ def tick(c, x, rx, t, f_ext):
     row = Row(
         t, fh, xm, xm_dot, fmd, fmd_p, xsd_dot, xsd, xs, xs_dot, fs, um, vm, us, vs, E_m, E_s, mst.gain, slv.gain, E_ch
     )
+    x = State(
+        xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch,
+        m_xs, m_xs_dot, m_xsd, m_w, m_E, fx_prev, fp_prev,
+    )  # fmt: skip
     return (
-        State(xm, xm_dot, xs, xs_dot, xsd, w, xh, E_m, Ein_m, Eout_m, E_s, Ein_s, Eout_s, E_ch),
-        Packets(mst.t1, mst.t2, slv.t1, slv.t2, mst.h, slv.h),
+        x,
+        Packets(t1, t2, slv.t1, slv.t2, mst.h, slv.h, v_hat, u_hat),
         row,
     )
+
+
+def predict(c, rf1, rf2, xs, xs_dot, xsd, w, E):
+    """wvc_predict's local model of the slave side, one step (docs/model.md §11): the plant's slave (Eq. 44), its
+    slave law and the tissue of the model (``m_*`` coefficients: beta_1, alpha_1 times the model's ratios), driven
+    by the forward packet the real slave receives now, the one the master sent one forward delay ago. Returns the
+    model's new (x_s, xs_dot, x_sd, w, E'_s) and the backward waves it would send now (v_s, u_s)."""
+    dt, Ms, Kp, Kd = c.dt, c.Ms, c.slave_kp, c.slave_kd
+    if c.unilateral:
+        d_raw = xs - c.surface
+        w = c.w_decay * w + c.m_w_gain * d_raw if d_raw > 0.0 else 0.0
+        f0 = c.m_k_i * d_raw + w
+    else:
+        w = c.w_decay * w + c.m_w_gain * xs
+        f0 = c.m_k_i * xs + w
+    F = f0 if c.ideal else f0 + c.m_F_k * (Ms * xs_dot + dt * (Kp * (xsd - xs) - f0))
+    s = slave(c, F, c.m_H, rf1, rf2, 0.0, E, 0.0, 0.0)  # noqa: F821 (the structure's slave law)
+    xsd = xsd + dt * s.xsd_dot
+    if c.ideal:
+        xs_dot, xs = s.xsd_dot, xsd
+    else:
+        xs_dot = c.S_i * xs_dot + c.dtS_i * (Kd * s.xsd_dot + Kp * (xsd - xs) - s.f_s)
+        xs = xs + dt * xs_dot
+    return xs, xs_dot, xsd, w, s.E, s.t1, s.t2

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..catalog import RESERVOIRS
 from ..signals import INDEX, NAMES
 
 APP_ID = "wvc_sim"
@@ -171,7 +172,7 @@ on its own entity ``ghost_entity`` under the plot's."""
 def plots(structure: str) -> tuple[Plot, ...]:
     """The demo's plots for ``structure`` (as ``app/plots.py`` lays them out): the reservoirs and the gains are
     WVC's; TDPA's observed energies take the reservoirs' place; the others get E_ch alone and no gains plot."""
-    if structure == "wvc":
+    if structure in RESERVOIRS:
         return _PLOTS
     energy = _TDPA_ENERGY if structure == "tdpa" else _CHANNEL_ENERGY
     return (energy, *_PLOTS[1:4])

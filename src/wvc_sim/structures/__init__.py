@@ -37,5 +37,6 @@ REGISTRY: dict[str, ModuleType] = {
     "ye2009_force": ye2009_force,
     "ye2010_trajectory": ye2010_trajectory,
     "tdpa": tdpa,
+    "wvc_predict": wvc,  # WVC's laws; the prediction is the step's (``pipeline.predict``)
 }
 assert tuple(REGISTRY) == STRUCTURES
