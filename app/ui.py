@@ -16,7 +16,7 @@ from typing import Any
 
 import viser
 
-from wvc_sim.catalog import RESERVOIRS
+from wvc_sim.catalog import PREDICTS, RESERVOIRS
 from wvc_sim.explain import passivity_note
 from wvc_sim.params import (
     FIELDS,
@@ -208,6 +208,9 @@ class Ui:
             self.reg_beta = gui.add_number("β [1/J]", 0.2, step=0.01)
             self.E_m0 = gui.add_number("E'_m(0) [J]", 10.0, step=1.0)
             self.E_s0 = gui.add_number("E'_s(0) [J]", 10.0, step=1.0)
+        with gui.add_folder("Predictor's tissue model") as self.predictor:  # wvc_predict only (``_follow_structure``)
+            self.model_stiffness = gui.add_number("stiffness β₁ × (to the truth)", 1.0, step=0.05)
+            self.model_damping = gui.add_number("damping α₁ × (to the truth)", 1.0, step=0.05)
         with gui.add_folder("Channel"):
             self.b = gui.add_number("b wave impedance [N s/m]", 40.0, step=1.0)
             self.delay = gui.add_number("delay T one way [ms]", 200.0, step=10.0)
@@ -246,6 +249,8 @@ class Ui:
             (self.reg_beta, "reg_beta", None),
             (self.E_m0, "E_m0", None),
             (self.E_s0, "E_s0", None),
+            (self.model_stiffness, "model_stiffness", None),
+            (self.model_damping, "model_damping", None),
             (self.b, "b", None),
             (self.delay, "delay_s", ms),
             (self.amplitude, "amplitude", None),
@@ -426,6 +431,7 @@ class Ui:
         """The panel's title names the structure; WVC's regulator controls and plots show for WVC only."""
         self.server.gui.set_panel_label(panel_label(structure))
         self.regulator.visible = structure in RESERVOIRS
+        self.predictor.visible = structure in PREDICTS
         self.plots.set_structure(structure)
 
     def refresh(self, snap, row, e_sc: float | None = None) -> None:
@@ -438,6 +444,9 @@ class Ui:
         self.structure_note.content = (
             "⚠️ *reconstructed* from the paper's description (docs/model.md §5), not the authors' equations."
             if p.structure in RECONSTRUCTED
+            else "*Beyond the paper*: WVC with a master-side wave predictor, paid from its reservoirs "
+            "(docs/model.md §11); its tissue model's errors are set below."
+            if p.structure in PREDICTS
             else ""
         )
         self.indicators.content = indicators(p, row, e_sc, snap.diverged, snap.energy)

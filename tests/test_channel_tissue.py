@@ -50,7 +50,7 @@ def test_tissue_step_response_matches_closed_form():
     fs = []
     for k in range(400):
         v = d0 / p.dt if k == 0 else 0.0
-        x, _, row = tick(x, (v, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
+        x, _, row = tick(x, (v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
         fs.append(row[10])
     t = np.arange(400) * p.dt
     k_i = p.kb_alpha1 / p.kb_gamma1
@@ -66,7 +66,7 @@ def test_unilateral_contact_pushes_never_pulls_and_relaxes():
     v = 0.05  # in at 5 cm/s for 0.2 s, then out again
     for k in range(800):
         vel = v if k < 200 else (-v if k < 400 else 0.0)
-        x, _, row = tick(x, (vel, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
+        x, _, row = tick(x, (vel, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), k * p.dt, 0.0)
         fs.append(row[10])
         xs.append(row[8])
     fs, xs = np.array(fs), np.array(xs)

@@ -23,6 +23,12 @@ rate, reflection |R_s| = (b + k_i dt/2)/(b - k_i dt/2) > 1, and WVT with an idea
 Tissue internal state, exact zero-order hold over the step from its start: w+ = e^{-dt/g} w + (1 - e^{-dt/g})
 (beta_1 - k_i) delta (docs/model.md §6), so a held indentation d0 gives
 f_s(k) = d0 (beta_1 + (k_i - beta_1) e^{-k dt/g}).
+Prediction (wvc_predict only, ``PREDICT``; docs/model.md §11, after Munir & Book 2002): a local model of the slave
+side (``predict``) driven by the forward packet the slave receives now gives v^_s(t), u^_s(t); the master law takes
+    v~_s = v_s(t-T) + k_m (v^_s(t) - v^_s(t-T)),  u~_s = u_s(t-T) + k_m (u^_s(t) - u^_s(t-T))   (Smith)
+and sends u'_m = u_m + sqrt(b/2) k_m k_p (xdot^_m(t+T) - xdot_m), v'_m likewise, xdot^_m(t+T) the master's own model
+over the forward delay; paid from the reservoir: E'_m += dt (v_s(t-T)^2 - u'_m^2) (Eq. 24, the waves really
+received and sent), k_m = alpha (1 - exp(-beta max(E'_m, 0))) (Eq. 26).
 """
 
 from __future__ import annotations
