@@ -52,7 +52,10 @@ def _same(single: dict, lane: dict):
         ("tdpa", [dict(), dict(amplitude=3.0, contact="unilateral", surface=0.003)]),
         ("ye2010_trajectory", [dict(), dict(hand_k=300.0, hand_b=10.0, hand_x=0.02, amplitude=0.0)]),
         ("bate2011", [dict(b=600.0), dict(b=40.0, f_bias=0.5)]),
-        ("wvc_predict", [dict(), dict(model_stiffness=1.5, contact="unilateral", surface=0.003), dict(k_p=0.5, k_f=2.0)]),
+        (
+            "wvc_predict",
+            [dict(), dict(model_stiffness=1.5, contact="unilateral", surface=0.003), dict(k_p=0.5, k_f=2.0)],
+        ),
     ],
 )
 @pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])

@@ -32,7 +32,8 @@ def test_the_hashed_sources_are_what_the_loops_import():
         "channel.py",
         "stability.py",
     } <= names
-    assert {f"structures/{s}.py" for s in REGISTRY} | {"structures/outputs.py"} <= names
+    laws = {f"structures/{law.__name__.rsplit('.', 1)[1]}.py" for law in REGISTRY.values()}  # wvc_predict: wvc's
+    assert laws | {"structures/outputs.py"} <= names
     assert not names & {"cli.py", "simulate.py", "batch.py", "warmup.py", "recording/writer.py", "maps.py", "tune.py"}
     assert compiler.loops("direct").advance.py_func.__name__ == f"advance_direct_{compiler.SOURCE}"
 
