@@ -33,6 +33,7 @@ received and sent), k_m = alpha (1 - exp(-beta max(E'_m, 0))) (Eq. 26).
 
 from __future__ import annotations
 
+import functools
 import math
 import types
 from typing import NamedTuple
@@ -90,14 +91,15 @@ class Packets(NamedTuple):
     p_u: float
 
 
-def _ahead(p: Params, K: float) -> tuple[float, float, float]:
+@functools.lru_cache(maxsize=4096)
+def _ahead(M: float, B: float, K: float, T: float) -> tuple[float, float, float]:
     """The velocity row of exp(A T) for the master M xddot + B xdot + K (x - x(t)) = f0 + fd s over the forward
-    delay T (``predict``): xdot(t + T) = phi_v xdot + phi_f f0 + phi_fd fd, state (x - x(t), xdot, f, fd)."""
+    delay T (``predict``): xdot(t + T) = phi_v xdot + phi_f f0 + phi_fd fd, state (x - x(t), xdot, f, fd). Cached:
+    a batch's lanes mostly share it (an expm is 50 us, the rest of a lane's coefficients 10)."""
     import scipy.linalg
 
-    M, B = p.Mm, p.Bm + p.hand_b
     A = np.array([[0.0, 1.0, 0.0, 0.0], [-K / M, -B / M, 1.0 / M, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
-    row = scipy.linalg.expm(A * (p.n_fwd * p.dt))[1]
+    row = scipy.linalg.expm(A * T)[1]
     return float(row[1]), float(row[2]), float(row[3])
 
 
@@ -107,8 +109,9 @@ def _model_values(p: Params, d_slave: float) -> dict[str, float]:
     reflected, k_p k_f beta_1, and the hand's spring) and out of it (the hand's alone)."""
     k_i = p.kb_alpha1 * p.model_damping / p.kb_gamma1
     decay = math.exp(-p.dt / p.kb_gamma1)
-    on = _ahead(p, p.k_p * p.k_f * p.kb_beta1 * p.model_stiffness + p.hand_k)
-    off = _ahead(p, p.hand_k)
+    M, B, T = p.Mm, p.Bm + p.hand_b, p.n_fwd * p.dt
+    on = _ahead(M, B, p.k_p * p.k_f * p.kb_beta1 * p.model_stiffness + p.hand_k, T)
+    off = _ahead(M, B, p.hand_k, T)
     return {
         "m_k_i": k_i,
         "m_w_gain": (1.0 - decay) * (p.kb_beta1 * p.model_stiffness - k_i),
@@ -123,6 +126,12 @@ def _model_values(p: Params, d_slave: float) -> dict[str, float]:
         "phi0_f": off[1],
         "phi0_fd": off[2],
     }
+
+
+_NO_MODEL = dict.fromkeys(
+    ("m_k_i", "m_w_gain", "m_F_k", "m_H", "phi_v", "phi_f", "phi_fd", "phi0_v", "phi0_f", "phi0_fd"), 0.0
+)
+"""The model's coefficients of a structure that does not predict (``PREDICTS``): unused, and no expm per lane."""
 
 
 def _coeff_values(p: Params) -> dict[str, float]:
@@ -170,7 +179,7 @@ def _coeff_values(p: Params) -> dict[str, float]:
         "tdpa_eps": p.tdpa_eps,
         "E_m0": p.E_m0,
         "E_s0": p.E_s0,
-        **_model_values(p, d_slave),
+        **(_model_values(p, d_slave) if p.structure in PREDICTS else _NO_MODEL),
     }
 
 
@@ -264,9 +273,9 @@ def tick(c, x, rx, t, f_ext):
     if hand:
         fh = fh + hand_k * (xh - xm)
     X = k_p * (M_i * xm_dot + dt_i * fh)
-    fx = A * math.sin(omega * t) + f_bias + f_ext + (hand_k * xh if hand else 0.0)  # the exogenous part of fh
-    r1, r2, v_hat, u_hat, g = rb1, rb2, 0.0, 0.0, 0.0
+    r1, r2, v_hat, u_hat, g, fx = rb1, rb2, 0.0, 0.0, 0.0, fx_prev
     if PREDICT:
+        fx = A * math.sin(omega * t) + f_bias + f_ext + (hand_k * xh if hand else 0.0)  # fh's exogenous part
         pr = predict(c, rf1, rf2, m_xs, m_xs_dot, m_xsd, m_w, m_E)
         m_xs, m_xs_dot, m_xsd, m_w, m_E, v_hat, u_hat = pr
         g = c.reg_alpha * (1.0 - math.exp(-c.reg_beta * max(E_m, 0.0)))  # WVC's gain (Eq. 26): the reservoir pays
@@ -308,7 +317,8 @@ def tick(c, x, rx, t, f_ext):
     fs, xsd_dot, E_s, Ein_s, Eout_s = slv.f_s, slv.xsd_dot, slv.E, slv.E_in, slv.E_out
     E_ch = E_ch + dt * (fmd * xmp - fs * xsd_dot)  # Eq. 11 integrand
     fmd_p = k_f * fmd  # Eq. 28
-    fx_prev, fp_prev = fx, fmd_p
+    if PREDICT:
+        fx_prev, fp_prev = fx, fmd_p
     xm_dot = M_i * xm_dot + dt_i * (fh - fmd_p)  # the master's new velocity (k_p xm_dot = x'_m_dot)
     xm = xm + dt * xm_dot
     if hand:
