@@ -5,7 +5,7 @@
     python -m tests.benchmarks.measure latency [--presses N]
         k_p key press -> server -> frame -> updated text in the page
     python -m tests.benchmarks.measure ghosts [--phase S] [--pairs N]
-        CPU of the live demo: one lane against all seven ghosts on
+        CPU of the live demo: one lane against every structure as a ghost
     python -m tests.benchmarks.measure page [--phase S] [--pairs N] [--presses N] [--software-render-scale S]
         the page while the sim runs and paused (fps, long tasks, websocket kB/s), and k_p key press -> indicator
         latency against a bare viser page (one slider, one markdown) in the same run, and the machine's
@@ -120,7 +120,7 @@ def latency(presses: int) -> list[dict]:
 
 def ghosts(phase_s: float, pairs: int) -> dict:
     """CPU (% of one core, sim process + UI process) of the live demo with no client, alternating phases of
-    the main lane alone and with all seven structures as ghosts, ``pairs`` times, in the same two processes
+    the main lane alone and with every structure as a ghost, ``pairs`` times, in the same two processes
     (a run-to-run spread of about +-2 points on this VM would otherwise swamp the difference). Each phase is
     measured after 1 s of settling; a ghost re-added in a later phase starts anew (direct never diverges)."""
     import psutil
