@@ -169,10 +169,10 @@ def test_ghosts_follow_the_device():
     dev = Lockstep(rate=500.0)
     r = device_runner(make_params("paper_fig14_wvc"), 2000, dev)
     r.submit(set_ghosts_command(["wvt"]))
-    sleep, added = dev.sleep, []
+    advance, added = dev.sleep, []  # the fake clock's: it steps the device, no wall time
 
     def add_later(s):
-        sleep(s)
+        advance(s)
         if dev.t > 0.7 and not added:
             added.append(1)
             r.submit(set_ghosts_command(["wvt", "tdpa"]))
@@ -195,10 +195,10 @@ def test_silence_ramps_the_force_to_zero_and_pauses():
     dev = Lockstep(rate=1000.0, hand=lambda t: 2.0, silent_after=1.0)
     r = device_runner(make_params("paper_fig14_wvc"), 3000, dev)
     hooks = []
-    sleep = dev.sleep
+    advance = dev.sleep  # the fake clock's: it steps the device, no wall time
 
     def watched(s):
-        sleep(s)
+        advance(s)
         hooks.append((dev.t, r._paused, r.lane.device))
         if dev.t > 1.5 and not r._stop:
             r._stop = True
@@ -226,10 +226,10 @@ def test_malformed_floods_and_a_second_device():
     other = standin.Link("127.0.0.1", r.bridge.port)
     flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sent = {"bad": 0, "big": 0, "old": 0, "second": 0}
-    sleep = dev.sleep
+    advance = dev.sleep  # the fake clock's: it steps the device, no wall time
 
     def hostile(s):
-        sleep(s)
+        advance(s)
         if 0.2 < dev.t < 1.5:
             for junk in (b"", b"WVCD", b"\xff" * 32, proto.SAMPLE.pack(b"WVCD", 9, math.inf, 0.0, 0.0)):
                 flood.sendto(junk, ("127.0.0.1", r.bridge.port))
@@ -271,11 +271,11 @@ def test_reset_and_resume_with_a_device():
     """Reset restarts the session with the device still the master; Resume after a loss goes on with the model."""
     dev = Lockstep(rate=1000.0)
     r = device_runner(make_params("paper_fig14_wvc"), 1500, dev)
-    sleep = dev.sleep
+    advance = dev.sleep  # the fake clock's: it steps the device, no wall time
     done = []
 
     def reset_once(s):
-        sleep(s)
+        advance(s)
         if dev.t > 0.5 and not done:
             done.append(1)
             r.submit(Reset())
@@ -359,10 +359,10 @@ def test_a_device_session_replays_from_its_log_and_rows(tmp_path):
     p = make_params("paper_fig14_wvc")
     r = device_runner(p, 2500, dev)
     r.submit(set_ghosts_command(["wvt"]))
-    sleep = dev.sleep
+    advance = dev.sleep  # the fake clock's: it steps the device, no wall time
 
     def resume_after_loss(s):
-        sleep(s)
+        advance(s)
         if r._paused and dev.t > 1.4 and not r._queue:
             r.submit(Resume())
 

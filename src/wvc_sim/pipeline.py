@@ -223,11 +223,12 @@ SIDES = ("master", "slave")
 def bind(structure: str, tag: str, elementary=math, wrap=lambda fn: fn) -> dict:
     """The laws of ``structure`` and ``tick`` bound to them (``with_globals``, named with ``tag``), their
     ``math.exp`` and ``math.sin`` taken from the module ``elementary``, each function passed through ``wrap``
-    (``wvc_sim.kernel``: numba's ``njit``). Returns {"master", "slave", "predict", "tick"}."""
+    (``wvc_sim.kernel``: numba's ``njit``). Returns {"master", "slave", "slave_side", "predict", "tick"}."""
     from .structures import REGISTRY
 
     law = REGISTRY[structure]
     g = {s: wrap(with_globals(getattr(law, s), tag, math=elementary)) for s in SIDES}
+    g["slave_side"] = wrap(with_globals(slave_side, tag, math=elementary, **g))
     g["predict"] = wrap(with_globals(predict, tag, math=elementary, **g))
     g["tick"] = wrap(with_globals(tick, tag, math=elementary, PREDICT=structure in PREDICTS, **g))
     return g
@@ -248,9 +249,8 @@ def tick(c, x, rx, t, f_ext):
     compiled copy calls them directly.
     """
     dt, b, isq, k_p, k_f = c.dt, c.b, c.inv_sq2b, c.k_p, c.k_f
-    M_i, dt_i, S_i, dtS_i, Kp, Kd, ideal = c.M_i, c.dt_i, c.S_i, c.dtS_i, c.slave_kp, c.slave_kd, c.ideal
-    Ms, F_k, H = c.Ms, c.F_k, c.H
-    k_i, w_decay, w_gain, surface, unilateral = c.k_i, c.w_decay, c.w_gain, c.surface, c.unilateral
+    M_i, dt_i, F_k, H = c.M_i, c.dt_i, c.F_k, c.H
+    k_i, w_gain, unilateral = c.k_i, c.w_gain, c.unilateral
     A, omega, f_bias, hand, hand_k, hand_b, hand_x, hand_lp = (
         c.amplitude,
         c.omega,
@@ -298,22 +298,7 @@ def tick(c, x, rx, t, f_ext):
             d = 0.5 * c.sq2b * k_p * (ahead - xm_dot) * g
             t1, t2 = t1 + d, t2 + d
         E_m = E_m_was + dt * (rb1 * rb1 - t1 * t1)  # Eq. 24 with the waves really received and sent
-    # Tissue (docs/model.md §6): w over the step by exact ZOH from the start's indentation;
-    # f_0 = k_i (x_s - surface) + w+.
-    # Unilateral: indentation floored at 0, w = 0 out of contact, f_s floored at 0 in the law (c.f_floor).
-    if unilateral:
-        d_raw = xs - surface
-        w = w_decay * w + w_gain * d_raw if d_raw > 0.0 else 0.0
-        f0 = k_i * d_raw + w
-    else:
-        w = w_decay * w + w_gain * xs
-        f0 = k_i * xs + w
-    # Slave law with the implicit slave port: f_s = F + H xsd_dot (module doc), solved by the law.
-    if ideal:
-        F = f0
-    else:
-        F = f0 + F_k * (Ms * xs_dot + dt * (Kp * (xsd - xs) - f0))
-    slv = slave(c, F, H, rf1, rf2, h_s, E_s, Ein_s, Eout_s)  # noqa: F821 (a structures.outputs.SlaveOut)
+    slv, xs, xs_dot, xsd, w = slave_side(c, k_i, w_gain, F_k, H, rf1, rf2, h_s, xs, xs_dot, xsd, w, E_s, Ein_s, Eout_s)
     fs, xsd_dot, E_s, Ein_s, Eout_s = slv.f_s, slv.xsd_dot, slv.E, slv.E_in, slv.E_out
     E_ch = E_ch + dt * (fmd * xmp - fs * xsd_dot)  # Eq. 11 integrand
     fmd_p = k_f * fmd  # Eq. 28
@@ -323,13 +308,6 @@ def tick(c, x, rx, t, f_ext):
     xm = xm + dt * xm_dot
     if hand:
         fh = fh - hand_b * xm_dot
-    xsd = xsd + dt * xsd_dot
-    # Slave (Eq. 44, typo fixed) under PD f'_s = K_d (xsd_dot - xs_dot) + K_p (x_sd - x_s), or ideal.
-    if ideal:
-        xs_dot, xs = xsd_dot, xsd
-    else:
-        xs_dot = S_i * xs_dot + dtS_i * (Kd * xsd_dot + Kp * (xsd - xs) - fs)
-        xs = xs + dt * xs_dot
     # Port waves (Eqs. 1-4) for display; for the wave structures these are the transmitted ones.
     bx = b * xmp
     bs = b * xsd_dot
@@ -348,25 +326,40 @@ def tick(c, x, rx, t, f_ext):
     )
 
 
-def predict(c, rf1, rf2, xs, xs_dot, xsd, w, E):
-    """wvc_predict's local model of the slave side, one step (docs/model.md §11): the plant's slave (Eq. 44), its
-    slave law and the tissue of the model (``m_*`` coefficients: beta_1, alpha_1 times the model's ratios), driven
-    by the forward packet the real slave receives now, the one the master sent one forward delay ago. Returns the
-    model's new (x_s, xs_dot, x_sd, w, E'_s) and the backward waves it would send now (v_s, u_s)."""
+def slave_side(c, k_i, w_gain, F_k, H, rf1, rf2, h, xs, xs_dot, xsd, w, E, Ein, Eout):
+    """The slave side of one step, for the plant (``tick``) or wvc_predict's model of it (``predict``), the tissue's
+    coefficients k_i, w_gain, F_k, H given: (the slave law's ``SlaveOut``, new x_s, xs_dot, x_sd, w).
+    Tissue (docs/model.md §6): w over the step by exact ZOH from the start's indentation, f_0 = k_i (x_s - surface)
+    + w+; unilateral: indentation floored at 0, w = 0 out of contact, f_s floored at 0 in the law (c.f_floor). The
+    slave law solves f_s = F + H xsd_dot with the implicit slave port (module doc). Then the slave (Eq. 44, typo
+    fixed) under PD f'_s = K_d (xsd_dot - xs_dot) + K_p (x_sd - x_s), or ideal."""
     dt, Ms, Kp, Kd = c.dt, c.Ms, c.slave_kp, c.slave_kd
     if c.unilateral:
         d_raw = xs - c.surface
-        w = c.w_decay * w + c.m_w_gain * d_raw if d_raw > 0.0 else 0.0
-        f0 = c.m_k_i * d_raw + w
+        w = c.w_decay * w + w_gain * d_raw if d_raw > 0.0 else 0.0
+        f0 = k_i * d_raw + w
     else:
-        w = c.w_decay * w + c.m_w_gain * xs
-        f0 = c.m_k_i * xs + w
-    F = f0 if c.ideal else f0 + c.m_F_k * (Ms * xs_dot + dt * (Kp * (xsd - xs) - f0))
-    s = slave(c, F, c.m_H, rf1, rf2, 0.0, E, 0.0, 0.0)  # noqa: F821 (the structure's slave law)
+        w = c.w_decay * w + w_gain * xs
+        f0 = k_i * xs + w
+    if c.ideal:
+        F = f0
+    else:
+        F = f0 + F_k * (Ms * xs_dot + dt * (Kp * (xsd - xs) - f0))
+    s = slave(c, F, H, rf1, rf2, h, E, Ein, Eout)  # noqa: F821 (the structure's law: a structures.outputs.SlaveOut)
     xsd = xsd + dt * s.xsd_dot
     if c.ideal:
         xs_dot, xs = s.xsd_dot, xsd
     else:
         xs_dot = c.S_i * xs_dot + c.dtS_i * (Kd * s.xsd_dot + Kp * (xsd - xs) - s.f_s)
         xs = xs + dt * xs_dot
+    return s, xs, xs_dot, xsd, w
+
+
+def predict(c, rf1, rf2, xs, xs_dot, xsd, w, E):
+    """wvc_predict's local model of the slave side, one step (docs/model.md §11): ``slave_side`` with the model's
+    tissue (``m_*`` coefficients: beta_1, alpha_1 times the model's ratios), driven by the forward packet the real
+    slave receives now, the one the master sent one forward delay ago. Returns the model's new (x_s, xs_dot, x_sd,
+    w, E'_s) and the backward waves it would send now (v_s, u_s)."""
+    k_i, w_gain, F_k, H = c.m_k_i, c.m_w_gain, c.m_F_k, c.m_H
+    s, xs, xs_dot, xsd, w = slave_side(c, k_i, w_gain, F_k, H, rf1, rf2, 0.0, xs, xs_dot, xsd, w, E, 0.0, 0.0)
     return xs, xs_dot, xsd, w, s.E, s.t1, s.t2
