@@ -76,6 +76,9 @@ class Ghosts:
     def advance(self, n: int, ring: SignalRing) -> None:
         """Step every live ghost n steps and write the n rows into ``ring`` (NaN outside live ghosts' slots,
         and in a ghost's slot from the step it diverged; all NaN with no ghosts)."""
+        if not self._slots:
+            ring.fill(n)
+            return
         parts = []
         for o, g in self._slots:
             buf = array.array("d")

@@ -63,7 +63,7 @@ class ChildState:
     good_rate: float | None = None  # final: their real-time factor (``Runner.good_rate``)
 
 
-def _raise_priority() -> str:
+def raise_priority() -> str:
     """Ask the OS to run the sim ahead of the UI: a real-time (SCHED_FIFO) policy that the sim's threads
     inherit, else nice -10, else the default, as privileges allow. The loop sleeps between steps, so it
     never starves the machine. Returns what was granted."""
@@ -79,7 +79,7 @@ def _raise_priority() -> str:
         return "default"
 
 
-def _pin() -> int | None:
+def pin() -> int | None:
     """With two or more CPUs, keep the sim on the last one (others stay free for the UI and the browser):
     no migrations between cores, so its caches stay warm and its step time steady. Returns the CPU or None."""
     try:
@@ -114,14 +114,11 @@ def _child(conn: Connection, start: ChildStart) -> None:
     # the first time on this machine a process compiles the loops (over both cores) while the sim runs them as plain
     # Python (``realtime.compiling``): started before the sim takes its core and priority, which it must not inherit
     helper = warmup.start_compiling(say=say, after_s=LOAD_AFTER_S)
-    _raise_priority()
-    _pin()
+    raise_priority()
+    pin()
     gc.freeze()  # everything imported so far is permanent: a full collection never walks it mid-session
-    shm = shared_memory.SharedMemory(name=start.shm_name)
-    # Python < 3.13 registers an attached block with this process's own resource tracker, which would unlink the
-    # parent's block (and warn of a leak) when the child ends: the parent owns it
-    resource_tracker.unregister(shm._name, "shared_memory")
-    ring, ghost_ring = _shared_rings(shm, start.capacity)
+    shm = attach(start.shm_name)
+    ring, ghost_ring = shared_rings(shm, start.capacity)
     try:
         # a device feels a load's stall (``realtime.compiling``): on disk, the loops load before the first step;
         # else the session keeps the plain loops
@@ -169,15 +166,24 @@ def _child(conn: Connection, start: ChildStart) -> None:
         shm.close()
 
 
+def attach(name: str) -> shared_memory.SharedMemory:
+    """The parent's shared block ``name``, in the child. Python < 3.13 registers an attached block with this process's
+    own resource tracker, which would unlink the parent's block (and warn of a leak) when the child ends: the parent
+    owns it."""
+    shm = shared_memory.SharedMemory(name=name)
+    resource_tracker.unregister(shm._name, "shared_memory")
+    return shm
+
+
 COUNTERS = np.dtype([("main", np.int64), ("ghosts", np.int64)])
 """The head of the shared block: the two rings' row counters (``SignalRing``'s), before their rows."""
 
 
-def _shm_size(capacity: int) -> int:
+def shm_size(capacity: int) -> int:
     return COUNTERS.itemsize + capacity * (len(NAMES) + GHOST_WIDTH) * np.dtype(np.float64).itemsize
 
 
-def _shared_rings(shm: shared_memory.SharedMemory, capacity: int) -> tuple[SignalRing, SignalRing]:
+def shared_rings(shm: shared_memory.SharedMemory, capacity: int) -> tuple[SignalRing, SignalRing]:
     """Layout of the shared block: its head (``COUNTERS``), capacity rows of float64 signals, then capacity rows
     of ghost signals."""
     head = np.ndarray((1,), dtype=COUNTERS, buffer=shm.buf)
@@ -189,7 +195,88 @@ def _shared_rings(shm: shared_memory.SharedMemory, capacity: int) -> tuple[Signa
     )
 
 
-class ProcessRunner(CommandSender):
+class SharedRings:
+    """The parent's side of a shared block: it creates and owns it (the child ``attach``es); ``ring`` and
+    ``ghost_ring`` read it, their counters at 0 until the child writes."""
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self.shm = shared_memory.SharedMemory(create=True, size=shm_size(capacity))
+        self.ring, self.ghost_ring = shared_rings(self.shm, capacity)
+        self.zero()
+
+    @property
+    def name(self) -> str:
+        return self.shm.name
+
+    def zero(self) -> None:
+        """Both rings empty (only while no child writes)."""
+        self.ring._counter[0] = self.ghost_ring._counter[0] = 0
+
+    def close(self) -> None:
+        """Free the block (once); the rings keep their counts over private rows (a late reader finds nothing new)."""
+        if self.shm is None:
+            return
+        for ring in (self.ring, self.ghost_ring):  # drop the views before the shared block goes
+            ring.buf = np.zeros((1, ring.buf.shape[1]))
+            ring._counter = np.array([ring.count], dtype=np.int64)
+        self.shm.close()
+        self.shm.unlink()
+        self.shm = None
+
+
+def spawn(module: str, first: Any) -> tuple[subprocess.Popen, Connection]:
+    """A fresh interpreter running ``module.child_main`` on its end of a socket pair, sent ``first``; (process, our
+    end). Never a fork of a process that runs viser's threads."""
+    ours, theirs = socket.socketpair()
+    with theirs:
+        code = f"from {module} import child_main; child_main({theirs.fileno()})"
+        proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(theirs.fileno(),))
+    conn = Connection(ours.detach())
+    conn.send(first)
+    return proc, conn
+
+
+class Mirror:
+    """The parent's copy of a child's runner: ``log``, ``snapshot``, ``stats``, and at the end ``error``,
+    ``good_params``, ``good_rate``, kept from its ``ChildState`` messages (``take``)."""
+
+    snapshot: Snapshot
+    log: list[tuple[int, Command]]
+
+    def take(self, msg: ChildState) -> bool:
+        """Mirror one message; True if it was the last."""
+        self.log.extend(msg.log)
+        snap = msg.snapshot
+        if snap.params == self.snapshot.params:  # unpickled anew: keep the object, so `is` means unchanged
+            snap = dataclasses.replace(snap, params=self.snapshot.params)
+        self.snapshot = snap
+        if msg.stats is not None:
+            self._stats = msg.stats
+        if msg.final:
+            self._final, self.error = True, msg.error
+            self.good_params, self.good_rate = msg.good_params, msg.good_rate
+        return msg.final
+
+
+def first_snapshot(params: Params, rate: float) -> Snapshot:
+    """What a mirror shows before its child's first message."""
+    return Snapshot(
+        steps=0,
+        params=params,
+        paused=False,
+        rate=rate,
+        diverged=None,
+        overruns=0,
+        row=None,
+        ring_count=0,
+        epoch_start=0,
+        n_commands=0,
+        loops="loading",  # until the child's first message says
+    )
+
+
+class ProcessRunner(Mirror, CommandSender):
     """``Runner`` in a child process with the same interface for readers and command senders."""
 
     def __init__(self, params: Params, *, ring_capacity: int = 1 << 16, rate: float = 1.0, **kwargs: Any):
@@ -197,22 +284,9 @@ class ProcessRunner(CommandSender):
         self.dt = params.dt
         self.log: list[tuple[int, Command]] = []
         self.finished = threading.Event()
-        self._shm = shared_memory.SharedMemory(create=True, size=_shm_size(ring_capacity))
-        self.ring, self.ghost_ring = _shared_rings(self._shm, ring_capacity)
-        self.ring._counter[0] = self.ghost_ring._counter[0] = 0
-        self.snapshot = Snapshot(
-            steps=0,
-            params=params,
-            paused=False,
-            rate=rate,
-            diverged=None,
-            overruns=0,
-            row=None,
-            ring_count=0,
-            epoch_start=0,
-            n_commands=0,
-            loops="loading",  # until the child's first message says
-        )
+        self._shared = SharedRings(ring_capacity)
+        self.ring, self.ghost_ring = self._shared.ring, self._shared.ghost_ring
+        self.snapshot = first_snapshot(params, rate)
         self._stats: dict[str, float | int] = {}
         self.error: str | None = None  # ``ChildState.error`` of the child's last message
         self.good_params: Params | None = None  # ``ChildState.good_params`` of the child's last message
@@ -228,12 +302,9 @@ class ProcessRunner(CommandSender):
 
     def _spawn(self, params: Params) -> None:
         """Start the child process: it loads its loops meanwhile (``warmup.warm``) and steps from ``start``."""
-        ours, theirs = socket.socketpair()  # never fork a process that runs viser's threads: a fresh interpreter
-        with theirs:
-            code = f"from wvc_sim.realtime.process_runner import child_main; child_main({theirs.fileno()})"
-            self._proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(theirs.fileno(),))
-        self._conn = Connection(ours.detach())
-        self._conn.send(ChildStart(params, self._shm.name, self._capacity, dict(self._kwargs)))
+        self._proc, self._conn = spawn(
+            "wvc_sim.realtime.process_runner", ChildStart(params, self._shared.name, self._capacity, dict(self._kwargs))
+        )
 
     # --- commands (any thread) -------------------------------------------------------------------------
 
@@ -254,20 +325,8 @@ class ProcessRunner(CommandSender):
 
     def _receive(self) -> None:
         try:
-            while True:
-                msg: ChildState = self._conn.recv()
-                self.log.extend(msg.log)
-                snap = msg.snapshot
-                if snap.params == self.snapshot.params:  # unpickled anew: keep the object, so `is` means unchanged
-                    snap = dataclasses.replace(snap, params=self.snapshot.params)
-                self.snapshot = snap
+            while not self.take(self._conn.recv()):
                 self._running.set()
-                if msg.stats is not None:
-                    self._stats = msg.stats
-                if msg.final:
-                    self._final, self.error = True, msg.error
-                    self.good_params, self.good_rate = msg.good_params, msg.good_rate
-                    break
         except (EOFError, OSError):
             pass
         self._running.set()
@@ -293,7 +352,7 @@ class ProcessRunner(CommandSender):
 
         self._wait(1.0)
         self._conn.close()
-        self.ring._counter[0] = self.ghost_ring._counter[0] = 0  # no writer now: the old child is gone
+        self._shared.zero()  # no writer now: the old child is gone
         self.initial_params, self.log, self._final, self.error = params, [], False, None
         self._kwargs["rate"] = rate
         self.finished.clear()
@@ -323,11 +382,7 @@ class ProcessRunner(CommandSender):
 
     def close(self) -> None:
         self.stop()
-        for ring in (self.ring, self.ghost_ring):  # drop the views before the shared block goes
-            ring.buf = np.zeros((1, ring.buf.shape[1]))
-            ring._counter = np.array([ring.count], dtype=np.int64)
-        self._shm.close()
-        self._shm.unlink()
+        self._shared.close()
 
     def stats(self) -> dict[str, float | int]:
         """The child's pacing figures; ``cpu_percent`` counts both processes (sim + UI) of one core,

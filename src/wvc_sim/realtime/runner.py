@@ -3,7 +3,9 @@
 Sim time is exact (``dt`` per step, the delay line counts steps); only *when* a step runs follows the wall
 clock. Step n is due at ``anchor_t + (n - anchor_n) * dt / rate`` (absolute deadlines, never ``sleep(dt)``).
 A late wake runs every due step, at most ``max_catchup`` per wake; past ``resync_s`` behind, the runner
-counts an overrun and re-anchors to now instead of chasing the lag. Commands (``commands``) are applied between
+counts an overrun and re-anchors to now instead of chasing the lag. A lab's session (``realtime.lab``) runs its
+steps ``chunk`` at a time, the first up to ``lead`` periods ahead of its deadline: a compiled call costs ~25 µs
+whatever its length, so one call per step of 30 sessions would take most of a core. Commands (``commands``) are applied between
 steps and appended to ``log`` as ``(step, command)``; the ghosts (``ghosts``) step after the main lane. With a
 ``Compiling``, the lanes start on the plain-Python loops and switch to the compiled ones between two steps once they
 are loaded (``realtime.compiling``); without, the runner loads (or compiles) them before it starts.
@@ -41,6 +43,21 @@ _BIN_S = 1e-5  # lateness histogram: 10 µs bins up to 0.2 s
 _N_BINS = 20000
 
 
+def lateness(hist: np.ndarray, late_max: float) -> dict[str, float]:
+    """The lateness percentiles of a histogram of ``_BIN_S`` bins (each at most the largest lateness seen), ms."""
+    cum = np.cumsum(hist)
+    total = int(cum[-1])
+
+    def pct(q: float) -> float:
+        return float(np.searchsorted(cum, q * total) + 1) * _BIN_S * 1e3 if total else 0.0
+
+    return {
+        "lateness_p50_ms": min(pct(0.5), late_max * 1e3),
+        "lateness_p99_ms": min(pct(0.99), late_max * 1e3),
+        "lateness_max_ms": late_max * 1e3,
+    }
+
+
 def say(text: str) -> None:
     print(f"wvc-sim: {text}", file=sys.stderr, flush=True)
 
@@ -67,8 +84,13 @@ class Runner(CommandSender):
         ghost_ring: SignalRing | None = None,
         compiling: Compiling | None = None,
         device: DevicePort | None = None,
+        align: Callable[[float], float] | None = None,
+        chunk: int = 1,
+        lead: float = 0.0,
     ):
         self.initial_params = params
+        self.align = align  # a lab's tick at or after a time (``realtime.lab``): its sessions' steps fall due together
+        self.chunk, self.lead = chunk, lead  # steps a wake runs at least; how many periods ahead the first may run
         self.compiling = compiling
         if compiling is None:  # every structure's loop loaded now: a live switch never compiles
             warmup.warm(batch=False, say=say)
@@ -92,12 +114,13 @@ class Runner(CommandSender):
         self.steps = 0
         self.run_number = 1  # the session clock's run (``realtime.clock``): one more at each Reset
         self.overruns = 0
-        self._hist = [0] * _N_BINS
+        self._hist = np.zeros(_N_BINS, np.int64)
         self._late_max = 0.0
         self._epoch_start = 0
         self._pending = array.array("d")  # main rows stepped but not yet in the ring (see _publish)
         self._unpublished = 0
         self._t_start = self._cpu_start = self._t_end = self._cpu_end = None
+        self._since_snap = 0
         self.bridge = Bridge(device, say) if device is not None else None
         self.snapshot = self._make_snapshot()
 
@@ -130,13 +153,6 @@ class Runner(CommandSender):
 
     def stats(self) -> dict[str, float | int]:
         """Pacing figures since start: the keys of ``wvc-demo --stats-json``."""
-        counts = np.array(self._hist)  # list copy is atomic under the GIL
-        total = int(counts.sum())
-        cum = np.cumsum(counts)
-
-        def pct(q: float) -> float:
-            return float(np.searchsorted(cum, q * total) + 1) * _BIN_S * 1e3 if total else 0.0
-
         t_end = self._t_end if self._t_end is not None else self._clock()
         cpu_end = self._cpu_end if self._cpu_end is not None else self._cpu()
         wall = (t_end - self._t_start) if self._t_start is not None else 0.0
@@ -145,9 +161,7 @@ class Runner(CommandSender):
             "steps": self.steps,
             "sim_time_s": self.steps * self.dt,
             "wall_time_s": wall,
-            "lateness_p50_ms": min(pct(0.5), self._late_max * 1e3),
-            "lateness_p99_ms": min(pct(0.99), self._late_max * 1e3),
-            "lateness_max_ms": self._late_max * 1e3,
+            **lateness(self._hist, self._late_max),
             "overruns": self.overruns,
             "cpu_percent": 100.0 * cpu / wall if wall > 0 else 0.0,
             "compiled_loops": compiler.signatures(),  # constant after the start: nothing compiles while it runs
@@ -157,79 +171,105 @@ class Runner(CommandSender):
     # --- the sim thread ---------------------------------------------------------------------------------
 
     def run(self) -> None:
-        """The loop (blocking). ``start`` runs it in a thread; tests call it directly with a fake clock."""
-        clock, sleep, lane, hist = self._clock, self._sleep, self.lane, self._hist
-        ghosts, pending = self.ghosts, self._pending
-        self._t_start, self._cpu_start = clock(), self._cpu()
-        self._anchor(self._t_start)
-        since_snap = 0
+        """The loop (blocking). ``start`` runs it in a thread; tests call it directly with a fake clock. A lab
+        (``realtime.lab``) runs many runners' ``service`` in one loop instead."""
+        self.begin()
         try:
             while not self._stop:
-                if not lane.compiled and self.compiling.ready.is_set():
-                    self._use_compiled()
-                if self._queue:
-                    self._drain()
-                    since_snap = self.snapshot_every
-                if self.bridge is not None and self._poll_device(clock()):
-                    since_snap = self.snapshot_every
-                if self._paused:
-                    if self.bridge is not None:
-                        self._answer_device(clock())
-                    if since_snap >= self.snapshot_every:  # readers see the pause (and any command) at once
-                        self.snapshot = self._make_snapshot()
-                        since_snap = 0
-                    sleep(self.idle_s)
-                    continue
-                now = clock()
-                period = self._period
-                deadline = self._anchor_t + (self.steps - self._anchor_n) * period
-                if now < deadline:
-                    sleep(deadline - now)
-                    continue
-                late = now - deadline
-                if late > self.resync_s:  # too far behind: skip the lost wall time instead of chasing it
-                    self.overruns += 1
-                    self._anchor(now)
-                    due = 1
-                else:
-                    due = int((now - deadline) / period) + 1
-                n = min(due, self.max_catchup)
-                if self.max_steps is not None:
-                    n = min(n, self.max_steps - self.steps)
-                done = lane.advance(n, pending)
-                if self.bridge is not None:
-                    self._answer_device(clock())
-                self.good_params, self.good_rate = lane.p, self._rate
-                self._unpublished += done
-                if not ghosts.lanes or self._unpublished >= GHOST_CHUNK or lane.diverged:
-                    self._publish()
-                for i in range(done):
-                    lat = late - i * period
-                    if lat < 0.0:
-                        lat = 0.0
-                    hist[min(int(lat / _BIN_S), _N_BINS - 1)] += 1
-                    if lat > self._late_max:
-                        self._late_max = lat
-                self.steps += done
-                since_snap += done
-                if lane.diverged:  # unstable is a lesson: stop and wait for Reset
-                    self._paused = True
-                    since_snap = self.snapshot_every
-                if self.max_steps is not None and self.steps >= self.max_steps:
-                    self._stop = True
-                if since_snap >= self.snapshot_every:
-                    self.snapshot = self._make_snapshot()
-                    since_snap = 0
+                wait = self.service()
+                if wait > 0.0:
+                    self._sleep(wait)
         except Exception as e:  # a bug or an input no check caught: said, then raised (the thread prints it)
-            self.error = f"{type(e).__name__}: {' '.join(str(e).split())}"[:300]
+            self.fail(e)
             raise
         finally:
-            self._publish()
+            self.end()
+
+    def begin(self) -> None:
+        """The pacing starts now (before the first ``service``)."""
+        self._t_start, self._cpu_start = self._clock(), self._cpu()
+        self._anchor(self._t_start)
+        self._since_snap = 0
+
+    @property
+    def stopping(self) -> bool:
+        """Asked to stop (``stop``), or its ``max_steps`` run: ``service`` has nothing more to do."""
+        return self._stop
+
+    def service(self) -> float:
+        """One wake of the loop: commands, the device, every step due (at most ``max_catchup``), the rings and the
+        snapshot. Returns how long to sleep before the next wake (0: at once)."""
+        clock, lane, hist = self._clock, self.lane, self._hist
+        if not lane.compiled and self.compiling.ready.is_set():
+            self._use_compiled()
+        if self._queue:
+            self._drain()
+            self._since_snap = self.snapshot_every
+        if self.bridge is not None and self._poll_device(clock()):
+            self._since_snap = self.snapshot_every
+        if self._paused:
             if self.bridge is not None:
-                self._let_device_go(clock())
-            self._t_end, self._cpu_end = clock(), self._cpu()
+                self._answer_device(clock())
+            if self._since_snap >= self.snapshot_every:  # readers see the pause (and any command) at once
+                self.snapshot = self._make_snapshot()
+                self._since_snap = 0
+            return self.idle_s
+        now = clock()
+        period = self._period
+        deadline = self._anchor_t + (self.steps - self._anchor_n) * period
+        start = deadline - self.lead * period  # the chunk's first step may run from here
+        if now < start:
+            return start - now
+        late = now - deadline
+        if late > self.resync_s:  # too far behind: skip the lost wall time instead of chasing it
+            self.overruns += 1
+            self._anchor(now)
+            due = 1
+        else:  # every step due by now (and ``lead`` ahead), then up to the end of its chunk (counted from the anchor)
+            due = max(1, int((now - deadline) / period + self.lead) + 1)
+            if self.chunk > 1:
+                due += -(self.steps - self._anchor_n + due) % self.chunk
+        n = min(due, self.max_catchup)
+        if self.max_steps is not None:
+            n = min(n, self.max_steps - self.steps)
+        done = lane.advance(n, self._pending)
+        if self.bridge is not None:
+            self._answer_device(clock())
+        self.good_params, self.good_rate = lane.p, self._rate
+        self._unpublished += done
+        if not self.ghosts.lanes or self._unpublished >= GHOST_CHUNK or lane.diverged:
+            self._publish()
+        for i in range(done):
+            lat = late - i * period
+            if lat < 0.0:
+                lat = 0.0
+            hist[min(int(lat / _BIN_S), _N_BINS - 1)] += 1
+            if lat > self._late_max:
+                self._late_max = lat
+        self.steps += done
+        self._since_snap += done
+        if lane.diverged:  # unstable is a lesson: stop and wait for Reset
+            self._paused = True
+            self._since_snap = self.snapshot_every
+        if self.max_steps is not None and self.steps >= self.max_steps:
+            self._stop = True
+        if self._since_snap >= self.snapshot_every:
             self.snapshot = self._make_snapshot()
-            self.finished.set()
+            self._since_snap = 0
+        return 0.0
+
+    def fail(self, e: Exception) -> None:
+        """Say the exception that stopped the loop (``error``)."""
+        self.error = f"{type(e).__name__}: {' '.join(str(e).split())}"[:300]
+
+    def end(self) -> None:
+        """The loop is over: the rings get every step, the device is let go, the last snapshot published."""
+        self._publish()
+        if self.bridge is not None:
+            self._let_device_go(self._clock())
+        self._t_end, self._cpu_end = self._clock(), self._cpu()
+        self.snapshot = self._make_snapshot()
+        self.finished.set()
 
     def _poll_device(self, now: float) -> bool:
         """Take the device's newest sample as the master's state (``Lane.drive``, the ghosts too: they step up to the
@@ -286,7 +326,8 @@ class Runner(CommandSender):
         self._unpublished = 0
 
     def _anchor(self, now: float) -> None:
-        self._anchor_t, self._anchor_n = now, self.steps
+        """Step ``steps`` is due at ``now`` (a lab's: at its next tick, ``align``), the next ones at the new pace."""
+        self._anchor_t, self._anchor_n = (now if self.align is None else self.align(now)), self.steps
         self._period = self.dt / self._rate
 
     def _drain(self) -> None:
