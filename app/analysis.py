@@ -133,12 +133,12 @@ class Latest:
     ``idle`` is called about every ``DEBOUNCE_S`` while nothing is pending (the panel watches the live
     parameters there)."""
 
-    def __init__(self, idle: Callable[[], None]):
+    def __init__(self, idle: Callable[[], None], worker: Worker | None = None):
         self._cv = threading.Condition()
+        self.worker, self._own_worker = (worker, False) if worker is not None else (Worker(), True)
         self._pending: dict[str, tuple[float, Callable[[], Request | None]]] = {}  # kind -> (due, build)
         self._building = False
         self._idle = idle
-        self._pool: ProcessPoolExecutor | None = None
         self._closed = False
         self.running: Request | None = None
         self.done = 0  # jobs finished (shown or failed)
@@ -172,8 +172,8 @@ class Latest:
         with self._cv:
             self._closed = True
             self._cv.notify()
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._own_worker:
+            self.worker.close()
 
     def _next(self) -> Request | None:
         with self._cv:
@@ -196,8 +196,8 @@ class Latest:
                     self._cv.release()
                     try:
                         self._idle()
-                        if self._pool is None and time.monotonic() > self._prestart:
-                            self._start_pool()  # the first analysis then finds its worker warm
+                        if not self.worker.started and time.monotonic() > self._prestart:
+                            self.worker.start()  # the first analysis then finds its worker warm
                     finally:
                         self._cv.acquire()
         return None
@@ -241,20 +241,45 @@ class Latest:
                 r.client.add_notification(title, text, color=color, auto_close_seconds=6.0)
 
     def _submit(self, r: Request):
-        for attempt in (0, 1):
+        return self.worker.submit(r.job, *r.args)
+
+
+class Worker:
+    """The one worker process of the analysis jobs (``analysis_jobs``, warmed at its start), started at ``start``
+    or at the first job, and started again once if it died. A lab's panels share one (any thread)."""
+
+    def __init__(self) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        self._lock = threading.Lock()
+
+    @property
+    def started(self) -> bool:
+        return self._pool is not None
+
+    def start(self) -> None:
+        with self._lock:
             if self._pool is None:
-                self._start_pool()
+                ctx = multiprocessing.get_context("spawn")
+                self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=jobs.warm)
+                self._pool.submit(int)  # starts the process (and its warm-up) now, not at the first job
+
+    def submit(self, job: Callable, *args):
+        for attempt in (0, 1):
+            self.start()
             try:
-                return self._pool.submit(r.job, *r.args)
+                return self._pool.submit(job, *args)
             except BrokenProcessPool:  # the worker died (killed, out of memory): a new one, once
-                self._pool = None
+                with self._lock:
+                    self._pool = None
                 if attempt:
                     raise
         raise AssertionError("unreachable")
 
-    def _start_pool(self) -> None:
-        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=jobs.warm)
-        self._pool.submit(int)  # starts the process (and its warm-up) now, not at the first job
+    def close(self) -> None:
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
 
 
 # ------------------------------------------------------------------------------------------------- panel
@@ -296,8 +321,11 @@ class AnalysisPanel:
         self.map_wall_s = self.sweep_wall_s = math.nan
         self.current: str | None = None  # "map" or "sweep": what a live recompute recomputes
         self._base: Params | None = None  # the live parameters the current analysis was computed for
-        self.jobs = Latest(self._watch)
-        ui.server.on_client_connect(lambda client: self.jobs.arm())
+        self.jobs = Latest(self._watch, ui.worker)
+        if ui.api is ui.server:  # the shared panel: armed when a page connects (a headless demo never starts it)
+            ui.server.on_client_connect(lambda client: self.jobs.arm())
+        else:  # one page's panel: it is connected
+            self.jobs.arm()
         self.live = gui.add_checkbox("recompute as you edit", True, hint=LIVE_HELP)
         self.status = gui.add_markdown("")
         with gui.add_folder("Felt impedance"):

@@ -15,7 +15,6 @@ import contextlib
 import io
 import json
 import logging
-import math
 import signal
 import socket
 import sys
@@ -30,63 +29,58 @@ except ImportError as e:
     print(f"wvc-demo: {e}", file=sys.stderr)  # one line, not a traceback
     raise SystemExit(2) from None
 
-import numpy as np
 import viser
 
-from wvc_sim.explain import explain
 from wvc_sim.inputs import check_files
 from wvc_sim.lessons import load_lesson
-from wvc_sim.params import STRUCTURES, ParamError, Params, parse_overrides
+from wvc_sim.params import ParamError, Params, parse_overrides
 from wvc_sim.presets import load_preset, preset_names
-from wvc_sim.realtime import GHOST_INDEX, GHOST_SLOT, RATE_RANGE, Runner, read_with_ghosts, set_ghosts_command
+from wvc_sim.realtime import RATE_RANGE, Runner, set_ghosts_command
 from wvc_sim.realtime.bridge import DevicePort
 from wvc_sim.realtime.process_runner import ProcessRunner
 from wvc_sim.recording import RecordingError
-from wvc_sim.signals import INDEX
 
-from .compare import COLORS, SHORT, Scores
 from .flags import MAX_CLIENTS_RANGE, FlagError, Parser, PortBusy, check_port, check_udp_port
 from .flags import check as check_flags
 from .guard import MAX_CLIENTS, MAX_PER_ADDRESS, Guard
 from .lesson import LAYOUTS
-from .notices import Notices
 from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE
-from .plots import BUCKETS, GHOST_COLS, MAIN_COLS, PlotWindow
-from .scene import Scene
 from .stream import Stream
-from .ui import Ui, panel_label
+from .ui import panel_label
+from .view import WINDOW_S, View, divergence_message
+
+__all__ = ["DEFAULT", "FRAME_HZ", "RESTARTS", "WINDOW_S", "Demo", "SimDied", "divergence_message", "main"]
 
 DEFAULT = Params(structure="wvc", k_p=0.5, k_f=2.0)
 """The paper's set-up, scaled WVC (k_p, k_f) = (0.5, 2), scripted sinusoid f_h = sin(t)."""
 FRAME_HZ = 30.0
-PLOT_GROUPS = (("energy", "position"), ("velocity", "gains"), ("force",))
-"""The plots each frame refreshes, in turn: every plot at FRAME_HZ / 3 = 10 Hz, the bytes spread over frames."""
-TEXT_EVERY = 6  # frames
-WINDOW_S = 10.0
 RESTARTS = 3
 """Sim child deaths survived (restarted from the last parameters) before the demo gives up."""
 
 log = logging.getLogger("wvc_demo")
 
 
-def finite_rows(rows: np.ndarray) -> np.ndarray:
-    """Drop rows holding a non-finite value (a diverging step), so no NaN or inf reaches a browser."""
-    return rows[np.isfinite(rows).all(axis=1)]
-
-
-def divergence_message(snap, row) -> str:
-    """Why the run stopped (``explain.explain``: the words come from the library) and what to do."""
-    e_ch = row[INDEX["E_ch"]] if row is not None else 0.0
-    why = explain(snap.params, snap.diverged, e_ch, snap.energy)
-    return f"{why} The simulation paused itself; press Reset to recover."
+def serve(guard: Guard, host: str, port: int) -> viser.ViserServer:
+    """The viser server, built under ``guard`` (``PortBusy`` if the port was taken between the check and the bind).
+    viser prints its banner (its plain URL: a viewer's, beyond loopback) even with verbose=False; ``main`` prints the
+    demo's own URLs, the presenter's first."""
+    with guard.serving(), contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host=host, port=port, verbose=False)
+    if port and server.get_port() != port:
+        server.stop()
+        raise PortBusy(f"--port={port} refused: port {port} on {host} is busy: stop the other server, or --port 0")
+    guard.attach(server)
+    viser_compat.read_icons_once()  # 1.7 s of the start otherwise
+    return server
 
 
 class SimDied(RuntimeError):
     """The sim child died more often than the demo restarts it."""
 
 
-class Demo:
-    """One live session: runner + viser server + scene + panel + plots, and the publisher loop."""
+class Demo(View):
+    """The shared session: runner + viser server + one ``View`` on the server's scene and panel (every page sees
+    it; the guard decides who controls), and the publisher loop."""
 
     def __init__(
         self,
@@ -108,52 +102,18 @@ class Demo:
             check_udp_port(host, device_port)
             device = DevicePort(host, device_port, self.guard.token)
         runner_type = Runner if in_process else ProcessRunner
-        self.runner = runner_type(params, rate=rate, max_steps=max_steps, device=device)
-        # viser prints its banner (its plain URL: a viewer's, beyond loopback) even with verbose=False; main() prints
-        # the demo's own URLs, the presenter's first.
-        with self.guard.serving(), contextlib.redirect_stdout(io.StringIO()):
-            self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        if port and self.server.get_port() != port:  # taken between the check and the bind
-            self.server.stop()
-            raise PortBusy(f"--port={port} refused: port {port} on {host} is busy: stop the other server, or --port 0")
-        self.guard.attach(self.server)
-        self.server.gui.set_panel_label(panel_label(params.structure))  # Ui.sync follows a new structure
-        viser_compat.read_icons_once()  # 1.7 s of the start otherwise
-        self.stream = Stream(self.server)
-        self.scene = Scene(self.server)
-        self.ui = Ui(self.server, self.runner, self.scene, recordings_dir, self.guard, layout)
-        self.notices = Notices()  # the lasting ones, taken down at each lesson step and once a run is reset
-        self.ui.lesson.on_step = self.notices.clear
-        self.server.on_client_disconnect(self.notices.forget)
+        runner = runner_type(params, rate=rate, max_steps=max_steps, device=device)
+        server = serve(self.guard, host, port)
+        server.gui.set_panel_label(panel_label(params.structure))  # Ui.sync follows a new structure
+        super().__init__(server, server, runner, Stream(server), server.get_clients, recordings_dir, self.guard, layout)
         self.restarts = 0
         self.errors: dict[str, int] = {}  # publisher exceptions by message (each logged once)
-        self.scores = Scores()
-        self.window = PlotWindow(MAIN_COLS, GHOST_COLS)
-        self.scene.add_ghosts(STRUCTURES, COLORS, SHORT)
-        self._ghost_xs: dict[str, float] = {}
-        self._ghosts_seen: tuple[str, ...] = ()
-        self._score_pos = 0
-        self._epoch = 0
-        self._frame = 0
-        self._notified: str | None = None
-        self._device_fault: str | None = None
-        self.last_frame_wall = 0.0
-        self.server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self.notices.forget)
+        server.on_client_connect(self.greet)
 
     @property
     def port(self) -> int:
         return self.server.get_port()
-
-    def _on_connect(self, client: viser.ClientHandle) -> None:
-        snap = self.runner.snapshot
-        if snap.diverged:
-            self.notices.show(
-                client,
-                "Unstable: the simulation paused itself",
-                divergence_message(snap, snap.row),
-                color="red",
-                with_close_button=True,
-            )
 
     def publish(self, until: Callable[[], bool]) -> None:
         """Frames at FRAME_HZ on absolute deadlines until ``until()`` is true. A frame that raises is logged
@@ -181,72 +141,6 @@ class Demo:
             else:
                 t0, k = time.perf_counter(), 0
 
-    def frame(self) -> None:
-        snap = self.runner.snapshot
-        self.ui.lesson.tick(snap)
-        active = tuple(s for s, _ in snap.ghosts)
-        clients = self.server.get_clients()  # drawn for the pages viser counts: with none, the bookkeeping alone
-        text_due = self._frame % TEXT_EVERY == 0 or (bool(clients) and snap.params is not self.ui.shown)
-        if text_due:  # the indicators follow a change at once
-            self._score(snap, active)
-        row = self._draw(snap, active, text_due) if clients else None
-        if snap.diverged and self._notified != snap.diverged and clients:
-            body = divergence_message(snap, row)
-            for client in clients.values():
-                self.notices.show(client, "Unstable: the simulation paused itself", body, color="red")
-        elif self._notified and not snap.diverged:  # reset: its "press Reset" is done with
-            self.notices.clear()
-        self._notified = snap.diverged
-        fault = snap.device.fault if snap.device is not None else None
-        if fault and fault != self._device_fault:
-            for client in clients.values():
-                self.notices.show(
-                    client,
-                    "Master device lost: the session paused",
-                    f"{fault[:1].upper()}{fault[1:]}. Its force was ramped to 0; the model operator drives the master "
-                    "until a device sends again. Press Resume to go on.",
-                    color="yellow",
-                    with_close_button=True,
-                )
-        self._device_fault = fault
-        self._frame += 1
-        self.last_frame_wall = time.perf_counter()
-
-    def _draw(self, snap, active: tuple[str, ...], text_due: bool) -> np.ndarray | None:
-        """One frame of the scene, the plots, the widgets and the texts, in one message batch (``Stream.frame``).
-        Returns the newest finite signal row (None before the first)."""
-        p = snap.params
-        ring, gring = self.runner.ring, self.runner.ghost_ring
-        recent, _ = ring.read(max(snap.epoch_start, snap.ring_count - max(p.n_fwd, p.n_back) - 1), snap.ring_count)
-        recent = finite_rows(recent)
-        row = recent[-1] if recent.shape[0] else None
-        self._ghost_xs = {s: x for s, x in self._ghost_xs.items() if s in active}
-        if active and snap.ring_count > snap.epoch_start:  # the ghost tools: their newest finite position
-            last = gring.read(snap.ring_count - 1, snap.ring_count)[0]
-            values = last[-1].tolist() if last.shape[0] else []
-            for s in active:
-                x = values[GHOST_SLOT[s] + GHOST_INDEX["x_s"]] if values else math.nan
-                if math.isfinite(x):
-                    self._ghost_xs[s] = x
-        dragging = time.monotonic() - self.ui.drag_time < 0.5
-        with self.stream.frame():
-            self.ui.sync(p)
-            self.ui.compare.sync(snap)
-            if row is not None:
-                self.scene.update(snap, recent, None if dragging else p.hand_x)
-            self.scene.update_ghosts(self._ghost_xs)
-            n = round(WINDOW_S / p.dt)
-            a, b = max(snap.epoch_start, snap.ring_count - n), snap.ring_count
-            t, main, ghost = self.window.update(ring, gring, a, b, -(-n // BUCKETS))
-            which = PLOT_GROUPS[self._frame % len(PLOT_GROUPS)]
-            self.ui.plots.update(t, main, ghost, p, active, COLORS, SHORT, which)
-            if text_due:
-                self.ui.compare.refresh(self.scores, snap)
-                self.ui.refresh(snap, row, self.scores.main.scaling_energy)
-                self.ui.plots.set_readout(self.scores.main, self.runner.stats())
-                self.ui.record.refresh(self.server.get_clients().values())
-        return row
-
     def recover(self) -> None:
         """The sim child died: tell every page at once, close the recording, restart the sim from its last
         parameters, rate and ghosts (``SimDied`` after ``RESTARTS`` deaths)."""
@@ -273,30 +167,11 @@ class Demo:
             raise SimDied(body)
         # an error's cause may be the last change: back to what last ran (a killed child's is its last snapshot)
         r.restart(r.good_params or snap.params, r.good_rate or snap.rate, snap.ghosts)
-        self._score_pos = self._epoch = 0
-        self.scores.reset()
-        self.window = PlotWindow(MAIN_COLS, GHOST_COLS)
-        self._notified = None
+        self.restarted()
         for client in self.server.get_clients().values():
             client.add_notification(
                 "Simulation restarted", "Running again from the last parameters.", auto_close_seconds=6.0, color="green"
             )
-
-    def _score(self, snap, active: tuple[str, ...]) -> None:
-        """Feed the scores every ring row since the last call (at the text rate: a call's cost is mostly per call,
-        not per row, so fewer calls with more rows each cost less)."""
-        if snap.epoch_start != self._epoch:
-            self._epoch, self._score_pos = snap.epoch_start, snap.epoch_start
-            self.scores.reset()
-        r = self.runner
-        new, gnew, start = read_with_ghosts(
-            r.ring, r.ghost_ring, max(self._score_pos, snap.epoch_start), snap.ring_count
-        )
-        self._score_pos = start + new.shape[0]
-        for s in set(active) - set(self._ghosts_seen):  # (re-)added: scored from now on
-            self.scores.ghosts[s].reset()
-        self._ghosts_seen = active
-        self.scores.update(new, gnew, snap.params, active)
 
     def start(self) -> None:
         self.runner.start()

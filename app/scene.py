@@ -80,9 +80,11 @@ def _arrow(start: np.ndarray, force: float) -> np.ndarray:
 class Scene:
     """Builds the scene once, then ``update`` moves it (>= 30 Hz from the publisher thread)."""
 
-    def __init__(self, server: viser.ViserServer):
+    def __init__(self, server: viser.ViserServer, api=None):
+        """On ``api``'s scene (the server's, every page's, by default; a client's for one page)."""
         self.server = server
-        sc = server.scene
+        self.api = server if api is None else api
+        sc = self.api.scene
         server.initial_camera.position = (1.3, -0.25, 0.55)
         server.initial_camera.look_at = (0.0, 0.02, 0.1)
         server.initial_camera.up = (0.0, 0.0, 1.0)
@@ -203,7 +205,7 @@ class Scene:
         """One translucent tool per structure over the same tissue, hidden until that ghost runs; they stand in
         a row across the tissue (GHOST_DY apart) so they do not hide each other or the main tool. All of them
         are instances of one batched mesh: a frame moves every ghost with one message."""
-        sc = self.server.scene
+        sc = self.api.scene
         self._ghost_order = tuple(structures)
         self._ghost_base = np.array(
             [(0.0, Y_SLAVE + GHOST_DY[i % len(GHOST_DY)], 0.0) for i in range(len(structures))], dtype=np.float32

@@ -219,9 +219,10 @@ class Stream:
         _STREAMS[id(server)] = self
 
     @contextlib.contextmanager
-    def frame(self) -> Iterator[None]:
-        """One publisher frame: its updates land together (``server.atomic()``), and it is counted."""
-        with self.server.atomic():
+    def frame(self, api=None) -> Iterator[None]:
+        """One publisher frame: its updates land together (``atomic()`` of the server, or of the one client ``api``
+        it is for), and it is counted."""
+        with (self.server if api is None else api).atomic():
             yield
         self.frames += 1
 

@@ -144,8 +144,12 @@ class Ui:
         recordings_dir: str = "recordings",
         guard: Guard | None = None,
         layout: str = "default",
+        api=None,
+        worker=None,
     ):
         self.server, self.runner, self.scene = server, runner, scene
+        self.api = server if api is None else api  # whose panel: the server's (every page) or one client's
+        self.worker = worker  # the analysis worker of a lab's panels (None: the panel's own)
         self.guard = guard or Guard("127.0.0.1")
         self._bound: list[tuple[Any, str, Callable[[Any], Any]]] = []
         self._asked: dict[str, tuple[Any, float]] = {}  # field -> (value a page set, until when ``sync`` waits)
@@ -153,7 +157,7 @@ class Ui:
         self.shown: Params | None = None
         self._sine_amp = runner.initial_params.amplitude or 1.0
         self.drag_time = 0.0
-        gui = server.gui
+        gui = self.gui = self.api.gui
         # The panel beside the 3-D view, not over it: the view renders only the pixels a user sees (docs/live-page.md,
         # "What a render drew that no one saw") and the tissue is not under the panel's edge.
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False, show_share_button=False)
@@ -429,7 +433,7 @@ class Ui:
 
     def _follow_structure(self, structure: str) -> None:
         """The panel's title names the structure; WVC's regulator controls and plots show for WVC only."""
-        self.server.gui.set_panel_label(panel_label(structure))
+        self.gui.set_panel_label(panel_label(structure))
         self.regulator.visible = structure in RESERVOIRS
         self.predictor.visible = structure in PREDICTS
         self.plots.set_structure(structure)

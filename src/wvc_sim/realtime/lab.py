@@ -1,15 +1,15 @@
 """A lab: many sessions, each a ``Runner`` of its own (lane, ghosts, commands, rings, pace), stepped by one loop.
 
-``wvc-demo --lab`` gives every student's page a session (docs/teaching.md); their lanes are stepped here, in one
-thread of one sim process (``realtime.lab_process``), not a process each. A session is exactly a ``Runner``
-without its thread: the loop calls each one's ``service`` (its commands, every step due, its rings and snapshot) and
-sleeps until the earliest session's next chunk of steps (``CHUNK``, ``LEAD``). Every session's pace is anchored to the lab's tick (``Runner.align``:
-a multiple of ``dt`` from the lab's start), so at real time all of them fall due at the same wake: one wake per
-step for the whole lab, not one per session.
+``wvc-demo --lab`` gives every student's page a session (docs/teaching.md); their lanes are stepped here, in one thread
+of one sim process (``realtime.lab_process``), not a process each. A session is exactly a ``Runner`` without its thread:
+the loop calls each one's ``service`` (its commands, every step due, its rings and snapshot) and sleeps until the
+earliest session's next chunk of steps (``CHUNK``, ``LEAD``). Every session's pace is anchored to the lab's tick
+(``Runner.align``: a multiple of ``dt`` from the lab's start), so at real time all of them fall due at the same wake:
+one wake per step for the whole lab, not one per session.
 
 Isolation: a session's commands go to its own queue; a session that diverges pauses itself (``Runner``); one whose
-``service`` raises is ended alone (its ``error`` says why) and the others keep stepping. Sessions are added and
-removed from any thread; the loop applies that between two wakes.
+``service`` raises is ended alone (its ``error`` says why) and the others keep stepping. Sessions are added and removed
+from any thread; the loop applies that between two wakes.
 
 Clock and sleep are injected, as the ``Runner``'s, so tests drive a lab with a fake clock.
 """

@@ -1,17 +1,17 @@
 """The paced 1 kHz runner: one simulated lane stepped against the wall clock in its own thread.
 
-Sim time is exact (``dt`` per step, the delay line counts steps); only *when* a step runs follows the wall
-clock. Step n is due at ``anchor_t + (n - anchor_n) * dt / rate`` (absolute deadlines, never ``sleep(dt)``).
-A late wake runs every due step, at most ``max_catchup`` per wake; past ``resync_s`` behind, the runner
-counts an overrun and re-anchors to now instead of chasing the lag. A lab's session (``realtime.lab``) runs its
-steps ``chunk`` at a time, the first up to ``lead`` periods ahead of its deadline: a compiled call costs ~25 µs
-whatever its length, so one call per step of 30 sessions would take most of a core. Commands (``commands``) are applied between
-steps and appended to ``log`` as ``(step, command)``; the ghosts (``ghosts``) step after the main lane. With a
-``Compiling``, the lanes start on the plain-Python loops and switch to the compiled ones between two steps once they
-are loaded (``realtime.compiling``); without, the runner loads (or compiles) them before it starts.
+Sim time is exact (``dt`` per step, the delay line counts steps); only *when* a step runs follows the wall clock. Step n
+is due at ``anchor_t + (n - anchor_n) * dt / rate`` (absolute deadlines, never ``sleep(dt)``). A late wake runs every
+due step, at most ``max_catchup`` per wake; past ``resync_s`` behind, the runner counts an overrun and re-anchors to now
+instead of chasing the lag. A lab's session (``realtime.lab``) runs its steps ``chunk`` at a time, the first up to
+``lead`` periods ahead of its deadline: a compiled call costs ~25 µs whatever its length, so one call per step of 30
+sessions would take most of a core. Commands (``commands``) are applied between steps and appended to ``log`` as
+``(step, command)``; the ghosts (``ghosts``) step after the main lane. With a ``Compiling``, the lanes start on the
+plain-Python loops and switch to the compiled ones between two steps once they are loaded (``realtime.compiling``);
+without, the runner loads (or compiles) them before it starts.
 
-With a ``DevicePort``, a master device drives the main lane and its ghosts (``realtime.bridge``): each wake takes
-its newest sample before stepping and answers it after; a device gone silent pauses the session.
+With a ``DevicePort``, a master device drives the main lane and its ghosts (``realtime.bridge``): each wake takes its
+newest sample before stepping and answers it after; a device gone silent pauses the session.
 
 Clock and sleep are injected, so tests drive the loop with a fake clock.
 """
