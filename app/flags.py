@@ -25,6 +25,15 @@ from .page import SCALE_RANGE
 PORT_RANGE = (0, 65535)
 MAX_CLIENTS_RANGE = (1, 1000)
 NEXT_AFTER_MAX_S = 3600.0
+GRACE_MAX_S = 3600.0
+LAB_ONLY = {
+    "--device-port": "a master device drives one session (run wvc-demo without --lab for it)",
+    "--record": "each student records their own session from its page (the Record folder)",
+    "--lesson": "the teacher pushes a lesson step to every session from the Class tab",
+    "--headless": "a lab is its students' pages (tests.benchmarks.measure lab drives one headless)",
+    "--in-process": "the lab's sessions step in one sim process of their own",
+}
+"""Why a flag of the shared session is refused with ``--lab`` (docs/teaching.md)."""
 STRUCTURE_NAMES = tuple(LABELS)
 
 
@@ -116,6 +125,21 @@ def check(args) -> None:
         args.duration = number("--duration", args.duration, "a number of sim seconds > 0", lambda v: v > 0)
     lo, hi = MAX_CLIENTS_RANGE
     args.max_clients = whole("--max-clients", args.max_clients, lo, hi)
+    args.max_per_address = whole("--max-per-address", args.max_per_address, 1, args.max_clients, " (--max-clients)")
+    args.max_sessions = whole("--max-sessions", args.max_sessions, 1, args.max_clients, " (--max-clients)")
+    args.session_grace = number(
+        "--session-grace", args.session_grace, f"[0, {GRACE_MAX_S:g}] s", lambda v: 0 <= v <= GRACE_MAX_S
+    )
+    if args.lab:
+        for flag, given in (
+            ("--device-port", args.device_port is not None),
+            ("--record", bool(args.record)),
+            ("--lesson", bool(args.lesson)),
+            ("--headless", args.headless),
+            ("--in-process", args.in_process),
+        ):
+            if given:
+                raise FlagError(f"{flag} refused with --lab: {LAB_ONLY.get(flag, 'one session')}")
     args.next_after = number(
         "--next-after", args.next_after, f"(0, {NEXT_AFTER_MAX_S:g}] s", lambda v: 0 < v <= NEXT_AFTER_MAX_S
     )

@@ -40,10 +40,12 @@ import dataclasses
 import functools
 import hmac
 import http
+import io
 import ipaddress
 import logging
 import math
 import os
+import re
 import reprlib
 import secrets
 import socket
@@ -66,7 +68,8 @@ from wvc_sim import resources
 from wvc_sim.params import ParamError
 
 from . import viser_compat
-from .page import SOFTWARE_RENDER_SCALE, IndexPage
+from .flags import PortBusy
+from .page import SESSION_CHARS, SESSION_LENGTH, SOFTWARE_RENDER_SCALE, IndexPage
 
 log = logging.getLogger("wvc_demo.guard")
 
@@ -105,6 +108,12 @@ TRACE_MAX_BYTES = 4 << 20
 """Largest trace file the UI may load."""
 FILE_FIELDS = {"delay_trace": "delay_traces", "trace_file": None}
 """Parameters naming a file, and the shipped asset kind each may also name (``wvc_sim.resources``)."""
+
+LAB_PLACE = re.compile(
+    rf"^/(?P<kind>s|watch)/(?P<id>{SESSION_CHARS}{{{SESSION_LENGTH[0]},{SESSION_LENGTH[1]}}})(?:/(?P<rest>.*))?$"
+)
+"""A lab's session addresses (the token split off): ``/s/<id>/`` a session's own page, ``/watch/<id>/`` a teacher
+watching it; the page's files are served below them as at the root (``app/page.js`` makes the address)."""
 
 PRESENTER, VIEWER = "presenter", "viewer"
 _CONTROL = (viser_compat.GuiUpdateMessage, *viser_compat.GIZMO_MESSAGES)
@@ -167,6 +176,7 @@ class _Client:
     told_at: float = -1e9
     refused: int = 0
     sending_since: float | None = None  # monotonic time the send in progress began (None: none in progress)
+    place: tuple[str, str | None] = ("", None)  # a lab's page: ("s" or "watch", session id), ("", None) at the root
 
 
 _BY_CONNECTION: dict[Any, _Client] = {}  # each guarded connection while it is open (its _Client holds it: not weak)
@@ -191,9 +201,11 @@ class Guard:
         control_rate: float = CONTROL_RATE,
         traces_dir: str | os.PathLike | None = None,
         software_render_scale: float = SOFTWARE_RENDER_SCALE,
+        lab: bool = False,
     ):
         self.host = host
-        self.page = IndexPage(software_render_scale)
+        self.lab = lab
+        self.page = IndexPage(software_render_scale, lab)
         self.token = secrets.token_urlsafe(16) if (token if token is not None else not is_loopback(host)) else None
         self.max_clients, self.max_per_address = max_clients, max_per_address
         self.max_frame, self.send_stall_s = max_frame, send_stall_s
@@ -215,6 +227,15 @@ class Guard:
             if self._client_id(c) == cid:
                 return c.role
         return None
+
+    def place(self, client: viser.ClientHandle | int) -> tuple[str, str | None]:
+        """Where a lab's page is (its address, ``LAB_PLACE``): ("s", id) a session's own page, ("watch", id) a
+        teacher watching one, ("", None) the lab's root (or not a lab)."""
+        cid = client if isinstance(client, int) else client.client_id
+        for c in list(self._clients.values()):
+            if self._client_id(c) == cid:
+                return c.place
+        return ("", None)
 
     def is_presenter(self, client: viser.ClientHandle | int | None) -> bool:
         """May this client change the session? (None: the server itself, yes; without a token, everyone.)"""
@@ -242,6 +263,19 @@ class Guard:
             finally:
                 _PENDING.remove(self)
 
+    def build_server(self, host: str, port: int) -> viser.ViserServer:
+        """The viser server, built under this guard and attached (``PortBusy`` if the port was taken between the
+        flag's check and the bind). viser prints its banner (its plain URL: a viewer's, beyond loopback) even with
+        verbose=False; ``wvc-demo`` prints its own URLs, the presenter's first."""
+        with self.serving(), contextlib.redirect_stdout(io.StringIO()):
+            server = viser.ViserServer(host=host, port=port, verbose=False)
+        if port and server.get_port() != port:
+            server.stop()
+            raise PortBusy(f"--port={port} refused: port {port} on {host} is busy: stop the other server, or --port 0")
+        self.attach(server)
+        viser_compat.read_icons_once()  # 1.7 s of the start otherwise
+        return server
+
     def attach(self, server: viser.ViserServer) -> None:
         """The built server: disable the controls of each viewer that connects (the share button is hidden by
         the theme, ``Ui``; a share request is refused in ``screen`` either way)."""
@@ -249,7 +283,7 @@ class Guard:
         server.on_client_connect(self._on_connect)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        if self.is_presenter(client):
+        if self.lab or self.is_presenter(client):  # a lab's page controls its own session
             return
         for uuid in viser_compat.gui_input_ids(self.server):
             viser_compat.send_gui_update(client, uuid, {"disabled": True})
@@ -277,6 +311,14 @@ class Guard:
             return True
         except ValueError:
             return host.lower() in self._names
+
+    def _lab_place(self, rest: str) -> tuple[tuple[str, str], str] | None:
+        """In a lab, a path (the token split off) below a session's address: ((kind, id), the path below it);
+        else None."""
+        if not self.lab:
+            return None
+        m = LAB_PLACE.match(rest)
+        return ((m["kind"], m["id"]), "/" + (m["rest"] or "")) if m else None
 
     def _role(self, path: str) -> str:
         """The role of a websocket opened at ``path``."""
@@ -309,7 +351,8 @@ class Guard:
                 return http.HTTPStatus.FORBIDDEN, f"refused: Origin {quote(origin)} is not this demo's page"
         path = request.path.partition("?")[0].rstrip("/")
         _, rest = self._split(path + "/")
-        if rest.rstrip("/") != "":
+        below = self._lab_place(rest)
+        if rest.rstrip("/") != "" and (below is None or below[1] != "/"):
             return http.HTTPStatus.NOT_FOUND, f"refused: no websocket at {quote(path)}"
         why = self._no_room(self._role(request.path), peer_host)
         if why is not None:
@@ -331,6 +374,9 @@ class Guard:
                 return None
             path, q, query = request.path.partition("?")
             _, rest = self._split(path)
+            below = self._lab_place(rest)
+            if below is not None:  # a lab's session page: the same files under .../s/<id>/
+                rest = below[1]
             if rest != path:  # the presenter page: serve the same files under /<token>/
                 request = Request(rest + q + query, request.headers)
             return self.page(inner(connection, request)) if inner is not None else None
@@ -355,6 +401,10 @@ class Guard:
                 _Bucket(self.message_rate),
                 _Bucket(self.control_rate),
             )
+            _, rest = self._split(connection.request.path.partition("?")[0].rstrip("/") + "/")
+            below = self._lab_place(rest)
+            if below is not None:
+                c.place = below[0]
             self._clients[connection] = _BY_CONNECTION[connection] = c
             sock = connection.transport.get_extra_info("socket")
             if sock is not None:
@@ -453,7 +503,7 @@ class Guard:
         msg = deserialize(raw)
         if isinstance(msg, viser_compat.ViewerCameraMessage):
             return msg
-        if c.role != PRESENTER:
+        if c.role != PRESENTER and not self.lab:  # in a lab, a page controls its own session (its own inputs)
             self._restore(c, msg)
             return self._drop(c, "viewer control", f"{kind} from a viewer (no presenter token)", tell=True)
         if self.server is None or self._client_id(c) not in self.server.get_clients():
@@ -462,15 +512,17 @@ class Guard:
             self._restore(c, msg)
             return self._drop(c, "control flood", f"more than {self.control_rate:g} controls/s", tell=True)
         gui = isinstance(msg, viser_compat.GuiUpdateMessage)
-        why = self._check_gui(msg) if gui else self._check_gizmo(msg)
+        client = self.server.get_clients().get(self._client_id(c))
+        why = self._check_gui(msg, client) if gui else self._check_gizmo(msg, client)
         if why is not None:
             self._restore(c, msg)
             target = msg.uuid if gui else msg.name
             return self._drop(c, f"{kind} {target}", f"{kind} refused: {why}")
         return msg
 
-    def _check_gui(self, msg: Any) -> str | None:
-        handle = viser_compat.gui_input(self.server, msg.uuid)
+    def _check_gui(self, msg: Any, client: viser.ClientHandle | None) -> str | None:
+        """Why an input's message is refused: the server's inputs, or that client's own (None: it is not)."""
+        handle = viser_compat.gui_input(self.server, msg.uuid, client)
         state = None if handle is None else viser_compat.input_state(handle)
         if state is None or state.removed:
             return f"no such input {quote(msg.uuid)}"
@@ -481,8 +533,8 @@ class Guard:
             return f"{quote(getattr(props, 'label', msg.uuid))} is disabled"
         return value_error(state.value, msg.updates["value"], state.is_button, props)
 
-    def _check_gizmo(self, msg: Any) -> str | None:
-        if not viser_compat.has_gizmo(self.server, msg.name):
+    def _check_gizmo(self, msg: Any, client: viser.ClientHandle | None) -> str | None:
+        if not viser_compat.has_gizmo(self.server, msg.name, client):
             return f"no such gizmo {quote(msg.name)}"
         return None
 
@@ -491,8 +543,8 @@ class Guard:
         refused one."""
         if not isinstance(msg, viser_compat.GuiUpdateMessage) or self.server is None:
             return
-        handle = viser_compat.gui_input(self.server, msg.uuid)
         client = self.server.get_clients().get(self._client_id(c))
+        handle = viser_compat.gui_input(self.server, msg.uuid, client)
         state = None if handle is None else viser_compat.input_state(handle)
         if state is not None and client is not None and not state.is_button:
             viser_compat.send_gui_update(client, msg.uuid, {"value": state.value})

@@ -96,6 +96,26 @@ class LessonPanel:
         self.show()
         return run
 
+    def goto(self, lesson: str, i: int) -> LessonRun:
+        """Load ``lesson`` and show step i (from 0) from t = 0 with its set-up (a lab teacher's push)."""
+        run = LessonRun(load_lesson(lesson))
+        with self._lock:
+            self._send(run.goto(i, self.runner.snapshot, len(self.runner.log)))
+            self.run = run
+        self._loaded(lesson)
+        self.show()
+        return run
+
+    def adopt(self, other: LessonPanel) -> None:
+        """Take over ``other``'s lesson where it is (a lab's page reloaded: the same session, a new panel)."""
+        with other._lock:
+            run, source = other.run, other._source
+        with self._lock:
+            self.run = run
+        if run is not None and source is not None:
+            self._loaded(source)
+        self.show()
+
     def next(self) -> None:
         """The next step (on a prepared lesson: Start)."""
         with self._lock:

@@ -11,8 +11,6 @@ while recording, the recorder, one more reader of ``runner.ring`` and ``runner.l
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
 import logging
 import signal
@@ -22,14 +20,13 @@ import time
 from collections.abc import Callable
 
 try:  # first: viser's version is checked at this import, before anything of the demo is loaded or started
-    from . import viser_compat
+    from . import viser_compat  # noqa: F401 (imported for its check)
 except ImportError as e:
     if getattr(e, "viser_found", None) is None:
         raise
     print(f"wvc-demo: {e}", file=sys.stderr)  # one line, not a traceback
     raise SystemExit(2) from None
 
-import viser
 
 from wvc_sim.inputs import check_files
 from wvc_sim.lessons import load_lesson
@@ -43,6 +40,7 @@ from wvc_sim.recording import RecordingError
 from .flags import MAX_CLIENTS_RANGE, FlagError, Parser, PortBusy, check_port, check_udp_port
 from .flags import check as check_flags
 from .guard import MAX_CLIENTS, MAX_PER_ADDRESS, Guard
+from .lab import GRACE_S, MAX_SESSIONS, Lab
 from .lesson import LAYOUTS
 from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE
 from .stream import Stream
@@ -58,20 +56,6 @@ RESTARTS = 3
 """Sim child deaths survived (restarted from the last parameters) before the demo gives up."""
 
 log = logging.getLogger("wvc_demo")
-
-
-def serve(guard: Guard, host: str, port: int) -> viser.ViserServer:
-    """The viser server, built under ``guard`` (``PortBusy`` if the port was taken between the check and the bind).
-    viser prints its banner (its plain URL: a viewer's, beyond loopback) even with verbose=False; ``main`` prints the
-    demo's own URLs, the presenter's first."""
-    with guard.serving(), contextlib.redirect_stdout(io.StringIO()):
-        server = viser.ViserServer(host=host, port=port, verbose=False)
-    if port and server.get_port() != port:
-        server.stop()
-        raise PortBusy(f"--port={port} refused: port {port} on {host} is busy: stop the other server, or --port 0")
-    guard.attach(server)
-    viser_compat.read_icons_once()  # 1.7 s of the start otherwise
-    return server
 
 
 class SimDied(RuntimeError):
@@ -103,7 +87,7 @@ class Demo(View):
             device = DevicePort(host, device_port, self.guard.token)
         runner_type = Runner if in_process else ProcessRunner
         runner = runner_type(params, rate=rate, max_steps=max_steps, device=device)
-        server = serve(self.guard, host, port)
+        server = self.guard.build_server(host, port)
         server.gui.set_panel_label(panel_label(params.structure))  # Ui.sync follows a new structure
         super().__init__(server, server, runner, Stream(server), server.get_clients, recordings_dir, self.guard, layout)
         self.restarts = 0
@@ -264,6 +248,28 @@ def _serving_flags(ap: argparse.ArgumentParser) -> None:
         "and one address holds at most {} viewers".format(*MAX_CLIENTS_RANGE, MAX_CLIENTS, MAX_PER_ADDRESS),
     )
     ap.add_argument(
+        "--max-per-address",
+        default=MAX_PER_ADDRESS,
+        help=f"viewers (a lab's students) at once from one address (1..--max-clients; default {MAX_PER_ADDRESS})",
+    )
+    ap.add_argument(
+        "--lab",
+        action="store_true",
+        help="a lab: every page gets a session of its own (its own parameters, plots, lesson, recordings) and the "
+        "presenter a Class tab of them all (docs/teaching.md)",
+    )
+    ap.add_argument(
+        "--max-sessions",
+        default=MAX_SESSIONS,
+        help=f"--lab: sessions at once (1..--max-clients; default {MAX_SESSIONS}); one more page is told it is full",
+    )
+    ap.add_argument(
+        "--session-grace",
+        default=GRACE_S,
+        metavar="S",
+        help=f"--lab: a closed page's session is kept this many seconds for a reload, then freed (default {GRACE_S:g})",
+    )
+    ap.add_argument(
         "--software-render-scale",
         default=SOFTWARE_RENDER_SCALE,
         metavar="S",
@@ -301,6 +307,8 @@ def guard_from(args: argparse.Namespace) -> Guard:
         args.host,
         token=True if args.require_token else None,
         max_clients=args.max_clients,
+        max_per_address=args.max_per_address,
+        lab=args.lab,
         traces_dir=args.traces_dir,
         software_render_scale=args.software_render_scale,
     )
@@ -324,6 +332,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wvc-demo: --lesson refused: {e}", file=sys.stderr)
             return 2
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # run the finally below, as Ctrl-C does
+    if args.lab:
+        return run_lab(args, params, guard_from(args))
     max_steps = max(1, round(args.duration / params.dt)) if args.duration is not None else None
     guard = guard_from(args)
     try:
@@ -367,14 +377,7 @@ def main(argv: list[str] | None = None) -> int:
     if sim_s is None and args.headless:  # the lesson's length (a diverged Next step advances at once)
         sim_s = lesson.sim_seconds(args.next_after)
     try:
-        shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
-        presenter, viewer = guard.urls(shown, demo.port)
-        if viewer is None:  # no token (loopback without --require-token): every page of this machine presents
-            print(f"wvc-demo: serving http://{args.host}:{demo.port}/", flush=True)
-        else:  # the presenter's URL first: the one to open at the lectern
-            print(f"wvc-demo: presenter (controls): {presenter}", flush=True)
-            print(f"wvc-demo: viewers (watch only): {viewer}", flush=True)
-            print(f"wvc-demo: serving on {args.host} port {demo.port}; keep the presenter URL private", flush=True)
+        print_urls(guard, args.host, demo.port)
         demo.start()  # the page loads meanwhile; returns once the sim is stepping
         dev = demo.runner.snapshot.device
         if dev is not None:
@@ -396,6 +399,54 @@ def main(argv: list[str] | None = None) -> int:
                 json.dump(stats, fh, indent=2)
         print("wvc-demo: " + ", ".join(f"{k}={v:.4g}" for k, v in stats.items()), flush=True)
     return code
+
+
+def print_urls(guard: Guard, host: str, port: int, who: tuple[str, str] = ("controls", "watch only")) -> None:
+    """The addresses to open: the presenter's first (the one to keep private), then everyone else's."""
+    shown = socket.gethostname() if host in ("0.0.0.0", "::") else host
+    presenter, viewer = guard.urls(shown, port)
+    if viewer is None:  # no token (loopback without --require-token): every page of this machine presents
+        print(f"wvc-demo: serving http://{host}:{port}/", flush=True)
+    else:
+        print(f"wvc-demo: presenter ({who[0]}): {presenter}", flush=True)
+        print(f"wvc-demo: viewers ({who[1]}): {viewer}", flush=True)
+        print(f"wvc-demo: serving on {host} port {port}; keep the presenter URL private", flush=True)
+
+
+def run_lab(args: argparse.Namespace, params: Params, guard: Guard) -> int:
+    """``wvc-demo --lab``: serve the lab until Ctrl-C (or ``--duration`` seconds of wall time at the real-time
+    factor), then print (and ``--stats-json``) the loop's pacing."""
+    try:
+        lab = Lab(
+            params,
+            args.host,
+            args.port,
+            args.rate,
+            args.recordings_dir,
+            guard,
+            args.layout,
+            args.max_sessions,
+            args.session_grace,
+        )
+    except PortBusy as e:
+        print(f"wvc-demo: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        print_urls(guard, args.host, lab.port, ("the Class tab, and a session", "a session each"))
+        print(f"wvc-demo: lab of at most {args.max_sessions} sessions, one per page (docs/teaching.md)", flush=True)
+        lab.start()
+        t_end = time.monotonic() + (args.duration / args.rate if args.duration is not None else 1e18)
+        lab.publish(until=lambda: time.monotonic() > t_end)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        lab.close()
+        stats = lab.stats()
+        if args.stats_json:
+            with open(args.stats_json, "w") as fh:
+                json.dump(stats, fh, indent=2)
+        print("wvc-demo: " + ", ".join(f"{k}={v:.4g}" for k, v in stats.items()), flush=True)
+    return 0
 
 
 if __name__ == "__main__":

@@ -6,10 +6,24 @@
 // one place that does; docs/live-page.md ("What viser lacks") lists what each part stands in for.
 //
 // Four parts: the background draw left out while no image is set (every browser); in a browser that draws WebGL
-// in software, the render rate and its governor, and the render scale without multisampling.
+// in software, the render rate and its governor, and the render scale without multisampling. In a lab's page, first
+// of all, its session's address (the first part).
 
 // And, in every browser, the sliders' accessible names (the part that names them is below the render scale's), and
 // a disabled slider's number box disabled too (the last part).
+
+// A lab's page (wvc-demo --lab: cfg.session) is a session of its own, named in its address: .../s/<id>/ (or a
+// teacher's .../watch/<id>/). An address without one gets a new random id before viser's client starts, so that
+// the client's websocket (opened at the page's address) carries it, and a reload of the tab returns to it.
+(function (cfg) {
+  if (!cfg.session) return;
+  var id = cfg.session.chars + "{" + cfg.session.length[0] + "," + cfg.session.length[1] + "}";
+  if (new RegExp("/(s|watch)/" + id + "/?$").test(location.pathname)) return;
+  var bytes = crypto.getRandomValues(new Uint8Array(cfg.session.bytes));
+  var fresh = btoa(String.fromCharCode.apply(null, bytes)).replace(/\+/g, "-").replace(/\//g, "_").replace(/=+$/, "");
+  var base = location.pathname.replace(/[^/]*$/, "");
+  history.replaceState(history.state, "", base + "s/" + fresh + "/" + location.search + location.hash);
+})(window.__wvcConfig);
 
 // viser draws a background-image quad over the whole view at every render, its shader discarding each pixel while
 // no image is set (never, in the demo). Its material is made visible only while an image is enabled, so three.js

@@ -71,11 +71,21 @@ def check_scale(scale: float) -> float:
     return scale
 
 
-def config(scale: float) -> dict:
+SESSION_CHARS = r"[A-Za-z0-9_-]"
+"""The characters of a lab session's id (``app/lab.py``), in the page's address: ``.../s/<id>/``."""
+SESSION_LENGTH = (8, 64)
+NEW_SESSION_BYTES = 16
+"""Random bytes of a session id the page makes (base64url: 22 characters), so no one guesses another's."""
+
+
+def config(scale: float, lab: bool = False) -> dict:
     """The script's parameters (``window.__wvcConfig``) for render scale ``scale`` (checked: ``check_scale``);
-    at full scale ``"scale"`` is None and the render-scale part does nothing."""
+    at full scale ``"scale"`` is None and the render-scale part does nothing. ``lab``: the page is a lab's
+    (``wvc-demo --lab``): an address without a session gets a new one (``session``)."""
     check_scale(scale)
+    session = {"chars": SESSION_CHARS, "length": list(SESSION_LENGTH), "bytes": NEW_SESSION_BYTES}
     return {
+        "session": session if lab else None,
         "scale": float(scale) if scale < 1.0 else None,
         "softwareRenderers": SOFTWARE_RENDERERS,
         "governor": list(GOVERNOR_ARGS),
@@ -85,18 +95,18 @@ def config(scale: float) -> dict:
     }
 
 
-def script(scale: float) -> str:
-    """The page's ``<script>`` element: ``window.__wvcConfig`` set to ``config(scale)``, then ``page.js``."""
-    cfg = json.dumps(config(scale), separators=(",", ":")).replace("<", "\\u003c")  # nothing closes the element
+def script(scale: float, lab: bool = False) -> str:
+    """The page's ``<script>`` element: ``window.__wvcConfig`` set to ``config(scale, lab)``, then ``page.js``."""
+    cfg = json.dumps(config(scale, lab), separators=(",", ":")).replace("<", "\\u003c")  # nothing closes the element
     return f"<script>window.__wvcConfig = {cfg};\n{PAGE_JS}</script>"
 
 
 class IndexPage:
     """Adds the page's script to viser's ``index.html`` responses (each body rewritten once, then cached)."""
 
-    def __init__(self, scale: float = SOFTWARE_RENDER_SCALE):
+    def __init__(self, scale: float = SOFTWARE_RENDER_SCALE, lab: bool = False):
         self.scale = scale
-        self._tag = script(scale).encode()
+        self._tag = script(scale, lab).encode()
         self._done: dict[bytes, bytes] = {}  # viser's body -> ours
 
     def __call__(self, response: Response | None) -> Response | None:

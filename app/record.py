@@ -104,6 +104,10 @@ class RecordPanel:
         self.recorder = rec.start()
         return rec
 
+    def adopt(self, other: RecordPanel) -> None:
+        """Take over ``other``'s recording (a lab's page reloaded: the same session, a new panel)."""
+        self.recorder, self._bookmarks = other.recorder, other._bookmarks
+
     def stop(self) -> Recorder | None:
         rec = self.recorder
         if rec is not None:

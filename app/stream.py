@@ -131,8 +131,9 @@ class _GatedBuffer:
     """The broadcast buffer as the producer sees it: its windows are taken only while the client keeps up (the
     gate of ``viser_compat.windows``: ``open``, ``hold``)."""
 
-    def __init__(self, buffer, stats: ClientStream, stream: Stream):
+    def __init__(self, buffer, stats: ClientStream, stream: Stream, own: bool = False):
         self._buffer, self._stats, self._stream = buffer, stats, stream
+        self.own = own  # the client's own buffer (a lab's page), not the broadcast one
 
     @property
     def done(self) -> bool:
@@ -208,8 +209,9 @@ async def _broadcast_producer(
 class Stream:
     """Per-client gates and counters for one viser server; ``frame()`` wraps one publisher frame."""
 
-    def __init__(self, server: viser.ViserServer):
-        self.server = server
+    def __init__(self, server: viser.ViserServer, gate_clients: bool = False):
+        """``gate_clients``: each client's own buffer is gated too (a lab, whose pages are drawn through them)."""
+        self.server, self.gate_clients = server, gate_clients
         self.clients: dict[int, ClientStream] = {}
         self.frames = 0
         self.encoder = SharedEncoder()
@@ -251,6 +253,8 @@ class Stream:
             buffer = _GatedBuffer(buffer, stats, self)
         else:  # the client's own buffer, new with the connection: this runs on the loop's thread
             viser_compat.loop_only(buffer, threading.get_ident())
+            if self.gate_clients:
+                buffer = _GatedBuffer(buffer, stats, self, own=True)
         return sock, buffer
 
     def summary(self) -> dict[int, dict]:
@@ -291,12 +295,13 @@ def _wrap(inner: viser_compat.Producer) -> viser_compat.Producer:
         if stream is None:
             return await inner(websocket, buffer, client_id, backlog_done_message)
         sock, buf = stream._producer_args(websocket, buffer, client_id)
+        broadcast = isinstance(buf, _GatedBuffer) and not buf.own
         try:
-            if buf is not buffer:  # the broadcast buffer, gated: one encoding per window for all clients
+            if broadcast:  # the broadcast buffer, gated: one encoding per window for all clients
                 return await _broadcast_producer(sock, buf, client_id, backlog_done_message, stream.encoder, sock.stats)
             return await inner(sock, buf, client_id, backlog_done_message)
         finally:
-            if buf is not buffer:  # the broadcast producer ends with the connection
+            if broadcast:  # the broadcast producer ends with the connection
                 stream.clients.pop(client_id, None)
 
     return producer

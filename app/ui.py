@@ -175,7 +175,7 @@ class Ui:
             self.load = gui.add_button("Load preset (resets)", disabled=not names)
         with gui.add_folder("Record (rerun)", expand_by_default=open_folders):
             self.record = RecordPanel(gui, runner, recordings_dir)
-        tabs = gui.add_tab_group()
+        tabs = self.tabs = gui.add_tab_group()  # a lab's teacher gets one more tab (``lab.ClassTab``)
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plots = Plots(gui)
         with tabs.add_tab("Method", viser.Icon.ADJUSTMENTS):

@@ -89,14 +89,18 @@ def element_id(handle: Any) -> str:
     return handle._impl.uuid
 
 
-def gui_input(server: viser.ViserServer, uuid: str) -> Any | None:
-    """viser has no public lookup of a GUI input by the uuid a client's message names."""
-    return server.gui._gui_input_handle_from_uuid.get(uuid)
+def gui_input(server: viser.ViserServer, uuid: str, client: viser.ClientHandle | None = None) -> Any | None:
+    """viser has no public lookup of a GUI input by the uuid a client's message names (the server's inputs, then
+    ``client``'s own)."""
+    handle = server.gui._gui_input_handle_from_uuid.get(uuid)
+    if handle is None and client is not None:
+        handle = client.gui._gui_input_handle_from_uuid.get(uuid)
+    return handle
 
 
-def gui_input_ids(server: viser.ViserServer) -> list[str]:
-    """viser has no public list of the GUI inputs (to disable each for one client)."""
-    return list(server.gui._gui_input_handle_from_uuid)
+def gui_input_ids(api: viser.ViserServer | viser.ClientHandle) -> list[str]:
+    """viser has no public list of the GUI inputs (of the server, or of one client: to disable each for a client)."""
+    return list(api.gui._gui_input_handle_from_uuid)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,9 +124,12 @@ def update_callbacks(handle: Any) -> list:
     return list(handle._impl.update_cb)
 
 
-def has_gizmo(server: viser.ViserServer, name: str) -> bool:
-    """viser has no public lookup of transform controls by the name a client's drag message carries."""
-    return name in server.scene._handle_from_transform_controls_name
+def has_gizmo(server: viser.ViserServer, name: str, client: viser.ClientHandle | None = None) -> bool:
+    """viser has no public lookup of transform controls by the name a client's drag message carries (the server's,
+    or ``client``'s own)."""
+    if name in server.scene._handle_from_transform_controls_name:
+        return True
+    return client is not None and name in client.scene._handle_from_transform_controls_name
 
 
 def send_gui_update(client: viser.ClientHandle, uuid: str, updates: dict[str, Any]) -> None:
@@ -255,9 +262,9 @@ class Gate(Protocol):
 
 
 def windows(buffer: Any, client_id: int, backlog_done_message: Any, gate: Gate) -> AsyncIterator[Sequence[Any]]:
-    """viser has no per-client backpressure and waits 1/60 s after each window: its window loop, gated."""
-    if not buffer.persistent_messages:
-        raise ValueError("the gated loop walks viser's persistent broadcast buffer only")
+    """viser has no per-client backpressure and waits 1/60 s after each window: its window loop, gated (the
+    persistent broadcast buffer, whose messages stay for later clients; or a client's own, whose messages go as
+    they are sent: while the gate holds, a newer message replaces an older one of the same key in both)."""
     # the end of the backlog is the newest message now (captured at the call, as viser's window_generator does)
     return _window_loop(buffer, client_id, buffer.message_counter - 1, backlog_done_message, gate)
 
@@ -295,7 +302,11 @@ async def _window_loop(b, client_id, backlog_last_id, backlog_done_message, gate
             window = []
             while last_sent_id < newest and len(window) < b.max_window_size and b.atomic_counter == 0:
                 last_sent_id += 1
-                message = b.message_from_id.get(last_sent_id)
+                if b.persistent_messages:
+                    message = b.message_from_id.get(last_sent_id)
+                else:
+                    with b.buffer_lock:
+                        message = b.pop_message_locked(last_sent_id)
                 if message is not None and message.excluded_self_client != client_id:
                     window.append(message)
             b.generator_cursors[client_id] = last_sent_id

@@ -245,6 +245,12 @@ class LessonRun:
         """The commands of step 1, from t = 0 with the lesson's set-up (the Reset also resumes a prepared run)."""
         return self._go(0, snap, log_len, restart=True)
 
+    def goto(self, i: int, snap, log_len: int) -> list[Command]:
+        """Step i's commands, from t = 0 with its set-up (a teacher's push to a lab's sessions: ``app/lab.py``)."""
+        if not 0 <= i < len(self.lesson.steps):
+            raise ParamError(f"step={i + 1} refused: {self.lesson.name} has steps 1..{len(self.lesson.steps)}")
+        return self._go(i, snap, log_len, restart=True)
+
     def next(self, snap, log_len: int) -> list[Command]:
         if self.index < 0:
             return self.start(snap, log_len)
