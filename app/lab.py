@@ -65,7 +65,8 @@ FULL = (
 
 class Gate:
     """A view's runner: every read passes through; commands only while ``open`` (never a watcher's; no more once the
-    session was opened in another page, or stopped). A refused value raises ``ParamError`` (the page says why)."""
+    session was opened in another page, or stopped): a value or a note refused raises ``ParamError`` (the page says
+    why), any other command is dropped."""
 
     def __init__(self, runner, open: bool = True, why: str = "this page only watches the session"):
         self._runner, self.open, self.why = runner, open, why
@@ -89,12 +90,12 @@ class Gate:
         return self._runner.set_params(restart_channel, **changes)
 
     def set_rate(self, factor: float) -> None:
-        self._checked()
-        self._runner.set_rate(factor)
+        if self.open:
+            self._runner.set_rate(factor)
 
     def set_ghosts(self, structures) -> None:
-        self._checked()
-        self._runner.set_ghosts(structures)
+        if self.open:
+            self._runner.set_ghosts(structures)
 
     def note(self, kind: str, text: str) -> None:
         self._checked()
@@ -130,8 +131,12 @@ def disable_inputs(server: viser.ViserServer, client: viser.ClientHandle) -> Non
     """Every input of a client's own panel disabled (the guard then refuses its messages: ``Guard._check_gui``)."""
     for uuid in viser_compat.gui_input_ids(client):
         handle = viser_compat.gui_input(server, uuid, client)
-        if handle is not None:
+        if handle is None:
+            continue
+        try:
             handle.disabled = True
+        except AssertionError:  # viser's button groups cannot be: shown disabled, and their runner (a ``Gate``) shut
+            viser_compat.send_gui_update(client, uuid, {"disabled": True})
 
 
 class Lab:

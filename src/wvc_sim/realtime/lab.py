@@ -50,10 +50,12 @@ class Lab:
         clock: Callable[[], float] = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
         cpu_clock: Callable[[], float] = time.process_time,
-        idle_s: float = 0.005,
+        idle_s: float | None = None,
         switch_interval: float = 5e-4,
     ):
-        self.dt, self.idle_s, self.switch_interval = dt, idle_s, switch_interval
+        """``idle_s``: the longest sleep (a new session waits for it at most), by default one chunk."""
+        self.dt, self.switch_interval = dt, switch_interval
+        self.idle_s = dt * CHUNK if idle_s is None else idle_s
         self._clock, self._sleep, self._cpu = clock, sleep, cpu_clock
         self._t0 = clock()
         self.sessions: dict[str, Runner] = {}

@@ -35,6 +35,7 @@ from .compiling import LOAD_AFTER_S, Compiling
 from .lab import Lab
 from .process_runner import (
     GO,
+    NO_STATS,
     SEND_EVERY_S,
     STATS_EVERY_S,
     ChildState,
@@ -243,7 +244,8 @@ class SessionRunner(Mirror, CommandSender):
         self._shared.close()
 
     def stats(self) -> dict[str, float | int]:
-        return dict(self._stats)
+        """The session's own pacing (``Runner.stats``, in the child), every ``STATS_EVERY_S``."""
+        return dict(self._stats) or dict(NO_STATS)
 
     def _add_message(self) -> AddSession:
         p, rate = self.good_params or self.snapshot.params, self.good_rate or self.snapshot.rate

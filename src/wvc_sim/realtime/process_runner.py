@@ -259,6 +259,19 @@ class Mirror:
         return msg.final
 
 
+NO_STATS: dict[str, float | int] = {
+    "steps": 0,
+    "sim_time_s": 0.0,
+    "wall_time_s": 0.0,
+    "lateness_p50_ms": 0.0,
+    "lateness_p99_ms": 0.0,
+    "lateness_max_ms": 0.0,
+    "overruns": 0,
+    "cpu_percent": 0.0,
+}
+"""A mirror's ``stats()`` before the child's first figures."""
+
+
 def first_snapshot(params: Params, rate: float) -> Snapshot:
     """What a mirror shows before its child's first message."""
     return Snapshot(
@@ -387,16 +400,7 @@ class ProcessRunner(Mirror, CommandSender):
     def stats(self) -> dict[str, float | int]:
         """The child's pacing figures; ``cpu_percent`` counts both processes (sim + UI) of one core,
         ``sim_cpu_percent`` the sim process alone and ``ui_cpu_percent`` this one."""
-        out = dict(self._stats) or {
-            "steps": 0,
-            "sim_time_s": 0.0,
-            "wall_time_s": 0.0,
-            "lateness_p50_ms": 0.0,
-            "lateness_p99_ms": 0.0,
-            "lateness_max_ms": 0.0,
-            "overruns": 0,
-            "cpu_percent": 0.0,
-        }
+        out = dict(self._stats) or dict(NO_STATS)
         wall = time.perf_counter() - self._t0 if self._t0 else 0.0
         sim = float(out["cpu_percent"])
         ui = 100.0 * (time.process_time() - self._cpu0) / wall if wall > 0 else 0.0

@@ -41,6 +41,7 @@ from .snapshot import Snapshot
 _T, _FP_MD = INDEX["t"], INDEX["fp_md"]
 _BIN_S = 1e-5  # lateness histogram: 10 µs bins up to 0.2 s
 _N_BINS = 20000
+_SAME_S = 1e-12  # a wake this close before its time is on time (a sleep to it may land a rounding short of it)
 
 
 def lateness(hist: np.ndarray, late_max: float) -> dict[str, float]:
@@ -218,7 +219,7 @@ class Runner(CommandSender):
         period = self._period
         deadline = self._anchor_t + (self.steps - self._anchor_n) * period
         start = deadline - self.lead * period  # the chunk's first step may run from here
-        if now < start:
+        if now < start - _SAME_S:
             return start - now
         late = now - deadline
         if late > self.resync_s:  # too far behind: skip the lost wall time instead of chasing it
