@@ -15,6 +15,10 @@
         ``wvc-demo`` in a subprocess with N raw websocket viewers (read and discard, in another process) and one
         real tab: sim pacing against no viewer at all, server CPU and RSS, kB/s per viewer, the tab's fps
         running / paused, a viewer on a slow link; the largest N held for M minutes with RSS sampled
+    python -m tests.benchmarks.measure lab [--sessions 1,10,30] [--phase S]
+        ``wvc-demo --lab`` in a subprocess with N sessions: N - 1 raw students (another process; each sets its k_p
+        every 3 s) and one real page: the 1 kHz loop's lateness and overruns against the plain ``wvc-demo`` with no
+        page (the floor), server CPU and RSS (UI and sim process), kB/s per student, the page's fps running / paused
     python -m tests.benchmarks.measure churn [--cycles N]
         ``wvc-demo`` in a subprocess; a raw websocket client connects (its camera, the page's state) and disconnects,
         N times one after the other: the UI's RSS at the start, after a few warm-up cycles, every 100 cycles and at
@@ -30,8 +34,8 @@
         answered, the round trip p50/p99, the largest force it felt, malformed answers, its port energy, and the
         sim's pacing (overruns, lateness) and its device counters
 
-``tab``, ``latency``, ``page``, ``classroom`` and ``start`` use Debian's Chromium through Playwright, as the browser
-tests do.
+``tab``, ``latency``, ``page``, ``classroom``, ``lab`` and ``start`` use Debian's Chromium through Playwright, as the
+browser tests do.
 """
 
 from __future__ import annotations
@@ -352,39 +356,51 @@ def page_bench(phase_s: float, pairs: int, presses: int, render_scale: float = S
 
 
 class DemoProcess:
-    """``wvc-demo`` at its defaults in a subprocess (``--port 0``), stopped with SIGTERM (its stats JSON written)."""
+    """``wvc-demo`` at its defaults (and ``flags``) in a subprocess (``--port 0``), stopped with SIGTERM (its stats
+    JSON written)."""
 
-    def __init__(self, stats_path: str):
+    def __init__(self, stats_path: str, *flags: str):
+        import re
         import subprocess
 
         self.stats_path = stats_path
         self.err_path = stats_path + ".stderr"
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "wvc_demo.main", "--port", "0", "--stats-json", stats_path],
+            [sys.executable, "-m", "wvc_demo.main", "--port", "0", "--stats-json", stats_path, *flags],
             stdout=subprocess.PIPE,
             stderr=open(self.err_path, "w"),  # noqa: SIM115 - the child owns it
             text=True,
         )
-        for line in self.proc.stdout:
-            if line.startswith("wvc-demo: serving"):
-                self.port = int(line.rsplit(":", 1)[1].strip(" /\n"))
+        for line in self.proc.stdout:  # "serving http://127.0.0.1:PORT/", or with a token "serving on HOST port PORT"
+            m = re.match(r"wvc-demo: serving (?:http://[^:]+:(\d+)/|on \S+ port (\d+))", line)
+            if m:
+                self.port = int(m[1] or m[2])
                 break
         else:
             raise RuntimeError("wvc-demo did not start")
         threading.Thread(target=lambda: self.proc.stdout.read(), daemon=True).start()  # drain
 
     def cpu(self) -> tuple[float, float]:
-        """CPU seconds so far: (UI process, sim child)."""
+        """CPU seconds so far: (UI process, sim child: the one started with ``child_main``, not the analysis worker
+        nor a compiling helper)."""
         import psutil
 
         ui = psutil.Process(self.proc.pid)
-        kids = ui.children()
-        return sum(ui.cpu_times()[:2]), sum(sum(k.cpu_times()[:2]) for k in kids)
+        sims = [k for k in ui.children() if any("child_main" in a for a in k.cmdline())]
+        return sum(ui.cpu_times()[:2]), sum(sum(k.cpu_times()[:2]) for k in sims)
 
     def rss_mb(self) -> float:
         import psutil
 
         return round(psutil.Process(self.proc.pid).memory_info().rss / 2**20, 1)
+
+    def sim_rss_mb(self) -> float:
+        """The sim child's RSS (the rings' shared pages it wrote included)."""
+        import psutil
+
+        kids = psutil.Process(self.proc.pid).children()
+        sims = [k for k in kids if any("child_main" in a for a in k.cmdline())]
+        return round(sum(k.memory_info().rss for k in sims) / 2**20, 1)
 
     def private_mb(self) -> float:
         """Its own memory: resident anonymous pages (``RssAnon``), without the shared signal ring, whose pages
@@ -533,6 +549,120 @@ def classroom(counts: list[int], phase_s: float, soak_min: float, slow_kbps: flo
     floor, one, most = by_n[0], by_n[min(counts)], by_n[max(counts)]
     out["p99_over_floor_ms"] = {n: round(ph["lateness_p99_ms"] - floor["lateness_p99_ms"], 3) for n, ph in by_n.items()}
     out["ui_cpu_most_over_one"] = round(most["ui_cpu_percent"] / max(one["ui_cpu_percent"], 1e-9), 3)
+    out["load_average_1_5_15_at_end"] = [round(x, 2) for x in psutil.getloadavg()]
+    return out
+
+
+def _lab_floor(n: int, run_s: float) -> dict:
+    """The lab's sim process with n sessions and no page, server or client at all: the loop's own pacing and CPU on
+    this machine (the floor a lab of n sessions is measured against)."""
+    import psutil
+
+    from wvc_sim.realtime.lab_process import LabProcess
+
+    sim = LabProcess()
+    try:
+        sim.start()
+        for _ in range(n):
+            sim.add(DEFAULT).start()
+        time.sleep(8.0)
+        proc = psutil.Process(sim._proc.pid)
+        c0, t0 = sum(proc.cpu_times()[:2]), time.perf_counter()
+        time.sleep(run_s)
+        cpu = 100 * (sum(proc.cpu_times()[:2]) - c0) / (time.perf_counter() - t0)
+        rss = round(proc.memory_info().rss / 2**20, 1)
+        time.sleep(2 * 1.0)  # the next stats message covers the whole phase
+        stats = sim.stats()
+    finally:
+        sim.close()
+    out = {"sessions": n, "sim_cpu_percent": round(cpu, 1), "sim_rss_mb": rss}
+    return out | {k: stats[k] for k in ("lateness_p50_ms", "lateness_p99_ms", "lateness_max_ms", "overruns")}
+
+
+def _lab_phase(browser, n: int, run_s: float, paused_s: float, tmp: str) -> dict:
+    """``wvc-demo --lab`` with n raw students (another process: ``tests.benchmarks.lab_students``) and one real page
+    among them (its own session, named): the phase's figures."""
+    import subprocess
+
+    demo = DemoProcess(f"{tmp}/stats_{n}.json", "--lab", "--require-token", "--max-per-address", "64")
+    out: dict = {"sessions": n}
+    students = page = None
+    settle = 8.0
+    try:
+        if n > 1:
+            args = (str(demo.port), str(n - 1), str(settle), str(run_s))
+            students = subprocess.Popen(
+                [sys.executable, "-m", "tests.benchmarks.lab_students", *args],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+        page = browser.new_page(viewport={"width": 1280, "height": 720})
+        meter = PageMeter(page)
+        connect(page, f"http://127.0.0.1:{demo.port}/", timeout_ms=LOAD_MS)
+        page.get_by_role("dialog").locator("input").fill("benchmark page")
+        page.get_by_role("button", name="Join").click()
+        meter.start()
+        page.wait_for_timeout(1e3 * settle)
+        c0, t0 = demo.cpu(), time.perf_counter()
+        running = meter.phase(run_s)
+        c1, t1 = demo.cpu(), time.perf_counter()
+        out["ui_cpu_percent"] = round(100 * (c1[0] - c0[0]) / (t1 - t0), 1)
+        out["sim_cpu_percent"] = round(100 * (c1[1] - c0[1]) / (t1 - t0), 1)
+        out["ui_rss_mb"], out["sim_rss_mb"] = demo.rss_mb(), demo.sim_rss_mb()
+        out["page_running"] = running
+        try:  # its own session's Pause (the button's own click event: a toast must not stop the benchmark)
+            page.get_by_role("button", name="Pause", exact=True).dispatch_event("click")
+            page.get_by_role("button", name="Resume", exact=True).wait_for(timeout=120000)
+            page.wait_for_timeout(1000)
+            out["page_paused"] = meter.phase(paused_s)
+            out["page_fps_running_over_paused"] = round(running["fps"] / max(out["page_paused"]["fps"], 1e-9), 3)
+        except Exception as e:  # reported in the figures; the other phases still run
+            out["page_paused_error"] = f"{type(e).__name__}: {str(e).splitlines()[0]}"
+        if students is not None:
+            got = json.loads(students.communicate(timeout=run_s + 180)[0])
+            kb = got["kB_per_s"]
+            out["student_kB_per_s"] = {"min": min(kb), "median": statistics.median(kb), "max": max(kb)}
+            out["student_frames_per_s_median"] = statistics.median(got["frames_per_s"])
+            out["student_changes"] = sum(got["changes"])
+            out["students_with_a_k_p"], out["students_closed"] = got["found_k_p"], got["closed"]
+    finally:
+        if page is not None:
+            page.close()
+        if students is not None and students.poll() is None:
+            students.kill()
+            students.wait(10)
+        stats = demo.stop()
+    if "exited_early" in stats:
+        out["demo_exited_early"] = stats["exited_early"]
+    for k in ("lateness_p50_ms", "lateness_p99_ms", "lateness_max_ms", "overruns", "refused"):
+        out[k] = stats[k]
+    return out
+
+
+def lab(counts: list[int], phase_s: float) -> dict:
+    """For each N of ``counts``: the floor (the lab's sim process with N sessions and no page), then ``wvc-demo --lab``
+    with N sessions: N - 1 raw students and one real page."""
+    import tempfile
+
+    import psutil
+    from playwright.sync_api import sync_playwright
+
+    from tests.browser import ARGS
+
+    out: dict = {"load_average_1_5_15_at_start": [round(x, 2) for x in psutil.getloadavg()]}
+    out["floors"] = [_lab_floor(n, phase_s) for n in counts]
+    out["phases"] = []
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            for n in counts:
+                out["phases"].append(_lab_phase(browser, n, phase_s, phase_s / 2, tmp))
+        finally:
+            browser.close()
+    out["p99_over_floor_ms"] = {
+        ph["sessions"]: round(ph["lateness_p99_ms"] - floor["lateness_p99_ms"], 3)
+        for ph, floor in zip(out["phases"], out["floors"])
+    }
     out["load_average_1_5_15_at_end"] = [round(x, 2) for x in psutil.getloadavg()]
     return out
 
@@ -724,6 +854,9 @@ def main(argv: list[str] | None = None) -> int:
     cl.add_argument("--slow-kbps", type=float, default=100.0, help="link of one more viewer in the largest phase")
     sub.add_parser("start").add_argument("--runs", type=int, default=1, help="first-ever + later starts, each")
     sub.add_parser("churn").add_argument("--cycles", type=int, default=1000, help="connect/disconnect cycles")
+    lb = sub.add_parser("lab")
+    lb.add_argument("--sessions", default="1,10,30", help="session counts, one phase each")
+    lb.add_argument("--phase", type=float, default=30.0, help="seconds measured per phase")
     dv = sub.add_parser("device")
     dv.add_argument("--rate", type=float, default=1000.0, help="the stand-in device's loop rate [Hz]")
     dv.add_argument("--duration", type=float, default=20.0, help="seconds the device runs")
@@ -748,6 +881,8 @@ def _measure(args) -> dict:
         return churn(args.cycles)
     if args.what == "device":
         return device(args.rate, args.duration)
+    if args.what == "lab":
+        return lab([int(x) for x in args.sessions.split(",")], args.phase)
     if args.what == "classroom":
         return classroom([int(x) for x in args.viewers.split(",")], args.phase, args.soak_min, args.slow_kbps)
     return tab(args.duration) if args.what == "tab" else latency(args.presses)

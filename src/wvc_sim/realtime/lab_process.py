@@ -252,10 +252,15 @@ class SessionRunner(Mirror, CommandSender):
         return AddSession(self.sid, p, self._shared.name, self._shared.capacity, rate)
 
 
+RING_ROWS = 1 << 14
+"""Rows of each session's rings: 16 s at 1 kHz, the plots' 10 s window and a recorder's slack (a session's block is
+(20 + 56 ghost) columns of doubles: 9.5 MB, not the shared demo's 38)."""
+
+
 class LabProcess:
     """The sim process of a lab (see the module docstring)."""
 
-    def __init__(self, dt: float = 1e-3, ring_capacity: int = 1 << 16):
+    def __init__(self, dt: float = 1e-3, ring_capacity: int = RING_ROWS):
         self.dt, self.capacity = dt, ring_capacity
         self.sessions: dict[str, SessionRunner] = {}
         self.ended: collections.deque[SessionRunner] = collections.deque()  # sessions the child ended, for the app
