@@ -17,6 +17,10 @@ and pings, and a broadcast buffer whose windows wait at the gate (``viser_compat
 producer is installed, so another wrapper (e.g. a server guard) can chain with it in either order. A client that
 stops reading altogether stays held (dropping it is the server guard's job).
 
+A lab (``app/lab.py``) draws each page through that client's own buffer (its own scene and panel), not the
+broadcast one: with ``Stream(gate_clients=True)`` a client's own buffer is walked through the same gate, so a lagging
+page's own messages replace each other as well while it is held.
+
 Each broadcast window is encoded once for every client that is sent it (``SharedEncoder``): viser encodes a
 window per client (each message to a dict, msgpack, zstd), so N viewers would cost N encodings of the same frame;
 clients at the same cursor get the same window, the same message objects, and so the same bytes. The per-client

@@ -63,6 +63,10 @@ def refused(*args: str, cwd, preexec_fn=None) -> str:
         (("--ghosts", "wvt,foo"), "--ghosts=wvt,foo", "'foo' is not a structure; allowed a comma-separated list"),
         (("--device-port", "70000"), "--device-port=70000", "[0, 65535]"),
         (("--device-port", "udp"), "--device-port=udp", "[0, 65535]"),
+        (("--max-sessions", "0"), "--max-sessions=0", "[1, 64] (--max-clients)"),
+        (("--max-sessions", "65"), "--max-sessions=65", "[1, 64] (--max-clients)"),
+        (("--max-per-address", "0"), "--max-per-address=0", "[1, 64] (--max-clients)"),
+        (("--session-grace", "-1"), "--session-grace=-1", "[0, 3600] s"),
     ],
 )
 def test_a_value_out_of_range_is_refused_naming_the_flag_and_its_range(args, flag, allowed, tmp_path):
@@ -70,6 +74,19 @@ def test_a_value_out_of_range_is_refused_naming_the_flag_and_its_range(args, fla
     run = RUN if args[0] != "--duration" else RUN[:1]
     line = refused("--port", "0", *run, *args, cwd=tmp_path)
     assert line.startswith(f"wvc-demo: error: {flag} refused: ") and allowed in line, line
+
+
+@pytest.mark.parametrize(
+    ("args", "why"),
+    [
+        (("--device-port", "0"), "a master device drives one session"),
+        (("--lesson", "a_delay_and_wave_variables"), "the teacher pushes a lesson step to every session"),
+        (("--headless", "--duration", "1"), "a lab is its students' pages"),
+    ],
+)
+def test_a_flag_of_the_shared_session_is_refused_with_lab_saying_why(args, why, tmp_path):
+    line = refused("--port", "0", "--lab", *args, cwd=tmp_path)
+    assert line.startswith(f"wvc-demo: error: {args[0]} refused with --lab: {why}"), line
 
 
 def test_a_record_path_in_a_missing_folder_is_refused_and_no_folder_is_made(tmp_path):

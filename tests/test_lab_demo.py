@@ -199,3 +199,41 @@ def test_the_41st_page_is_told_the_lab_is_full(tmp_path):
         finally:
             for c in pages:
                 c.close()
+
+
+def test_a_session_address_serves_the_page_and_nothing_else_opens_a_websocket(lab):
+    """``/s/<id>/`` serves the page (its script told it is a lab's: it makes a session's address); a websocket opens
+    at a session's address only, never below it or at a malformed one (404)."""
+    import urllib.request
+
+    from websockets.exceptions import InvalidStatus
+
+    with urllib.request.urlopen(f"http://127.0.0.1:{lab.port}/s/http-aaaaaaaa/", timeout=30) as r:
+        html = r.read().decode()
+    assert r.status == 200 and '"session":{"chars"' in html
+    for path in ("/s/short/", "/s/http-aaaaaaaa/more/", "/s/../../etc/", "/elsewhere/"):
+        with pytest.raises(InvalidStatus) as e:
+            Client(lab.port, path)
+        assert e.value.response.status_code == 404, path
+
+
+def test_a_killed_sim_process_restarts_every_session_from_its_parameters(tmp_path):
+    """The lab's sim process killed: every page is told, and every session steps again in a new one from the
+    parameters it last ran (its own, not another's)."""
+    with Running(lab_of(tmp_path)) as lab:
+        a, b = student(lab, "kill-aaaaaaaa"), student(lab, "kill-bbbbbbbb")
+        try:
+            sa, sb = session(lab, "kill-aaaaaaaa"), session(lab, "kill-bbbbbbbb")
+            set_value(a, K_P, 0.4)
+            assert wait_for(lambda: sa.runner.snapshot.params.k_p == 0.4 and sb.runner.snapshot.steps > 3000, 30)
+            before = {s.sid: s.runner.snapshot.steps for s in (sa, sb)}
+            lab.sim._proc.kill()
+            assert a.wait_note("Simulation process died", 60) and b.wait_note("Simulation process died", 60)
+            for s in (sa, sb):  # stepping again, from 0 in the new process
+                assert wait_for(lambda s=s: 200 < s.runner.snapshot.steps < before[s.sid], 60)
+            assert lab.restarts == 1
+            assert sa.runner.snapshot.params.k_p == 0.4 and sb.runner.snapshot.params.k_p == 0.5
+            assert sa.sid in lab.sim.sessions and sb.sid in lab.sim.sessions
+        finally:
+            a.close()
+            b.close()

@@ -21,6 +21,7 @@ cache, for the next start (state "cached").
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import signal
 import subprocess
@@ -77,6 +78,7 @@ class Compiling:
                 return
             self.state = "loading"
             warmup.warm(batch=False, spread=False)  # from the disk cache (compiled here if the helper failed)
+            gc.freeze()  # the loaded loops are permanent: a later full collection never walks them (~40 ms of GIL)
             self.state = "compiled"
             self.ready.set()
         except Exception as e:  # the live lane stays on the plain loops: slower, the same doubles

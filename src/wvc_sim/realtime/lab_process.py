@@ -152,13 +152,13 @@ def _child(conn: Connection, start: LabStart) -> None:
     helper = warmup.start_compiling(say=say, after_s=LOAD_AFTER_S)  # before the priority and the core, as the runner's
     raise_priority()
     pin()
-    gc.freeze()
     lab = Lab(start.dt)
     # the loops on disk are loaded before the first step (a second of a core): thirty sessions on the plain loops
     # would need more than a core, and a load mid-session stalls every session for up to ~50 ms
     # (``realtime.compiling``); on a first start they step as plain Python until compiled
     if helper is None:
         warmup.warm(batch=False, spread=False)
+    gc.freeze()  # the modules and loaded loops are permanent: a full collection never walks them (~40 ms) mid-session
     child = _Child(lab, Compiling(helper) if helper is not None else None)
     stop = threading.Event()
     lock = threading.Lock()  # the receiver's handling and the sender's message, one at a time
