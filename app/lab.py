@@ -19,7 +19,9 @@ by the stream's gate (``app/stream.py``: its own messages replace each other whi
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
+import os
 import secrets
 import threading
 import time
@@ -57,6 +59,8 @@ DRAW_SHARE = 0.5
 """Share of each frame's time the publisher spends drawing pages; the others wait for the next frame."""
 CLASS_EVERY_S = 0.5
 """How often the Class tab's list is refreshed."""
+STATS_EVERY_S = 1.0
+"""How often ``--stats-json`` is rewritten while a lab runs (its pacing, live: ``tests.benchmarks.measure lab``)."""
 FULL = (
     "The lab is full: it runs {n} sessions (wvc-demo --max-sessions {n}). Ask the teacher to stop one, then "
     "reload this page."
@@ -173,6 +177,8 @@ class Lab:
         self._lock = threading.RLock()
         self._turn = 0
         self._class_at = 0.0
+        self.stats_path: str | None = None  # ``--stats-json``: rewritten every STATS_EVERY_S while the lab runs
+        self._stats_at = 0.0
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
@@ -434,6 +440,9 @@ class Lab:
             r = self.sim.ended.popleft()
             if r.sid in self.sessions:
                 self.stop_session(r.sid, f"its simulation stopped ({r.error or 'ended'})")
+        if self.stats_path is not None and now - self._stats_at >= STATS_EVERY_S:
+            self._stats_at = now
+            self.write_stats(self.stats_path)
         if now - self._class_at >= CLASS_EVERY_S:
             self._class_at = now
             for tab in list(self.classes.values()):
@@ -465,6 +474,13 @@ class Lab:
 
     def stats(self) -> dict[str, float | int]:
         return {**self.sim.stats(), "pages": len(self.pages), "refused": len(self.refused)}
+
+    def write_stats(self, path: str) -> None:
+        """``stats()`` as JSON at ``path``, replaced whole (a reader never sees half a file)."""
+        tmp = f"{path}.tmp"
+        with open(tmp, "w") as fh:
+            json.dump(self.stats(), fh, indent=2)
+        os.replace(tmp, path)
 
     def close(self) -> None:
         """The sim first (every session's last rows), then recordings, the views' threads, the server."""

@@ -194,7 +194,9 @@ def _session_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--port", default=8080, help="port, 0..65535 (0: any free port; a busy port is an error)")
     ap.add_argument("--headless", action="store_true", help="no browser needed: run, publish, write stats, exit")
     ap.add_argument("--duration", default=None, help="stop after this many sim seconds (> 0)")
-    ap.add_argument("--stats-json", default=None, help="write pacing statistics here at exit")
+    ap.add_argument(
+        "--stats-json", default=None, help="write pacing statistics here at exit (--lab: every second, too)"
+    )
     ap.add_argument("--rate", default=1.0, help="real-time factor at start ({:g}..{:g})".format(*RATE_RANGE))
     ap.add_argument(
         "--preset",
@@ -434,6 +436,7 @@ def run_lab(args: argparse.Namespace, params: Params, guard: Guard) -> int:
     try:
         print_urls(guard, args.host, lab.port, ("the Class tab, and a session", "a session each"))
         print(f"wvc-demo: lab of at most {args.max_sessions} sessions, one per page (docs/teaching.md)", flush=True)
+        lab.stats_path = args.stats_json
         lab.start()
         t_end = time.monotonic() + (args.duration / args.rate if args.duration is not None else 1e18)
         lab.publish(until=lambda: time.monotonic() > t_end)
@@ -443,8 +446,7 @@ def run_lab(args: argparse.Namespace, params: Params, guard: Guard) -> int:
         lab.close()
         stats = lab.stats()
         if args.stats_json:
-            with open(args.stats_json, "w") as fh:
-                json.dump(stats, fh, indent=2)
+            lab.write_stats(args.stats_json)
         print("wvc-demo: " + ", ".join(f"{k}={v:.4g}" for k, v in stats.items()), flush=True)
     return 0
 

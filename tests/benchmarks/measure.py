@@ -44,6 +44,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import statistics
 import sys
 import threading
@@ -394,6 +395,11 @@ class DemoProcess:
 
         return round(psutil.Process(self.proc.pid).memory_info().rss / 2**20, 1)
 
+    def live_stats(self) -> dict:
+        """Its stats file as it is now (``wvc-demo --lab`` rewrites it every second)."""
+        with open(self.stats_path) as fh:
+            return json.load(fh)
+
     def sim_rss_mb(self) -> float:
         """The sim child's RSS (the rings' shared pages it wrote included)."""
         import psutil
@@ -553,6 +559,14 @@ def classroom(counts: list[int], phase_s: float, soak_min: float, slow_kbps: flo
     return out
 
 
+def _steal_s() -> float:
+    """CPU seconds the host took from this virtual machine so far, over its CPUs (``/proc/stat``'s steal; 0 on bare
+    metal): while the host runs something else, nothing in the machine runs, whatever its priority."""
+    with open("/proc/stat") as fh:
+        fields = fh.readline().split()
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
+
+
 def _lab_floor(n: int, run_s: float) -> dict:
     """The lab's sim process with n sessions and no page, server or client at all: the loop's own pacing and CPU on
     this machine (the floor a lab of n sessions is measured against)."""
@@ -567,15 +581,16 @@ def _lab_floor(n: int, run_s: float) -> dict:
             sim.add(DEFAULT).start()
         time.sleep(8.0)
         proc = psutil.Process(sim._proc.pid)
-        c0, t0 = sum(proc.cpu_times()[:2]), time.perf_counter()
+        c0, t0, s0 = sum(proc.cpu_times()[:2]), time.perf_counter(), _steal_s()
         time.sleep(run_s)
         cpu = 100 * (sum(proc.cpu_times()[:2]) - c0) / (time.perf_counter() - t0)
+        steal = 100 * (_steal_s() - s0) / (time.perf_counter() - t0)
         rss = round(proc.memory_info().rss / 2**20, 1)
         time.sleep(2 * 1.0)  # the next stats message covers the whole phase
         stats = sim.stats()
     finally:
         sim.close()
-    out = {"sessions": n, "sim_cpu_percent": round(cpu, 1), "sim_rss_mb": rss}
+    out = {"sessions": n, "sim_cpu_percent": round(cpu, 1), "sim_rss_mb": rss, "vm_steal_percent": round(steal, 1)}
     return out | {k: stats[k] for k in ("lateness_p50_ms", "lateness_p99_ms", "lateness_max_ms", "overruns")}
 
 
@@ -603,9 +618,14 @@ def _lab_phase(browser, n: int, run_s: float, paused_s: float, tmp: str) -> dict
         page.get_by_role("button", name="Join").click()
         meter.start()
         page.wait_for_timeout(1e3 * settle)
-        c0, t0 = demo.cpu(), time.perf_counter()
+        c0, t0, s0, st0 = demo.cpu(), time.perf_counter(), _steal_s(), demo.live_stats()
         running = meter.phase(run_s)
-        c1, t1 = demo.cpu(), time.perf_counter()
+        c1, t1, s1, st1 = demo.cpu(), time.perf_counter(), _steal_s(), demo.live_stats()
+        out["window"] = {  # the measured seconds alone (the stats below run from the start: the joins, the page load)
+            "overruns": st1["overruns"] - st0["overruns"],
+            "steps": st1["steps"] - st0["steps"],
+            "vm_steal_percent": round(100 * (s1 - s0) / (t1 - t0), 1),
+        }
         out["ui_cpu_percent"] = round(100 * (c1[0] - c0[0]) / (t1 - t0), 1)
         out["sim_cpu_percent"] = round(100 * (c1[1] - c0[1]) / (t1 - t0), 1)
         out["ui_rss_mb"], out["sim_rss_mb"] = demo.rss_mb(), demo.sim_rss_mb()
