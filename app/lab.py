@@ -44,7 +44,7 @@ from .flags import check_port
 from .guard import Guard
 from .page import NEW_SESSION_BYTES
 from .stream import Stream
-from .view import View
+from .view import FRAME_HZ, View, guarded, paced
 
 log = logging.getLogger("wvc_demo.lab")
 
@@ -54,7 +54,6 @@ GRACE_S = 60.0
 """A closed page's session is kept this long for a reload of it (``--session-grace``), then freed."""
 NAME_MAX = 40
 """Longest name a student gives (characters)."""
-FRAME_HZ = 30.0
 DRAW_SHARE = 0.5
 """Share of each frame's time the publisher spends drawing pages; the others wait for the next frame."""
 CLASS_EVERY_S = 0.5
@@ -387,38 +386,29 @@ class Lab:
     # --- the publisher (the main thread) -------------------------------------------------------------------
 
     def publish(self, until: Callable[[], bool]) -> None:
-        """Frames at FRAME_HZ until ``until()``: the housekeeping, then the pages in turn within ``DRAW_SHARE``."""
-        period = 1.0 / FRAME_HZ
-        t0, k = time.perf_counter(), 0
-        while True:
+        """Frames at FRAME_HZ until ``until()``: the housekeeping, then the pages in turn within ``DRAW_SHARE`` of a
+        frame's time (``paced``, ``guarded``, as the shared demo's)."""
+        budget = DRAW_SHARE / FRAME_HZ
+
+        def step() -> bool:
             if self.sim.died is not None:
                 self.recover()
             if until():
-                break
+                return False
             start = time.perf_counter()
             self._guarded(self._housekeeping)
             views = self._views()
-            n = len(views)
-            drawn = 0
-            while drawn < n and time.perf_counter() - start < DRAW_SHARE * period:
+            n, drawn = len(views), 0
+            while drawn < n and time.perf_counter() - start < budget:
                 self._guarded(views[(self._turn + drawn) % n].frame)
                 drawn += 1
             self._turn = (self._turn + drawn) % max(n, 1)
-            k += 1
-            wait = t0 + k * period - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
-            else:
-                t0, k = time.perf_counter(), 0
+            return True
+
+        paced(FRAME_HZ, step)
 
     def _guarded(self, fn: Callable[[], object]) -> None:
-        try:
-            fn()
-        except Exception as e:  # logged once per message; the publisher goes on
-            key = f"{type(e).__name__}: {e}"
-            if key not in self.errors:
-                log.exception("lab publisher step failed (the lab keeps serving)")
-            self.errors[key] = self.errors.get(key, 0) + 1
+        guarded(fn, self.errors, "lab publisher step failed (the lab keeps serving)")
 
     def _views(self) -> list[View]:
         with self._lock:

@@ -45,13 +45,12 @@ from .lesson import LAYOUTS
 from .page import SCALE_RANGE, SOFTWARE_RENDER_SCALE
 from .stream import Stream
 from .ui import panel_label
-from .view import WINDOW_S, View, divergence_message
+from .view import FRAME_HZ, WINDOW_S, View, divergence_message, guarded, paced
 
 __all__ = ["DEFAULT", "FRAME_HZ", "RESTARTS", "WINDOW_S", "Demo", "SimDied", "divergence_message", "main"]
 
 DEFAULT = Params(structure="wvc", k_p=0.5, k_f=2.0)
 """The paper's set-up, scaled WVC (k_p, k_f) = (0.5, 2), scripted sinusoid f_h = sin(t)."""
-FRAME_HZ = 30.0
 RESTARTS = 3
 """Sim child deaths survived (restarted from the last parameters) before the demo gives up."""
 
@@ -100,30 +99,19 @@ class Demo(View):
         return self.server.get_port()
 
     def publish(self, until: Callable[[], bool]) -> None:
-        """Frames at FRAME_HZ on absolute deadlines until ``until()`` is true. A frame that raises is logged
-        (once per message) and the next one is tried: the publisher never takes the server down. A sim child
-        that died is announced and restarted (``recover``) before ``until`` is asked."""
-        period = 1.0 / FRAME_HZ
-        t0 = time.perf_counter()
-        k = 0
-        while True:
+        """Frames at FRAME_HZ (``paced``) until ``until()`` is true. A frame that raises is logged (once per message)
+        and the next one is tried (``guarded``). A sim child that died is announced and restarted (``recover``)
+        before ``until`` is asked."""
+
+        def step() -> bool:
             if self.runner.died is not None:
                 self.recover()
             if until():
-                break
-            try:
-                self.frame()
-            except Exception as e:
-                key = f"{type(e).__name__}: {e}"
-                if key not in self.errors:
-                    log.exception("publisher frame failed (the demo keeps serving)")
-                self.errors[key] = self.errors.get(key, 0) + 1
-            k += 1
-            wait = t0 + k * period - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
-            else:
-                t0, k = time.perf_counter(), 0
+                return False
+            guarded(self.frame, self.errors, "publisher frame failed (the demo keeps serving)")
+            return True
+
+        paced(FRAME_HZ, step)
 
     def recover(self) -> None:
         """The sim child died: tell every page at once, close the recording, restart the sim from its last

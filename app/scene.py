@@ -12,6 +12,8 @@ import viser
 from wvc_sim.geometry import GAIN, TISSUE_DEPTH, Y_MASTER, Y_SLAVE, Z_HANDLE, tissue_parts, tool_mesh
 from wvc_sim.signals import INDEX
 
+from .viser_compat import set_position
+
 Z_FWD, Z_BACK = 0.52, 0.36  # the two channel lanes
 N_DOTS = 24  # samples per lane: the wave in flight is a line through them
 WAVE_PX = 4.0  # its thickness on screen
@@ -273,11 +275,11 @@ class Scene:
         z_m = Z_HANDLE - GAIN * x_m
         clamped = not HANDLE_LOW <= z_m <= HANDLE_HIGH
         z_m = min(max(z_m, HANDLE_LOW), HANDLE_HIGH)
-        self.handle.position = (0.0, Y_MASTER, z_m)
+        set_position(self.handle, (0.0, Y_MASTER, z_m))
         if show_gizmo_at is not None:
             z_hand = self.hand_z(show_gizmo_at)
             clamped |= not HANDLE_LOW <= z_hand <= HANDLE_HIGH
-            self.gizmo.position = (0.0, Y_MASTER - 0.13, min(max(z_hand, HANDLE_LOW), HANDLE_HIGH))
+            set_position(self.gizmo, (0.0, Y_MASTER - 0.13, min(max(z_hand, HANDLE_LOW), HANDLE_HIGH)))
         self.master_clamped.visible = clamped
         # Tissue: rest surface at -GAIN*surface; the tip indents it (bonded contact also pulls it up). The tip is
         # drawn within DENT_MAX of the surface, and the surface within the block's travel.
@@ -287,9 +289,10 @@ class Scene:
         z_tip = -GAIN * x_s
         self.slave_clamped.visible = not lo <= z_tip <= hi or abs(GAIN * surface) > SURFACE_MAX
         z_tip = min(max(z_tip, lo), hi)
-        self.tool.position = (0.0, Y_SLAVE, z_tip)
+        set_position(self.tool, (0.0, Y_SLAVE, z_tip))
         dent = top - z_tip if p.contact == "bonded" else max(0.0, top - z_tip)  # > 0 pressed, < 0 pulled up
-        self.tissue.position = self.dent.position = self.bulge.position = (0.0, Y_SLAVE, top)
+        for part in (self.tissue, self.dent, self.bulge):
+            set_position(part, (0.0, Y_SLAVE, top))
         self.tissue.scale = (1.0, 1.0, top - (min(top, 0.0) - TISSUE_DEPTH))
         pulled = dent < -MIN_DENT
         self.dent.visible, self.bulge.visible = not pulled, pulled

@@ -9,6 +9,7 @@ atomic batch of messages (what a frame sends: ``docs/live-page.md``).
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -29,6 +30,10 @@ from .scene import Scene
 from .stream import Stream
 from .ui import Ui
 
+log = logging.getLogger("wvc_demo")
+
+FRAME_HZ = 30.0
+"""The publisher's frames a second (each page's, in a lab, as its share of the frame's time allows)."""
 PLOT_GROUPS = (("energy", "position"), ("velocity", "gains"), ("force",))
 """The plots each frame refreshes, in turn: every plot at a third of the frame rate, the bytes spread over frames."""
 TEXT_EVERY = 6  # frames
@@ -45,6 +50,31 @@ def divergence_message(snap, row) -> str:
     e_ch = row[INDEX["E_ch"]] if row is not None else 0.0
     why = explain(snap.params, snap.diverged, e_ch, snap.energy)
     return f"{why} The simulation paused itself; press Reset to recover."
+
+
+def paced(hz: float, step: Callable[[], bool]) -> None:
+    """``step()`` at ``hz`` on absolute deadlines (one that ran late re-anchors the next) until it returns False."""
+    period = 1.0 / hz
+    t0, k = time.perf_counter(), 0
+    while step():
+        k += 1
+        wait = t0 + k * period - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+        else:
+            t0, k = time.perf_counter(), 0
+
+
+def guarded(fn: Callable[[], object], errors: dict[str, int], what: str) -> None:
+    """``fn()``; an exception is logged once per message (as ``what``) and counted in ``errors``: the publisher never
+    takes the server down."""
+    try:
+        fn()
+    except Exception as e:
+        key = f"{type(e).__name__}: {e}"
+        if key not in errors:
+            log.exception(what)
+        errors[key] = errors.get(key, 0) + 1
 
 
 class View:

@@ -155,6 +155,16 @@ def share_tunnel(server: viser.ViserServer) -> Any | None:
     return server._share_tunnel
 
 
+def set_position(handle: Any, xyz: tuple[float, float, float]) -> None:
+    """viser's position setter compares the new value with ``np.allclose`` (~0.1 ms a call, most of a scene
+    update's time): the same write and message, compared as three floats (sent on any change)."""
+    current = handle._impl.position
+    if current[0] == xyz[0] and current[1] == xyz[1] and current[2] == xyz[2]:
+        return
+    current[:] = xyz
+    handle._impl.api._queue_scene_message(_messages.SetPositionMessage(handle._impl.name, tuple(map(float, xyz))))
+
+
 def set_prop_uncast(handle: Any, name: str, value: Any) -> None:
     """viser's property setters cast arrays (a uPlot's data to float64, twice the bytes): set and send as given."""
     setattr(handle._impl.props, name, value)  # what a late joiner is sent comes from the buffer, not from here

@@ -439,6 +439,35 @@ def _cpu_s(pid: int):
     return lambda: sum(proc.cpu_times()[:2])
 
 
+def _paused_phase(page, meter: PageMeter, paused_s: float, running_fps: float, name: str) -> dict:
+    """The page's Pause pressed, its figures over ``paused_s``, Resume pressed: ``{name}_paused`` and
+    ``{name}_fps_running_over_paused``, or ``{name}_paused_error`` (the other phases still run). The buttons' own
+    click events: an overlay (a toast) must not stop the benchmark."""
+    try:
+        page.get_by_role("button", name="Pause", exact=True).dispatch_event("click")
+        page.get_by_role("button", name="Resume", exact=True).wait_for(timeout=120000)
+        page.wait_for_timeout(1000)
+        paused = meter.phase(paused_s)
+        page.get_by_role("button", name="Resume", exact=True).dispatch_event("click")
+    except Exception as e:
+        return {f"{name}_paused_error": f"{type(e).__name__}: {str(e).splitlines()[0]}"}
+    ratio = round(running_fps / max(paused["fps"], 1e-9), 3)
+    return {f"{name}_paused": paused, f"{name}_fps_running_over_paused": ratio}
+
+
+def _spread(values: list[float]) -> dict:
+    return {"min": min(values), "median": statistics.median(values), "max": max(values)}
+
+
+def _end(page, clients) -> None:
+    """Close the benchmark's page and stop its raw clients' process (each may be None)."""
+    if page is not None:
+        page.close()
+    if clients is not None and clients.poll() is None:
+        clients.kill()
+        clients.wait(10)
+
+
 def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: float | None, tmp: str) -> dict:
     """One demo process; n raw viewers (another process) and one tab (n > 0); the figures of that phase."""
     import subprocess
@@ -495,30 +524,16 @@ def _classroom_phase(browser, n: int, run_s: float, paused_s: float, slow_bps: f
             }
         if page is not None:
             out["tab_running"] = {k: round(statistics.mean(x[k] for x in running), 1) for k in running[0]}
-            try:  # the button's own click event: an overlay (a toast) must not stop the benchmark
-                page.get_by_role("button", name="Pause", exact=True).dispatch_event("click")
-                page.get_by_role("button", name="Resume", exact=True).wait_for(timeout=120000)
-                page.wait_for_timeout(1000)
-                out["tab_paused"] = meter.phase(paused_s)
-                page.get_by_role("button", name="Resume", exact=True).dispatch_event("click")
-                out["tab_fps_running_over_paused"] = round(
-                    out["tab_running"]["fps"] / max(out["tab_paused"]["fps"], 1e-9), 3
-                )
-            except Exception as e:  # reported in the figures; the other phases still run
-                out["tab_paused_error"] = f"{type(e).__name__}: {str(e).splitlines()[0]}"
+            out |= _paused_phase(page, meter, paused_s, out["tab_running"]["fps"], "tab")
         if viewers is not None:
             got = json.loads(viewers.communicate(timeout=run_s + 120)[0])
             kb = got["kB_per_s"]
-            out["raw_viewer_kB_per_s"] = {"min": min(kb), "median": statistics.median(kb), "max": max(kb)}
+            out["raw_viewer_kB_per_s"] = _spread(kb)
             out["raw_viewer_frames_per_s_median"] = statistics.median(got["frames_per_s"])
     finally:
         if slow is not None:
             slow.close()
-        if page is not None:
-            page.close()
-        if viewers is not None and viewers.poll() is None:
-            viewers.kill()
-            viewers.wait(10)
+        _end(page, viewers)
         stats = demo.stop()
     if "exited_early" in stats:
         out["demo_exited_early"] = stats["exited_early"]
@@ -630,27 +645,16 @@ def _lab_phase(browser, n: int, run_s: float, paused_s: float, tmp: str) -> dict
         out["sim_cpu_percent"] = round(100 * (c1[1] - c0[1]) / (t1 - t0), 1)
         out["ui_rss_mb"], out["sim_rss_mb"] = demo.rss_mb(), demo.sim_rss_mb()
         out["page_running"] = running
-        try:  # its own session's Pause (the button's own click event: a toast must not stop the benchmark)
-            page.get_by_role("button", name="Pause", exact=True).dispatch_event("click")
-            page.get_by_role("button", name="Resume", exact=True).wait_for(timeout=120000)
-            page.wait_for_timeout(1000)
-            out["page_paused"] = meter.phase(paused_s)
-            out["page_fps_running_over_paused"] = round(running["fps"] / max(out["page_paused"]["fps"], 1e-9), 3)
-        except Exception as e:  # reported in the figures; the other phases still run
-            out["page_paused_error"] = f"{type(e).__name__}: {str(e).splitlines()[0]}"
+        out |= _paused_phase(page, meter, paused_s, running["fps"], "page")  # its own session paused
         if students is not None:
             got = json.loads(students.communicate(timeout=run_s + 180)[0])
             kb = got["kB_per_s"]
-            out["student_kB_per_s"] = {"min": min(kb), "median": statistics.median(kb), "max": max(kb)}
+            out["student_kB_per_s"] = _spread(kb)
             out["student_frames_per_s_median"] = statistics.median(got["frames_per_s"])
             out["student_changes"] = sum(got["changes"])
             out["students_with_a_k_p"], out["students_closed"] = got["found_k_p"], got["closed"]
     finally:
-        if page is not None:
-            page.close()
-        if students is not None and students.poll() is None:
-            students.kill()
-            students.wait(10)
+        _end(page, students)
         stats = demo.stop()
     if "exited_early" in stats:
         out["demo_exited_early"] = stats["exited_early"]

@@ -22,7 +22,6 @@ import gc
 import itertools
 import secrets
 import signal
-import subprocess
 import threading
 import time
 from multiprocessing.connection import Connection
@@ -38,6 +37,7 @@ from .process_runner import (
     NO_STATS,
     SEND_EVERY_S,
     STATS_EVERY_S,
+    ChildProcess,
     ChildState,
     Mirror,
     SharedRings,
@@ -257,16 +257,16 @@ RING_ROWS = 1 << 14
 (20 + 56 ghost) columns of doubles: 9.5 MB, not the shared demo's 38)."""
 
 
-class LabProcess:
+class LabProcess(ChildProcess):
     """The sim process of a lab (see the module docstring)."""
 
     def __init__(self, dt: float = 1e-3, ring_capacity: int = RING_ROWS):
+        super().__init__()
         self.dt, self.capacity = dt, ring_capacity
         self.sessions: dict[str, SessionRunner] = {}
         self.ended: collections.deque[SessionRunner] = collections.deque()  # sessions the child ended, for the app
         self._stats: dict[str, float | int] = {}
         self._lock = threading.Lock()
-        self._stopping = self._final = False
         self._receiver: threading.Thread | None = None
         self.finished = threading.Event()
         self._ids = (f"{n}{secrets.token_hex(2)}" for n in itertools.count(1))
@@ -286,10 +286,6 @@ class LabProcess:
 
     def remove(self, sid: str) -> None:
         self.send(RemoveSession(sid))
-
-    def send(self, msg: Any) -> None:
-        with self._lock, contextlib.suppress(BrokenPipeError, OSError):  # the child may have stopped
-            self._conn.send(msg)
 
     # --- lifetime ------------------------------------------------------------------------------------------
 
@@ -327,13 +323,8 @@ class LabProcess:
 
     @property
     def died(self) -> str | None:
-        """Why the sim process ended by itself (as ``ProcessRunner.died``), else None."""
-        if self._stopping or self._final or not self.finished.is_set():
-            return None
-        code = self._wait(1.0)
-        if code is None:
-            return "stopped answering"
-        return f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
+        """Why the sim process ended by itself (``ChildProcess.why_ended``), else None."""
+        return self.why_ended()
 
     def restart(self) -> None:
         """After ``died``: a new child, every session in it again from its last good parameters, rate and ghosts (its
@@ -355,18 +346,6 @@ class LabProcess:
                 s.submit(set_ghosts_command([g for g, _ in ghosts]))
         self.start()
 
-    def stop(self, timeout: float = 5.0) -> None:
-        """Stop the child; every session's last message is mirrored."""
-        self._stopping = True
-        if self._proc.poll() is None:
-            self.send(None)
-            if self._receiver is not None:
-                self._receiver.join(timeout)
-            if self._wait(timeout) is None:
-                self._proc.kill()
-                self._proc.wait()
-        self.finished.set()
-
     def close(self) -> None:
         """``stop``, then free every session's rings."""
         self.stop()
@@ -375,11 +354,6 @@ class LabProcess:
                 s._shared.close()
         self.sessions.clear()
         self.ended.clear()
-
-    def _wait(self, timeout: float) -> int | None:
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            return self._proc.wait(timeout)
-        return None
 
     def stats(self) -> dict[str, float | int]:
         """The lab loop's pacing (``Lab.stats``) and CPU: ``sim_cpu_percent`` the sim process, ``ui_cpu_percent``

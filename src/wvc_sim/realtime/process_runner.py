@@ -237,6 +237,52 @@ def spawn(module: str, first: Any) -> tuple[subprocess.Popen, Connection]:
     return proc, conn
 
 
+class ChildProcess:
+    """A sim child's lifetime as its parent sees it: ``send`` (under a lock, from any thread; nothing once it has
+    gone), ``stop``, and why it ended by itself (``why_ended``). The subclass spawns ``_proc`` and ``_conn``, runs
+    ``_receiver`` and sets ``_final`` at the child's last message and ``finished`` when its messages end."""
+
+    _proc: subprocess.Popen
+    _conn: Connection
+    _receiver: threading.Thread | None
+    finished: threading.Event
+
+    def __init__(self) -> None:
+        self._send_lock = threading.Lock()
+        self._stopping = self._final = False
+
+    def send(self, msg: Any) -> None:
+        with self._send_lock, contextlib.suppress(BrokenPipeError, OSError):  # the child may have stopped
+            self._conn.send(msg)
+
+    def why_ended(self) -> str | None:
+        """Why the child ended by itself (e.g. "was killed by signal 9"), else None (running, or stopped by us)."""
+        if self._stopping or self._final or not self.finished.is_set():
+            return None
+        code = self._wait(1.0)
+        if code is None:
+            return "stopped answering"
+        return f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the child after its current step; every message it sent up to there is mirrored."""
+        self._stopping = True
+        if self._proc.poll() is None:
+            self.send(None)
+            if self._receiver is not None:
+                self._receiver.join(timeout)
+            if self._wait(timeout) is None:
+                self._proc.kill()
+                self._proc.wait()
+        self.finished.set()
+
+    def _wait(self, timeout: float) -> int | None:
+        """The child's exit status (negative: the signal that ended it) once it ended within ``timeout``, else None."""
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            return self._proc.wait(timeout)
+        return None
+
+
 class Mirror:
     """The parent's copy of a child's runner: ``log``, ``snapshot``, ``stats``, and at the end ``error``,
     ``good_params``, ``good_rate``, kept from its ``ChildState`` messages (``take``)."""
@@ -289,10 +335,11 @@ def first_snapshot(params: Params, rate: float) -> Snapshot:
     )
 
 
-class ProcessRunner(Mirror, CommandSender):
+class ProcessRunner(ChildProcess, Mirror, CommandSender):
     """``Runner`` in a child process with the same interface for readers and command senders."""
 
     def __init__(self, params: Params, *, ring_capacity: int = 1 << 16, rate: float = 1.0, **kwargs: Any):
+        super().__init__()
         self.initial_params = params
         self.dt = params.dt
         self.log: list[tuple[int, Command]] = []
@@ -308,9 +355,7 @@ class ProcessRunner(Mirror, CommandSender):
         self._kwargs, self._capacity = kwargs, ring_capacity
         self._receiver: threading.Thread | None = None
         self._running = threading.Event()
-        self._send_lock = threading.Lock()
         self._t0 = self._cpu0 = 0.0
-        self._stopping = self._final = False
         self._spawn(params)
 
     def _spawn(self, params: Params) -> None:
@@ -322,9 +367,7 @@ class ProcessRunner(Mirror, CommandSender):
     # --- commands (any thread) -------------------------------------------------------------------------
 
     def submit(self, cmd: Command) -> None:
-        # the child may have stopped: then nothing runs any more
-        with self._send_lock, contextlib.suppress(BrokenPipeError, OSError):
-            self._conn.send(cmd)
+        self.send(cmd)  # the child may have stopped: then nothing runs any more
 
     # --- lifetime ----------------------------------------------------------------------------------------
 
@@ -351,12 +394,7 @@ class ProcessRunner(Mirror, CommandSender):
         stopped its sim), else None."""
         if self.error is not None:
             return f"stopped on an error in the simulation ({self.error})"
-        if self._stopping or self._final or not self.finished.is_set():
-            return None
-        code = self._wait(1.0)
-        if code is None:
-            return "stopped answering"
-        return f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
+        return self.why_ended()
 
     def restart(self, params: Params, rate: float, ghosts=()) -> None:
         """After ``died``: a fresh child from ``params`` at ``rate`` with these ghost lanes (``Snapshot.ghosts``),
@@ -374,24 +412,6 @@ class ProcessRunner(Mirror, CommandSender):
         self.start()
         if ghosts:
             self.submit(set_ghosts_command([s for s, _ in ghosts]))
-
-    def stop(self, timeout: float = 5.0) -> None:
-        """Stop the child after its current step; every log entry and row up to there is mirrored."""
-        self._stopping = True
-        if self._proc.poll() is None:
-            self.submit(None)
-            if self._receiver is not None:
-                self._receiver.join(timeout)
-            if self._wait(timeout) is None:
-                self._proc.kill()
-                self._proc.wait()
-        self.finished.set()
-
-    def _wait(self, timeout: float) -> int | None:
-        """The child's exit status (negative: the signal that ended it) once it ended within ``timeout``, else None."""
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            return self._proc.wait(timeout)
-        return None
 
     def close(self) -> None:
         self.stop()
