@@ -125,8 +125,8 @@ def check(args) -> None:
         args.duration = number("--duration", args.duration, "a number of sim seconds > 0", lambda v: v > 0)
     lo, hi = MAX_CLIENTS_RANGE
     args.max_clients = whole("--max-clients", args.max_clients, lo, hi)
-    args.max_per_address = whole("--max-per-address", args.max_per_address, 1, args.max_clients, " (--max-clients)")
-    args.max_sessions = whole("--max-sessions", args.max_sessions, 1, args.max_clients, " (--max-clients)")
+    args.max_per_address = whole("--max-per-address", args.max_per_address, lo, hi)
+    args.max_sessions = whole("--max-sessions", args.max_sessions, lo, hi)
     args.session_grace = number(
         "--session-grace", args.session_grace, f"[0, {GRACE_MAX_S:g}] s", lambda v: 0 <= v <= GRACE_MAX_S
     )

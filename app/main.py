@@ -240,7 +240,7 @@ def _serving_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument(
         "--max-per-address",
         default=MAX_PER_ADDRESS,
-        help=f"viewers (a lab's students) at once from one address (1..--max-clients; default {MAX_PER_ADDRESS})",
+        help=f"viewers (a lab's students) at once from one address (1..1000; default {MAX_PER_ADDRESS})",
     )
     ap.add_argument(
         "--lab",
@@ -251,7 +251,7 @@ def _serving_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument(
         "--max-sessions",
         default=MAX_SESSIONS,
-        help=f"--lab: sessions at once (1..--max-clients; default {MAX_SESSIONS}); one more page is told it is full",
+        help=f"--lab: sessions at once (1..1000; default {MAX_SESSIONS}); one more page is told the lab is full",
     )
     ap.add_argument(
         "--session-grace",

@@ -63,9 +63,9 @@ def refused(*args: str, cwd, preexec_fn=None) -> str:
         (("--ghosts", "wvt,foo"), "--ghosts=wvt,foo", "'foo' is not a structure; allowed a comma-separated list"),
         (("--device-port", "70000"), "--device-port=70000", "[0, 65535]"),
         (("--device-port", "udp"), "--device-port=udp", "[0, 65535]"),
-        (("--max-sessions", "0"), "--max-sessions=0", "[1, 64] (--max-clients)"),
-        (("--max-sessions", "65"), "--max-sessions=65", "[1, 64] (--max-clients)"),
-        (("--max-per-address", "0"), "--max-per-address=0", "[1, 64] (--max-clients)"),
+        (("--max-sessions", "0"), "--max-sessions=0", "[1, 1000]"),
+        (("--max-sessions", "1001"), "--max-sessions=1001", "[1, 1000]"),
+        (("--max-per-address", "0"), "--max-per-address=0", "[1, 1000]"),
         (("--session-grace", "-1"), "--session-grace=-1", "[0, 3600] s"),
     ],
 )
