@@ -121,6 +121,25 @@ def test_a_closed_page_frees_its_session_after_the_grace(lab):
     assert s.runner.snapshot.steps > 0  # it stepped, then its lane left the loop
 
 
+def test_a_page_that_stops_reading_holds_up_no_one_else(lab):
+    """A page that reads nothing gets a session whose own messages wait at the stream's gate (they replace each other
+    meanwhile); another student's page keeps getting its frames and its changes keep applying."""
+    from .viewers import StalledViewer
+
+    stalled = StalledViewer(lab.port)  # at the lab's root: a session of its own, with an id the server makes
+    c = student(lab, "reader-aaaaa")
+    try:
+        s = session(lab, "reader-aaaaa")
+        assert wait_for(lambda: any(st.held > 0 for cid, st in lab.stream.clients.items() if cid != s.client_id), 30)
+        n = len(c.messages)
+        assert wait_for(lambda: len(c.messages) > n + 100, 30)  # its frames keep coming
+        set_value(c, K_P, 0.45)
+        assert wait_for(lambda: s.runner.snapshot.params.k_p == 0.45, 30)
+    finally:
+        stalled.close()
+        c.close()
+
+
 def teacher(lab, sid: str) -> Client:
     c = Client(lab.port, f"/{lab.guard.token}/s/{sid}/")
     assert c.wait_message(lambda m: m.get("props", {}).get("label") == "Push preset to all", 60), "no Class tab"
