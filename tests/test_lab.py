@@ -12,6 +12,8 @@ from wvc_sim.realtime import Pause, Reset, SetRate, replay, set_params_command
 from wvc_sim.realtime.lab import CHUNK, LEAD, Lab
 from wvc_sim.signals import INDEX
 
+from .browser import wait_for
+
 P = Params(structure="wvc", k_p=0.5, k_f=2.0)
 
 
@@ -165,17 +167,6 @@ def sim():
     lab.start()
     yield lab
     lab.close()
-
-
-def wait_for(cond, timeout: float = 60.0) -> bool:
-    import time
-
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def test_the_lab_process_keeps_each_session_to_itself(sim):
