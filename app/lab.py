@@ -36,10 +36,10 @@ from wvc_sim.presets import make_params, preset_names
 from wvc_sim.realtime import Reset
 from wvc_sim.realtime.lab_process import LabProcess, SessionRunner
 from wvc_sim.signals import INDEX
-from wvc_sim.structures import LABELS
 
 from . import viser_compat
 from .analysis import Worker
+from .compare import SHORT
 from .flags import check_port
 from .guard import Guard
 from .page import NEW_SESSION_BYTES
@@ -554,7 +554,7 @@ class ClassTab:
             rec = s.view is not None and s.view.ui.record.recorder is not None and s.view.ui.record.recorder.recording
             name = (s.name or "(joining)") + (" (you)" if s.sid == own else "")
             rows.append(
-                f"| {name} | {LABELS[p.structure]} | {p.k_p:g} | {p.k_f:g} | {E_m} | {E_s} | {state} | "
+                f"| {name} | {SHORT[p.structure]} | {p.k_p:g} | {p.k_f:g} | {E_m} | {E_s} | {state} | "
                 f"{'●' if rec else '–'} |"
             )
         head = (
