@@ -77,7 +77,7 @@ class Gate:
     def __getattr__(self, name: str):
         return getattr(self._runner, name)
 
-    def close(self, why: str) -> None:
+    def shut(self, why: str) -> None:
         self.open, self.why = False, why
 
     def submit(self, cmd) -> None:
@@ -113,9 +113,9 @@ class Session:
     runner: SessionRunner
     folder: Path
     name: str = ""
-    view: View | None = None  # its page's (kept after the page closed: a reload's new view takes its recording over)
+    view: View | None = None  # its page's (kept after the page closed: a reload's new view takes its recording over);
+    # its runner is that page's ``Gate``
     client_id: int | None = None  # that page's client, None while no page has it
-    gate: Gate | None = None
     watchers: dict[int, View] = dataclasses.field(default_factory=dict)
     left_at: float | None = None  # when its page closed (freed ``grace_s`` later)
     joined_at: float = dataclasses.field(default_factory=time.monotonic)
@@ -206,16 +206,16 @@ class Lab:
             if self.pages.get(client.client_id) != ("s", s.sid) or s.sid not in self.sessions:
                 self._let_go(view)  # the page closed, or the session was stopped, while its view was built
                 return
-            before, before_client, before_gate = s.view, s.client_id, s.gate
+            before, before_client = s.view, s.client_id
             if before is not None:
                 view.ui.record.adopt(before.ui.record)
                 view.ui.lesson.adopt(before.ui.lesson)
-            s.view, s.client_id, s.gate, s.left_at = view, client.client_id, gate, None
+            s.view, s.client_id, s.left_at = view, client.client_id, None
             old = self.server.get_clients().get(before_client) if before_client is not None else None
             if old is not None:  # a second page of the same address (a copied link): the last one controls
                 self.pages.pop(before_client, None)
-        if before_gate is not None:
-            before_gate.close("the session was opened in another page")
+        if before is not None:
+            before.runner.shut("the session was opened in another page")
         if old is not None:
             old.add_notification(
                 "Opened in another page",
@@ -324,8 +324,8 @@ class Lab:
                     self._let_go(view)
             elif s.client_id == client.client_id:
                 s.client_id, s.left_at = None, time.monotonic()
-                if s.gate is not None:
-                    s.gate.close("the page closed")
+                if s.view is not None:
+                    s.view.runner.shut("the page closed")
 
     # --- the teacher's actions (the Class tab; any thread) ---------------------------------------------------
 
@@ -368,8 +368,8 @@ class Lab:
                 )
                 disable_inputs(self.server, c)
             self.pages.pop(cid, None)
-        if s.gate is not None:
-            s.gate.close(why)
+        if s.view is not None:
+            s.view.runner.shut(why)
         if s.view is not None:
             s.view.ui.record.stop()
         for view in [*s.watchers.values(), *([s.view] if s.view is not None else [])]:

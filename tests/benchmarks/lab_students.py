@@ -70,24 +70,29 @@ def main(argv: list[str]) -> None:
     port, n, settle, seconds = int(argv[0]), int(argv[1]), float(argv[2]), float(argv[3])
     students = [Student(port, i, n) for i in range(n)]
     t_start = time.monotonic()
+    done = threading.Event()
 
-    def turns(until: float) -> None:  # each student at its own phase of CHANGE_EVERY_S
+    def turns() -> None:  # each student at its own phase of CHANGE_EVERY_S, until the window is over
         due = [t_start + (s.i / n) * CHANGE_EVERY_S for s in students]
-        while time.monotonic() < until:
+        while not done.is_set():
             now = time.monotonic()
             for j, s in enumerate(students):
                 if now >= due[j]:
                     s.turn(s.changes)
                     due[j] += CHANGE_EVERY_S
-            time.sleep(0.02)
+            done.wait(max(0.0, min(due) - time.monotonic()))
 
-    turner = threading.Thread(target=turns, args=(t_start + settle + seconds,), daemon=True)
+    turner = threading.Thread(target=turns, daemon=True)
     turner.start()
-    time.sleep(settle)
+    # the window opens once every student has its panel (its k_p found), at least ``settle`` s after they connected
+    end = t_start + 120.0
+    while not all(s.uuid is not None or s.closed for s in students) and time.monotonic() < end:
+        done.wait(0.05)
+    done.wait(max(0.0, t_start + settle - time.monotonic()))
     b0 = [s.bytes for s in students]
     f0 = [s.frames for s in students]
     t0 = time.monotonic()
-    time.sleep(seconds)
+    done.wait(seconds)  # the measured window itself (``done`` is set only after it)
     dt = time.monotonic() - t0
     out = {
         "kB_per_s": [round((s.bytes - b) / dt / 1e3, 1) for s, b in zip(students, b0)],
@@ -96,6 +101,7 @@ def main(argv: list[str]) -> None:
         "found_k_p": sum(s.uuid is not None for s in students),
         "closed": sum(s.closed for s in students),
     }
+    done.set()
     turner.join(5)
     for s in students:
         s.close()

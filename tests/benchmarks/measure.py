@@ -50,7 +50,7 @@ import sys
 import threading
 import time
 
-from tests.browser import CHROMIUM, browser_page, by_id, connect
+from tests.browser import CHROMIUM, browser_page, by_id, connect, wait_for
 from wvc_demo.guard import Guard
 from wvc_demo.main import DEFAULT, FRAME_HZ, Demo
 from wvc_demo.page import SOFTWARE_RENDER_SCALE
@@ -574,6 +574,10 @@ def classroom(counts: list[int], phase_s: float, soak_min: float, slow_kbps: flo
     return out
 
 
+SETTLE_S = 8.0
+"""Sim seconds every lab session runs before a phase's window opens (past its start)."""
+
+
 def _steal_s() -> float:
     """CPU seconds the host took from this virtual machine so far, over its CPUs (``/proc/stat``'s steal; 0 on bare
     metal): while the host runs something else, nothing in the machine runs, whatever its priority."""
@@ -592,16 +596,21 @@ def _lab_floor(n: int, run_s: float) -> dict:
     sim = LabProcess()
     try:
         sim.start()
-        for _ in range(n):
-            sim.add(DEFAULT).start()
-        time.sleep(8.0)
+        sessions = [sim.add(DEFAULT) for _ in range(n)]
+        for s in sessions:
+            s.start()
+        settled = round(SETTLE_S / DEFAULT.dt)  # every session past its start (steps, not wall time)
+        if not wait_for(lambda: all(s.snapshot.steps >= settled for s in sessions), 120.0):
+            raise RuntimeError("the lab's sessions did not start stepping")
         proc = psutil.Process(sim._proc.pid)
         c0, t0, s0 = sum(proc.cpu_times()[:2]), time.perf_counter(), _steal_s()
-        time.sleep(run_s)
+        time.sleep(run_s)  # the measured window itself
         cpu = 100 * (sum(proc.cpu_times()[:2]) - c0) / (time.perf_counter() - t0)
         steal = 100 * (_steal_s() - s0) / (time.perf_counter() - t0)
         rss = round(proc.memory_info().rss / 2**20, 1)
-        time.sleep(2 * 1.0)  # the next stats message covers the whole phase
+        through = sum(s.snapshot.steps for s in sessions)  # the figures wanted cover every step of the window
+        if not wait_for(lambda: sim.stats().get("steps", 0) >= through, 30.0):
+            raise RuntimeError("the lab's figures did not arrive")
         stats = sim.stats()
     finally:
         sim.close()

@@ -42,6 +42,7 @@ from .process_runner import (
     Mirror,
     SharedRings,
     attach,
+    final_state,
     first_snapshot,
     pin,
     raise_priority,
@@ -126,7 +127,7 @@ class _Child:
         self.sent[sid] += len(log)
         if not final:
             return ChildState(False, r.snapshot, log, r.stats() if stats else None)
-        return ChildState(True, r.snapshot, log, r.stats(), r.error, r.good_params, r.good_rate)
+        return final_state(r, log)
 
     def message(self, stats: bool) -> LabState:
         """Every live session's state, and the final one of each the loop ended (its block then let go)."""

@@ -102,6 +102,11 @@ class ChildStart:
     kwargs: dict[str, Any]  # ``Runner``'s other arguments
 
 
+def final_state(runner: Runner, log: list[tuple[int, Command]]) -> ChildState:
+    """A runner's last message: its snapshot, the rest of its log, its figures, and how it ended."""
+    return ChildState(True, runner.snapshot, log, runner.stats(), runner.error, runner.good_params, runner.good_rate)
+
+
 def child_main(fd: int) -> None:
     """The child's entry (``ProcessRunner._spawn``): its end of the pipe is file descriptor ``fd``."""
     conn = Connection(fd)
@@ -156,9 +161,7 @@ def _child(conn: Connection, start: ChildStart) -> None:
             conn.send(ChildState(False, runner.snapshot, log, stats))
         runner.stop()
         last = runner.log[sent:]
-        conn.send(
-            ChildState(True, runner.snapshot, last, runner.stats(), runner.error, runner.good_params, runner.good_rate)
-        )
+        conn.send(final_state(runner, last))
     except (BrokenPipeError, EOFError, OSError):
         pass
     finally:
